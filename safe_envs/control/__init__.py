@@ -1,0 +1,51 @@
+"""The thesis's control methods, framework-free (numpy, scipy, qpsolvers only).
+
+constraints -> rows -> conditions -> projection:
+
+* :mod:`.constraints` -- primitives (half-spaces, boxes, spheres with moving centres, joint and
+  velocity limits) linearized along a :class:`Kinematics` into :class:`ConstraintRows`;
+* :mod:`.invariance`, :mod:`.sampled`, :mod:`.barrier` -- the conditions of invariance control
+  (sec. 3.1), its sampled-time variant (sec. 3.2.2) and CBF-based control (sec. 3.3);
+* :mod:`.projection` -- the projection (3.31)/(3.38) with QP backends and fallbacks;
+* :class:`CorrectiveControl` -- all of it behind one ``filter(u_nominal, rows)`` call;
+* :class:`AugmentedInvarianceControl` -- augmented invariance control (sec. 3.2.1).
+"""
+
+from .augmented import AugmentedInvarianceControl
+from .boundedness import BoundednessCondition, LyapunovRate
+from .constraints import (
+    Box,
+    Constraint,
+    ConstraintSet,
+    HalfSpaces,
+    JointPositionLimits,
+    Kinematics,
+    Spheres,
+    VelocityLimits,
+)
+from .corrective import CorrectiveControl
+from .invariance import corrective_pseudo_input, invariance_function
+from .projection import Projection, Projector
+from .report import FilterReport
+from .rows import ConstraintRows
+
+__all__ = [
+    "AugmentedInvarianceControl",
+    "BoundednessCondition",
+    "Box",
+    "Constraint",
+    "ConstraintRows",
+    "ConstraintSet",
+    "CorrectiveControl",
+    "FilterReport",
+    "HalfSpaces",
+    "JointPositionLimits",
+    "Kinematics",
+    "LyapunovRate",
+    "Projection",
+    "Projector",
+    "Spheres",
+    "VelocityLimits",
+    "corrective_pseudo_input",
+    "invariance_function",
+]

@@ -1,0 +1,82 @@
+"""Control-barrier-function conditions (thesis sec. 3.3), in the h <= 0 convention of the API.
+
+The barrier uses y_B = -h (3.65). For relative degree 1 the CBF is (3.71),
+B = -ln(y_B / (1 + y_B)); for relative degree 2 it is (3.72),
+B = -ln(y_B / (1 + y_B)) + zeta_a zeta_b y_B'^2 / (1 + zeta_b y_B'^2). The condition (3.74),
+B' = a_B u + b_B <= mu / B, is linear in u (3.70).
+
+Outside the admissible set (y_B <= 0) a CBF is undefined. There the row falls back to the
+invariance-control recovery condition h^(r) <= z_c of (3.16), which steers the state back into
+the admissible set in finite time (Theorem 3.2); the report flags these rows as outside.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .invariance import corrective_pseudo_input, invariance_function
+
+
+def barrier_value(derivatives, relative_degree, zeta_a, zeta_b) -> np.ndarray:
+    """B_i of (3.71) (r = 1) or (3.72) (r = 2); +inf outside the admissible set."""
+    y = -derivatives[:, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        value = np.where(y > 0, -np.log(y / (1.0 + y)), np.inf)
+    two = relative_degree == 2
+    if two.any():
+        dy2 = derivatives[:, 1] ** 2
+        value = value + np.where(two, zeta_a * zeta_b * dy2 / (1.0 + zeta_b * dy2), 0.0)
+    return value
+
+
+def barrier_conditions(
+    derivatives: np.ndarray,
+    relative_degree: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    mu: np.ndarray,
+    zeta_a: np.ndarray,
+    zeta_b: np.ndarray,
+    gamma: np.ndarray,
+):
+    """Linear conditions G u <= g from (3.74) for every row.
+
+    Returns ``(G, g, barrier, outside)``; ``outside`` marks rows outside the admissible set,
+    which carry the invariance recovery condition instead.
+    """
+    if (relative_degree > 2).any():
+        raise ValueError(
+            "CBF conditions are defined for relative degree 1 (3.71) and 2 (3.72); "
+            "use invariance control for higher relative degrees (Remark 3.11)"
+        )
+    y = -derivatives[:, 0]
+    outside = y <= 0
+    barrier = barrier_value(derivatives, relative_degree, zeta_a, zeta_b)
+    inside = ~outside
+    # -dB/dy_B: the log-barrier's slope 1 / (y (1 + y)), positive inside.
+    with np.errstate(divide="ignore"):
+        slope = np.where(inside, 1.0 / (y * (1.0 + y)), 0.0)
+        rate = np.where(inside, mu / barrier, 0.0)
+    two = relative_degree == 2
+    G = np.empty_like(a)
+    g = np.empty_like(b)
+    one = inside & ~two
+    # r = 1: B' = slope * (a u + b), multiplied by 1/slope > 0 to keep the row well scaled.
+    G[one] = a[one]
+    g[one] = rate[one] / slope[one] - b[one]
+    # r = 2: B' = -slope * y' + kappa * y'' with kappa = 2 zeta_a zeta_b y'/(1 + zeta_b y'^2)^2
+    # and y' = -h', y'' = -(a u + b).
+    rows2 = inside & two
+    if rows2.any():
+        dy = -derivatives[rows2, 1]
+        kappa = 2.0 * zeta_a[rows2] * zeta_b[rows2] * dy / (1.0 + zeta_b[rows2] * dy**2) ** 2
+        G[rows2] = -kappa[:, None] * a[rows2]
+        g[rows2] = rate[rows2] + slope[rows2] * dy + kappa * b[rows2]
+    if outside.any():
+        phi = invariance_function(derivatives[outside], relative_degree[outside], gamma[outside])
+        z_c = corrective_pseudo_input(
+            np.maximum(phi, 0.0), derivatives[outside], relative_degree[outside], gamma[outside]
+        )
+        G[outside] = a[outside]
+        g[outside] = z_c - b[outside]
+    return G, g, barrier, outside

@@ -1,0 +1,341 @@
+"""Constraint primitives with analytic derivatives, linearized along a constrained point.
+
+A constrained coordinate vector p (a Cartesian point, or the joint vector) is described by its
+:class:`Kinematics`: position, velocity and the affine map of its highest derivative to the
+input, p'' = A u + c (order 2, e.g. a virtual mass (3.82) or joints under torque (2.5)) or
+p' = A u + c (order 1). Each primitive turns that into :class:`ConstraintRows` in one
+vectorized pass: h and its derivatives up to r - 1, a and b with h^(r) = a u + b (3.1), and r.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from ._validation import as_matrix, as_vector
+from .rows import ConstraintRows
+
+
+class Kinematics:
+    """Kinematics of a constrained coordinate vector p in R^d for an input u in R^m.
+
+    Args:
+        position: p, shape ``(d,)``.
+        velocity: p', shape ``(d,)``; required for ``order=2``.
+        input_map: A, shape ``(d, m)``, with p^(order) = A u + c.
+        drift: c, shape ``(d,)``; zero when omitted.
+        order: 2 (p'' is affine in u, position constraints get r = 2) or 1 (p' is affine in u).
+    """
+
+    __slots__ = ("drift", "input_map", "order", "position", "velocity")
+
+    def __init__(self, position, velocity=None, input_map=None, drift=None, order: int = 2):
+        if order not in (1, 2):
+            raise ValueError(f"order must be 1 or 2, got {order}")
+        self.position = as_vector(position, "position")
+        d = self.position.shape[0]
+        if input_map is None:
+            raise ValueError("input_map A (p^(order) = A u + c) is required")
+        self.input_map = as_matrix(input_map, "input_map", (d, None))
+        self.drift = np.zeros(d) if drift is None else as_vector(drift, "drift", d)
+        if order == 2:
+            if velocity is None:
+                raise ValueError("order-2 kinematics need a velocity")
+            self.velocity = as_vector(velocity, "velocity", d)
+        else:
+            self.velocity = None if velocity is None else as_vector(velocity, "velocity", d)
+        self.order = order
+
+    @classmethod
+    def trusted(cls, position, velocity, input_map, drift, order: int = 2) -> Kinematics:
+        """Skip validation for arrays produced by the library itself (per-step fast path)."""
+        kin = cls.__new__(cls)
+        kin.position, kin.velocity, kin.input_map, kin.drift, kin.order = (
+            position,
+            velocity,
+            input_map,
+            drift,
+            order,
+        )
+        return kin
+
+    @property
+    def dim(self) -> int:
+        return self.position.shape[0]
+
+    @property
+    def input_dim(self) -> int:
+        return self.input_map.shape[1]
+
+
+class Constraint:
+    """Base of the primitives: a group of constraint rows on one :class:`Kinematics`."""
+
+    group: str
+    count: int
+
+    def linearize(self, kin: Kinematics) -> ConstraintRows:
+        raise NotImplementedError
+
+    def values(self, position: np.ndarray, velocity: np.ndarray | None = None) -> np.ndarray:
+        """The constraint functions h (<= 0 admissible) at a position (and velocity)."""
+        raise NotImplementedError
+
+    def _rows(self, derivatives, a, b, degree: int) -> ConstraintRows:
+        return ConstraintRows.trusted(
+            derivatives,
+            a,
+            b,
+            np.full(a.shape[0], degree, dtype=np.int64),
+            np.full(a.shape[0], self.group, dtype=object),
+        )
+
+
+class HalfSpaces(Constraint):
+    """Linear constraints h = N p - o <= 0, (2.6); one row per normal.
+
+    For order-2 kinematics: h' = N p', h'' = N (A u + c), r = 2 (3.78)-(3.81).
+    """
+
+    def __init__(self, normals, offsets, group: str = "half_space"):
+        normals = np.atleast_2d(np.asarray(normals, dtype=float))
+        self.normals = as_matrix(normals, "normals", (None, None))
+        self.offsets = as_vector(offsets, "offsets", self.normals.shape[0])
+        if not (np.linalg.norm(self.normals, axis=1) > 0).all():
+            raise ValueError("every half-space normal must be non-zero")
+        self.group = group
+        self.count = self.normals.shape[0]
+
+    def values(self, position, velocity=None) -> np.ndarray:
+        return self.normals @ np.asarray(position, dtype=float) - self.offsets
+
+    def linearize(self, kin: Kinematics) -> ConstraintRows:
+        _check_dim(self, kin, self.normals.shape[1])
+        n = self.normals
+        h = n @ kin.position - self.offsets
+        a = n @ kin.input_map
+        b = n @ kin.drift
+        if kin.order == 1:
+            return self._rows(h[:, None], a, b, 1)
+        return self._rows(np.column_stack((h, n @ kin.velocity)), a, b, 2)
+
+
+class Box(HalfSpaces):
+    """Axis-aligned box lower <= p <= upper as 2d half-spaces (3.76)-(3.77).
+
+    Infinite bounds are dropped. Rows are ordered lower bounds first, then upper bounds.
+    """
+
+    def __init__(self, lower, upper, group: str = "box"):
+        lower = np.asarray(lower, dtype=float).ravel()
+        upper = np.asarray(upper, dtype=float).ravel()
+        if lower.shape != upper.shape:
+            raise ValueError(f"lower {lower.shape} and upper {upper.shape} differ in shape")
+        if np.isnan(lower).any() or np.isnan(upper).any():
+            raise ValueError("box bounds contain NaN")
+        if not (lower < upper).all():
+            raise ValueError(f"box needs lower < upper everywhere, got {lower} and {upper}")
+        d = lower.shape[0]
+        eye = np.eye(d)
+        normals = np.vstack((-eye, eye))
+        offsets = np.concatenate((-lower, upper))
+        keep = np.isfinite(offsets)
+        if not keep.any():
+            raise ValueError("box has no finite bound")
+        self.lower, self.upper = lower, upper
+        super().__init__(normals[keep], offsets[keep], group=group)
+
+
+class JointPositionLimits(Box):
+    """Joint limits q_min <= q <= q_max on joint kinematics (r = 2 under torque, (3.4)-(3.5))."""
+
+    def __init__(self, lower, upper, group: str = "joint_position"):
+        super().__init__(lower, upper, group=group)
+
+
+class VelocityLimits(Constraint):
+    """Velocity limits lower <= p' <= upper, relative degree 1 for order-2 kinematics (3.2)-(3.3).
+
+    h = p'_j - upper_j and h = lower_j - p'_j; h' = +-(A u + c)_j.
+    """
+
+    def __init__(self, upper, lower=None, group: str = "velocity"):
+        upper = np.asarray(upper, dtype=float).ravel()
+        lower = -upper if lower is None else np.asarray(lower, dtype=float).ravel()
+        if lower.shape != upper.shape:
+            raise ValueError(f"lower {lower.shape} and upper {upper.shape} differ in shape")
+        if np.isnan(lower).any() or np.isnan(upper).any():
+            raise ValueError("velocity limits contain NaN")
+        if not (lower < upper).all():
+            raise ValueError(f"velocity limits need lower < upper, got {lower} and {upper}")
+        d = upper.shape[0]
+        eye = np.eye(d)
+        normals = np.vstack((-eye, eye))
+        offsets = np.concatenate((-lower, upper))
+        keep = np.isfinite(offsets)
+        self.normals, self.offsets = normals[keep], offsets[keep]
+        self.lower, self.upper = lower, upper
+        self.group = group
+        self.count = self.normals.shape[0]
+
+    def values(self, position, velocity=None) -> np.ndarray:
+        if velocity is None:
+            raise ValueError("velocity limits need the velocity")
+        return self.normals @ np.asarray(velocity, dtype=float) - self.offsets
+
+    def linearize(self, kin: Kinematics) -> ConstraintRows:
+        _check_dim(self, kin, self.normals.shape[1])
+        if kin.order != 2:
+            raise ValueError(
+                "velocity limits on order-1 kinematics constrain the input directly "
+                "(relative degree 0); use input bounds instead"
+            )
+        h = self.normals @ kin.velocity - self.offsets
+        return self._rows(h[:, None], self.normals @ kin.input_map, self.normals @ kin.drift, 1)
+
+
+class Spheres(Constraint):
+    """Spherical constraints with moving centres, (2.9)-(2.10) and (3.83)-(3.85).
+
+    ``keep="out"``: h = r - ||p - eta|| (the point stays outside, e.g. the human hand);
+    ``keep="in"``: h = ||p - eta|| - r (the point stays inside). With e = p - eta, d = ||e||:
+    h' = -e^T e'/d and, for order-2 kinematics, h'' = a u + b with a = -e^T A/d and
+    b = -e^T (c - eta'')/d - ||e'||^2/d + (e^T e')^2/d^3 (signs flipped for ``keep="in"``).
+
+    The centres move: call :meth:`move` each step with centre, velocity and acceleration.
+    """
+
+    def __init__(
+        self,
+        centers,
+        radii,
+        keep: str = "out",
+        velocities=None,
+        accelerations=None,
+        group: str = "sphere",
+    ):
+        if keep not in ("out", "in"):
+            raise ValueError(f"keep must be 'out' or 'in', got {keep!r}")
+        centers = np.atleast_2d(np.asarray(centers, dtype=float))
+        self.count, self.dim = centers.shape
+        self.radii = _broadcast(radii, "radii", self.count)
+        if not (self.radii > 0).all():
+            raise ValueError(f"sphere radii must be positive, got {self.radii}")
+        self.sign = 1.0 if keep == "out" else -1.0
+        self.keep = keep
+        self.group = group
+        self.move(centers, velocities, accelerations)
+
+    def move(self, centers, velocities=None, accelerations=None) -> None:
+        """Set the centres eta (k, d) and their first two time derivatives (zero if omitted)."""
+        shape = (self.count, self.dim)
+        self.centers = _as_rows(centers, "centers", shape)
+        self.velocities = (
+            np.zeros(shape)
+            if velocities is None
+            else _as_rows(velocities, "center velocities", shape)
+        )
+        self.accelerations = (
+            np.zeros(shape)
+            if accelerations is None
+            else _as_rows(accelerations, "center accelerations", shape)
+        )
+
+    def values(self, position, velocity=None) -> np.ndarray:
+        d = np.linalg.norm(np.asarray(position, dtype=float) - self.centers, axis=1)
+        return self.sign * (self.radii - d)
+
+    def linearize(self, kin: Kinematics) -> ConstraintRows:
+        _check_dim(self, kin, self.dim)
+        e = kin.position - self.centers
+        d = np.sqrt(np.einsum("ij,ij->i", e, e))
+        # At the centre the direction is undefined; any unit direction keeps the row finite.
+        coincident = d < 1e-12
+        if coincident.any():
+            e[coincident] = 0.0
+            e[coincident, 0] = 1e-12
+            d[coincident] = 1e-12
+        s = self.sign
+        h = s * (self.radii - d)
+        a = (-s / d)[:, None] * (e @ kin.input_map)
+        if kin.order == 1:
+            b = (-s / d) * (e @ kin.drift - np.einsum("ij,ij->i", e, self.velocities))
+            return self._rows(h[:, None], a, b, 1)
+        e_dot = kin.velocity - self.velocities
+        ee = np.einsum("ij,ij->i", e, e_dot)
+        dh = -s * ee / d
+        b = s * (
+            -(e @ kin.drift - np.einsum("ij,ij->i", e, self.accelerations)) / d
+            - np.einsum("ij,ij->i", e_dot, e_dot) / d
+            + ee**2 / d**3
+        )
+        return self._rows(np.column_stack((h, dh)), a, b, 2)
+
+
+class ConstraintSet:
+    """Several constraint primitives, each on a named :class:`Kinematics`, linearized together.
+
+    Args:
+        constraints: the primitives, or ``(primitive, kinematics_name)`` pairs when the
+            constraints act on more than one constrained vector (e.g. end effector and joints).
+    """
+
+    def __init__(self, constraints: Sequence[Constraint | tuple[Constraint, str]]):
+        self.items: list[tuple[Constraint, str]] = []
+        for item in constraints:
+            con, key = item if isinstance(item, tuple) else (item, "default")
+            if not isinstance(con, Constraint):
+                raise ValueError(f"not a constraint primitive: {con!r}")
+            self.items.append((con, key))
+        if not self.items:
+            raise ValueError("a ConstraintSet needs at least one constraint")
+        self.groups = np.concatenate(
+            [np.full(con.count, con.group, dtype=object) for con, _ in self.items]
+        )
+
+    @property
+    def count(self) -> int:
+        return sum(con.count for con, _ in self.items)
+
+    def linearize(self, kinematics: Kinematics | Mapping[str, Kinematics]) -> ConstraintRows:
+        """Rows of every constraint, in the order the primitives were given."""
+        if isinstance(kinematics, Kinematics):
+            kinematics = {"default": kinematics}
+        try:
+            parts = [con.linearize(kinematics[key]) for con, key in self.items]
+        except KeyError as err:
+            raise ValueError(
+                f"no kinematics named {err.args[0]!r}; got {sorted(kinematics)}"
+            ) from None
+        return ConstraintRows.stack(parts)
+
+    def values(self, positions: Mapping[str, tuple] | tuple) -> np.ndarray:
+        """h of every constraint from ``(position, velocity)`` per kinematics name."""
+        if not isinstance(positions, Mapping):
+            positions = {"default": positions}
+        return np.concatenate([con.values(*positions[key]) for con, key in self.items])
+
+
+def _check_dim(con: Constraint, kin: Kinematics, dim: int) -> None:
+    if kin.dim != dim:
+        raise ValueError(
+            f"{type(con).__name__} is defined in {dim} dimensions but the kinematics have {kin.dim}"
+        )
+
+
+def _broadcast(value, name: str, count: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    arr = np.full(count, float(arr)) if arr.ndim == 0 else arr.ravel()
+    return as_vector(arr, name, count)
+
+
+def _as_rows(value, name: str, shape: tuple[int, int]) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != shape:
+        arr = arr.reshape(shape) if arr.size == shape[0] * shape[1] else arr
+    if arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {np.asarray(value).shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} contains NaN or inf")
+    return arr

@@ -1,0 +1,227 @@
+"""Projection of the nominal input onto the admissible inputs, (3.31)-(3.38) and (3.74).
+
+    u_safe = argmin ||W^-1 (u - u_nominal)||^2  s.t.  G u <= g,  lower <= u <= upper
+
+The analytic solution (3.38) on a maximal linearly independent subset (3.37) of the violated
+conditions is tried first and accepted only when its KKT conditions hold; otherwise a dense QP
+backend solves it. Every returned point is checked against the conditions: a backend that says
+"found" with a point that violates them counts as a failure. When no input satisfies all
+conditions (or every backend fails) the documented fallbacks apply, in this order:
+
+1. ``"slack"``: input bounds stay hard, the conditions are softened with non-negative slacks
+   s weighted by ``slack_weight`` (min ||W^-1(u - u_nominal)||^2 + slack_weight ||s||^2,
+   G u - s <= g). This is the input that violates the conditions least (in the weighted sense).
+2. ``"least_squares"``: if the slack QP fails too, the bounded least-squares input minimizing
+   ||max(G u - g, 0)||-like residual ||G u - g|| over the violated rows (scipy's lsq_linear).
+
+Either way the result is finite, within the input bounds, and ``feasible`` is False.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+import scipy.optimize
+
+from .qp import solve_dense_qp
+
+
+@dataclass(frozen=True)
+class Projection:
+    """Outcome of one projection.
+
+    Attributes:
+        u: the input (always finite).
+        path: ``"nominal"`` (nominal already admissible), ``"analytic"`` (3.38), ``"qp"``,
+            or a fallback name: ``"slack"`` or ``"least_squares"``.
+        feasible: whether ``u`` satisfies every condition and bound within tolerance.
+        solver: the QP backend used, if any.
+        solver_status: the backend's answer in words.
+        violated: indices of conditions ``u`` violates (empty when feasible).
+    """
+
+    u: np.ndarray
+    path: str
+    feasible: bool
+    solver: str | None = None
+    solver_status: str = "not called"
+    violated: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    @property
+    def fallback(self) -> str | None:
+        return self.path if self.path in ("slack", "least_squares") else None
+
+
+class Projector:
+    """Solves the projection for a fixed input dimension, weighting and input bounds.
+
+    Args:
+        input_dim: m.
+        weights: W of (3.33), an invertible ``(m, m)`` matrix (identity when omitted, (3.32)).
+        lower, upper: optional input bounds (beyond the thesis, see module docstring).
+        solver: ``"daqp"`` (default), ``"quadprog"`` or any other qpsolvers backend name.
+        analytic: try the analytic solution (3.38) before calling the QP backend.
+        tolerance: absolute slack allowed on each condition when checking a point
+            (scaled by the row's magnitude).
+        slack_weight: weight of the slack in the infeasibility fallback.
+    """
+
+    def __init__(
+        self,
+        input_dim: int,
+        weights=None,
+        lower=None,
+        upper=None,
+        solver: str = "daqp",
+        analytic: bool = True,
+        tolerance: float = 1e-9,
+        slack_weight: float = 1e8,
+    ):
+        self.m = int(input_dim)
+        if weights is None:
+            self.w_wt = np.eye(self.m)
+            self.hessian = np.eye(self.m)
+            self.weighted = False
+        else:
+            w = np.asarray(weights, dtype=float)
+            if w.shape != (self.m, self.m) or not np.isfinite(w).all():
+                raise ValueError(f"weights must be a finite ({self.m}, {self.m}) matrix")
+            self.w_wt = w @ w.T
+            try:
+                self.hessian = np.linalg.inv(self.w_wt)
+            except np.linalg.LinAlgError:
+                raise ValueError("weights W must be invertible, (3.33)") from None
+            if np.linalg.eigvalsh(0.5 * (self.hessian + self.hessian.T)).min() <= 0:
+                raise ValueError("(W W^T)^-1 must be positive definite, (3.33)")
+            self.weighted = True
+        self.lower, self.upper = _bounds(lower, upper, self.m)
+        self.bounded = self.lower is not None
+        self.solver = solver
+        self.analytic = analytic
+        self.tolerance = float(tolerance)
+        self.slack_weight = float(slack_weight)
+
+    def within_bounds(self, u: np.ndarray) -> bool:
+        if not self.bounded:
+            return True
+        return bool(
+            (u >= self.lower - self.tolerance).all() and (u <= self.upper + self.tolerance).all()
+        )
+
+    def _tolerances(self, G: np.ndarray, g: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return self.tolerance * (1.0 + np.abs(g) + np.abs(G) @ np.abs(u))
+
+    def violations(self, G: np.ndarray, g: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Indices of conditions G u <= g that ``u`` violates beyond tolerance."""
+        return np.flatnonzero(G @ u - g > self._tolerances(G, g, u))
+
+    def admissible(self, G: np.ndarray, g: np.ndarray, u: np.ndarray) -> bool:
+        return (
+            bool(np.isfinite(u).all())
+            and not (G @ u - g > self._tolerances(G, g, u)).any()
+            and self.within_bounds(u)
+        )
+
+    def project(self, u_nominal: np.ndarray, G: np.ndarray, g: np.ndarray) -> Projection:
+        """Solve the projection; never raises for numerical reasons and never returns NaN."""
+        residual = G @ u_nominal - g
+        violated = residual > self._tolerances(G, g, u_nominal)
+        if not violated.any() and self.within_bounds(u_nominal):
+            return Projection(u_nominal, "nominal", True)
+        if self.analytic and violated.any():
+            u = self._analytic(u_nominal, G, g, residual, violated)
+            if u is not None:
+                return Projection(u, "analytic", True)
+        status = "not called"
+        try:
+            u, status = solve_dense_qp(
+                self.hessian, -self.hessian @ u_nominal, G, g, self.lower, self.upper, self.solver
+            )
+        except Exception as err:  # a failing backend must not end the control loop
+            u, status = None, f"error: {type(err).__name__}: {err}"
+        if u is not None and self.admissible(G, g, u):
+            return Projection(u, "qp", True, self.solver, status)
+        if u is not None:
+            status = f"{status}; rejected: the returned point violates the conditions"
+        return self._fallback(u_nominal, G, g, status)
+
+    def _analytic(self, u_nominal, G, g, residual, violated) -> np.ndarray | None:
+        """(3.38) on a maximal independent subset (3.37) of the violated rows, KKT-checked."""
+        index = np.flatnonzero(violated)
+        rows = G[index]
+        if index.size > 1:
+            # Pivoted QR picks a maximal linearly independent subset of the rows, (3.37).
+            _, r, piv = scipy.linalg.qr(rows.T, mode="economic", pivoting=True)
+            diag = np.abs(np.diag(r))
+            rank = int((diag > 1e-10 * max(diag[0], 1e-300)).sum()) if diag.size else 0
+            if rank == 0:
+                return None
+            keep = np.sort(piv[:rank])
+            index, rows = index[keep], rows[keep]
+        wgt = rows @ self.w_wt if self.weighted else rows
+        gram = wgt @ rows.T
+        try:
+            multipliers = np.linalg.solve(gram, residual[index])
+        except np.linalg.LinAlgError:
+            return None
+        if (multipliers < -1e-12 * (1.0 + np.abs(multipliers).max())).any():
+            return None
+        u = u_nominal - wgt.T @ multipliers
+        return u if self.admissible(G, g, u) else None
+
+    def _fallback(self, u_nominal, G, g, status: str) -> Projection:
+        try:
+            u = self._slack_qp(u_nominal, G, g)
+        except Exception as err:  # the fallback must not raise either
+            u, status = None, f"{status}; slack QP error: {type(err).__name__}"
+        if u is not None and np.isfinite(u).all() and self.within_bounds(u):
+            return Projection(u, "slack", False, self.solver, status, self.violations(G, g, u))
+        u = self._least_squares(u_nominal, G, g)
+        return Projection(u, "least_squares", False, self.solver, status, self.violations(G, g, u))
+
+    def _slack_qp(self, u_nominal, G, g) -> np.ndarray | None:
+        n = G.shape[0]
+        m = self.m
+        hessian = np.zeros((m + n, m + n))
+        hessian[:m, :m] = self.hessian
+        hessian[m:, m:] = self.slack_weight * np.eye(n)
+        linear = np.concatenate((-self.hessian @ u_nominal, np.zeros(n)))
+        A = np.hstack((G, -np.eye(n)))
+        lower = np.concatenate(
+            (np.full(m, -np.inf) if self.lower is None else self.lower, np.zeros(n))
+        )
+        upper = np.concatenate(
+            (np.full(m, np.inf) if self.upper is None else self.upper, np.full(n, np.inf))
+        )
+        x, _ = solve_dense_qp(hessian, linear, A, g, lower, upper, self.solver)
+        return None if x is None else x[:m]
+
+    def _least_squares(self, u_nominal, G, g) -> np.ndarray:
+        lower = np.full(self.m, -np.inf) if self.lower is None else self.lower
+        upper = np.full(self.m, np.inf) if self.upper is None else self.upper
+        violated = G @ u_nominal - g > 0
+        start = np.clip(u_nominal, lower, upper)
+        if not violated.any():
+            return start
+        try:
+            result = scipy.optimize.lsq_linear(G[violated], g[violated], bounds=(lower, upper))
+            u = result.x
+        except Exception:
+            u = start
+        return u if np.isfinite(u).all() else np.clip(np.zeros(self.m), lower, upper)
+
+
+def _bounds(lower, upper, m: int):
+    if lower is None and upper is None:
+        return None, None
+    lo = np.full(m, -np.inf) if lower is None else np.asarray(lower, dtype=float).ravel()
+    hi = np.full(m, np.inf) if upper is None else np.asarray(upper, dtype=float).ravel()
+    if lo.shape != (m,) or hi.shape != (m,):
+        raise ValueError(f"input bounds must have length {m}")
+    if np.isnan(lo).any() or np.isnan(hi).any():
+        raise ValueError("input bounds contain NaN")
+    if not (lo <= hi).all():
+        raise ValueError(f"input bounds need lower <= upper, got {lo} and {hi}")
+    return lo, hi

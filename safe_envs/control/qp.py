@@ -1,0 +1,86 @@
+"""Dense QP backends: DAQP called directly (fastest here), any qpsolvers backend otherwise.
+
+    minimize 0.5 x^T H x + f^T x   s.t.   A x <= b,  lower <= x <= upper
+
+Returns ``(x, status)`` with ``x = None`` when the backend reports no solution. The caller
+checks every returned ``x`` against the conditions: no backend's word is trusted alone.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_DAQP_INF = 1e30
+_DAQP_STATUS = {
+    1: "optimal",
+    2: "soft optimal",
+    -1: "infeasible",
+    -2: "cycling",
+    -3: "unbounded",
+    -4: "iteration limit",
+    -5: "non-convex",
+    -6: "initial active set overdetermined",
+}
+
+# Tight tolerances: analytic and QP answers are compared at 1e-8 and points are verified.
+_DAQP_SETTINGS = {"primal_tol": 1e-11, "dual_tol": 1e-12}
+
+
+def solve_dense_qp(H, f, A, b, lower=None, upper=None, solver: str = "daqp"):
+    """Solve the QP with the named backend. Raises ImportError for a missing backend."""
+    if solver == "daqp":
+        return _solve_daqp(H, f, A, b, lower, upper)
+    return _solve_qpsolvers(H, f, A, b, lower, upper, solver)
+
+
+def _solve_daqp(H, f, A, b, lower, upper):
+    import daqp
+
+    n = H.shape[0]
+    if lower is not None:
+        # DAQP reads the first n entries of the bound vectors as simple bounds on x.
+        bupper = np.concatenate((np.minimum(upper, _DAQP_INF), b))
+        blower = np.concatenate((np.maximum(lower, -_DAQP_INF), np.full(b.shape[0], -_DAQP_INF)))
+    else:
+        bupper = np.asarray(b, dtype=float)
+        blower = np.full(b.shape[0], -_DAQP_INF)
+    if A.shape[0] == 0 and lower is None:
+        return np.linalg.solve(H, -f), "unconstrained"
+    sense = np.zeros(bupper.shape[0], dtype=np.int32)
+    x, _, exitflag, _ = daqp.solve(
+        np.ascontiguousarray(H),
+        np.ascontiguousarray(f),
+        np.ascontiguousarray(A) if A.shape[0] else np.zeros((0, n)),
+        bupper,
+        blower,
+        sense,
+        **_DAQP_SETTINGS,
+    )
+    status = _DAQP_STATUS.get(exitflag, f"exitflag {exitflag}")
+    if exitflag != 1:
+        return None, status
+    return np.asarray(x, dtype=float), status
+
+
+def _solve_qpsolvers(H, f, A, b, lower, upper, solver):
+    import qpsolvers
+
+    if solver not in qpsolvers.available_solvers:
+        raise ImportError(
+            f"QP backend {solver!r} is not installed; available: {qpsolvers.available_solvers}. "
+            f"Install it, e.g. `pip install safe-envs[quadprog]` for quadprog."
+        )
+    G, h = A, b
+    if lower is not None:
+        n = H.shape[0]
+        eye = np.eye(n)
+        lo_rows = np.isfinite(lower)
+        hi_rows = np.isfinite(upper)
+        G = np.vstack((A, -eye[lo_rows], eye[hi_rows]))
+        h = np.concatenate((b, -lower[lo_rows], upper[hi_rows]))
+    x = qpsolvers.solve_qp(
+        H, f, G if G.shape[0] else None, h if G.shape[0] else None, solver=solver
+    )
+    if x is None:
+        return None, "no solution"
+    return np.asarray(x, dtype=float), "found"

@@ -1,0 +1,115 @@
+"""Sampled-time invariance control with chattering reduction (thesis sec. 3.2.2).
+
+Under Assumption 3.6 the pseudo input z_i = a_i u + b_i is constant over a sampling interval
+of length T, so the integrator chain moves exactly by (3.58)-(3.59). From that follow
+
+* the largest invariance function value over the interval, Phi_i^max(z_i) (Lemma 3.6),
+  which defines the extended active set B_act,chat (3.52);
+* the adapted parameter gamma_hat_i with Phi_i^max(gamma_hat_i) = 0 (3.55), used for
+  constraints that are not yet active but would become active during the interval (3.54).
+
+For r = 2 gamma_hat follows the refined rule stated before Table 3.2, which names two cases:
+(1) gamma_hat with Phi_i[k] = 0 when evaluated with gamma_hat, i.e. the braking parabola that
+just touches y = 0, gamma_hat = y'^2 / (2 y); it exists only while y' > 0; (2) gamma_hat that
+brings y' to zero within the step, -y'/T, so that z = 0 suffices from the next step on.
+Here case (1) is used while y' > 0 and case (2) while y' <= 0. The text's "minimal value of
+both" taken literally brakes with -y'/T far from the bound (an input jump of ~10^3 in the
+double-integrator test, and stop-and-go chattering), and the larger of the two violates the
+bound whenever the parabola's peak lies inside the step (y' T >= 2|y| gives
+y[k+1] = y + T y'/2 >= 0); the rule used here is never worse than either and keeps y <= 0
+exactly under Assumption 3.6.
+
+For r = 1, Phi = h is linear over the interval and gamma_hat = -h/T. For r >= 3 the chain is
+propagated with (3.59), Phi^max is taken as max(Phi[k], Phi[k+1]) and gamma_hat is found by
+bisection (Phi[k+1] increases monotonically with z).
+"""
+
+from __future__ import annotations
+
+from math import factorial
+
+import numpy as np
+
+from .invariance import invariance_function
+
+
+def propagate_chain(derivatives, relative_degree, z, dt: float) -> np.ndarray:
+    """Chain states at t + T under constant pseudo input z, (3.58)-(3.59)."""
+    out = np.zeros_like(derivatives)
+    width = derivatives.shape[1]
+    for k in range(width):
+        total = np.zeros(derivatives.shape[0])
+        for j in range(width - k + 1):
+            order = k + j
+            term = np.where(
+                order < relative_degree,
+                derivatives[:, min(order, width - 1)],
+                np.where(order == relative_degree, z, 0.0),
+            )
+            total = total + term * dt**j / factorial(j)
+        out[:, k] = np.where(k < relative_degree, total, 0.0)
+    return out
+
+
+def max_invariance_over_interval(derivatives, relative_degree, gamma, z, dt: float, phi_now):
+    """Phi_i^max: the largest Phi_i over [t_k, t_k + T] under constant z (Lemma 3.6).
+
+    r = 1: max(h, h + T z). r = 2: Phi is monotone on each arc of constant sign of h', so the
+    maximum lies at t_k, at t_k + T or where h' falls through zero (value h - h'^2/(2 z)).
+    """
+    phi_next = invariance_function(
+        propagate_chain(derivatives, relative_degree, z, dt), relative_degree, gamma
+    )
+    phi_max = np.maximum(phi_now, phi_next)
+    two = relative_degree == 2
+    if two.any():
+        h, dh = derivatives[:, 0], derivatives[:, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            crossing = two & (dh > 0) & (z < 0) & (-dh / z < dt)
+            peak = np.where(crossing, h - dh**2 / (2.0 * z), -np.inf)
+        phi_max = np.maximum(phi_max, peak)
+    return phi_max
+
+
+def adapted_gamma(derivatives, relative_degree, gamma, dt: float) -> np.ndarray:
+    """gamma_hat_i with Phi_i^max(gamma_hat_i) = 0, (3.55), for rows with Phi_i[k] < 0."""
+    h = derivatives[:, 0]
+    out = np.full(h.shape[0], np.nan)
+    one = relative_degree == 1
+    out[one] = -h[one] / dt
+    two = relative_degree == 2
+    if two.any():
+        dh = derivatives[two, 1]
+        hh = np.minimum(h[two], -1e-300)  # Phi[k] < 0 implies h < 0
+        out[two] = np.where(dh > 0, dh**2 / (2.0 * hh), -dh / dt)
+    for i in np.flatnonzero(relative_degree >= 3):
+        out[i] = _bisect_gamma(
+            derivatives[i : i + 1], relative_degree[i : i + 1], gamma[i : i + 1], dt
+        )
+    return out
+
+
+def _bisect_gamma(chain, degree, gamma, dt: float) -> float:
+    def phi_next(z: float) -> float:
+        nxt = propagate_chain(chain, degree, np.array([z]), dt)
+        return float(invariance_function(nxt, degree, gamma)[0])
+
+    lo, hi = float(gamma[0]), 0.0
+    while phi_next(lo) > 0:
+        lo *= 2.0
+        if lo < -1e12:
+            return lo
+    if phi_next(hi) <= 0:
+        hi_try = 1.0
+        while phi_next(hi_try) <= 0 and hi_try < 1e12:
+            hi, hi_try = hi_try, hi_try * 2.0
+        if hi_try >= 1e12:
+            return hi
+        lo, hi = hi, hi_try
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        if phi_next(mid) > 0:
+            hi = mid
+        else:
+            lo = mid
+    return lo

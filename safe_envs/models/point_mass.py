@@ -1,0 +1,61 @@
+"""Point mass / Cartesian virtual mass M_p p'' = u, (3.63) and (3.82)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..control._validation import as_vector
+from ..control.constraints import Kinematics
+
+
+class CartesianMass:
+    """A mass M_p in d dimensions driven by a force: M_p p'' = u (3.63).
+
+    State x = [p, p'] (2d); the constrained point is p with p'' = M_p^-1 u, so position
+    constraints have relative degree 2 and velocity constraints relative degree 1.
+
+    Args:
+        mass: scalar mass or ``(d, d)`` positive definite mass matrix M_p.
+        dim: dimension d when ``mass`` is a scalar.
+    """
+
+    def __init__(self, mass=1.0, dim: int = 3):
+        mass = np.asarray(mass, dtype=float)
+        if mass.ndim == 0:
+            if not mass > 0:
+                raise ValueError(f"mass must be positive, got {mass}")
+            mass = float(mass) * np.eye(dim)
+        if mass.ndim != 2 or mass.shape[0] != mass.shape[1]:
+            raise ValueError(f"mass must be a scalar or a square matrix, got shape {mass.shape}")
+        if np.linalg.eigvalsh(0.5 * (mass + mass.T)).min() <= 0:
+            raise ValueError("mass matrix must be positive definite")
+        self.mass = mass
+        self.dim = mass.shape[0]
+        self.inverse_mass = np.linalg.inv(mass)
+        self._zero = np.zeros(self.dim)
+
+    @property
+    def state_dim(self) -> int:
+        return 2 * self.dim
+
+    @property
+    def input_dim(self) -> int:
+        return self.dim
+
+    def f(self, x: np.ndarray) -> np.ndarray:
+        return np.concatenate((x[self.dim :], self._zero))
+
+    def G(self, x: np.ndarray) -> np.ndarray:
+        return np.vstack((np.zeros((self.dim, self.dim)), self.inverse_mass))
+
+    def kinematics(self, x) -> Kinematics:
+        """Kinematics of p: p'' = M_p^-1 u (3.82)."""
+        d = self.dim
+        return Kinematics.trusted(x[:d], x[d:], self.inverse_mass, self._zero)
+
+    def step(self, x, u, dt: float) -> np.ndarray:
+        """Exact zero-order-hold step: the acceleration is constant over ``dt``."""
+        x = as_vector(x, "x", self.state_dim)
+        acc = self.inverse_mass @ as_vector(u, "u", self.dim)
+        p, v = x[: self.dim], x[self.dim :]
+        return np.concatenate((p + dt * v + 0.5 * dt * dt * acc, v + dt * acc))
