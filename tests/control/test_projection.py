@@ -1,0 +1,182 @@
+"""Projection (3.31)/(3.38): properties over random problems, backends, fallbacks."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from safe_envs.control import Projector
+from safe_envs.control.qp import solve_dense_qp
+
+elements = st.floats(-10, 10, allow_nan=False, width=64)
+
+
+@st.composite
+def problems(draw, max_m=5, max_rows=8):
+    m = draw(st.integers(1, max_m))
+    n = draw(st.integers(1, max_rows))
+    G = draw(arrays(float, (n, m), elements=elements))
+    # Rows far from zero keep the problems well posed (a zero row is a different test).
+    G = G + np.where(np.abs(G).sum(axis=1, keepdims=True) < 1e-3, 1.0, 0.0)
+    x_feasible = draw(arrays(float, m, elements=elements))
+    slack = draw(arrays(float, n, elements=st.floats(0, 5)))
+    g = G @ x_feasible + slack  # feasible by construction
+    u_no = draw(arrays(float, m, elements=st.floats(-50, 50)))
+    return G, g, u_no
+
+
+def reference_solution(G, g, u_no):
+    """Independent KKT-checked reference from quadprog through qpsolvers."""
+    u, _ = solve_dense_qp(np.eye(len(u_no)), -u_no, G, g, solver="quadprog")
+    return u
+
+
+@settings(max_examples=200, deadline=None)
+@given(problems())
+def test_output_satisfies_every_condition_when_feasible(problem):
+    G, g, u_no = problem
+    result = Projector(len(u_no)).project(u_no, G, g)
+    assert result.feasible
+    assert np.isfinite(result.u).all()
+    assert (G @ result.u - g <= 1e-9 * (1 + np.abs(g) + np.abs(G) @ np.abs(result.u))).all()
+
+
+@settings(max_examples=200, deadline=None)
+@given(problems())
+def test_admissible_nominal_passes_unchanged(problem):
+    G, _, u_no = problem
+    g = G @ u_no + 0.1  # nominal strictly admissible
+    result = Projector(len(u_no)).project(u_no, G, g)
+    assert result.path == "nominal"
+    assert np.array_equal(result.u, u_no)
+
+
+@settings(max_examples=200, deadline=None)
+@given(problems())
+def test_analytic_and_qp_answers_agree(problem):
+    G, g, u_no = problem
+    analytic = Projector(len(u_no), analytic=True).project(u_no, G, g)
+    qp = Projector(len(u_no), analytic=False).project(u_no, G, g)
+    assert analytic.feasible and qp.feasible
+    scale = 1.0 + np.abs(u_no).max()
+    np.testing.assert_allclose(analytic.u, qp.u, atol=1e-8 * scale)
+    reference = reference_solution(G, g, u_no)
+    if reference is not None:  # quadprog gives up on some degenerate (single-point) sets
+        np.testing.assert_allclose(qp.u, reference, atol=1e-6 * scale)
+
+
+def test_analytic_path_used_for_independent_violated_rows():
+    G = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    result = Projector(3).project(np.array([2.0, 3.0, 1.0]), G, np.array([1.0, 1.0]))
+    assert result.path == "analytic"
+    np.testing.assert_allclose(result.u, [1.0, 1.0, 1.0])
+
+
+def test_analytic_handles_dependent_rows_via_maximal_independent_subset():
+    # The same condition twice and a scaled copy: rank 1, (3.37) keeps one of them.
+    G = np.array([[1.0, 1.0], [1.0, 1.0], [2.0, 2.0]])
+    g = np.array([1.0, 1.0, 2.0])
+    result = Projector(2).project(np.array([3.0, 3.0]), G, g)
+    assert result.path == "analytic"
+    np.testing.assert_allclose(result.u, [0.5, 0.5])
+
+
+def test_weighted_cost_moves_the_cheap_input():
+    # Cost ||W^-1 (u - u_no)||^2 with W = diag(10, 1): changing u_1 is 100 times cheaper.
+    weights = np.diag([10.0, 1.0])
+    G, g = np.array([[1.0, 1.0]]), np.array([0.0])
+    for analytic in (True, False):
+        result = Projector(2, weights=weights, analytic=analytic).project(np.ones(2), G, g)
+        expected = np.ones(2) - weights @ weights.T @ G[0] * (
+            2.0 / (G[0] @ weights @ weights.T @ G[0])
+        )
+        np.testing.assert_allclose(result.u, expected, atol=1e-9)
+        assert abs(result.u[0] - 1) > 50 * abs(result.u[1] - 1)
+
+
+@pytest.mark.parametrize("solver", ["daqp", "quadprog"])
+def test_backends_and_bounds(solver):
+    proj = Projector(2, lower=[-1.0, -1.0], upper=[1.0, 1.0], solver=solver)
+    G, g = np.array([[1.0, 0.0]]), np.array([0.5])
+    result = proj.project(np.array([3.0, 3.0]), G, g)
+    assert result.feasible and result.path == "qp"
+    np.testing.assert_allclose(result.u, [0.5, 1.0], atol=1e-9)
+
+
+def test_infeasible_conditions_get_the_slack_fallback_with_bounds_kept():
+    proj = Projector(2, lower=[-1.0, -1.0], upper=[1.0, 1.0])
+    # u_1 <= -2 contradicts the bound u_1 >= -1.
+    result = proj.project(np.array([0.5, 0.5]), np.array([[1.0, 0.0]]), np.array([-2.0]))
+    assert not result.feasible
+    assert result.fallback == "slack"
+    assert list(result.violated) == [0]
+    np.testing.assert_allclose(result.u, [-1.0, 0.5], atol=1e-6)
+
+
+def test_contradicting_conditions_without_bounds():
+    G = np.array([[1.0], [-1.0]])
+    g = np.array([-1.0, -1.0])  # u <= -1 and u >= 1
+    result = Projector(1).project(np.array([5.0]), G, g)
+    assert not result.feasible and result.fallback is not None
+    assert np.isfinite(result.u).all()
+    np.testing.assert_allclose(result.u, [0.0], atol=1e-5)  # least violation of both
+
+
+def test_wrong_point_from_backend_is_rejected(monkeypatch):
+    import safe_envs.control.projection as projection
+
+    calls = []
+
+    def lying_solver(H, f, A, b, lower=None, upper=None, solver="daqp"):
+        # Reports success with a wrong point first (as some backends do under defaults).
+        calls.append(A.shape)
+        if len(calls) == 1:
+            return np.array([100.0, 100.0]), "optimal"
+        return solve_dense_qp(H, f, A, b, lower, upper, solver)
+
+    monkeypatch.setattr(projection, "solve_dense_qp", lying_solver)
+    proj = Projector(2, analytic=False)
+    result = proj.project(np.array([2.0, 2.0]), np.array([[1.0, 0.0]]), np.array([1.0]))
+    assert "rejected" in result.solver_status
+    assert result.fallback == "slack" and not result.feasible
+    # The slack QP (a correct solve here) still returns the right point.
+    np.testing.assert_allclose(result.u, [1.0, 2.0], atol=1e-6)
+
+
+def test_raising_backend_falls_back_to_least_squares(monkeypatch):
+    import safe_envs.control.projection as projection
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("backend crashed")
+
+    monkeypatch.setattr(projection, "solve_dense_qp", broken)
+    result = Projector(2, analytic=False).project(
+        np.array([2.0, 2.0]), np.array([[1.0, 0.0]]), np.array([1.0])
+    )
+    assert result.fallback == "least_squares"
+    assert "backend crashed" in result.solver_status
+    assert np.isfinite(result.u).all()
+    np.testing.assert_allclose(result.u[0], 1.0, atol=1e-9)
+
+
+def test_missing_backend_is_reported_not_raised():
+    result = Projector(1, analytic=False, solver="no_such_solver").project(
+        np.array([2.0]), np.array([[1.0]]), np.array([1.0])
+    )
+    assert "not installed" in result.solver_status
+    assert np.isfinite(result.u).all()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"weights": np.zeros((2, 2))}, "invertible"),
+        ({"weights": np.eye(3)}, "matrix"),
+        ({"lower": [1.0, 1.0], "upper": [0.0, 0.0]}, "lower <= upper"),
+        ({"lower": [np.nan, 0.0]}, "NaN"),
+    ],
+)
+def test_bad_projector_arguments(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        Projector(2, **kwargs)
