@@ -2,19 +2,26 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
 def as_vector(value, name: str, size: int | None = None) -> np.ndarray:
     """Return ``value`` as a finite 1-D float array, optionally of length ``size``."""
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0 and size is None:
-        arr = arr.reshape(1)
-    if arr.ndim != 1:
-        raise ValueError(f"{name} must be a 1-D array, got shape {arr.shape}")
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.ndim == 1:
+        arr = value  # per-step fast path: no conversion
+    else:
+        arr = np.asarray(value, dtype=float)
+        if arr.ndim == 0 and size is None:
+            arr = arr.reshape(1)
+        if arr.ndim != 1:
+            raise ValueError(f"{name} must be a 1-D array, got shape {arr.shape}")
     if size is not None and arr.shape[0] != size:
         raise ValueError(f"{name} must have length {size}, got {arr.shape[0]}")
-    if not np.isfinite(arr).all():
+    # NaN and inf propagate through the dot product; only then is the element check needed
+    # (a huge finite entry can overflow the dot product too).
+    if not math.isfinite(arr @ arr) and not np.isfinite(arr).all():
         raise ValueError(f"{name} contains NaN or inf: {arr}")
     return arr
 

@@ -8,6 +8,8 @@ B' = a_B u + b_B <= mu / B, is linear in u (3.70).
 Outside the admissible set (y_B <= 0) a CBF is undefined. There the row falls back to the
 invariance-control recovery condition h^(r) <= z_c of (3.16), which steers the state back into
 the admissible set in finite time (Theorem 3.2); the report flags these rows as outside.
+Rows inside but within 1e-12 of the bound use y_B = 1e-12 so that the barrier's slope
+1/(y_B (1 + y_B)) stays finite.
 """
 
 from __future__ import annotations
@@ -16,12 +18,14 @@ import numpy as np
 
 from .invariance import corrective_pseudo_input, invariance_function
 
+_Y_MIN = 1e-12
+
 
 def barrier_value(derivatives, relative_degree, zeta_a, zeta_b) -> np.ndarray:
     """B_i of (3.71) (r = 1) or (3.72) (r = 2); +inf outside the admissible set."""
-    y = -derivatives[:, 0]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        value = np.where(y > 0, -np.log(y / (1.0 + y)), np.inf)
+    h = derivatives[:, 0]
+    y = np.maximum(-h, _Y_MIN)
+    value = np.where(h < 0, -np.log(y / (1.0 + y)), np.inf)
     two = relative_degree == 2
     if two.any():
         dy2 = derivatives[:, 1] ** 2
@@ -49,14 +53,14 @@ def barrier_conditions(
             "CBF conditions are defined for relative degree 1 (3.71) and 2 (3.72); "
             "use invariance control for higher relative degrees (Remark 3.11)"
         )
-    y = -derivatives[:, 0]
-    outside = y <= 0
+    h = derivatives[:, 0]
+    outside = h >= 0
+    y = np.maximum(-h, _Y_MIN)
     barrier = barrier_value(derivatives, relative_degree, zeta_a, zeta_b)
     inside = ~outside
     # -dB/dy_B: the log-barrier's slope 1 / (y (1 + y)), positive inside.
-    with np.errstate(divide="ignore"):
-        slope = np.where(inside, 1.0 / (y * (1.0 + y)), 0.0)
-        rate = np.where(inside, mu / barrier, 0.0)
+    slope = np.where(inside, 1.0 / (y * (1.0 + y)), 0.0)
+    rate = np.where(inside, mu / barrier, 0.0)
     two = relative_degree == 2
     G = np.empty_like(a)
     g = np.empty_like(b)

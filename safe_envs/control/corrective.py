@@ -15,7 +15,9 @@ The projection (3.31)/(3.38) with cost (3.32) or (3.33) lives in :mod:`.projecti
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -107,7 +109,7 @@ class CorrectiveControl:
             arr = np.atleast_1d(np.asarray(value, dtype=float))
             per_row(arr, name, arr.shape[0], **{sign: True})
 
-    def _params(self, count: int) -> tuple:
+    def _params(self, count: int) -> _RowParameters:
         """Per-row parameter arrays for ``count`` rows (validated once, then cached)."""
         cached = self._cache.get(count)
         if cached is not None:
@@ -119,16 +121,18 @@ class CorrectiveControl:
                 raise ValueError(
                     f"method names {len(self.method)} rows but the constraints have {count}"
                 )
-            barrier = np.array([m == "cbf" for m in self.method])
-        params = (
-            per_row(self._gamma, "gamma", count, negative=True),
-            per_row(self._mu, "mu", count, positive=True),
-            per_row(self._zeta_a, "zeta_a", count, positive=True),
-            per_row(self._zeta_b, "zeta_b", count, positive=True),
-            barrier,
-            bool(barrier.any()),
-            bool(barrier.all()),
+            barrier = np.array([m == "cbf" for m in self.method], dtype=bool)
+        params = _RowParameters(
+            gamma=per_row(self._gamma, "gamma", count, negative=True),
+            mu=per_row(self._mu, "mu", count, positive=True),
+            zeta_a=per_row(self._zeta_a, "zeta_a", count, positive=True),
+            zeta_b=per_row(self._zeta_b, "zeta_b", count, positive=True),
+            barrier=barrier,
+            any_barrier=bool(barrier.any()),
+            all_barrier=bool(barrier.all()) and count > 0,
+            none=np.zeros(count, dtype=bool),
         )
+        params.none.flags.writeable = False
         self._cache[count] = params
         return params
 
@@ -147,168 +151,156 @@ class CorrectiveControl:
         u_no = as_vector(u_nominal, "u_nominal", self.input_dim)
         if not isinstance(rows, ConstraintRows):
             raise ValueError(f"rows must be ConstraintRows, got {type(rows).__name__}")
-        if rows.input_dim != self.input_dim:
+        if rows.a.shape[1] != self.input_dim:
             raise ValueError(
-                f"rows are linearized for {rows.input_dim} inputs, the filter has {self.input_dim}"
+                f"rows are linearized for {rows.a.shape[1]} inputs, the filter has {self.input_dim}"
             )
-        D, r, a, b = rows.derivatives, rows.relative_degree, rows.a, rows.b
-        if not np.isfinite(D.sum() + a.sum() + b.sum()):
-            raise ValueError("constraint rows contain NaN or inf (check the state / kinematics)")
-        gamma, mu, zeta_a, zeta_b, barrier, any_barrier, all_barrier = self._params(rows.count)
         if (self.boundedness is None) != (lyapunov is None):
             raise ValueError(
                 "pass a LyapunovRate exactly when the filter has a boundedness condition"
             )
+        p = self._params(rows.a.shape[0])
+        D, r, a, b = rows.derivatives, rows.relative_degree, rows.a, rows.b
 
-        count = rows.count
-        values = np.empty(count)
-        extra_G, extra_g = [], []
-        outside = np.zeros(count, dtype=bool)
-        barrier_G = barrier_g = None
-        if any_barrier:
-            sel = barrier if not all_barrier else slice(None)
-            barrier_G, barrier_g, values[sel], outside[sel] = barrier_conditions(
-                D[sel], r[sel], a[sel], b[sel], mu[sel], zeta_a[sel], zeta_b[sel], gamma[sel]
+        # Conditions that hold regardless of the invariance active set: CBF rows (3.74) and
+        # the boundedness condition (3.39).
+        fixed_G: list[np.ndarray] = []
+        fixed_g: list[np.ndarray] = []
+        outside = p.none
+        barrier_G = barrier_g = barrier_values = None
+        if p.any_barrier:
+            sel = slice(None) if p.all_barrier else p.barrier
+            barrier_G, barrier_g, barrier_values, out = barrier_conditions(
+                D[sel],
+                r[sel],
+                a[sel],
+                b[sel],
+                p.mu[sel],
+                p.zeta_a[sel],
+                p.zeta_b[sel],
+                p.gamma[sel],
             )
-            extra_G.append(barrier_G)
-            extra_g.append(barrier_g)
+            _require_finite(barrier_G.sum() + barrier_g.sum())
+            outside = out if p.all_barrier else _scatter(p.none, p.barrier, out)
+            fixed_G.append(barrier_G)
+            fixed_g.append(barrier_g)
         if lyapunov is not None:
             row, bound = self.boundedness.row(lyapunov, u_no)
-            extra_G.append(row[None, :])
-            extra_g.append(np.array([bound]))
+            fixed_G.append(row[None, :])
+            fixed_g.append(np.array([bound]))
 
-        invariance = ~barrier if any_barrier else None
-        if all_barrier:
+        if p.all_barrier:
             phi = None
+            values = barrier_values
         else:
-            phi = invariance_function(D, r, gamma)
-            if invariance is not None:
-                values[invariance] = phi[invariance]
+            phi = invariance_function(D, r, p.gamma)
+            peak = phi.max() if phi.shape[0] else -np.inf
+            _require_finite(peak)  # NaN in the chain states would read as "inactive"
+            if p.any_barrier:
+                values = phi.copy()
+                values[p.barrier] = barrier_values
             else:
                 values = phi
+                if (
+                    peak < 0
+                    and self.sampling_time is None
+                    and lyapunov is None
+                    and self.projector.within_bounds(u_no)
+                ):
+                    # Most steps: nothing active, nominal passes unchanged (cheapest path).
+                    return u_no, FilterReport(
+                        p.none,
+                        values,
+                        rows.h,
+                        False,
+                        0.0,
+                        True,
+                        "nominal",
+                        None,
+                        "not called",
+                        None,
+                        _EMPTY_INT,
+                        p.none,
+                        0,
+                    )
 
-        if self.sampling_time is None or all_barrier:
-            active = phi >= 0 if phi is not None else np.zeros(count, dtype=bool)
-            if invariance is not None:
-                active &= invariance
-            if not active.any() and not extra_G:
-                if self.projector.within_bounds(u_no):
-                    return u_no, self._report(u_no, u_no, active, values, rows, outside, None, 0)
-            z_c = (
-                corrective_pseudo_input(phi[active], D[active], r[active], gamma[active])
-                if (active.any())
-                else np.zeros(0)
-            )
-            G, g = _stack([a[active], *extra_G], [z_c - b[active], *extra_g], self.input_dim)
-            proj = self.projector.project(u_no, G, g)
-            return proj.u, self._report(
-                u_no, proj.u, active, values, rows, outside, proj, 1, barrier_G, barrier_g, barrier
+        if self.sampling_time is not None and phi is not None:
+            return self._sampled(
+                u_no, rows, phi, p, fixed_G, fixed_g, values, outside, barrier_G, barrier_g
             )
 
-        return self._sampled(
-            u_no,
-            rows,
-            phi,
-            gamma,
-            invariance,
-            extra_G,
-            extra_g,
-            values,
-            outside,
-            barrier_G,
-            barrier_g,
-            barrier,
+        if phi is None:
+            active = p.none
+        else:
+            active = phi >= 0
+            if p.any_barrier:
+                active &= ~p.barrier
+        if active.any():
+            z_c = corrective_pseudo_input(phi[active], D[active], r[active], p.gamma[active])
+            G, g = _stack([a[active], *fixed_G], [z_c - b[active], *fixed_g], self.input_dim)
+            _require_finite(G.sum() + g.sum())
+        else:
+            G, g = _stack(fixed_G, fixed_g, self.input_dim)
+        proj = self.projector.project(u_no, G, g)
+        return proj.u, self._report(
+            u_no, proj, active, values, rows, outside, 1, barrier_G, barrier_g, p.barrier
         )
 
-    def _sampled(
-        self,
-        u_no,
-        rows,
-        phi,
-        gamma,
-        invariance,
-        extra_G,
-        extra_g,
-        values,
-        outside,
-        barrier_G,
-        barrier_g,
-        barrier,
-    ):
+    def _sampled(self, u_no, rows, phi, p, fixed_G, fixed_g, values, outside, barrier_G, barrier_g):
         """Algorithm 1: grow B_max until the extended active set (3.52) stops changing."""
         D, r, a, b = rows.derivatives, rows.relative_degree, rows.a, rows.b
-        T = self.sampling_time
         m = self.input_dim
-        proj: Projection | None = None
-        iterations = 0
-        u = u_no
-        if extra_G:
-            G, g = _stack(extra_G, extra_g, m)
+        if fixed_G or not self.projector.within_bounds(u_no):
+            G, g = _stack(fixed_G, fixed_g, m)
             proj = self.projector.project(u_no, G, g)
-            u, iterations = proj.u, 1
-        elif not self.projector.within_bounds(u_no):
-            proj = self.projector.project(u_no, np.zeros((0, m)), np.zeros(0))
-            u, iterations = proj.u, 1
-        b_max = np.zeros(rows.count, dtype=bool)
+            iterations = 1
+        else:
+            proj = Projection(u_no, "nominal", True)
+            iterations = 0
+        b_max = np.zeros(rows.a.shape[0], dtype=bool)
         z_c = None
         while True:
-            phi_max = max_invariance_over_interval(D, r, gamma, a @ u + b, T, phi)
-            chat = phi_max >= 0
-            if invariance is not None:
-                chat &= invariance
+            z = a @ proj.u + b
+            _require_finite(z.sum())
+            chat = max_invariance_over_interval(D, r, p.gamma, z, self.sampling_time, phi) >= 0
+            if p.any_barrier:
+                chat &= ~p.barrier
             new = chat & ~b_max
             if not new.any():
                 break
             b_max |= new
             if z_c is None:
-                z_c = _sampled_pseudo_input(phi, D, r, gamma, T)
-            G, g = _stack([a[b_max], *extra_G], [z_c[b_max] - b[b_max], *extra_g], m)
+                z_c = _sampled_pseudo_input(phi, D, r, p.gamma, self.sampling_time)
+            G, g = _stack([a[b_max], *fixed_G], [z_c[b_max] - b[b_max], *fixed_g], m)
             proj = self.projector.project(u_no, G, g)
-            u = proj.u
             iterations += 1
-        return u, self._report(
-            u_no, u, b_max, values, rows, outside, proj, iterations, barrier_G, barrier_g, barrier
+        return proj.u, self._report(
+            u_no, proj, b_max, values, rows, outside, iterations, barrier_G, barrier_g, p.barrier
         )
 
     def _report(
         self,
         u_no,
-        u,
+        proj,
         active,
         values,
         rows,
         outside,
-        proj,
         iterations,
-        barrier_G=None,
-        barrier_g=None,
-        barrier=None,
+        barrier_G,
+        barrier_g,
+        barrier,
     ) -> FilterReport:
+        u = proj.u
         diff = u - u_no
         correction = float(np.sqrt(diff @ diff))
         if barrier_G is not None:
             # CBF rows count as active where their condition binds at u_safe (or they are
             # outside the admissible set and carry the recovery condition).
-            active = active.copy()
             slack = barrier_G @ u - barrier_g
             binding = slack >= -self.projector._tolerances(barrier_G, barrier_g, u)
+            active = active.copy()
             active[barrier] = binding | outside[barrier]
-        if proj is None:
-            return FilterReport(
-                active,
-                values,
-                rows.h,
-                False,
-                0.0,
-                True,
-                "nominal",
-                None,
-                "not called",
-                None,
-                _EMPTY_INT,
-                outside,
-                iterations,
-            )
         return FilterReport(
             active,
             values,
@@ -324,6 +316,29 @@ class CorrectiveControl:
             outside,
             iterations,
         )
+
+
+@dataclass(frozen=True)
+class _RowParameters:
+    gamma: np.ndarray
+    mu: np.ndarray
+    zeta_a: np.ndarray
+    zeta_b: np.ndarray
+    barrier: np.ndarray
+    any_barrier: bool
+    all_barrier: bool
+    none: np.ndarray  # read-only all-False mask, shared by reports
+
+
+def _require_finite(total) -> None:
+    if not math.isfinite(total):
+        raise ValueError("constraint rows contain NaN or inf (check the state / kinematics)")
+
+
+def _scatter(base: np.ndarray, mask: np.ndarray, values: np.ndarray) -> np.ndarray:
+    out = base.copy()
+    out[mask] = values
+    return out
 
 
 def _sampled_pseudo_input(phi, D, r, gamma, T) -> np.ndarray:

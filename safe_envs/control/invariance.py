@@ -34,14 +34,16 @@ def invariance_function(
         gamma: ``(l,)`` negative parameters gamma_i.
     """
     h = derivatives[:, 0]
-    phi = h.copy()
-    two = relative_degree == 2
-    if two.any():
-        dh = derivatives[:, 1]
-        rising = two & (dh > 0)
-        phi[rising] = h[rising] - dh[rising] ** 2 / (2.0 * gamma[rising])
-    for i in np.flatnonzero(relative_degree >= 3):
-        phi[i] = _invariance_function_general(derivatives[i, : relative_degree[i]], float(gamma[i]))
+    if derivatives.shape[1] == 1:
+        return h.copy()
+    # Unused chain columns are zero, so r = 1 rows (h' column = 0) fall to Phi = h here.
+    dh = derivatives[:, 1]
+    phi = np.where(dh > 0, h - dh * dh / (2.0 * gamma), h)
+    if derivatives.shape[1] > 2:
+        for i in np.flatnonzero(relative_degree >= 3):
+            phi[i] = _invariance_function_general(
+                derivatives[i, : relative_degree[i]], float(gamma[i])
+            )
     return phi
 
 
