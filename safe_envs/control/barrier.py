@@ -25,12 +25,11 @@ def barrier_value(derivatives, relative_degree, zeta_a, zeta_b) -> np.ndarray:
     """B_i of (3.71) (r = 1) or (3.72) (r = 2); +inf outside the admissible set."""
     h = derivatives[:, 0]
     y = np.maximum(-h, _Y_MIN)
-    value = np.where(h < 0, -np.log(y / (1.0 + y)), np.inf)
-    two = relative_degree == 2
-    if two.any():
+    value = np.log1p(1.0 / y)  # -ln(y / (1 + y))
+    if derivatives.shape[1] > 1:  # the y' term vanishes for r = 1 rows (h' entry is zero)
         dy2 = derivatives[:, 1] ** 2
-        value = value + np.where(two, zeta_a * zeta_b * dy2 / (1.0 + zeta_b * dy2), 0.0)
-    return value
+        value = value + zeta_a * zeta_b * dy2 / (1.0 + zeta_b * dy2)
+    return np.where(h < 0, value, np.inf)
 
 
 def barrier_conditions(
@@ -48,7 +47,7 @@ def barrier_conditions(
     Returns ``(G, g, barrier, outside)``; ``outside`` marks rows outside the admissible set,
     which carry the invariance recovery condition instead.
     """
-    if (relative_degree > 2).any():
+    if derivatives.shape[1] > 2 and (relative_degree > 2).any():
         raise ValueError(
             "CBF conditions are defined for relative degree 1 (3.71) and 2 (3.72); "
             "use invariance control for higher relative degrees (Remark 3.11)"
@@ -56,26 +55,25 @@ def barrier_conditions(
     h = derivatives[:, 0]
     outside = h >= 0
     y = np.maximum(-h, _Y_MIN)
-    barrier = barrier_value(derivatives, relative_degree, zeta_a, zeta_b)
-    inside = ~outside
-    # -dB/dy_B: the log-barrier's slope 1 / (y (1 + y)), positive inside.
-    slope = np.where(inside, 1.0 / (y * (1.0 + y)), 0.0)
-    rate = np.where(inside, mu / barrier, 0.0)
-    two = relative_degree == 2
-    G = np.empty_like(a)
-    g = np.empty_like(b)
-    one = inside & ~two
-    # r = 1: B' = slope * (a u + b), multiplied by 1/slope > 0 to keep the row well scaled.
-    G[one] = a[one]
-    g[one] = rate[one] / slope[one] - b[one]
-    # r = 2: B' = -slope * y' + kappa * y'' with kappa = 2 zeta_a zeta_b y'/(1 + zeta_b y'^2)^2
-    # and y' = -h', y'' = -(a u + b).
-    rows2 = inside & two
-    if rows2.any():
-        dy = -derivatives[rows2, 1]
-        kappa = 2.0 * zeta_a[rows2] * zeta_b[rows2] * dy / (1.0 + zeta_b[rows2] * dy**2) ** 2
-        G[rows2] = -kappa[:, None] * a[rows2]
-        g[rows2] = rate[rows2] + slope[rows2] * dy + kappa * b[rows2]
+    # The log-barrier's slope -dB/dy_B = 1 / (y (1 + y)) > 0 and the allowed rate mu / B.
+    slope = 1.0 / (y * (1.0 + y))
+    log_barrier = np.log1p(1.0 / y)
+    if derivatives.shape[1] == 1:
+        # r = 1: B' = slope (a u + b), multiplied by 1/slope > 0 to keep the row well scaled.
+        barrier = log_barrier
+        G = a.copy()
+        g = mu / (barrier * slope) - b
+    else:
+        # r = 2: B' = -slope y' + kappa y'' with kappa = 2 zeta_a zeta_b y'/(1 + zeta_b y'^2)^2,
+        # y' = -h', y'' = -(a u + b). Rows with r = 1 have h' = 0, so kappa = 0 for them.
+        dy = -derivatives[:, 1]
+        dy2 = dy * dy
+        barrier = log_barrier + zeta_a * zeta_b * dy2 / (1.0 + zeta_b * dy2)
+        kappa = 2.0 * zeta_a * zeta_b * dy / (1.0 + zeta_b * dy2) ** 2
+        one = relative_degree == 1
+        G = np.where(one, 1.0, -kappa)[:, None] * a
+        rate = mu / barrier
+        g = np.where(one, rate / slope - b, rate + slope * dy + kappa * b)
     if outside.any():
         phi = invariance_function(derivatives[outside], relative_degree[outside], gamma[outside])
         z_c = corrective_pseudo_input(
@@ -83,4 +81,5 @@ def barrier_conditions(
         )
         G[outside] = a[outside]
         g[outside] = z_c - b[outside]
+        barrier = np.where(outside, np.inf, barrier)
     return G, g, barrier, outside

@@ -76,13 +76,8 @@ class Constraint:
     count: int
 
     def linearize(self, kin: Kinematics) -> ConstraintRows:
-        raise NotImplementedError
-
-    def values(self, position: np.ndarray, velocity: np.ndarray | None = None) -> np.ndarray:
-        """The constraint functions h (<= 0 admissible) at a position (and velocity)."""
-        raise NotImplementedError
-
-    def _rows(self, derivatives, a, b, degree: int) -> ConstraintRows:
+        """Rows of this group: h and its derivatives, a, b and r along ``kin``."""
+        derivatives, a, b, degree = self._parts(kin)
         return ConstraintRows.trusted(
             derivatives,
             a,
@@ -90,6 +85,14 @@ class Constraint:
             np.full(a.shape[0], degree, dtype=np.int64),
             np.full(a.shape[0], self.group, dtype=object),
         )
+
+    def _parts(self, kin: Kinematics) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """``(derivatives, a, b, relative_degree)`` of the rows: the per-step work."""
+        raise NotImplementedError
+
+    def values(self, position: np.ndarray, velocity: np.ndarray | None = None) -> np.ndarray:
+        """The constraint functions h (<= 0 admissible) at a position (and velocity)."""
+        raise NotImplementedError
 
 
 class HalfSpaces(Constraint):
@@ -110,15 +113,15 @@ class HalfSpaces(Constraint):
     def values(self, position, velocity=None) -> np.ndarray:
         return self.normals @ np.asarray(position, dtype=float) - self.offsets
 
-    def linearize(self, kin: Kinematics) -> ConstraintRows:
+    def _parts(self, kin: Kinematics):
         _check_dim(self, kin, self.normals.shape[1])
         n = self.normals
         h = n @ kin.position - self.offsets
         a = n @ kin.input_map
         b = n @ kin.drift
         if kin.order == 1:
-            return self._rows(h[:, None], a, b, 1)
-        return self._rows(np.column_stack((h, n @ kin.velocity)), a, b, 2)
+            return h[:, None], a, b, 1
+        return np.column_stack((h, n @ kin.velocity)), a, b, 2
 
 
 class Box(HalfSpaces):
@@ -184,7 +187,7 @@ class VelocityLimits(Constraint):
             raise ValueError("velocity limits need the velocity")
         return self.normals @ np.asarray(velocity, dtype=float) - self.offsets
 
-    def linearize(self, kin: Kinematics) -> ConstraintRows:
+    def _parts(self, kin: Kinematics):
         _check_dim(self, kin, self.normals.shape[1])
         if kin.order != 2:
             raise ValueError(
@@ -192,7 +195,7 @@ class VelocityLimits(Constraint):
                 "(relative degree 0); use input bounds instead"
             )
         h = self.normals @ kin.velocity - self.offsets
-        return self._rows(h[:, None], self.normals @ kin.input_map, self.normals @ kin.drift, 1)
+        return h[:, None], self.normals @ kin.input_map, self.normals @ kin.drift, 1
 
 
 class Spheres(Constraint):
@@ -246,7 +249,7 @@ class Spheres(Constraint):
         d = np.linalg.norm(np.asarray(position, dtype=float) - self.centers, axis=1)
         return self.sign * (self.radii - d)
 
-    def linearize(self, kin: Kinematics) -> ConstraintRows:
+    def _parts(self, kin: Kinematics):
         _check_dim(self, kin, self.dim)
         e = kin.position - self.centers
         d = np.sqrt(np.einsum("ij,ij->i", e, e))
@@ -261,7 +264,7 @@ class Spheres(Constraint):
         a = (-s / d)[:, None] * (e @ kin.input_map)
         if kin.order == 1:
             b = (-s / d) * (e @ kin.drift - np.einsum("ij,ij->i", e, self.velocities))
-            return self._rows(h[:, None], a, b, 1)
+            return h[:, None], a, b, 1
         e_dot = kin.velocity - self.velocities
         ee = np.einsum("ij,ij->i", e, e_dot)
         dh = -s * ee / d
@@ -270,7 +273,7 @@ class Spheres(Constraint):
             - np.einsum("ij,ij->i", e_dot, e_dot) / d
             + ee**2 / d**3
         )
-        return self._rows(np.column_stack((h, dh)), a, b, 2)
+        return np.column_stack((h, dh)), a, b, 2
 
 
 class ConstraintSet:
@@ -293,6 +296,7 @@ class ConstraintSet:
         self.groups = np.concatenate(
             [np.full(con.count, con.group, dtype=object) for con, _ in self.items]
         )
+        self._degrees: dict[tuple[int, ...], np.ndarray] = {}
 
     @property
     def count(self) -> int:
@@ -303,18 +307,43 @@ class ConstraintSet:
         if isinstance(kinematics, Kinematics):
             kinematics = {"default": kinematics}
         try:
-            parts = [con.linearize(kinematics[key]) for con, key in self.items]
+            parts = [con._parts(kinematics[key]) for con, key in self.items]
         except KeyError as err:
             raise ValueError(
                 f"no kinematics named {err.args[0]!r}; got {sorted(kinematics)}"
             ) from None
-        return ConstraintRows.stack(parts)
+        if len(parts) == 1:
+            derivatives, a, b, _ = parts[0]
+        else:
+            width = max(part[0].shape[1] for part in parts)
+            derivatives = np.concatenate(
+                [part[0] if part[0].shape[1] == width else _pad(part[0], width) for part in parts]
+            )
+            a = np.concatenate([part[1] for part in parts])
+            b = np.concatenate([part[2] for part in parts])
+        key = tuple(part[3] for part in parts)
+        degree = self._degrees.get(key)
+        if degree is None:  # relative degrees depend only on the kinematics' orders: cache
+            degree = np.concatenate(
+                [
+                    np.full(con.count, r, dtype=np.int64)
+                    for (con, _), r in zip(self.items, key, strict=True)
+                ]
+            )
+            self._degrees[key] = degree
+        return ConstraintRows.trusted(derivatives, a, b, degree, self.groups)
 
     def values(self, positions: Mapping[str, tuple] | tuple) -> np.ndarray:
         """h of every constraint from ``(position, velocity)`` per kinematics name."""
         if not isinstance(positions, Mapping):
             positions = {"default": positions}
         return np.concatenate([con.values(*positions[key]) for con, key in self.items])
+
+
+def _pad(derivatives: np.ndarray, width: int) -> np.ndarray:
+    out = np.zeros((derivatives.shape[0], width))
+    out[:, : derivatives.shape[1]] = derivatives
+    return out
 
 
 def _check_dim(con: Constraint, kin: Kinematics, dim: int) -> None:

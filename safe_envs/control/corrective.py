@@ -258,19 +258,25 @@ class CorrectiveControl:
             proj = Projection(u_no, "nominal", True)
             iterations = 0
         b_max = np.zeros(rows.a.shape[0], dtype=bool)
-        z_c = None
+        z_c = np.empty(rows.a.shape[0])
         while True:
-            z = a @ proj.u + b
-            _require_finite(z.sum())
-            chat = max_invariance_over_interval(D, r, p.gamma, z, self.sampling_time, phi) >= 0
+            phi_max = max_invariance_over_interval(
+                D, r, p.gamma, a @ proj.u + b, self.sampling_time, phi
+            )
             if p.any_barrier:
-                chat &= ~p.barrier
-            new = chat & ~b_max
-            if not new.any():
+                phi_max[p.barrier] = -np.inf
+            if iterations and b_max.any():
+                phi_max[b_max] = -np.inf
+            top = phi_max.max()
+            if math.isnan(top) or top == math.inf:  # NaN/inf in a or b shows up here
+                _require_finite(top)
+            if top < 0:
                 break
+            new = phi_max >= 0
             b_max |= new
-            if z_c is None:
-                z_c = _sampled_pseudo_input(phi, D, r, p.gamma, self.sampling_time)
+            z_c[new] = _sampled_pseudo_input(
+                phi[new], D[new], r[new], p.gamma[new], self.sampling_time
+            )
             G, g = _stack([a[b_max], *fixed_G], [z_c[b_max] - b[b_max], *fixed_g], m)
             proj = self.projector.project(u_no, G, g)
             iterations += 1
@@ -294,13 +300,14 @@ class CorrectiveControl:
         u = proj.u
         diff = u - u_no
         correction = float(np.sqrt(diff @ diff))
-        if barrier_G is not None:
-            # CBF rows count as active where their condition binds at u_safe (or they are
-            # outside the admissible set and carry the recovery condition).
-            slack = barrier_G @ u - barrier_g
-            binding = slack >= -self.projector._tolerances(barrier_G, barrier_g, u)
+        if barrier_G is not None and proj.nominal_violated is not None:
+            # A CBF row counts as active when the nominal input violated its condition (so it
+            # shaped the correction) or it is outside and carries the recovery condition. Its
+            # conditions follow the invariance rows' conditions in the projection.
+            offset = int(active.sum())
+            shaped = proj.nominal_violated[offset : offset + barrier_G.shape[0]]
             active = active.copy()
-            active[barrier] = binding | outside[barrier]
+            active[barrier] = shaped | outside[barrier]
         return FilterReport(
             active,
             values,

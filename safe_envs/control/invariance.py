@@ -63,6 +63,11 @@ def free_motion_sign(derivatives: np.ndarray, relative_degree: np.ndarray) -> np
 
     It is the sign of the highest-order non-zero state among h^(r_i - 1), ..., h.
     """
+    if derivatives.shape[1] <= 2:  # r <= 2: unused h' entries of r = 1 rows are zero
+        if derivatives.shape[1] == 1:
+            return np.sign(derivatives[:, 0])
+        dh = derivatives[:, 1]
+        return np.sign(np.where(dh != 0, dh, derivatives[:, 0]))
     sign = np.zeros(derivatives.shape[0])
     decided = np.zeros(derivatives.shape[0], dtype=bool)
     for k in range(derivatives.shape[1] - 1, -1, -1):

@@ -19,16 +19,18 @@ Either way the result is finite, within the input bounds, and ``feasible`` is Fa
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
 import scipy.optimize
+from scipy.linalg.lapack import dposv
 
 from .qp import solve_dense_qp
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Projection:
     """Outcome of one projection.
 
@@ -40,6 +42,7 @@ class Projection:
         solver: the QP backend used, if any.
         solver_status: the backend's answer in words.
         violated: indices of conditions ``u`` violates (empty when feasible).
+        nominal_violated: mask of the conditions the nominal input violated.
     """
 
     u: np.ndarray
@@ -48,6 +51,7 @@ class Projection:
     solver: str | None = None
     solver_status: str = "not called"
     violated: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    nominal_violated: np.ndarray | None = None
 
     @property
     def fallback(self) -> str | None:
@@ -118,22 +122,22 @@ class Projector:
         return np.flatnonzero(G @ u - g > self._tolerances(G, g, u))
 
     def admissible(self, G: np.ndarray, g: np.ndarray, u: np.ndarray) -> bool:
-        return (
-            bool(np.isfinite(u).all())
-            and not (G @ u - g > self._tolerances(G, g, u)).any()
-            and self.within_bounds(u)
-        )
+        """Whether ``u`` is finite, within the bounds and satisfies G u <= g (tolerance)."""
+        if not math.isfinite(u @ u) and not np.isfinite(u).all():
+            return False
+        return not (G @ u - g > self._tolerances(G, g, u)).any() and self.within_bounds(u)
 
     def project(self, u_nominal: np.ndarray, G: np.ndarray, g: np.ndarray) -> Projection:
         """Solve the projection; never raises for numerical reasons and never returns NaN."""
         residual = G @ u_nominal - g
         violated = residual > self._tolerances(G, g, u_nominal)
-        if not violated.any() and self.within_bounds(u_nominal):
-            return Projection(u_nominal, "nominal", True)
-        if self.analytic and violated.any():
+        any_violated = bool(violated.any())
+        if not any_violated and self.within_bounds(u_nominal):
+            return Projection(u_nominal, "nominal", True, nominal_violated=violated)
+        if self.analytic and any_violated:
             u = self._analytic(u_nominal, G, g, residual, violated)
             if u is not None:
-                return Projection(u, "analytic", True)
+                return Projection(u, "analytic", True, nominal_violated=violated)
         status = "not called"
         try:
             u, status = solve_dense_qp(
@@ -142,30 +146,46 @@ class Projector:
         except Exception as err:  # a failing backend must not end the control loop
             u, status = None, f"error: {type(err).__name__}: {err}"
         if u is not None and self.admissible(G, g, u):
-            return Projection(u, "qp", True, self.solver, status)
+            return Projection(u, "qp", True, self.solver, status, nominal_violated=violated)
         if u is not None:
             status = f"{status}; rejected: the returned point violates the conditions"
-        return self._fallback(u_nominal, G, g, status)
+        result = self._fallback(u_nominal, G, g, status)
+        result.nominal_violated = violated
+        return result
 
     def _analytic(self, u_nominal, G, g, residual, violated) -> np.ndarray | None:
-        """(3.38) on a maximal independent subset (3.37) of the violated rows, KKT-checked."""
+        """(3.38) on a maximal independent subset (3.37) of the violated rows, KKT-checked.
+
+        u = u_nominal - W W^T A^T lambda with (A W W^T A^T) lambda = A u_nominal + b - z_c;
+        accepted only if lambda >= 0 and u satisfies every condition (then it is the unique
+        optimum of (3.31), Lemma 3.3).
+        """
         index = np.flatnonzero(violated)
+        if index.size == 1:
+            row = G[index[0]]
+            wrow = self.w_wt @ row if self.weighted else row
+            curvature = float(row @ wrow)
+            if not curvature > 0.0:
+                return None
+            u = u_nominal - wrow * (residual[index[0]] / curvature)
+            return u if self.admissible(G, g, u) else None
         rows = G[index]
-        if index.size > 1:
+        wgt = rows @ self.w_wt if self.weighted else rows
+        gram = wgt @ rows.T
+        # Cholesky solve of the Gram system; it fails exactly when the rows are dependent.
+        _, multipliers, info = dposv(gram, residual[index])
+        if info != 0:
             # Pivoted QR picks a maximal linearly independent subset of the rows, (3.37).
             _, r, piv = scipy.linalg.qr(rows.T, mode="economic", pivoting=True)
             diag = np.abs(np.diag(r))
-            rank = int((diag > 1e-10 * max(diag[0], 1e-300)).sum()) if diag.size else 0
+            rank = int((diag > 1e-10 * max(diag[0], 1e-300)).sum())
             if rank == 0:
                 return None
             keep = np.sort(piv[:rank])
-            index, rows = index[keep], rows[keep]
-        wgt = rows @ self.w_wt if self.weighted else rows
-        gram = wgt @ rows.T
-        try:
-            multipliers = np.linalg.solve(gram, residual[index])
-        except np.linalg.LinAlgError:
-            return None
+            index, rows, wgt = index[keep], rows[keep], wgt[keep]
+            _, multipliers, info = dposv(wgt @ rows.T, residual[index])
+            if info != 0:
+                return None
         if (multipliers < -1e-12 * (1.0 + np.abs(multipliers).max())).any():
             return None
         u = u_nominal - wgt.T @ multipliers

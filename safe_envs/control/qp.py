@@ -24,6 +24,7 @@ _DAQP_STATUS = {
 
 # Tight tolerances: analytic and QP answers are compared at 1e-8 and points are verified.
 _DAQP_SETTINGS = {"primal_tol": 1e-11, "dual_tol": 1e-12}
+_SENSE: dict[int, np.ndarray] = {}  # all-inequality sense vectors, by length (read only)
 
 
 def solve_dense_qp(H, f, A, b, lower=None, upper=None, solver: str = "daqp"):
@@ -46,7 +47,9 @@ def _solve_daqp(H, f, A, b, lower, upper):
         blower = np.full(b.shape[0], -_DAQP_INF)
     if A.shape[0] == 0 and lower is None:
         return np.linalg.solve(H, -f), "unconstrained"
-    sense = np.zeros(bupper.shape[0], dtype=np.int32)
+    sense = _SENSE.get(bupper.shape[0])
+    if sense is None:
+        sense = _SENSE[bupper.shape[0]] = np.zeros(bupper.shape[0], dtype=np.int32)
     x, _, exitflag, _ = daqp.solve(
         np.ascontiguousarray(H),
         np.ascontiguousarray(f),
@@ -70,6 +73,11 @@ def _solve_qpsolvers(H, f, A, b, lower, upper, solver):
             f"QP backend {solver!r} is not installed; available: {qpsolvers.available_solvers}. "
             f"Install it, e.g. `pip install safe-envs[quadprog]` for quadprog."
         )
+    # quadprog cycles forever on exactly repeated rows (seen with duplicate constraints);
+    # dropping repeats changes nothing about the problem.
+    if A.shape[0] > 1:
+        unique = np.unique(np.column_stack((A, b)), axis=0)
+        A, b = unique[:, :-1], unique[:, -1]
     G, h = A, b
     if lower is not None:
         n = H.shape[0]

@@ -12,8 +12,9 @@ class FilterReport:
     """Report of one filter call.
 
     Attributes:
-        active: ``(l,)`` mask of constraints with a condition in the projection (invariance:
-            active set (3.29) or (3.52); CBF: every row inside the admissible set).
+        active: ``(l,)`` mask of the constraints that shaped the input: invariance rows in the
+            active set (3.29) (sampled time: B_max of Algorithm 1); CBF rows whose condition
+            (3.74) the nominal input violated, or that are outside the admissible set.
         values: ``(l,)`` invariance-function values Phi_i for invariance rows, barrier values
             B_i for CBF rows (+inf outside the admissible set).
         h: ``(l,)`` constraint values at the call (<= 0 admissible).

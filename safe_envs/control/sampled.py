@@ -57,17 +57,31 @@ def max_invariance_over_interval(derivatives, relative_degree, gamma, z, dt: flo
     r = 1: max(h, h + T z). r = 2: Phi is monotone on each arc of constant sign of h', so the
     maximum lies at t_k, at t_k + T or where h' falls through zero (value h - h'^2/(2 z)).
     """
-    phi_next = invariance_function(
-        propagate_chain(derivatives, relative_degree, z, dt), relative_degree, gamma
-    )
+    h = derivatives[:, 0]
+    if derivatives.shape[1] == 1:  # every row has r = 1
+        return np.maximum(phi_now, h + dt * z)
+    if derivatives.shape[1] > 2:
+        chain = propagate_chain(derivatives, relative_degree, z, dt)
+        dh_next = chain[:, 1]
+        phi_next = invariance_function(chain, relative_degree, gamma)
+    else:
+        # (3.60)-(3.62) for r = 2 rows; r = 1 rows have h' = 0 in the table and move by T z.
+        dh = derivatives[:, 1]
+        if relative_degree.min() == 2:
+            h_next = h + dt * dh + (0.5 * dt * dt) * z
+            dh_next = dh + dt * z
+        else:
+            two = relative_degree == 2
+            h_next = h + dt * dh + np.where(two, 0.5 * dt * dt, dt) * z
+            dh_next = np.where(two, dh + dt * z, 0.0)
+        phi_next = np.where(dh_next > 0, h_next - dh_next * dh_next / (2.0 * gamma), h_next)
     phi_max = np.maximum(phi_now, phi_next)
-    two = relative_degree == 2
-    if two.any():
-        h, dh = derivatives[:, 0], derivatives[:, 1]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            crossing = two & (dh > 0) & (z < 0) & (-dh / z < dt)
-            peak = np.where(crossing, h - dh**2 / (2.0 * z), -np.inf)
-        phi_max = np.maximum(phi_max, peak)
+    # h' falling through zero inside the step (r = 2 rows only: r = 1 rows have h' = 0).
+    dh = derivatives[:, 1]
+    crossing = (dh > 0) & (dh_next < 0) & (relative_degree == 2)
+    if crossing.any():
+        peak = h[crossing] - dh[crossing] ** 2 / (2.0 * z[crossing])
+        phi_max[crossing] = np.maximum(phi_max[crossing], peak)
     return phi_max
 
 

@@ -61,7 +61,10 @@ def test_analytic_and_qp_answers_agree(problem):
     assert analytic.feasible and qp.feasible
     scale = 1.0 + np.abs(u_no).max()
     np.testing.assert_allclose(analytic.u, qp.u, atol=1e-8 * scale)
-    reference = reference_solution(G, g, u_no)
+    # quadprog (the independent reference) can cycle on degenerate data with denormal-sized
+    # entries; compare against it only on ordinary data.
+    tiny = (np.abs(G) > 0) & (np.abs(G) < 1e-100)
+    reference = None if tiny.any() else reference_solution(G, g, u_no)
     if reference is not None:  # quadprog gives up on some degenerate (single-point) sets
         np.testing.assert_allclose(qp.u, reference, atol=1e-6 * scale)
 
