@@ -91,10 +91,15 @@ class AugmentedInvarianceControl:
             if initial_input is None
             else as_vector(initial_input, "initial_input", self.input_dim).copy()
         )
+        self.rate = np.zeros(self.input_dim)
 
     @property
     def input(self) -> np.ndarray:
-        """The plant input u = chi applied during the current step."""
+        """The integrator state chi: the plant input at the current sampling instant.
+
+        After :meth:`step`, :attr:`rate` holds u_a, the slope of chi over the step just
+        decided.
+        """
         return self.chi.copy()
 
     def nominal_rate(self, u_nominal, u_nominal_rate) -> np.ndarray:
@@ -104,14 +109,23 @@ class AugmentedInvarianceControl:
     def step(
         self, u_nominal, u_nominal_rate, augmented_rows: ConstraintRows
     ) -> tuple[np.ndarray, FilterReport]:
-        """Return the input to apply now (chi[k]) and advance chi by one step.
+        """Return the input to hold over the coming step and advance chi by one step.
 
         ``augmented_rows`` are the rows of the augmented system at (x[k], chi[k]), e.g. from
         :func:`augment_rows` or a model's Lie derivatives of the augmented dynamics.
+
+        The integrator makes chi ramp from chi[k] to chi[k+1] = chi[k] + T u_a over the step;
+        the sampled-time conditions predict the constraints for that ramp. A plant that holds
+        its input constant over the step (zero-order hold) gets the ramp's mean
+        chi[k] + T u_a / 2: with it, a constraint of relative degree 1 reaches at t_{k+1}
+        exactly the state the prediction assumed (and is linear in between), while one of
+        relative degree 2 differs by T^3/12 * a u_a. A plant that can follow the ramp itself
+        uses :attr:`input` and :attr:`rate`.
         """
         u_no = as_vector(u_nominal, "u_nominal", self.input_dim)
         u_no_rate = as_vector(u_nominal_rate, "u_nominal_rate", self.input_dim)
         u_a, report = self.inner.filter(self.nominal_rate(u_no, u_no_rate), augmented_rows)
-        applied = self.chi.copy()
+        held = self.chi + (0.5 * self.dt) * u_a
+        self.rate = u_a
         self.chi = self.chi + self.dt * u_a
-        return applied, report
+        return held, report

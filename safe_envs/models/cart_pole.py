@@ -11,7 +11,10 @@ D = M + m sin^2 theta,
 The pendulum equation is the thesis's (sec. 3.2.1) except for the sign of its g cos theta term:
 the text has -m cos sin (l theta'^2 + g cos)/(l D) where the derivation gives
 -m cos sin (l theta'^2 - g cos)/(l D) (with m -> 0 both reduce to the pendulum in an
-accelerating frame; the difference is O(m/M)).
+accelerating frame; the difference is O(m/M)). Near the upright the printed equation has the
+gravity stiffness (M - m) g and this model (M + m) g, so Table 3.1's PD gain kP = 10 N, which
+lies between the two (8.83 N and 10.79 N for Table 3.1), stabilizes the printed model but not
+this one; kP = 10 + 2 m g gives this model the printed model's closed loop.
 """
 
 from __future__ import annotations

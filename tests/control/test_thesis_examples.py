@@ -277,8 +277,9 @@ def test_example_3_7_both_runs_stay_bounded():
 # * The integrator chi' = u_a is simulated as part of the continuous augmented system (3.43),
 #   u_a held over the step, so the plant sees u = chi ramping within the step; this is the
 #   system the sampled-time conditions on the augmented rows predict. (Holding chi[k] over
-#   the step instead, as a zero-order hold of ``AugmentedInvarianceControl.step``'s output
-#   would, breaks that prediction by T^2/2 a u_a per step: an O(T) overshoot.)
+#   the step instead breaks that prediction by T^2/2 a u_a per step, an O(T) overshoot;
+#   ``AugmentedInvarianceControl.step`` returns the ramp's mean for plants with a zero-order
+#   hold, tested separately.)
 
 DEG = np.pi / 180.0
 PEND_DT = 2e-4  # the thesis uses 1e-5 s; 2e-4 s keeps the three runs at a few seconds
@@ -403,9 +404,10 @@ def _pendulum_run(mode: str) -> dict:
             )
         u_no = np.array([-kp * x[2] - PEND_KD * x[3]])
         u_no_rate = np.array([-kp * x_rate[2] - PEND_KD * x_rate[3]])
-        u, report = control.step(u_no, u_no_rate, rows_aug)
-        u_a = (control.input - u) / PEND_DT
-        theta[k], theta_rate[k], bounds[k], inputs[k] = x[2], x[3], bound, u[0]
+        chi_now = control.input
+        _, report = control.step(u_no, u_no_rate, rows_aug)
+        u_a = control.rate
+        theta[k], theta_rate[k], bounds[k], inputs[k] = x[2], x[3], bound, chi_now[0]
         active[k] = report.active[0]
         z = augmented.step(z, u_a, PEND_DT)
     return {

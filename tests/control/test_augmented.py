@@ -1,0 +1,57 @@
+"""Augmented invariance control (sec. 3.2.1) driving a plant with a zero-order hold."""
+
+import numpy as np
+import pytest
+
+from safe_envs.control import AugmentedInvarianceControl, CorrectiveControl, VelocityLimits
+from safe_envs.control.augmented import augment_rows
+from safe_envs.models import CartesianMass
+
+DT = 1e-3
+
+
+def run(control, augmented: bool, steps=2000):
+    """A unit mass pushed by u_nominal = 2 N against the velocity limit v <= 1 m/s."""
+    plant = CartesianMass(1.0, dim=1)
+    limit = VelocityLimits(upper=[1.0], lower=[-np.inf])
+    x = np.zeros(2)
+    worst, inputs = -np.inf, []
+    for _ in range(steps):
+        rows = limit.linearize(plant.kinematics(x))
+        if augmented:
+            # Constant mass: a' = 0, and b = 0 so b' = 0 (3.45).
+            u, _ = control.step([2.0], [0.0], augment_rows(rows, control.input, [[0.0]], [0.0]))
+        else:
+            u, _ = control.filter([2.0], rows)
+        x = plant.step(x, u, DT)  # the input is held over the step
+        worst = max(worst, x[1] - 1.0)
+        inputs.append(u[0])
+    return worst, np.abs(np.diff(inputs)).max(), x
+
+
+def test_held_output_keeps_the_velocity_limit_and_is_continuous():
+    control = AugmentedInvarianceControl(1, k0=1.0, sampling_time=DT, gamma=-10.0)
+    worst, jump, x = run(control, augmented=True)
+    assert worst <= 1e-12  # exact for relative degree 1 under a zero-order hold
+    assert x[1] > 1.0 - 1e-6  # it does reach the limit
+    # Continuous input: per-step change T |u_a| with |u_a| <= |gamma| / a = 10 near the limit,
+    # against the jump of standard (switching) invariance control from 2 N to the bound.
+    assert jump <= 10.0 * DT * (1 + 1e-9)
+    _, standard_jump, _ = run(CorrectiveControl(1, gamma=-10.0, sampling_time=DT), False)
+    assert standard_jump > 100 * jump
+
+
+def test_reset_restores_the_integrator_state():
+    control = AugmentedInvarianceControl(1, k0=1.0, sampling_time=DT, initial_input=[0.5])
+    run(control, augmented=True, steps=50)
+    assert control.input[0] != 0.5
+    control.reset([0.5])
+    np.testing.assert_array_equal(control.input, [0.5])
+    np.testing.assert_array_equal(control.rate, [0.0])
+
+
+def test_bad_augmentation_parameters():
+    with pytest.raises(ValueError, match="k0"):
+        AugmentedInvarianceControl(1, k0=0.0, sampling_time=DT)
+    with pytest.raises(ValueError, match="sampling_time"):
+        AugmentedInvarianceControl(1, k0=1.0, sampling_time=-1.0)
