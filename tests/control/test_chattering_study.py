@@ -93,3 +93,15 @@ def test_sampled_time_method_removes_the_chattering(runs):
     # Chattering: continuous control acts in only about half as many steps (measured
     # ratio 0.38-0.55): it switches off every other step while the state slides along a bound.
     assert continuous.corrective_steps < 0.7 * sampled.corrective_steps
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("plane", [1, 2, 3])
+def test_full_sixty_second_study(plane):
+    """The full T_end = 60 s of Table 3.2 (run with ``pytest -m slow``)."""
+    sampled = chattering.run_chattering(plane, sampled=True, duration=60.0)
+    continuous = chattering.run_chattering(plane, sampled=False, duration=60.0)
+    assert sampled.max_violation <= 1e-9
+    assert sampled.infeasible_steps == 0
+    assert continuous.max_violation > 5e-5
+    assert sampled.switches * 10 < continuous.switches
