@@ -60,6 +60,34 @@ class Kinematics:
         )
         return kin
 
+    @classmethod
+    def from_joint_dynamics(cls, q, dq, mass_matrix, bias) -> Kinematics:
+        """Joint kinematics of M(q) q'' + C(q, q') q' + g(q) = tau (2.4)-(2.5).
+
+        q'' = M^-1 tau - M^-1 (C q' + g), so A = M^-1 and c = -M^-1 bias with
+        ``bias`` = C q' + g; joint limits then have relative degree 2 (3.4)-(3.5) and joint
+        velocity limits relative degree 1 (3.2)-(3.3).
+        """
+        q = as_vector(q, "q")
+        mass = as_matrix(mass_matrix, "mass_matrix", (q.shape[0], q.shape[0]))
+        bias = as_vector(bias, "bias", q.shape[0])
+        inverse = np.linalg.inv(mass)
+        return cls(q, dq, inverse, -inverse @ bias)
+
+    @classmethod
+    def task_space(cls, p, jacobian, jacobian_rate, dq, mass_matrix, bias) -> Kinematics:
+        """Task-space point p = f_p(q) (2.21) of a torque-controlled robot (Example 3.1).
+
+        p' = J q' (2.22) and p'' = J q'' + J' q' = J M^-1 tau + J' q' - J M^-1 bias.
+        """
+        J = as_matrix(jacobian, "jacobian", (None, None))
+        dq = as_vector(dq, "dq", J.shape[1])
+        mass = as_matrix(mass_matrix, "mass_matrix", (J.shape[1], J.shape[1]))
+        bias = as_vector(bias, "bias", J.shape[1])
+        J_dot = as_matrix(jacobian_rate, "jacobian_rate", J.shape)
+        j_minv = J @ np.linalg.inv(mass)
+        return cls(p, J @ dq, j_minv, J_dot @ dq - j_minv @ bias)
+
     @property
     def dim(self) -> int:
         return self.position.shape[0]

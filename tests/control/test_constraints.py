@@ -156,3 +156,41 @@ def test_constraints_on_several_kinematics():
 def test_bad_constraint_input_raises_clear_error(make, message):
     with pytest.raises(ValueError, match=message):
         make()
+
+
+def test_joint_and_task_space_kinematics_of_a_torque_controlled_robot():
+    """Example 3.1 on a planar two-link arm: q'' and p'' from the dynamics match the rows."""
+    l1, l2 = 0.5, 0.4
+    q, dq = np.array([0.3, 0.7]), np.array([0.4, -0.2])
+    mass = np.array([[2.0, 0.3], [0.3, 1.0]])
+    bias = np.array([0.5, -0.1])
+    tau = np.array([1.0, -2.0])
+    qdd = np.linalg.solve(mass, tau - bias)
+
+    joints = Kinematics.from_joint_dynamics(q, dq, mass, bias)
+    np.testing.assert_allclose(joints.input_map @ tau + joints.drift, qdd)
+
+    def fk(q):
+        return np.array(
+            [
+                l1 * np.cos(q[0]) + l2 * np.cos(q[0] + q[1]),
+                l1 * np.sin(q[0]) + l2 * np.sin(q[0] + q[1]),
+            ]
+        )
+
+    def jac(q):
+        s1, c1 = np.sin(q[0]), np.cos(q[0])
+        s12, c12 = np.sin(q[0] + q[1]), np.cos(q[0] + q[1])
+        return np.array([[-l1 * s1 - l2 * s12, -l2 * s12], [l1 * c1 + l2 * c12, l2 * c12]])
+
+    eps = 1e-6
+    jac_rate = (jac(q + eps * dq) - jac(q - eps * dq)) / (2 * eps)
+    point = Kinematics.task_space(fk(q), jac(q), jac_rate, dq, mass, bias)
+    # p'' by finite differences of p(t) along q(t) = q + dq t + qdd t^2 / 2.
+    p_of_t = lambda t: fk(q + dq * t + 0.5 * qdd * t * t)  # noqa: E731
+    h = 1e-4
+    p_dd = (p_of_t(h) - 2 * p_of_t(0.0) + p_of_t(-h)) / h**2
+    np.testing.assert_allclose(point.velocity, (p_of_t(eps) - p_of_t(-eps)) / (2 * eps), rtol=1e-7)
+    np.testing.assert_allclose(point.input_map @ tau + point.drift, p_dd, rtol=1e-5, atol=1e-6)
+    rows = ConstraintSet([(JointPositionLimits([-1, -1], [1, 1]), "q"), (Box([0, 0], [1, 1]), "p")])
+    assert rows.linearize({"q": joints, "p": point}).relative_degree.tolist() == [2] * 8
