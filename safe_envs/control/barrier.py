@@ -53,11 +53,12 @@ def barrier_conditions(
             "use invariance control for higher relative degrees (Remark 3.11)"
         )
     h = derivatives[:, 0]
-    outside = h >= 0
+    any_outside = h.max() >= 0
     y = np.maximum(-h, _Y_MIN)
     # The log-barrier's slope -dB/dy_B = 1 / (y (1 + y)) > 0 and the allowed rate mu / B.
-    slope = 1.0 / (y * (1.0 + y))
-    log_barrier = np.log1p(1.0 / y)
+    inverse = 1.0 / y
+    slope = inverse / (1.0 + y)
+    log_barrier = np.log1p(inverse)
     if derivatives.shape[1] == 1:
         # r = 1: B' = slope (a u + b), multiplied by 1/slope > 0 to keep the row well scaled.
         barrier = log_barrier
@@ -70,11 +71,16 @@ def barrier_conditions(
         dy2 = dy * dy
         barrier = log_barrier + zeta_a * zeta_b * dy2 / (1.0 + zeta_b * dy2)
         kappa = 2.0 * zeta_a * zeta_b * dy / (1.0 + zeta_b * dy2) ** 2
-        one = relative_degree == 1
-        G = np.where(one, 1.0, -kappa)[:, None] * a
         rate = mu / barrier
-        g = np.where(one, rate / slope - b, rate + slope * dy + kappa * b)
-    if outside.any():
+        if relative_degree.min() == 2:
+            G = (-kappa)[:, None] * a
+            g = rate + slope * dy + kappa * b
+        else:
+            one = relative_degree == 1
+            G = np.where(one, 1.0, -kappa)[:, None] * a
+            g = np.where(one, rate / slope - b, rate + slope * dy + kappa * b)
+    outside = h >= 0
+    if any_outside:
         phi = invariance_function(derivatives[outside], relative_degree[outside], gamma[outside])
         z_c = corrective_pseudo_input(
             np.maximum(phi, 0.0), derivatives[outside], relative_degree[outside], gamma[outside]
