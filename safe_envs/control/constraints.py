@@ -281,27 +281,34 @@ class Spheres(Constraint):
         _check_dim(self, kin, self.dim)
         e = kin.position - self.centers
         d = np.sqrt(np.einsum("ij,ij->i", e, e))
-        # At the centre the direction is undefined; any unit direction keeps the row finite.
-        coincident = d < 1e-12
-        if coincident.any():
+        if d.min() < 1e-12:
+            # At the centre the direction is undefined; any unit direction keeps rows finite.
+            coincident = d < 1e-12
             e[coincident] = 0.0
             e[coincident, 0] = 1e-12
             d[coincident] = 1e-12
-        s = self.sign
-        h = s * (self.radii - d)
-        a = (-s / d)[:, None] * (e @ kin.input_map)
+        inv = 1.0 / d
+        # keep-out rows: h = r - d, h' = -d', h'' = -d''; keep-in rows: the negatives.
+        h = self.radii - d
+        a = (e @ kin.input_map) * (-inv)[:, None]
         if kin.order == 1:
-            b = (-s / d) * (e @ kin.drift - np.einsum("ij,ij->i", e, self.velocities))
-            return h[:, None], a, b, 1
+            b = np.einsum("ij,ij->i", e, self.velocities - kin.drift) * inv
+            return _signed(self.sign, h[:, None], a, b, 1)
         e_dot = kin.velocity - self.velocities
-        ee = np.einsum("ij,ij->i", e, e_dot)
-        dh = -s * ee / d
-        b = s * (
-            -(e @ kin.drift - np.einsum("ij,ij->i", e, self.accelerations)) / d
-            - np.einsum("ij,ij->i", e_dot, e_dot) / d
-            + ee**2 / d**3
-        )
-        return np.column_stack((h, dh)), a, b, 2
+        radial = np.einsum("ij,ij->i", e, e_dot) * inv  # d' = e^T e'/d
+        # d'' = e^T e''/d + ||e'||^2/d - (e^T e')^2/d^3 with e'' = A u + c - eta''.
+        b = (
+            radial * radial
+            - np.einsum("ij,ij->i", e_dot, e_dot)
+            - np.einsum("ij,ij->i", e, kin.drift - self.accelerations)
+        ) * inv
+        return _signed(self.sign, np.column_stack((h, -radial)), a, b, 2)
+
+
+def _signed(sign: float, derivatives, a, b, degree: int):
+    if sign > 0:
+        return derivatives, a, b, degree
+    return -derivatives, -a, -b, degree
 
 
 class ConstraintSet:
