@@ -13,7 +13,7 @@ def as_vector(value, name: str, size: int | None = None) -> np.ndarray:
         arr = value  # per-step fast path: no conversion
     else:
         arr = np.asarray(value, dtype=float)
-        if arr.ndim == 0 and size is None:
+        if arr.ndim == 0 and size in (None, 1):
             arr = arr.reshape(1)
         if arr.ndim != 1:
             raise ValueError(f"{name} must be a 1-D array, got shape {arr.shape}")

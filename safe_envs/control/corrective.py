@@ -71,8 +71,8 @@ class CorrectiveControl:
         analytic: bool = True,
         tolerance: float = 1e-9,
     ):
-        if int(input_dim) < 1:
-            raise ValueError(f"input_dim must be >= 1, got {input_dim}")
+        if isinstance(input_dim, bool) or int(input_dim) != input_dim or input_dim < 1:
+            raise ValueError(f"input_dim must be a positive integer, got {input_dim!r}")
         self.input_dim = int(input_dim)
         if isinstance(method, str):
             if method not in METHODS:
@@ -83,8 +83,12 @@ class CorrectiveControl:
                 raise ValueError(f"method entries must be one of {METHODS}, got {bad}")
         self.method = method
         self._gamma, self._mu, self._zeta_a, self._zeta_b = gamma, mu, zeta_a, zeta_b
-        if sampling_time is not None and not (np.isfinite(sampling_time) and sampling_time > 0):
-            raise ValueError(f"sampling_time must be positive, got {sampling_time}")
+        if sampling_time is not None and not (
+            isinstance(sampling_time, (int, float, np.floating))
+            and np.isfinite(sampling_time)
+            and sampling_time > 0
+        ):
+            raise ValueError(f"sampling_time must be a positive number, got {sampling_time!r}")
         self.sampling_time = None if sampling_time is None else float(sampling_time)
         if boundedness is not None and not isinstance(boundedness, BoundednessCondition):
             raise ValueError("boundedness must be a BoundednessCondition")
@@ -195,7 +199,8 @@ class CorrectiveControl:
         else:
             phi = invariance_function(D, r, p.gamma)
             peak = phi.max() if phi.shape[0] else -np.inf
-            _require_finite(peak)  # NaN in the chain states would read as "inactive"
+            if math.isnan(peak) or peak == math.inf:  # NaN would read as "inactive"
+                _require_finite(peak)
             if p.any_barrier:
                 values = phi.copy()
                 values[p.barrier] = barrier_values
@@ -208,7 +213,7 @@ class CorrectiveControl:
                     and self.projector.within_bounds(u_no)
                 ):
                     # Most steps: nothing active, nominal passes unchanged (cheapest path).
-                    return u_no, FilterReport(
+                    return u_no.copy(), FilterReport(
                         p.none,
                         values,
                         rows.h,
@@ -238,7 +243,6 @@ class CorrectiveControl:
         if active.any():
             z_c = corrective_pseudo_input(phi[active], D[active], r[active], p.gamma[active])
             G, g = _stack([a[active], *fixed_G], [z_c - b[active], *fixed_g], self.input_dim)
-            _require_finite(G.sum() + g.sum())
         else:
             G, g = _stack(fixed_G, fixed_g, self.input_dim)
         proj = self.projector.project(u_no, G, g)
@@ -267,7 +271,7 @@ class CorrectiveControl:
                 phi_max[p.barrier] = -np.inf
             if iterations and b_max.any():
                 phi_max[b_max] = -np.inf
-            top = phi_max.max()
+            top = phi_max.max() if phi_max.shape[0] else -np.inf
             if math.isnan(top) or top == math.inf:  # NaN/inf in a or b shows up here
                 _require_finite(top)
             if top < 0:
@@ -298,6 +302,7 @@ class CorrectiveControl:
         barrier,
     ) -> FilterReport:
         u = proj.u
+        invariance_active = active
         diff = u - u_no
         correction = float(np.sqrt(diff @ diff))
         if barrier_G is not None and proj.nominal_violated is not None:
@@ -308,6 +313,14 @@ class CorrectiveControl:
             shaped = proj.nominal_violated[offset : offset + barrier_G.shape[0]]
             active = active.copy()
             active[barrier] = shaped | outside[barrier]
+        violated = proj.violated
+        if violated.size:
+            # Positions in the stacked conditions -> constraint indices (-1: boundedness row).
+            owners = [np.flatnonzero(invariance_active)]
+            if barrier_G is not None:
+                owners.append(np.flatnonzero(barrier))
+            owners.append(np.array([-1]))
+            violated = np.concatenate(owners)[violated]
         return FilterReport(
             active,
             values,
@@ -319,7 +332,7 @@ class CorrectiveControl:
             proj.solver,
             proj.solver_status,
             proj.fallback,
-            proj.violated,
+            violated,
             outside,
             iterations,
         )

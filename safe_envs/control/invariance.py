@@ -81,13 +81,41 @@ def free_motion_sign(derivatives: np.ndarray, relative_degree: np.ndarray) -> np
 def corrective_pseudo_input(
     phi: np.ndarray, derivatives: np.ndarray, relative_degree: np.ndarray, gamma: np.ndarray
 ) -> np.ndarray:
-    """z_c,i of (3.16)-(3.20) for active constraints (Phi_i >= 0).
+    """z_c,i of (3.16)-(3.20) for active constraints (Phi_i >= 0); +inf (no bound) elsewhere.
 
-    gamma_i where the chain would keep rising without input (N_a: Phi > 0 and
-    lim p(0) >= 0; N_b: Phi = 0 and Phi(0) > 0), 0 where it already falls on its own
-    (N_c, N_d). For r = 1 and r = 2 this is (3.21)-(3.28). Inactive rows get +inf (no bound).
+    r <= 2, (3.21)-(3.28): gamma_i where the chain would keep rising without input (N_a:
+    Phi > 0 and lim p(0) >= 0; N_b: Phi = 0 and Phi(0) > 0), 0 where it already falls on its
+    own (N_c, N_d).
+
+    r >= 3: gamma_i unless Phi = 0 and the free motion never rises above zero
+    (sup_t p(0, t) <= 0, N_c). (3.20)'s N_d -- z = 0 whenever the free motion eventually
+    falls -- does not keep Phi from growing for r >= 3 (e.g. h' > 0 > h'': the output still
+    rises under z = 0 and crosses zero), and in floating point Phi > 0 is where a state on the
+    boundary of the invariant set lands, so N_d would leave such states uncorrected.
     """
     drift = free_motion_sign(derivatives, relative_degree)
     push = ((phi > 0) & (drift >= 0)) | ((phi == 0) & (drift > 0))
+    high = relative_degree >= 3
+    if high.any():
+        for i in np.flatnonzero(high & (phi >= 0)):
+            push[i] = phi[i] > 0 or _free_motion_peak(derivatives[i, : relative_degree[i]]) > 0
     z_c = np.where(push, gamma, 0.0)
     return np.where(phi >= 0, z_c, np.inf)
+
+
+def _free_motion_peak(chain: np.ndarray) -> float:
+    """sup_{dt >= 0} p(0, dt): the largest output the chain reaches without input."""
+    if free_motion_sign(chain[None, :], np.array([len(chain)]))[0] > 0 and (chain[1:] != 0).any():
+        return np.inf
+    r = len(chain)
+    coeffs = [chain[k] / factorial(k - 1) for k in range(r - 1, 0, -1)]
+    while coeffs and coeffs[0] == 0:
+        coeffs = coeffs[1:]
+    candidates = [0.0]
+    if len(coeffs) > 1:
+        candidates += [
+            root.real
+            for root in np.roots(coeffs)
+            if abs(root.imag) <= 1e-9 * (1 + abs(root)) and root.real > 0
+        ]
+    return float(np.max(prediction_polynomial(chain, 0.0, np.array(candidates))))

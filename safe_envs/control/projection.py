@@ -102,7 +102,7 @@ class Projector:
             self.weighted = True
         self.lower, self.upper = _bounds(lower, upper, self.m)
         self.bounded = self.lower is not None
-        self.solver = solver
+        self.solver = _check_solver(solver)
         self.analytic = analytic
         self.tolerance = float(tolerance)
         self.slack_weight = float(slack_weight)
@@ -130,6 +130,10 @@ class Projector:
     def project(self, u_nominal: np.ndarray, G: np.ndarray, g: np.ndarray) -> Projection:
         """Solve the projection; never raises for numerical reasons and never returns NaN."""
         residual = G @ u_nominal - g
+        if not math.isfinite(residual.sum()) and not (
+            np.isfinite(G).all() and np.isfinite(g).all()
+        ):
+            raise ValueError("conditions G u <= g contain NaN or inf (check the constraint rows)")
         violated = residual > self._tolerances(G, g, u_nominal)
         any_violated = bool(violated.any())
         if not any_violated and self.within_bounds(u_nominal):
@@ -140,8 +144,18 @@ class Projector:
                 return Projection(u, "analytic", True, nominal_violated=violated)
         status = "not called"
         try:
+            # Rows scaled to unit norm: the same set, and backends cope with badly scaled rows
+            # (e.g. CBF rows with a tiny input gain) far better.
+            norms = np.sqrt(np.einsum("ij,ij->i", G, G))
+            scale = 1.0 / np.where(norms > 0, norms, 1.0)
             u, status = solve_dense_qp(
-                self.hessian, -self.hessian @ u_nominal, G, g, self.lower, self.upper, self.solver
+                self.hessian,
+                -self.hessian @ u_nominal,
+                G * scale[:, None],
+                g * scale,
+                self.lower,
+                self.upper,
+                self.solver,
             )
         except Exception as err:  # a failing backend must not end the control loop
             u, status = None, f"error: {type(err).__name__}: {err}"
@@ -197,9 +211,11 @@ class Projector:
         except Exception as err:  # the fallback must not raise either
             u, status = None, f"{status}; slack QP error: {type(err).__name__}"
         if u is not None and np.isfinite(u).all() and self.within_bounds(u):
-            return Projection(u, "slack", False, self.solver, status, self.violations(G, g, u))
+            violated = self.violations(G, g, u)
+            return Projection(u, "slack", violated.size == 0, self.solver, status, violated)
         u = self._least_squares(u_nominal, G, g)
-        return Projection(u, "least_squares", False, self.solver, status, self.violations(G, g, u))
+        violated = self.violations(G, g, u)
+        return Projection(u, "least_squares", violated.size == 0, self.solver, status, violated)
 
     def _slack_qp(self, u_nominal, G, g) -> np.ndarray | None:
         n = G.shape[0]
@@ -219,18 +235,47 @@ class Projector:
         return None if x is None else x[:m]
 
     def _least_squares(self, u_nominal, G, g) -> np.ndarray:
+        """Bounded least squares on the violated rows, for the correction d = u - u_nominal.
+
+        min ||G_v d - (g_v - G_v u_nominal)|| within the shifted bounds (scipy's lsq_linear);
+        fixed inputs (lower == upper) are taken out first.
+        """
         lower = np.full(self.m, -np.inf) if self.lower is None else self.lower
         upper = np.full(self.m, np.inf) if self.upper is None else self.upper
-        violated = G @ u_nominal - g > 0
         start = np.clip(u_nominal, lower, upper)
+        violated = G @ start - g > 0
         if not violated.any():
             return start
-        try:
-            result = scipy.optimize.lsq_linear(G[violated], g[violated], bounds=(lower, upper))
-            u = result.x
-        except Exception:
-            u = start
-        return u if np.isfinite(u).all() else np.clip(np.zeros(self.m), lower, upper)
+        free = lower < upper
+        u = start.copy()
+        if free.any():
+            rows = G[violated]
+            target = g[violated] - rows @ start
+            try:
+                result = scipy.optimize.lsq_linear(
+                    rows[:, free],
+                    target,
+                    bounds=(lower[free] - start[free], upper[free] - start[free]),
+                )
+                if np.isfinite(result.x).all():
+                    u[free] = start[free] + result.x
+            except Exception:  # keep the clipped start: finite and within bounds
+                pass
+        return np.clip(u, lower, upper)
+
+
+def _check_solver(solver: str) -> str:
+    if solver == "daqp":
+        return solver
+    import qpsolvers
+
+    if solver not in qpsolvers.available_solvers:
+        raise ValueError(
+            f"QP backend {solver!r} is not installed; available: "
+            f"{sorted({'daqp', *qpsolvers.available_solvers})}. Install it, "
+            "e.g. `pip install safe-envs[quadprog]` for quadprog."
+        )
+    return solver
 
 
 def _bounds(lower, upper, m: int):

@@ -24,7 +24,8 @@ class FilterReport:
         path: ``"nominal"``, ``"analytic"``, ``"qp"``, ``"slack"`` or ``"least_squares"``.
         solver: QP backend used, if any; solver_status: its answer.
         fallback: the fallback used (``"slack"`` / ``"least_squares"``) or None.
-        violated: indices of constraints whose condition u_safe violates (fallback only).
+        violated: indices of the constraints whose condition u_safe violates (fallback only);
+            -1 stands for the boundedness condition of Theorem 3.3.
         outside: ``(l,)`` mask of CBF rows outside the admissible set, which carry the
             invariance recovery condition instead of the barrier condition.
         iterations: projections solved (Algorithm 1 may need several).

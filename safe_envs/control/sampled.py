@@ -5,7 +5,7 @@ of length T, so the integrator chain moves exactly by (3.58)-(3.59). From that f
 
 * the largest invariance function value over the interval, Phi_i^max(z_i) (Lemma 3.6),
   which defines the extended active set B_act,chat (3.52);
-* the adapted parameter gamma_hat_i with Phi_i^max(gamma_hat_i) = 0 (3.55), used for
+* the adapted parameter gamma_hat_i with Phi_i^max(gamma_hat_i) <= 0 (3.55), used for
   constraints that are not yet active but would become active during the interval (3.54).
 
 For r = 2 gamma_hat follows the refined rule stated before Table 3.2, which names two cases:
@@ -20,8 +20,14 @@ y[k+1] = y + T y'/2 >= 0); the rule used here is never worse than either and kee
 exactly under Assumption 3.6.
 
 For r = 1, Phi = h is linear over the interval and gamma_hat = -h/T. For r >= 3 the chain is
-propagated with (3.59), Phi^max is taken as max(Phi[k], Phi[k+1]) and gamma_hat is found by
-bisection (Phi[k+1] increases monotonically with z).
+propagated with (3.59); Phi^max = max(Phi[k], Phi[k+1], max of h over the step), which is exact
+because Phi can only peak inside the step where it equals h (its rate is
+(z - gamma) s*^(r-1)/(r-1)! > 0 while the maximizing horizon s* > 0); gamma_hat is found by
+bisection on Phi^max, which increases monotonically with z.
+
+The adapted value satisfies Phi^max(gamma_hat) <= 0 (3.55 with equality for the parabola and
+for r = 1 and r >= 3; the -y'/T case for y' <= 0 brakes less than needed for equality, and is
+>= 0, unlike (3.55)'s gamma_hat < 0: there the output already falls and may keep falling).
 """
 
 from __future__ import annotations
@@ -76,6 +82,12 @@ def max_invariance_over_interval(derivatives, relative_degree, gamma, z, dt: flo
             dh_next = np.where(two, dh + dt * z, 0.0)
         phi_next = np.where(dh_next > 0, h_next - dh_next * dh_next / (2.0 * gamma), h_next)
     phi_max = np.maximum(phi_now, phi_next)
+    if derivatives.shape[1] > 2:
+        # By the envelope theorem Phi can peak inside the step only where Phi = h, so the
+        # output's own maximum over the step completes the bound for every r.
+        for i in np.flatnonzero(relative_degree >= 3):
+            peak = _output_peak(derivatives[i, : relative_degree[i]], float(z[i]), dt)
+            phi_max[i] = max(phi_max[i], peak)
     # h' falling through zero inside the step (r = 2 rows only: r = 1 rows have h' = 0).
     dh = derivatives[:, 1]
     crossing = (dh > 0) & (dh_next < 0) & (relative_degree == 2)
@@ -86,7 +98,7 @@ def max_invariance_over_interval(derivatives, relative_degree, gamma, z, dt: flo
 
 
 def adapted_gamma(derivatives, relative_degree, gamma, dt: float) -> np.ndarray:
-    """gamma_hat_i with Phi_i^max(gamma_hat_i) = 0, (3.55), for rows with Phi_i[k] < 0."""
+    """gamma_hat_i with Phi_i^max(gamma_hat_i) <= 0, (3.55), for rows with Phi_i[k] < 0."""
     h = derivatives[:, 0]
     out = np.full(h.shape[0], np.nan)
     one = relative_degree == 1
@@ -103,10 +115,30 @@ def adapted_gamma(derivatives, relative_degree, gamma, dt: float) -> np.ndarray:
     return out
 
 
+def _output_peak(chain: np.ndarray, z: float, dt: float) -> float:
+    """max over [0, T] of h(t) = sum_k h^(k) t^k/k! + z t^r/r!, (3.8)-(3.9)."""
+    r = len(chain)
+    coefficients = [*list(chain), z]
+    # h'(t), highest power first.
+    slope = [coefficients[k] / factorial(k - 1) for k in range(r, 0, -1)]
+    times = [0.0, dt]
+    if any(slope):
+        times += [
+            root.real
+            for root in np.roots(slope)
+            if abs(root.imag) <= 1e-12 * (1 + abs(root)) and 0 < root.real < dt
+        ]
+    return max(sum(coefficients[k] * t**k / factorial(k) for k in range(r + 1)) for t in times)
+
+
 def _bisect_gamma(chain, degree, gamma, dt: float) -> float:
+    phi_now = invariance_function(chain, degree, gamma)
+
     def phi_next(z: float) -> float:
-        nxt = propagate_chain(chain, degree, np.array([z]), dt)
-        return float(invariance_function(nxt, degree, gamma)[0])
+        """Phi^max over the step under constant z (increases with z)."""
+        return float(
+            max_invariance_over_interval(chain, degree, gamma, np.array([z]), dt, phi_now)[0]
+        )
 
     lo, hi = float(gamma[0]), 0.0
     while phi_next(lo) > 0:

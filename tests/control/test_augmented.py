@@ -3,7 +3,12 @@
 import numpy as np
 import pytest
 
-from safe_envs.control import AugmentedInvarianceControl, CorrectiveControl, VelocityLimits
+from safe_envs.control import (
+    AugmentedInvarianceControl,
+    CorrectiveControl,
+    HalfSpaces,
+    VelocityLimits,
+)
 from safe_envs.control.augmented import augment_rows
 from safe_envs.models import CartesianMass
 
@@ -55,3 +60,27 @@ def test_bad_augmentation_parameters():
         AugmentedInvarianceControl(1, k0=0.0, sampling_time=DT)
     with pytest.raises(ValueError, match="sampling_time"):
         AugmentedInvarianceControl(1, k0=1.0, sampling_time=-1.0)
+
+
+def test_position_constraint_with_the_integrator_ramp_followed_exactly():
+    """Augmented rows of relative degree 3 (a wall on a mass, r = 2, plus the integrator):
+    a plant that follows chi's ramp within the step never crosses the wall."""
+    mass, wall = 2.0, 0.0
+    plant = CartesianMass(mass, dim=1)
+    box = HalfSpaces([[1.0]], [wall])
+    control = AugmentedInvarianceControl(1, k0=5.0, sampling_time=DT, gamma=-50.0)
+    p, v = -0.3, 0.0
+    worst = -np.inf
+    for _ in range(3000):
+        rows = box.linearize(plant.kinematics(np.array([p, v])))
+        u_no = 40.0 * (0.2 - p) - 10.0 * v  # PD towards a target behind the wall
+        u_no_rate = -40.0 * v - 10.0 * control.input[0] / mass
+        chi = control.input[0]
+        control.step([u_no], [u_no_rate], augment_rows(rows, [chi], [[0.0]], [0.0]))
+        rate = control.rate[0]
+        # Exact motion under u(t) = chi + t * rate over the step.
+        p = p + DT * v + DT**2 / 2 * chi / mass + DT**3 / 6 * rate / mass
+        v = v + DT * chi / mass + DT**2 / 2 * rate / mass
+        worst = max(worst, p)
+    assert worst <= 1e-9
+    assert worst > -1e-3  # it presses against the wall

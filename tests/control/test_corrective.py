@@ -191,3 +191,64 @@ def test_kinematics_rows_for_order_one_point():
     # gamma_hat = -h/T (3.55) lets the point reach the bound exactly at the end of the step.
     np.testing.assert_allclose(0.9 + 0.01 * u[0], 1.0)
     assert report.intervened
+
+
+def test_zero_constraint_rows_pass_the_nominal_input():
+    rows = ConstraintRows(np.zeros((0, 1)), np.zeros((0, 2)), np.zeros(0), np.zeros(0, dtype=int))
+    for kwargs in ({}, {"sampling_time": 1e-3}, {"method": "cbf"}):
+        u, report = CorrectiveControl(2, **kwargs).filter([1.0, -2.0], rows)
+        np.testing.assert_array_equal(u, [1.0, -2.0])
+        assert report.feasible and not report.intervened
+    bounded = CorrectiveControl(2, input_lower=[-1, -1], input_upper=[1, 1])
+    u, _ = bounded.filter([3.0, 0.0], rows)
+    np.testing.assert_allclose(u, [1.0, 0.0])
+
+
+def test_violated_names_constraint_indices():
+    # Constraint 2 alone conflicts with the input bounds; the report names it, not the row
+    # of its condition in the stacked projection.
+    rows = ConstraintRows(
+        [[-5.0, 0.0], [-5.0, 0.0], [0.0, 1.0]], [[1.0], [1.0], [1.0]], [0.0, 0.0, 0.0], [2, 2, 2]
+    )
+    control = CorrectiveControl(1, gamma=-50.0, input_lower=[-1.0], input_upper=[1.0])
+    _, report = control.filter([1.0], rows)
+    assert report.fallback == "slack"
+    assert report.violated.tolist() == [2]
+
+
+def test_nominal_path_returns_a_copy():
+    u_no = np.array([1.0])
+    u, _ = CorrectiveControl(1).filter(u_no, rows_1d(-1.0, 0.0))
+    assert u is not u_no
+
+
+def triple_integrator_run(sampling_time, steps=3000, dt=1e-3, filtered=True):
+    """y^(3) = u with y <= 0 (r = 3) and a nominal input pushing the output up."""
+    control = CorrectiveControl(1, gamma=-5.0, sampling_time=sampling_time)
+    chain = np.array([-1.0, 0.0, 0.0])
+    worst = -np.inf
+    for _ in range(steps):
+        rows = ConstraintRows(chain[None, :], [[1.0]], [0.0], [3])
+        u, report = control.filter([1.0], rows) if filtered else (np.array([1.0]), None)
+        assert report is None or report.feasible
+        y, dy, ddy = chain
+        z = u[0]
+        chain = np.array(
+            [
+                y + dt * dy + dt**2 / 2 * ddy + dt**3 / 6 * z,
+                dy + dt * ddy + dt**2 / 2 * z,
+                ddy + dt * z,
+            ]
+        )
+        worst = max(worst, chain[0])
+    return worst
+
+
+def test_relative_degree_three_constraint_is_kept():
+    """A triple integrator: the corrective pseudo input for r >= 3 must brake on the
+    invariant set's boundary (where (3.20)'s N_d would pass z = 0 and let y grow)."""
+    sampled_worst = triple_integrator_run(1e-3)
+    assert -0.05 < sampled_worst <= 1e-9  # exact chain, sampled-time method; bound approached
+    continuous_worst = triple_integrator_run(None)
+    assert continuous_worst < 1e-3  # only the one-step switching delay (measured ~-0.011)
+    assert triple_integrator_run(None, filtered=False) > 1.0  # unfiltered: y = -1 + t^3/6

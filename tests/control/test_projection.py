@@ -163,12 +163,43 @@ def test_raising_backend_falls_back_to_least_squares(monkeypatch):
     np.testing.assert_allclose(result.u[0], 1.0, atol=1e-9)
 
 
-def test_missing_backend_is_reported_not_raised():
-    result = Projector(1, analytic=False, solver="no_such_solver").project(
-        np.array([2.0]), np.array([[1.0]]), np.array([1.0])
-    )
-    assert "not installed" in result.solver_status
-    assert np.isfinite(result.u).all()
+def test_unknown_backend_is_a_construction_error():
+    with pytest.raises(ValueError, match="not installed"):
+        Projector(1, solver="no_such_solver")
+
+
+def test_nan_or_inf_conditions_raise_value_error():
+    proj = Projector(2)
+    for G, g in (
+        (np.array([[np.nan, 0.0]]), np.array([1.0])),
+        (np.array([[1.0, 0.0]]), np.array([-np.inf])),
+    ):
+        with pytest.raises(ValueError, match="NaN or inf"):
+            proj.project(np.zeros(2), G, g)
+
+
+def test_badly_scaled_rows_are_solved():
+    # A feasible set described by rows of very different norms (tiny CBF input gains).
+    G = np.array([[1e-9, 1e-9], [1.0, -1.0], [-1e6, 0.0]])
+    g = np.array([-1e-9, 0.5, 1e6])
+    result = Projector(2, analytic=False).project(np.array([3.0, 3.0]), G, g)
+    assert result.feasible and result.path == "qp"
+    np.testing.assert_allclose(G @ result.u <= g + 1e-9 * (1 + np.abs(g)), True)
+
+
+def test_least_squares_fallback_keeps_fixed_inputs_and_moves_least(monkeypatch):
+    import safe_envs.control.projection as projection
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("backend crashed")
+
+    monkeypatch.setattr(projection, "solve_dense_qp", broken)
+    # u_2 is fixed by equal bounds; the condition u_1 <= -3 is satisfiable with u_1 alone.
+    proj = Projector(3, lower=[-10, 2, -10], upper=[10, 2, 10], analytic=False)
+    result = proj.project(np.array([5.0, 0.0, 3.0]), np.array([[1.0, 0.0, 0.0]]), np.array([-3.0]))
+    assert result.fallback == "least_squares"
+    np.testing.assert_allclose(result.u, [-3.0, 2.0, 3.0], atol=1e-9)
+    assert result.feasible and result.violated.size == 0
 
 
 @pytest.mark.parametrize(
