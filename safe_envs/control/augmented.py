@@ -13,6 +13,7 @@ The filter is stateful (chi); call :meth:`reset` at the start of every episode.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._validation import as_vector
 from .corrective import CorrectiveControl
@@ -20,7 +21,9 @@ from .report import FilterReport
 from .rows import ConstraintRows
 
 
-def augment_rows(rows: ConstraintRows, chi: np.ndarray, a_rate, b_rate) -> ConstraintRows:
+def augment_rows(
+    rows: ConstraintRows, chi: ArrayLike, a_rate: ArrayLike, b_rate: ArrayLike
+) -> ConstraintRows:
     """Rows of the augmented system (3.45) from the plant's rows.
 
     With h^(r) = a chi + b along the augmented system, h^(r+1) = a u_a + (a' chi + b'), so the
@@ -72,6 +75,12 @@ class AugmentedInvarianceControl:
             raise ValueError(f"k0 must be positive (Lemma 3.5), got {k0}")
         if not (np.isfinite(sampling_time) and sampling_time > 0):
             raise ValueError(f"sampling_time must be positive, got {sampling_time}")
+        for key in ("method", "boundedness", "sampling_time"):
+            if key in kwargs:
+                raise ValueError(
+                    f"{key!r} is fixed by augmented invariance control (invariance conditions "
+                    "on the augmented rows, sampled or not); it cannot be passed through"
+                )
         self.k0 = float(k0)
         self.dt = float(sampling_time)
         self.inner = CorrectiveControl(
@@ -84,7 +93,7 @@ class AugmentedInvarianceControl:
         self.input_dim = self.inner.input_dim
         self.reset(initial_input)
 
-    def reset(self, initial_input=None) -> None:
+    def reset(self, initial_input: ArrayLike | None = None) -> None:
         """Start a new episode with u = chi = ``initial_input`` (zero when omitted)."""
         self.chi = (
             np.zeros(self.input_dim)
@@ -102,7 +111,7 @@ class AugmentedInvarianceControl:
         """
         return self.chi.copy()
 
-    def nominal_rate(self, u_nominal, u_nominal_rate) -> np.ndarray:
+    def nominal_rate(self, u_nominal: ArrayLike, u_nominal_rate: ArrayLike) -> np.ndarray:
         """Augmented nominal control (3.47) for v = 1."""
         return u_nominal_rate - self.k0 * (self.chi - u_nominal)
 
@@ -119,8 +128,9 @@ class AugmentedInvarianceControl:
         its input constant over the step (zero-order hold) gets the ramp's mean
         chi[k] + T u_a / 2: with it, a constraint of relative degree 1 reaches at t_{k+1}
         exactly the state the prediction assumed (and is linear in between), while one of
-        relative degree 2 differs by T^3/12 * a u_a. A plant that can follow the ramp itself
-        uses :attr:`input` and :attr:`rate`.
+        relative degree 2 differs by T^3/12 * a u_a, so there the guarantee holds only up to
+        that term. A plant that can follow the ramp itself uses :attr:`input` and
+        :attr:`rate`, and then the sampled-time guarantee holds exactly.
         """
         u_no = as_vector(u_nominal, "u_nominal", self.input_dim)
         u_no_rate = as_vector(u_nominal_rate, "u_nominal_rate", self.input_dim)

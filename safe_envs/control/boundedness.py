@@ -55,6 +55,11 @@ class BoundednessCondition:
 
     def row(self, rate: LyapunovRate, u_nominal: np.ndarray) -> tuple[np.ndarray, float]:
         """The condition as ``(G_row, g)`` with G_row u <= g."""
+        if rate.input_gain.shape != u_nominal.shape:
+            raise ValueError(
+                f"LyapunovRate.input_gain has length {rate.input_gain.shape[0]}, the input "
+                f"{u_nominal.shape[0]}"
+            )
         nominal_rate = float(rate.input_gain @ u_nominal) + rate.drift
         bound = max(self.alpha * (self.v_max - rate.value), nominal_rate)
         return rate.input_gain, bound - rate.drift

@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._validation import as_matrix, as_vector
 from .rows import ConstraintRows
@@ -30,7 +31,14 @@ class Kinematics:
 
     __slots__ = ("drift", "input_map", "order", "position", "velocity")
 
-    def __init__(self, position, velocity=None, input_map=None, drift=None, order: int = 2):
+    def __init__(
+        self,
+        position: ArrayLike,
+        velocity: ArrayLike | None = None,
+        input_map: ArrayLike | None = None,
+        drift: ArrayLike | None = None,
+        order: int = 2,
+    ):
         if order not in (1, 2):
             raise ValueError(f"order must be 1 or 2, got {order}")
         self.position = as_vector(position, "position")
@@ -61,7 +69,9 @@ class Kinematics:
         return kin
 
     @classmethod
-    def from_joint_dynamics(cls, q, dq, mass_matrix, bias) -> Kinematics:
+    def from_joint_dynamics(
+        cls, q: ArrayLike, dq: ArrayLike, mass_matrix: ArrayLike, bias: ArrayLike
+    ) -> Kinematics:
         """Joint kinematics of M(q) q'' + C(q, q') q' + g(q) = tau (2.4)-(2.5).
 
         q'' = M^-1 tau - M^-1 (C q' + g), so A = M^-1 and c = -M^-1 bias with
@@ -71,11 +81,22 @@ class Kinematics:
         q = as_vector(q, "q")
         mass = as_matrix(mass_matrix, "mass_matrix", (q.shape[0], q.shape[0]))
         bias = as_vector(bias, "bias", q.shape[0])
-        inverse = np.linalg.inv(mass)
+        try:
+            inverse = np.linalg.inv(mass)
+        except np.linalg.LinAlgError:
+            raise ValueError("mass_matrix is singular") from None
         return cls(q, dq, inverse, -inverse @ bias)
 
     @classmethod
-    def task_space(cls, p, jacobian, jacobian_rate, dq, mass_matrix, bias) -> Kinematics:
+    def task_space(
+        cls,
+        p: ArrayLike,
+        jacobian: ArrayLike,
+        jacobian_rate: ArrayLike,
+        dq: ArrayLike,
+        mass_matrix: ArrayLike,
+        bias: ArrayLike,
+    ) -> Kinematics:
         """Task-space point p = f_p(q) (2.21) of a torque-controlled robot (Example 3.1).
 
         p' = J q' (2.22) and p'' = J q'' + J' q' = J M^-1 tau + J' q' - J M^-1 bias.
@@ -85,7 +106,10 @@ class Kinematics:
         mass = as_matrix(mass_matrix, "mass_matrix", (J.shape[1], J.shape[1]))
         bias = as_vector(bias, "bias", J.shape[1])
         J_dot = as_matrix(jacobian_rate, "jacobian_rate", J.shape)
-        j_minv = J @ np.linalg.inv(mass)
+        try:
+            j_minv = J @ np.linalg.inv(mass)
+        except np.linalg.LinAlgError:
+            raise ValueError("mass_matrix is singular") from None
         return cls(p, J @ dq, j_minv, J_dot @ dq - j_minv @ bias)
 
     @property
@@ -118,7 +142,7 @@ class Constraint:
         """``(derivatives, a, b, relative_degree)`` of the rows: the per-step work."""
         raise NotImplementedError
 
-    def values(self, position: np.ndarray, velocity: np.ndarray | None = None) -> np.ndarray:
+    def values(self, position: ArrayLike, velocity: ArrayLike | None = None) -> np.ndarray:
         """The constraint functions h (<= 0 admissible) at a position (and velocity)."""
         raise NotImplementedError
 
@@ -129,7 +153,7 @@ class HalfSpaces(Constraint):
     For order-2 kinematics: h' = N p', h'' = N (A u + c), r = 2 (3.78)-(3.81).
     """
 
-    def __init__(self, normals, offsets, group: str = "half_space"):
+    def __init__(self, normals: ArrayLike, offsets: ArrayLike, group: str = "half_space"):
         normals = np.atleast_2d(np.asarray(normals, dtype=float))
         self.normals = as_matrix(normals, "normals", (None, None))
         self.offsets = as_vector(offsets, "offsets", self.normals.shape[0])
@@ -138,7 +162,7 @@ class HalfSpaces(Constraint):
         self.group = group
         self.count = self.normals.shape[0]
 
-    def values(self, position, velocity=None) -> np.ndarray:
+    def values(self, position: ArrayLike, velocity: ArrayLike | None = None) -> np.ndarray:
         return self.normals @ np.asarray(position, dtype=float) - self.offsets
 
     def _parts(self, kin: Kinematics):
@@ -158,7 +182,7 @@ class Box(HalfSpaces):
     Infinite bounds are dropped. Rows are ordered lower bounds first, then upper bounds.
     """
 
-    def __init__(self, lower, upper, group: str = "box"):
+    def __init__(self, lower: ArrayLike, upper: ArrayLike, group: str = "box"):
         lower = np.asarray(lower, dtype=float).ravel()
         upper = np.asarray(upper, dtype=float).ravel()
         if lower.shape != upper.shape:
@@ -181,7 +205,7 @@ class Box(HalfSpaces):
 class JointPositionLimits(Box):
     """Joint limits q_min <= q <= q_max on joint kinematics (r = 2 under torque, (3.4)-(3.5))."""
 
-    def __init__(self, lower, upper, group: str = "joint_position"):
+    def __init__(self, lower: ArrayLike, upper: ArrayLike, group: str = "joint_position"):
         super().__init__(lower, upper, group=group)
 
 
@@ -191,7 +215,7 @@ class VelocityLimits(Constraint):
     h = p'_j - upper_j and h = lower_j - p'_j; h' = +-(A u + c)_j.
     """
 
-    def __init__(self, upper, lower=None, group: str = "velocity"):
+    def __init__(self, upper: ArrayLike, lower: ArrayLike | None = None, group: str = "velocity"):
         upper = np.asarray(upper, dtype=float).ravel()
         lower = -upper if lower is None else np.asarray(lower, dtype=float).ravel()
         if lower.shape != upper.shape:
@@ -210,7 +234,7 @@ class VelocityLimits(Constraint):
         self.group = group
         self.count = self.normals.shape[0]
 
-    def values(self, position, velocity=None) -> np.ndarray:
+    def values(self, position: ArrayLike, velocity: ArrayLike | None = None) -> np.ndarray:
         if velocity is None:
             raise ValueError("velocity limits need the velocity")
         return self.normals @ np.asarray(velocity, dtype=float) - self.offsets
@@ -258,7 +282,12 @@ class Spheres(Constraint):
         self.group = group
         self.move(centers, velocities, accelerations)
 
-    def move(self, centers, velocities=None, accelerations=None) -> None:
+    def move(
+        self,
+        centers: ArrayLike,
+        velocities: ArrayLike | None = None,
+        accelerations: ArrayLike | None = None,
+    ) -> None:
         """Set the centres eta (k, d) and their first two time derivatives (zero if omitted)."""
         shape = (self.count, self.dim)
         self.centers = _as_rows(centers, "centers", shape)
@@ -273,7 +302,7 @@ class Spheres(Constraint):
             else _as_rows(accelerations, "center accelerations", shape)
         )
 
-    def values(self, position, velocity=None) -> np.ndarray:
+    def values(self, position: ArrayLike, velocity: ArrayLike | None = None) -> np.ndarray:
         d = np.linalg.norm(np.asarray(position, dtype=float) - self.centers, axis=1)
         return self.sign * (self.radii - d)
 

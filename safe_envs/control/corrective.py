@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._validation import as_vector, per_row
 from .barrier import barrier_conditions
@@ -63,9 +64,9 @@ class CorrectiveControl:
         zeta_a: float | Sequence[float] = 1.0,
         zeta_b: float | Sequence[float] = 1.0,
         sampling_time: float | None = None,
-        weights=None,
-        input_lower=None,
-        input_upper=None,
+        weights: ArrayLike | None = None,
+        input_lower: ArrayLike | None = None,
+        input_upper: ArrayLike | None = None,
         boundedness: BoundednessCondition | None = None,
         solver: str = "daqp",
         analytic: bool = True,
@@ -142,7 +143,7 @@ class CorrectiveControl:
 
     def filter(
         self,
-        u_nominal,
+        u_nominal: ArrayLike,
         rows: ConstraintRows,
         lyapunov: LyapunovRate | None = None,
     ) -> tuple[np.ndarray, FilterReport]:

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 import scipy.optimize
+from numpy.typing import ArrayLike
 from scipy.linalg.lapack import dposv
 
 from .qp import solve_dense_qp
@@ -75,9 +76,9 @@ class Projector:
     def __init__(
         self,
         input_dim: int,
-        weights=None,
-        lower=None,
-        upper=None,
+        weights: ArrayLike | None = None,
+        lower: ArrayLike | None = None,
+        upper: ArrayLike | None = None,
         solver: str = "daqp",
         analytic: bool = True,
         tolerance: float = 1e-9,

@@ -43,6 +43,8 @@ class ConstraintRows:
         a = as_matrix(a, "a", (count, None))
         b = as_vector(b, "b", count) if count else np.zeros(0)
         degree = np.asarray(relative_degree)
+        if degree.size == 0:
+            degree = degree.astype(np.int64).reshape(0)
         if degree.ndim == 0:
             degree = np.full(count, int(degree))
         if degree.shape != (count,) or not np.issubdtype(degree.dtype, np.integer):

@@ -20,6 +20,7 @@ this one; kP = 10 + 2 m g gives this model the printed model's closed loop.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..control._validation import as_vector
 
@@ -52,7 +53,7 @@ class CartPole:
         d = self.M + self.m * s * s
         return np.array([[0.0], [1.0 / d], [0.0], [c / (self.l * d)]])
 
-    def step(self, x, u, dt: float) -> np.ndarray:
+    def step(self, x: ArrayLike, u: ArrayLike, dt: float) -> np.ndarray:
         """Classical Runge-Kutta step with the input held constant."""
         x = as_vector(x, "x", 4)
         u = as_vector(u, "u", 1)

@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..control._validation import as_vector
 from ..control.rows import ConstraintRows
@@ -52,14 +53,19 @@ class ControlAffineModel:
                 raise ValueError("relative_degree needs one integer >= 1 per constraint")
             if max(relative_degree) > len(_STEPS) - 1:
                 raise ValueError(f"numerical Lie derivatives support r <= {len(_STEPS) - 1}")
+        if not 1 <= max_relative_degree <= len(_STEPS) - 1:
+            raise ValueError(
+                f"max_relative_degree must be between 1 and {len(_STEPS) - 1} "
+                "(nested finite differences lose accuracy beyond)"
+            )
         self.relative_degree = relative_degree
         self.max_relative_degree = max_relative_degree
         self.groups = groups
 
-    def dynamics(self, x, u) -> np.ndarray:
+    def dynamics(self, x: ArrayLike, u: ArrayLike) -> np.ndarray:
         return self.f(x) + self.G(x) @ u
 
-    def step(self, x, u, dt: float) -> np.ndarray:
+    def step(self, x: ArrayLike, u: ArrayLike, dt: float) -> np.ndarray:
         """Classical Runge-Kutta step with the input held constant."""
         x = np.asarray(x, dtype=float)
         k1 = self.dynamics(x, u)
@@ -82,7 +88,7 @@ class ControlAffineModel:
 
         return derivative
 
-    def rows(self, x) -> ConstraintRows:
+    def rows(self, x: ArrayLike) -> ConstraintRows:
         """I/O-linearization of every constraint at state x."""
         x = as_vector(x, "x")
         G = np.asarray(self.G(x), dtype=float)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..control._validation import as_vector
 from ..control.constraints import Kinematics
@@ -48,12 +49,13 @@ class CartesianMass:
     def G(self, x: np.ndarray) -> np.ndarray:
         return np.vstack((np.zeros((self.dim, self.dim)), self.inverse_mass))
 
-    def kinematics(self, x) -> Kinematics:
+    def kinematics(self, x: ArrayLike) -> Kinematics:
         """Kinematics of p: p'' = M_p^-1 u (3.82)."""
+        x = as_vector(x, "x", self.state_dim)
         d = self.dim
         return Kinematics.trusted(x[:d], x[d:], self.inverse_mass, self._zero)
 
-    def step(self, x, u, dt: float) -> np.ndarray:
+    def step(self, x: ArrayLike, u: ArrayLike, dt: float) -> np.ndarray:
         """Exact zero-order-hold step: the acceleration is constant over ``dt``."""
         x = as_vector(x, "x", self.state_dim)
         acc = self.inverse_mass @ as_vector(u, "u", self.dim)
