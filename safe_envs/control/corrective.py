@@ -185,7 +185,6 @@ class CorrectiveControl:
                 p.zeta_b[sel],
                 p.gamma[sel],
             )
-            _require_finite(barrier_G.sum() + barrier_g.sum())
             outside = out if p.all_barrier else _scatter(p.none, p.barrier, out)
             fixed_G.append(barrier_G)
             fixed_g.append(barrier_g)
@@ -260,7 +259,7 @@ class CorrectiveControl:
             proj = self.projector.project(u_no, G, g)
             iterations = 1
         else:
-            proj = Projection(u_no, "nominal", True)
+            proj = Projection(u_no.copy(), "nominal", True)
             iterations = 0
         b_max = np.zeros(rows.a.shape[0], dtype=bool)
         z_c = np.empty(rows.a.shape[0])

@@ -138,7 +138,7 @@ class Projector:
         violated = residual > self._tolerances(G, g, u_nominal)
         any_violated = bool(violated.any())
         if not any_violated and self.within_bounds(u_nominal):
-            return Projection(u_nominal, "nominal", True, nominal_violated=violated)
+            return Projection(u_nominal.copy(), "nominal", True, nominal_violated=violated)
         if self.analytic and any_violated:
             u = self._analytic(u_nominal, G, g, residual, violated)
             if u is not None:

@@ -252,3 +252,16 @@ def test_relative_degree_three_constraint_is_kept():
     continuous_worst = triple_integrator_run(None)
     assert continuous_worst < 1e-3  # only the one-step switching delay (measured ~-0.011)
     assert triple_integrator_run(None, filtered=False) > 1.0  # unfiltered: y = -1 + t^3/6
+
+
+@pytest.mark.parametrize("method", ["invariance", "cbf"])
+def test_nan_in_input_rows_raises_for_every_method(method):
+    rows = ConstraintRows.trusted(
+        np.array([[-0.01, 1.0]]),
+        np.array([[np.nan]]),
+        np.zeros(1),
+        np.array([2]),
+        np.array(["x"], dtype=object),
+    )
+    with pytest.raises(ValueError, match="NaN or inf"):
+        CorrectiveControl(1, method=method, sampling_time=1e-3).filter([1.0], rows)
