@@ -45,7 +45,7 @@ def barrier_conditions(
     """Linear conditions G u <= g from (3.74) for every row.
 
     Returns ``(G, g, barrier, outside)``; ``outside`` marks rows outside the admissible set,
-    which carry the invariance recovery condition instead.
+    which carry the invariance recovery condition instead (None when there are none).
     """
     if derivatives.shape[1] > 2 and (relative_degree > 2).any():
         raise ValueError(
@@ -68,9 +68,9 @@ def barrier_conditions(
         # r = 2: B' = -slope y' + kappa y'' with kappa = 2 zeta_a zeta_b y'/(1 + zeta_b y'^2)^2,
         # y' = -h', y'' = -(a u + b). Rows with r = 1 have h' = 0, so kappa = 0 for them.
         dy = -derivatives[:, 1]
-        dy2 = dy * dy
-        barrier = log_barrier + zeta_a * zeta_b * dy2 / (1.0 + zeta_b * dy2)
-        kappa = 2.0 * zeta_a * zeta_b * dy / (1.0 + zeta_b * dy2) ** 2
+        gain = zeta_a * zeta_b * dy / (1.0 + zeta_b * dy * dy)  # zeta_a zeta_b y'/(1 + ...)
+        barrier = log_barrier + gain * dy
+        kappa = 2.0 * gain / (1.0 + zeta_b * dy * dy)
         rate = mu / barrier
         if relative_degree.min() == 2:
             G = (-kappa)[:, None] * a
@@ -79,6 +79,8 @@ def barrier_conditions(
             one = relative_degree == 1
             G = np.where(one, 1.0, -kappa)[:, None] * a
             g = np.where(one, rate / slope - b, rate + slope * dy + kappa * b)
+    if not any_outside:
+        return G, g, barrier, None
     outside = h >= 0
     if any_outside:
         phi = invariance_function(derivatives[outside], relative_degree[outside], gamma[outside])

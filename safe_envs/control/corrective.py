@@ -185,7 +185,8 @@ class CorrectiveControl:
                 p.zeta_b[sel],
                 p.gamma[sel],
             )
-            outside = out if p.all_barrier else _scatter(p.none, p.barrier, out)
+            if out is not None:
+                outside = out if p.all_barrier else _scatter(p.none, p.barrier, out)
             fixed_G.append(barrier_G)
             fixed_g.append(barrier_g)
         if lyapunov is not None:
@@ -303,16 +304,20 @@ class CorrectiveControl:
     ) -> FilterReport:
         u = proj.u
         invariance_active = active
-        diff = u - u_no
-        correction = float(np.sqrt(diff @ diff))
+        if proj.path == "nominal":
+            correction = 0.0
+        else:
+            diff = u - u_no
+            correction = float(np.sqrt(diff @ diff))
         if barrier_G is not None and proj.nominal_violated is not None:
             # A CBF row counts as active when the nominal input violated its condition (so it
             # shaped the correction) or it is outside and carries the recovery condition. Its
             # conditions follow the invariance rows' conditions in the projection.
             offset = int(active.sum())
             shaped = proj.nominal_violated[offset : offset + barrier_G.shape[0]]
-            active = active.copy()
-            active[barrier] = shaped | outside[barrier]
+            if shaped.any() or outside.any():
+                active = active.copy()
+                active[barrier] = shaped | outside[barrier]
         violated = proj.violated
         if violated.size:
             # Positions in the stacked conditions -> constraint indices (-1: boundedness row).
