@@ -262,6 +262,7 @@ class CorrectiveControl:
         else:
             proj = Projection(u_no.copy(), "nominal", True)
             iterations = 0
+        grown = False
         b_max = np.zeros(rows.a.shape[0], dtype=bool)
         z_c = np.empty(rows.a.shape[0])
         while True:
@@ -270,7 +271,7 @@ class CorrectiveControl:
             )
             if p.any_barrier:
                 phi_max[p.barrier] = -np.inf
-            if iterations and b_max.any():
+            if grown:
                 phi_max[b_max] = -np.inf
             top = phi_max.max() if phi_max.shape[0] else -np.inf
             if math.isnan(top) or top == math.inf:  # NaN/inf in a or b shows up here
@@ -279,6 +280,7 @@ class CorrectiveControl:
                 break
             new = phi_max >= 0
             b_max |= new
+            grown = True
             z_c[new] = _sampled_pseudo_input(
                 phi[new], D[new], r[new], p.gamma[new], self.sampling_time
             )
@@ -372,8 +374,10 @@ def _sampled_pseudo_input(phi, D, r, gamma, T) -> np.ndarray:
     Rows enter B_max only once they are (or would become) active; a row in B_max with
     Phi_i[k] < 0 keeps gamma_hat_i for the rest of Algorithm 1, which keeps Phi_i^max <= 0.
     """
-    z_c = corrective_pseudo_input(phi, D, r, gamma)
     below = phi < 0
+    if below.all():  # the usual case: rows about to become active during the step (3.54)
+        return adapted_gamma(D, r, gamma, T)
+    z_c = corrective_pseudo_input(phi, D, r, gamma)
     if below.any():
         z_c[below] = adapted_gamma(D[below], r[below], gamma[below], T)
     return z_c

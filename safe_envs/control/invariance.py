@@ -95,9 +95,8 @@ def corrective_pseudo_input(
     """
     drift = free_motion_sign(derivatives, relative_degree)
     push = ((phi > 0) & (drift >= 0)) | ((phi == 0) & (drift > 0))
-    high = relative_degree >= 3
-    if high.any():
-        for i in np.flatnonzero(high & (phi >= 0)):
+    if derivatives.shape[1] >= 3:
+        for i in np.flatnonzero((relative_degree >= 3) & (phi >= 0)):
             push[i] = phi[i] > 0 or _free_motion_peak(derivatives[i, : relative_degree[i]]) > 0
     z_c = np.where(push, gamma, 0.0)
     return np.where(phi >= 0, z_c, np.inf)

@@ -88,9 +88,12 @@ def max_invariance_over_interval(derivatives, relative_degree, gamma, z, dt: flo
         for i in np.flatnonzero(relative_degree >= 3):
             peak = _output_peak(derivatives[i, : relative_degree[i]], float(z[i]), dt)
             phi_max[i] = max(phi_max[i], peak)
-    # h' falling through zero inside the step (r = 2 rows only: r = 1 rows have h' = 0).
+    # h' falling through zero inside the step, for r = 2 rows (r = 1 rows have h' = 0 in the
+    # table; r >= 3 rows are covered by their output peak above).
     dh = derivatives[:, 1]
-    crossing = (dh > 0) & (dh_next < 0) & (relative_degree == 2)
+    crossing = (dh > 0) & (dh_next < 0)
+    if derivatives.shape[1] > 2:
+        crossing &= relative_degree == 2
     if crossing.any():
         peak = h[crossing] - dh[crossing] ** 2 / (2.0 * z[crossing])
         phi_max[crossing] = np.maximum(phi_max[crossing], peak)
