@@ -175,7 +175,7 @@ class Projector:
         accepted only if lambda >= 0 and u satisfies every condition (then it is the unique
         optimum of (3.31), Lemma 3.3).
         """
-        index = np.flatnonzero(violated)
+        index = violated.nonzero()[0]
         if index.size == 1:
             row = G[index[0]]
             wrow = self.w_wt @ row if self.weighted else row
@@ -201,7 +201,8 @@ class Projector:
             _, multipliers, info = dposv(wgt @ rows.T, residual[index])
             if info != 0:
                 return None
-        if (multipliers < -1e-12 * (1.0 + np.abs(multipliers).max())).any():
+        smallest = multipliers.min()
+        if smallest < 0 and smallest < -1e-12 * (1.0 + np.abs(multipliers).max()):
             return None
         u = u_nominal - wgt.T @ multipliers
         return u if self.admissible(G, g, u) else None

@@ -103,18 +103,18 @@ def max_invariance_over_interval(derivatives, relative_degree, gamma, z, dt: flo
 def adapted_gamma(derivatives, relative_degree, gamma, dt: float) -> np.ndarray:
     """gamma_hat_i with Phi_i^max(gamma_hat_i) <= 0, (3.55), for rows with Phi_i[k] < 0."""
     h = derivatives[:, 0]
-    out = np.full(h.shape[0], np.nan)
-    one = relative_degree == 1
-    out[one] = -h[one] / dt
-    two = relative_degree == 2
-    if two.any():
-        dh = derivatives[two, 1]
-        hh = np.minimum(h[two], -1e-300)  # Phi[k] < 0 implies h < 0
-        out[two] = np.where(dh > 0, dh**2 / (2.0 * hh), -dh / dt)
-    for i in np.flatnonzero(relative_degree >= 3):
-        out[i] = _bisect_gamma(
-            derivatives[i : i + 1], relative_degree[i : i + 1], gamma[i : i + 1], dt
-        )
+    if derivatives.shape[1] == 1:  # every row has r = 1
+        return -h / dt
+    dh = derivatives[:, 1]
+    hh = np.minimum(h, -1e-300)  # Phi[k] < 0 implies h < 0
+    out = np.where(dh > 0, dh * dh / (2.0 * hh), -dh / dt)
+    if relative_degree.min() == 1:
+        out = np.where(relative_degree == 1, -h / dt, out)
+    if derivatives.shape[1] > 2:
+        for i in np.flatnonzero(relative_degree >= 3):
+            out[i] = _bisect_gamma(
+                derivatives[i : i + 1], relative_degree[i : i + 1], gamma[i : i + 1], dt
+            )
     return out
 
 
