@@ -11,10 +11,12 @@ conditions (or every backend fails) the documented fallbacks apply, in this orde
 1. ``"slack"``: input bounds stay hard, the conditions are softened with non-negative slacks
    s weighted by ``slack_weight`` (min ||W^-1(u - u_nominal)||^2 + slack_weight ||s||^2,
    G u - s <= g). This is the input that violates the conditions least (in the weighted sense).
-2. ``"least_squares"``: if the slack QP fails too, the bounded least-squares input minimizing
-   ||max(G u - g, 0)||-like residual ||G u - g|| over the violated rows (scipy's lsq_linear).
+2. ``"least_squares"``: if the slack QP fails too, the correction d = u - u_nominal that
+   solves the violated rows G_v d = g_v - G_v u_nominal in the least-squares sense within the
+   (shifted) input bounds (scipy's lsq_linear), starting from the clipped nominal input.
 
-Either way the result is finite, within the input bounds, and ``feasible`` is False.
+Either way the result is finite and within the input bounds; ``feasible`` says whether it
+satisfies every condition, and ``violated`` lists the conditions it does not.
 """
 
 from __future__ import annotations
