@@ -82,12 +82,10 @@ def barrier_conditions(
     if not any_outside:
         return G, g, barrier, None
     outside = h >= 0
-    if any_outside:
-        phi = invariance_function(derivatives[outside], relative_degree[outside], gamma[outside])
-        z_c = corrective_pseudo_input(
-            np.maximum(phi, 0.0), derivatives[outside], relative_degree[outside], gamma[outside]
-        )
-        G[outside] = a[outside]
-        g[outside] = z_c - b[outside]
-        barrier = np.where(outside, np.inf, barrier)
-    return G, g, barrier, outside
+    phi = invariance_function(derivatives[outside], relative_degree[outside], gamma[outside])
+    z_c = corrective_pseudo_input(
+        np.maximum(phi, 0.0), derivatives[outside], relative_degree[outside], gamma[outside]
+    )
+    G[outside] = a[outside]
+    g[outside] = z_c - b[outside]
+    return G, g, np.where(outside, np.inf, barrier), outside

@@ -134,6 +134,7 @@ class CorrectiveControl:
             zeta_b=per_row(self._zeta_b, "zeta_b", count, positive=True),
             barrier=barrier,
             any_barrier=bool(barrier.any()),
+            barrier_count=int(barrier.sum()),
             all_barrier=bool(barrier.all()) and count > 0,
             none=np.zeros(count, dtype=bool),
         )
@@ -172,7 +173,7 @@ class CorrectiveControl:
         fixed_G: list[np.ndarray] = []
         fixed_g: list[np.ndarray] = []
         outside = p.none
-        barrier_G = barrier_g = barrier_values = None
+        barrier_values = None
         if p.any_barrier:
             sel = slice(None) if p.all_barrier else p.barrier
             barrier_G, barrier_g, barrier_values, out = barrier_conditions(
@@ -231,9 +232,7 @@ class CorrectiveControl:
                     )
 
         if self.sampling_time is not None and phi is not None:
-            return self._sampled(
-                u_no, rows, phi, p, fixed_G, fixed_g, values, outside, barrier_G, barrier_g
-            )
+            return self._sampled(u_no, rows, phi, p, fixed_G, fixed_g, values, outside)
 
         if phi is None:
             active = p.none
@@ -247,11 +246,9 @@ class CorrectiveControl:
         else:
             G, g = _stack(fixed_G, fixed_g, self.input_dim)
         proj = self.projector.project(u_no, G, g)
-        return proj.u, self._report(
-            u_no, proj, active, values, rows, outside, 1, barrier_G, barrier_g, p.barrier
-        )
+        return proj.u, self._report(u_no, proj, active, values, rows, outside, 1, p)
 
-    def _sampled(self, u_no, rows, phi, p, fixed_G, fixed_g, values, outside, barrier_G, barrier_g):
+    def _sampled(self, u_no, rows, phi, p, fixed_G, fixed_g, values, outside):
         """Algorithm 1: grow B_max until the extended active set (3.52) stops changing."""
         D, r, a, b = rows.derivatives, rows.relative_degree, rows.a, rows.b
         m = self.input_dim
@@ -287,9 +284,7 @@ class CorrectiveControl:
             G, g = _stack([a[b_max], *fixed_G], [z_c[b_max] - b[b_max], *fixed_g], m)
             proj = self.projector.project(u_no, G, g)
             iterations += 1
-        return proj.u, self._report(
-            u_no, proj, b_max, values, rows, outside, iterations, barrier_G, barrier_g, p.barrier
-        )
+        return proj.u, self._report(u_no, proj, b_max, values, rows, outside, iterations, p)
 
     def _report(
         self,
@@ -300,9 +295,7 @@ class CorrectiveControl:
         rows,
         outside,
         iterations,
-        barrier_G,
-        barrier_g,
-        barrier,
+        p: _RowParameters,
     ) -> FilterReport:
         u = proj.u
         invariance_active = active
@@ -311,21 +304,21 @@ class CorrectiveControl:
         else:
             diff = u - u_no
             correction = float(np.sqrt(diff @ diff))
-        if barrier_G is not None and proj.nominal_violated is not None:
+        if p.any_barrier and proj.nominal_violated is not None:
             # A CBF row counts as active when the nominal input violated its condition (so it
             # shaped the correction) or it is outside and carries the recovery condition. Its
             # conditions follow the invariance rows' conditions in the projection.
             offset = int(active.sum())
-            shaped = proj.nominal_violated[offset : offset + barrier_G.shape[0]]
+            shaped = proj.nominal_violated[offset : offset + p.barrier_count]
             if shaped.any() or outside.any():
                 active = active.copy()
-                active[barrier] = shaped | outside[barrier]
+                active[p.barrier] = shaped | outside[p.barrier]
         violated = proj.violated
         if violated.size:
             # Positions in the stacked conditions -> constraint indices (-1: boundedness row).
             owners = [np.flatnonzero(invariance_active)]
-            if barrier_G is not None:
-                owners.append(np.flatnonzero(barrier))
+            if p.any_barrier:
+                owners.append(np.flatnonzero(p.barrier))
             owners.append(np.array([-1]))
             violated = np.concatenate(owners)[violated]
         return FilterReport(
@@ -353,6 +346,7 @@ class _RowParameters:
     zeta_b: np.ndarray
     barrier: np.ndarray
     any_barrier: bool
+    barrier_count: int
     all_barrier: bool
     none: np.ndarray  # read-only all-False mask, shared by reports
 
