@@ -1,0 +1,20 @@
+"""Registration of the env IDs with Gymnasium (the only side effect of ``import safe_envs``)."""
+
+from __future__ import annotations
+
+import gymnasium
+
+#: id -> (entry point, max_episode_steps)
+ENVS = {
+    "safe_envs/SafeReach-v0": ("safe_envs.envs.reach:SafeReachEnv", 200),
+    "safe_envs/SafeReachTorque-v0": ("safe_envs.envs.reach_torque:SafeReachTorqueEnv", 300),
+    "safe_envs/SafeCartPole-v0": ("safe_envs.envs.cart_pole:SafeCartPoleEnv", 500),
+    "safe_envs/SafePointMass-v0": ("safe_envs.envs.point_mass:SafePointMassEnv", 1000),
+}
+
+
+def register_envs() -> None:
+    """Register every env once (importing twice, or reloading, is harmless)."""
+    for env_id, (entry_point, steps) in ENVS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(id=env_id, entry_point=entry_point, max_episode_steps=steps)

@@ -1,0 +1,234 @@
+"""SafePointMass-v0: a disc robot among moving spherical obstacles (thesis sec. 4.5 setup)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from ..control import Box, ConstraintSet, Kinematics, Spheres
+from .base import SafeEnv
+from .simulation import GOAL_RGBA, OBSTACLE_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
+from .trajectories import WaypointPath
+
+
+class SafePointMassEnv(SafeEnv):
+    """A disc of radius r_x = 1 m with double-integrator dynamics p'' = u in the plane.
+
+    The robot starts at [0, 0] m and must reach the goal [10, 10] m (Table 4.1) among
+    ``obstacles`` discs whose centres follow endless C1 splines (the cubic of sec. 4.5.3)
+    through random waypoints; with ``walls=True`` the plane is closed by four walls.
+
+    Constraints (all relative degree 2 in the acceleration u):
+
+    * ``obstacles``: h_i = (r_x + r_i) - ||p - c_i|| (4.29), one per obstacle, with the
+      centre's velocity and acceleration known exactly;
+    * ``walls`` (optional): the robot's centre stays in the arena shrunk by r_x.
+
+    The double integrator is integrated exactly over each control period (zero-order hold),
+    so sampled-time invariance control keeps every h <= 0 up to round-off; PyBullet holds the
+    scene (robot, obstacles, walls, goal) and renders it.
+
+    Action: the acceleration u = ``max_acceleration`` * action [m/s^2].
+    Observation (float32): p, p', goal - p, then c_i - p and c_i' per obstacle.
+    Reward: progress toward the goal, d_{k-1} - d_k [m], plus 10 on arrival, minus
+    0.01 ||action||^2. The episode ends (``terminated``) when ||p - goal|| < ``goal_tolerance``.
+
+    Args:
+        render_mode: ``"rgb_array"`` or ``"human"``.
+        obstacles: number of moving obstacles.
+        obstacle_radius: r_i [m]. obstacle_speed: mean speed of the obstacles [m/s].
+        walls: add the four walls of the arena.
+        arena: (lower, upper) corner coordinate of the square arena [m].
+        max_acceleration: acceleration per unit action [m/s^2].
+        control_period: T_A [s].
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        obstacles: int = 2,
+        obstacle_radius: float = 1.0,
+        obstacle_speed: float = 1.0,
+        walls: bool = False,
+        arena: tuple[float, float] = (-2.0, 12.0),
+        robot_radius: float = 1.0,
+        start: tuple[float, float] = (0.0, 0.0),
+        goal: tuple[float, float] = (10.0, 10.0),
+        goal_tolerance: float = 0.5,
+        max_acceleration: float = 2.0,
+        control_period: float = 0.02,
+    ):
+        super().__init__(render_mode)
+        if int(obstacles) != obstacles or obstacles < 0:
+            raise ValueError(f"obstacles must be a non-negative integer, got {obstacles!r}")
+        if obstacles == 0 and not walls:
+            raise ValueError("SafePointMass needs at least one obstacle or walls=True")
+        for name, value in (
+            ("obstacle_radius", obstacle_radius),
+            ("obstacle_speed", obstacle_speed),
+            ("robot_radius", robot_radius),
+            ("max_acceleration", max_acceleration),
+            ("control_period", control_period),
+            ("goal_tolerance", goal_tolerance),
+        ):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be positive, got {value!r}")
+        self.n_obstacles = int(obstacles)
+        self.obstacle_radius = float(obstacle_radius)
+        self.obstacle_speed = float(obstacle_speed)
+        self.walls = bool(walls)
+        self.arena = (float(arena[0]), float(arena[1]))
+        self.robot_radius = float(robot_radius)
+        self.start = np.asarray(start, dtype=float)
+        self.goal = np.asarray(goal, dtype=float)
+        self.goal_tolerance = float(goal_tolerance)
+        self.control_period = float(control_period)
+        self.input_scale = np.full(2, float(max_acceleration))
+
+        parts = []
+        if self.n_obstacles:
+            self.obstacle_constraint = Spheres(
+                np.zeros((self.n_obstacles, 2)),
+                radii=self.robot_radius + self.obstacle_radius,
+                group="obstacles",
+            )
+            parts.append(self.obstacle_constraint)
+        if self.walls:
+            lo, hi = self.arena[0] + self.robot_radius, self.arena[1] - self.robot_radius
+            parts.append(Box([lo, lo], [hi, hi], group="walls"))
+        self.constraints = ConstraintSet(parts)
+        self.constraint_groups = tuple(self.constraints.groups)
+
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        obs_dim = 6 + 4 * self.n_obstacles
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
+
+        self._identity = np.eye(2)
+        self._zero = np.zeros(2)
+        self.sim = Simulation(timestep=self.control_period, gui=render_mode == "human")
+        self._build_scene()
+        self.time = 0.0
+        self.position = self.start.copy()
+        self.velocity = np.zeros(2)
+        self._paths: list[WaypointPath] = []
+
+    def _build_scene(self) -> None:
+        sim = self.sim
+        self._robot_body = sim.add_cylinder(self.robot_radius, 0.4, ROBOT_RGBA)
+        self._goal_body = sim.add_cylinder(self.goal_tolerance, 0.02, GOAL_RGBA)
+        sim.move(self._goal_body, (*self.goal, 0.0))
+        self._obstacle_bodies = [
+            sim.add_cylinder(self.obstacle_radius, 0.6, OBSTACLE_RGBA)
+            for _ in range(self.n_obstacles)
+        ]
+        lo, hi = self.arena
+        mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        sim.add_slab((mid, mid, -0.05), (half, half, 0.05), (0.85, 0.85, 0.85, 1.0))
+        if self.walls:
+            for centre, extent in (
+                ((lo - 0.1, mid, 0.3), (0.1, half + 0.2, 0.3)),
+                ((hi + 0.1, mid, 0.3), (0.1, half + 0.2, 0.3)),
+                ((mid, lo - 0.1, 0.3), (half, 0.1, 0.3)),
+                ((mid, hi + 0.1, 0.3), (half, 0.1, 0.3)),
+            ):
+                sim.add_slab(centre, extent, WORKSPACE_RGBA)
+
+    # ------------------------------------------------------------------ episode
+    def _reset_scene(self, options: dict) -> None:
+        self.time = 0.0
+        self.position = self.start.copy()
+        self.velocity = np.zeros(2)
+        margin = 0.5 * self.robot_radius + self.obstacle_radius
+        lower = np.array([self.arena[0] + margin] * 2)
+        upper = np.array([self.arena[1] - margin] * 2)
+        clearance = self.robot_radius + self.obstacle_radius + 1.0
+        self._paths = []
+        for _ in range(self.n_obstacles):
+            for _attempt in range(1000):  # obstacles start clear of the robot
+                start = self.np_random.uniform(lower, upper)
+                if np.linalg.norm(start - self.start) > clearance + 2.0:
+                    break
+            self._paths.append(
+                WaypointPath(self.np_random, start, lower, upper, self.obstacle_speed)
+            )
+        self._move_obstacles()
+        self._distance = float(np.linalg.norm(self.goal - self.position))
+
+    def _move_obstacles(self) -> None:
+        if not self.n_obstacles:
+            return
+        states = [path(self.time) for path in self._paths]
+        con = self.obstacle_constraint
+        # The paths give finite arrays of the right shape: set them without re-validation.
+        con.centers = np.array([s[0] for s in states])
+        con.velocities = np.array([s[1] for s in states])
+        con.accelerations = np.array([s[2] for s in states])
+
+    def _simulate(self, u: np.ndarray) -> None:
+        T = self.control_period
+        self.position = self.position + T * self.velocity + (0.5 * T * T) * u
+        self.velocity = self.velocity + T * u
+        self.time += T
+        self._move_obstacles()
+        self._action_penalty = 0.01 * float(np.dot(u, u)) / float(self.input_scale[0]) ** 2
+
+    # ------------------------------------------------------------------ safety contract
+    def constraint_values(self) -> np.ndarray:
+        return self.constraints.values((self.position, self.velocity))
+
+    def safety_rows(self):
+        kin = Kinematics.trusted(self.position, self.velocity, self._identity, self._zero)
+        return self.constraints.linearize(kin)
+
+    def filter_defaults(self, method: str) -> dict[str, Any]:
+        """Table 4.1: gamma = -50 1/s^2; CBF: mu = 10 1/s, zeta_a = zeta_b = 1 (Table 3.3)."""
+        if method == "cbf":
+            return {"mu": 10.0, "zeta_a": 1.0, "zeta_b": 1.0, "gamma": -50.0}
+        return {"gamma": -50.0}
+
+    # ------------------------------------------------------------------ Gymnasium hooks
+    def _observation(self) -> np.ndarray:
+        parts = [self.position, self.velocity, self.goal - self.position]
+        if self.n_obstacles:
+            con = self.obstacle_constraint
+            parts.append((con.centers - self.position).ravel())
+            parts.append(con.velocities.ravel())
+        return np.concatenate(parts).astype(np.float32)
+
+    def _reward(self, u: np.ndarray) -> float:
+        distance = float(np.linalg.norm(self.goal - self.position))
+        reward = self._distance - distance - self._action_penalty
+        self._distance = distance
+        if distance < self.goal_tolerance:
+            reward += 10.0
+        return reward
+
+    def _task_terminated(self) -> bool:
+        return self._distance < self.goal_tolerance
+
+    def _state_is_finite(self) -> bool:
+        return bool(np.isfinite(self.position).all() and np.isfinite(self.velocity).all())
+
+    def _sync_scene(self) -> None:
+        sim = self.sim
+        sim.move(self._robot_body, (*self.position, 0.2))
+        if self.n_obstacles:
+            for body, centre in zip(
+                self._obstacle_bodies, self.obstacle_constraint.centers, strict=True
+            ):
+                sim.move(body, (*centre, 0.3))
+
+    def _render_frame(self) -> np.ndarray:
+        self._sync_scene()
+        mid = 0.5 * (self.arena[0] + self.arena[1])
+        return self.sim.render(
+            target=(mid, mid, 0.0), distance=1.3 * (self.arena[1] - self.arena[0]),
+            yaw=0.0, pitch=-89.0
+        )
+
+    def _extra_info(self) -> dict[str, Any]:
+        return {"position": self.position.copy(), "distance_to_goal": self._distance}

@@ -1,0 +1,163 @@
+"""A PyBullet physics client owned by one environment instance.
+
+Each env holds its own :class:`Simulation` (one client, about 28 MB) and releases it in
+``close()``. Constraint geometry is drawn with visual-only bodies (no collision shape), so it
+appears in TinyRenderer images and never touches the physics.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import warnings
+from collections.abc import Sequence
+
+import numpy as np
+import pybullet
+import pybullet_data
+from pybullet_utils import bullet_client
+
+# Colours of the constraint geometry in rendered images (RGBA).
+WORKSPACE_RGBA = (0.1, 0.6, 0.1, 1.0)
+HUMAN_RGBA = (0.95, 0.6, 0.45, 1.0)
+OBSTACLE_RGBA = (0.85, 0.2, 0.2, 1.0)
+GOAL_RGBA = (1.0, 0.85, 0.0, 1.0)
+ROBOT_RGBA = (0.2, 0.35, 0.9, 1.0)
+
+
+class Simulation:
+    """One PyBullet client: DIRECT by default, GUI for ``render_mode="human"``.
+
+    Args:
+        timestep: physics step [s].
+        gui: open the GUI (needs a display).
+        gravity: gravity vector [m/s^2] in the world frame.
+    """
+
+    def __init__(
+        self,
+        timestep: float,
+        gui: bool = False,
+        gravity: Sequence[float] = (0.0, 0.0, -9.81),
+    ):
+        if gui and not _display_available():
+            warnings.warn(
+                "render_mode='human' needs a display for the PyBullet GUI and none was found "
+                "(DISPLAY is unset); simulating headless instead",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+            gui = False
+        self.gui = gui
+        self.client = bullet_client.BulletClient(
+            connection_mode=pybullet.GUI if gui else pybullet.DIRECT
+        )
+        self.client.setAdditionalSearchPath(pybullet_data.getDataPath())
+        self.client.setTimeStep(timestep)
+        self.client.setGravity(*gravity)
+        self.timestep = timestep
+        self._closed = False
+
+    def load_urdf(self, name: str, position=(0.0, 0.0, 0.0), fixed_base: bool = True) -> int:
+        """Load a URDF from ``pybullet_data`` (or an absolute path); returns the body id."""
+        return self.client.loadURDF(name, basePosition=position, useFixedBase=fixed_base)
+
+    def add_sphere(self, radius: float, rgba=OBSTACLE_RGBA, position=(0.0, 0.0, 0.0)) -> int:
+        """A visual-only sphere (drawn, never collides)."""
+        shape = self.client.createVisualShape(pybullet.GEOM_SPHERE, radius=radius, rgbaColor=rgba)
+        return self.client.createMultiBody(
+            baseMass=0.0, baseVisualShapeIndex=shape, basePosition=position
+        )
+
+    def add_cylinder(self, radius: float, height: float, rgba, position=(0.0, 0.0, 0.0)) -> int:
+        """A visual-only upright cylinder (discs of the planar robots)."""
+        shape = self.client.createVisualShape(
+            pybullet.GEOM_CYLINDER, radius=radius, length=height, rgbaColor=rgba
+        )
+        return self.client.createMultiBody(
+            baseMass=0.0, baseVisualShapeIndex=shape, basePosition=position
+        )
+
+    def add_box_edges(self, lower, upper, rgba=WORKSPACE_RGBA, thickness: float = 0.005) -> int:
+        """The 12 edges of the axis-aligned box [lower, upper] as one visual-only body."""
+        lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+        centre, half = 0.5 * (lower + upper), 0.5 * (upper - lower)
+        extents, offsets = [], []
+        for axis in range(3):
+            others = [k for k in range(3) if k != axis]
+            for s1 in (-1.0, 1.0):
+                for s2 in (-1.0, 1.0):
+                    extent = np.full(3, 0.5 * thickness)
+                    extent[axis] = half[axis]
+                    offset = np.zeros(3)
+                    offset[others[0]] = s1 * half[others[0]]
+                    offset[others[1]] = s2 * half[others[1]]
+                    extents.append(extent.tolist())
+                    offsets.append(offset.tolist())
+        shape = self.client.createVisualShapeArray(
+            shapeTypes=[pybullet.GEOM_BOX] * 12,
+            halfExtents=extents,
+            visualFramePositions=offsets,
+            rgbaColors=[list(rgba)] * 12,
+        )
+        return self.client.createMultiBody(
+            baseMass=0.0, baseVisualShapeIndex=shape, basePosition=centre.tolist()
+        )
+
+    def add_slab(self, centre, half_extents, rgba) -> int:
+        """A visual-only box (walls, track ends)."""
+        shape = self.client.createVisualShape(
+            pybullet.GEOM_BOX, halfExtents=list(half_extents), rgbaColor=rgba
+        )
+        return self.client.createMultiBody(
+            baseMass=0.0, baseVisualShapeIndex=shape, basePosition=list(centre)
+        )
+
+    def move(self, body: int, position) -> None:
+        """Place a marker body at ``position`` (orientation unchanged)."""
+        self.client.resetBasePositionAndOrientation(body, list(position), (0.0, 0.0, 0.0, 1.0))
+
+    def render(
+        self,
+        target,
+        distance: float,
+        yaw: float,
+        pitch: float,
+        width: int = 320,
+        height: int = 240,
+    ) -> np.ndarray:
+        """An RGB image ``(height, width, 3)`` uint8 from PyBullet's TinyRenderer."""
+        view = self.client.computeViewMatrixFromYawPitchRoll(
+            cameraTargetPosition=list(target),
+            distance=distance,
+            yaw=yaw,
+            pitch=pitch,
+            roll=0.0,
+            upAxisIndex=2,
+        )
+        projection = self.client.computeProjectionMatrixFOV(
+            fov=60.0, aspect=width / height, nearVal=0.05, farVal=100.0
+        )
+        _, _, rgba, _, _ = self.client.getCameraImage(
+            width,
+            height,
+            viewMatrix=view,
+            projectionMatrix=projection,
+            renderer=pybullet.ER_TINY_RENDERER,
+        )
+        return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3].copy()
+
+    def close(self) -> None:
+        """Disconnect the client (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            try:
+                self.client.disconnect()
+            except pybullet.error:
+                pass
+
+
+def _display_available() -> bool:
+    if sys.platform.startswith("linux"):
+        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return True

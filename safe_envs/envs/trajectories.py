@@ -1,0 +1,109 @@
+"""Smooth reference motions for the simulated human hand and the moving obstacles.
+
+Both give position, velocity and acceleration at any time, so the sphere constraints around
+them know eta, eta' and eta'' exactly (sec. 3.4.2 derives them from motion tracking).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class MinimumJerk:
+    """Minimum-jerk motion from ``start`` to ``goal`` in ``duration`` seconds.
+
+    q(s) = q0 + (qf - q0)(10 s^3 - 15 s^4 + 6 s^5), s = t / duration: zero velocity and
+    acceleration at both ends, the usual model of human reaching motion.
+    """
+
+    def __init__(self, start, goal, duration: float, t0: float = 0.0):
+        if not duration > 0:
+            raise ValueError(f"duration must be positive, got {duration}")
+        self.start = np.asarray(start, dtype=float)
+        self.delta = np.asarray(goal, dtype=float) - self.start
+        self.duration = float(duration)
+        self.t0 = float(t0)
+
+    @property
+    def end_time(self) -> float:
+        return self.t0 + self.duration
+
+    def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity, acceleration at time ``t`` (held at the ends)."""
+        T = self.duration
+        s = min(max((t - self.t0) / T, 0.0), 1.0)
+        s2 = s * s
+        shape = s2 * s * (10.0 - 15.0 * s + 6.0 * s2)
+        rate = s2 * (30.0 - 60.0 * s + 30.0 * s2) / T
+        curvature = s * (60.0 - 180.0 * s + 120.0 * s2) / (T * T)
+        return self.start + shape * self.delta, rate * self.delta, curvature * self.delta
+
+
+class HermiteSegment:
+    """The cubic of sec. 4.5.3 from (q0, q0') to (qf, qf') in ``duration`` seconds.
+
+    q = (1 - s) q0 + s qf + (s - s^2)(d1 (1 - s) + d2 s) with d1 = t_T q0' - (qf - q0),
+    d2 = -t_T qf' + (qf - q0), s = t / t_T; expanded to q0 + c1 s + c2 s^2 + c3 s^3.
+    """
+
+    def __init__(self, start, start_velocity, goal, goal_velocity, duration: float, t0=0.0):
+        if not duration > 0:
+            raise ValueError(f"duration must be positive, got {duration}")
+        q0, qf = np.asarray(start, float), np.asarray(goal, float)
+        T = float(duration)
+        d1 = T * np.asarray(start_velocity, float) - (qf - q0)
+        d2 = -T * np.asarray(goal_velocity, float) + (qf - q0)
+        self.q0 = q0
+        self.c1, self.c2, self.c3 = qf - q0 + d1, d2 - 2.0 * d1, d1 - d2
+        self.duration, self.t0 = T, float(t0)
+
+    @property
+    def end_time(self) -> float:
+        return self.t0 + self.duration
+
+    def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        T = self.duration
+        s = min(max((t - self.t0) / T, 0.0), 1.0)
+        position = self.q0 + s * (self.c1 + s * (self.c2 + s * self.c3))
+        velocity = (self.c1 + s * (2.0 * self.c2 + 3.0 * s * self.c3)) / T
+        acceleration = (2.0 * self.c2 + 6.0 * s * self.c3) / (T * T)
+        return position, velocity, acceleration
+
+
+class WaypointPath:
+    """An endless C1 spline through random waypoints, one :class:`HermiteSegment` each.
+
+    Args:
+        rng: the env's ``np_random``.
+        start: initial position.
+        lower, upper: the box the waypoints are drawn from.
+        speed: mean speed [m/s]; each segment lasts distance / speed.
+        max_speed_at_waypoints: waypoint velocities are drawn up to this fraction of ``speed``.
+    """
+
+    def __init__(self, rng: np.random.Generator, start, lower, upper, speed: float,
+                 max_speed_at_waypoints: float = 0.5):
+        if not speed > 0:
+            raise ValueError(f"speed must be positive, got {speed}")
+        self.rng = rng
+        self.lower, self.upper = np.asarray(lower, float), np.asarray(upper, float)
+        self.speed = float(speed)
+        self.waypoint_speed = float(max_speed_at_waypoints) * self.speed
+        start = np.asarray(start, float)
+        self.segment = self._next(start, np.zeros_like(start), 0.0)
+
+    def _next(self, start, velocity, t0) -> HermiteSegment:
+        goal = self.rng.uniform(self.lower, self.upper)
+        direction = self.rng.normal(size=start.shape)
+        direction /= max(np.linalg.norm(direction), 1e-12)
+        goal_velocity = direction * self.rng.uniform(0.0, self.waypoint_speed)
+        duration = max(np.linalg.norm(goal - start) / self.speed, 0.5)
+        return HermiteSegment(start, velocity, goal, goal_velocity, duration, t0)
+
+    def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity, acceleration at ``t``; ``t`` must not decrease between calls."""
+        while t > self.segment.end_time:
+            end = self.segment.end_time
+            position, velocity, _ = self.segment(end)
+            self.segment = self._next(position, velocity, end)
+        return self.segment(t)

@@ -1,0 +1,155 @@
+"""The Gymnasium wrapper that puts a safety filter between a policy and a safe_envs env."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from ..control import CorrectiveControl
+
+METHODS = ("invariance", "cbf")
+#: parameters that may be given per constraint group (a mapping group -> value)
+ROW_PARAMETERS = ("gamma", "mu", "zeta_a", "zeta_b")
+#: parameters passed to :class:`~safe_envs.control.CorrectiveControl` unchanged
+PASSED_ON = ("weights", "input_lower", "input_upper", "solver", "analytic", "tolerance")
+
+
+class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Filter every action through invariance control or CBF-based control.
+
+    Each step: the policy's action is mapped to the env's physical nominal input u_nominal
+    (force, torque, acceleration), the env linearizes its constraints at the current state
+    (:meth:`~safe_envs.envs.base.SafeEnv.safety_rows`), :class:`~safe_envs.control.
+    CorrectiveControl` returns u_safe, and the env is stepped with the action that applies
+    u_safe. Action and observation spaces are unchanged; the applied action may lie outside
+    the action space when the filter needs more than the policy's range (the envs do not clip).
+
+    Args:
+        env: a safe_envs env (possibly wrapped).
+        method: ``"invariance"`` (sampled-time invariance control, sec. 3.2.2, by default),
+            ``"cbf"`` (CBF-based control (3.72)/(3.74)), or a mapping from constraint group
+            to method to mix both per constraint (Remark 3.15).
+        sampled: invariance rows use the sampled-time conditions of sec. 3.2.2 with
+            T_A = the env's control period (True) or the continuous switching law of
+            sec. 3.1 (False, for comparison: it chatters and may overshoot between samples).
+        record_time: put the wall-clock ``solve_time`` into ``info["safety"]``. Timings
+            differ from run to run, so turn it off where infos must repeat exactly (e.g.
+            Gymnasium's ``check_env`` compares the infos of two identical steps).
+        gamma, mu, zeta_a, zeta_b: method parameters, each a scalar or a mapping from
+            constraint group to value; omitted ones take the env's defaults
+            (:meth:`~safe_envs.envs.base.SafeEnv.filter_defaults`).
+        **params: ``weights``, ``input_lower``, ``input_upper``, ``solver``, ``analytic``,
+            ``tolerance`` of :class:`~safe_envs.control.CorrectiveControl`.
+
+    ``info["safety"]`` gets: ``nominal_input``, ``applied_input``, ``intervened``,
+    ``correction_norm``, ``active_count``, ``margin`` (max h before the step), ``feasible``,
+    ``fallback``, ``solver``, ``solver_status``, ``path``, ``solve_time`` [s] (linearization and
+    filter; None when ``record_time=False``), ``method``.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        method: str | Mapping[str, str] = "invariance",
+        sampled: bool = True,
+        record_time: bool = True,
+        **params: Any,
+    ):
+        gym.utils.RecordConstructorArgs.__init__(
+            self, method=method, sampled=sampled, record_time=record_time, **params
+        )
+        gym.Wrapper.__init__(self, env)
+        base = env.unwrapped
+        for hook in ("safety_rows", "action_to_input", "input_to_action", "constraint_groups"):
+            if not hasattr(base, hook):
+                raise TypeError(
+                    f"SafetyFilter needs a safe_envs env (one with {hook!r}); got "
+                    f"{type(base).__name__}"
+                )
+        unknown = set(params) - set(ROW_PARAMETERS) - set(PASSED_ON)
+        if unknown:
+            raise TypeError(
+                f"SafetyFilter got unknown parameters {sorted(unknown)}; it takes "
+                f"{sorted((*ROW_PARAMETERS, *PASSED_ON))}"
+            )
+        groups = tuple(base.constraint_groups)
+        self.method = method
+        self.sampled = bool(sampled)
+        self.record_time = bool(record_time)
+        row_methods = self._row_methods(method, groups)
+        methods_used = set(row_methods)
+        settings: dict[str, Any] = {}
+        for name in methods_used:
+            for key, value in base.filter_defaults(name).items():
+                settings.setdefault(key, value)
+        settings.update(params)
+        for key in ROW_PARAMETERS:
+            if key in settings:
+                settings[key] = _per_row(settings[key], key, groups)
+        self.control = CorrectiveControl(
+            input_dim=base.input_scale.shape[0],
+            method=row_methods if len(methods_used) > 1 else row_methods[0],
+            sampling_time=base.control_period if self.sampled else None,
+            **settings,
+        )
+        self.settings = settings
+        self.last_report = None
+
+    @staticmethod
+    def _row_methods(method, groups: tuple[str, ...]) -> list[str]:
+        if isinstance(method, str):
+            if method not in METHODS:
+                raise ValueError(f"method must be one of {METHODS} or a mapping, got {method!r}")
+            return [method] * len(groups)
+        if not isinstance(method, Mapping):
+            raise ValueError(f"method must be a string or a mapping group -> method, got {method!r}")
+        missing = set(groups) - set(method)
+        extra = set(method) - set(groups)
+        if missing or extra:
+            raise ValueError(
+                f"method mapping must name every constraint group {sorted(set(groups))}; "
+                f"missing {sorted(missing)}, unknown {sorted(extra)}"
+            )
+        bad = {g: m for g, m in method.items() if m not in METHODS}
+        if bad:
+            raise ValueError(f"methods must be one of {METHODS}, got {bad}")
+        return [method[g] for g in groups]
+
+    def step(self, action):
+        base = self.env.unwrapped
+        u_nominal = base.action_to_input(action)
+        start = time.perf_counter()
+        rows = base.safety_rows()
+        u_safe, report = self.control.filter(u_nominal, rows)
+        solve_time = time.perf_counter() - start if self.record_time else None
+        self.last_report = report
+        observation, reward, terminated, truncated, info = self.env.step(
+            base.input_to_action(u_safe)
+        )
+        safety = report.as_dict()
+        safety.update(
+            nominal_input=u_nominal,
+            applied_input=u_safe,
+            solver=report.solver,
+            solve_time=solve_time,
+            method=self.method,
+        )
+        info["safety"] = safety
+        return observation, reward, terminated, truncated, info
+
+
+def _per_row(value, name: str, groups: tuple[str, ...]):
+    """A scalar stays a scalar; a mapping group -> value becomes one value per row."""
+    if not isinstance(value, Mapping):
+        return value
+    missing = set(groups) - set(value)
+    if missing:
+        raise ValueError(
+            f"{name} mapping must give a value for every constraint group; missing "
+            f"{sorted(missing)} (groups: {sorted(set(groups))})"
+        )
+    return np.array([float(value[g]) for g in groups])
