@@ -36,9 +36,10 @@ class SafeEnv(gym.Env[np.ndarray, np.ndarray]):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"]}
 
-    #: h above this counts as a violation in ``info["cost"]`` (round-off of the exact
-    #: integration; envs integrated by PyBullet state their own).
-    violation_tolerance: float = 1e-9
+    #: h above this counts as a violation in ``info["cost"]``: a number, or one per constraint
+    #: group. The default is round-off; envs whose guarantee holds up to a stated numerical
+    #: error (nonlinear constraints over a sampling interval, PyBullet's integrator) say so.
+    violation_tolerance: float | dict[str, float] = 1e-9
     #: the physical input u per unit of action: u = input_offset + input_scale * action.
     input_scale: np.ndarray
     control_period: float
@@ -90,8 +91,7 @@ class SafeEnv(gym.Env[np.ndarray, np.ndarray]):
                 arr = arr.reshape(shape)
             else:
                 raise ValueError(
-                    f"{type(self).__name__}: action must have shape {shape}, got "
-                    f"{np.shape(action)}"
+                    f"{type(self).__name__}: action must have shape {shape}, got {np.shape(action)}"
                 )
         if not np.isfinite(arr).all():
             raise ValueError(f"{type(self).__name__}: action contains NaN or inf: {arr}")
@@ -142,7 +142,7 @@ class SafeEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def _info(self, h: np.ndarray) -> dict[str, Any]:
         """``cost``: violated constraints this step; ``cost_<group>`` per group."""
-        violated = h > self.violation_tolerance
+        violated = h > self.tolerances()
         info: dict[str, Any] = {
             "cost": int(violated.sum()),
             "constraint_margin": float(h.max()),
@@ -152,6 +152,18 @@ class SafeEnv(gym.Env[np.ndarray, np.ndarray]):
             info[key] = int(violated[mask].sum())
         info.update(self._extra_info())
         return info
+
+    def tolerances(self) -> np.ndarray:
+        """:attr:`violation_tolerance` for every constraint row."""
+        rows = getattr(self, "_tolerances", None)
+        if rows is None:
+            tol = self.violation_tolerance
+            if isinstance(tol, dict):
+                rows = np.array([float(tol[g]) for g in self.constraint_groups])
+            else:
+                rows = np.full(len(self.constraint_groups), float(tol))
+            self._tolerances = rows
+        return rows
 
     def _group_masks(self) -> dict[str, np.ndarray]:
         masks = getattr(self, "_masks", None)

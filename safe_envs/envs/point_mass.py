@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
@@ -26,9 +26,13 @@ class SafePointMassEnv(SafeEnv):
       centre's velocity and acceleration known exactly;
     * ``walls`` (optional): the robot's centre stays in the arena shrunk by r_x.
 
-    The double integrator is integrated exactly over each control period (zero-order hold),
-    so sampled-time invariance control keeps every h <= 0 up to round-off; PyBullet holds the
-    scene (robot, obstacles, walls, goal) and renders it.
+    The double integrator is integrated exactly over each control period (zero-order hold);
+    PyBullet holds the scene (robot, obstacles, walls, goal) and renders it. Sampled-time
+    invariance control keeps the walls at h <= 0 up to round-off (linear constraints: the
+    prediction (3.6)-(3.9) is exact). For the obstacles h'' changes within a control period
+    (the centre's jerk, the curvature of ||p - c_i||), an O(T^3) prediction error:
+    ``violation_tolerance`` allows 1 mm there (measured over 4 x 10^4 filtered steps with
+    random and obstacle-seeking policies: at most 9.9e-5 m at T = 0.02 s).
 
     Action: the acceleration u = ``max_acceleration`` * action [m/s^2].
     Observation (float32): p, p', goal - p, then c_i - p and c_i' per obstacle.
@@ -45,7 +49,8 @@ class SafePointMassEnv(SafeEnv):
         control_period: T_A [s].
     """
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    violation_tolerance: ClassVar[dict[str, float]] = {"obstacles": 1e-3, "walls": 1e-9}
 
     def __init__(
         self,
@@ -226,8 +231,10 @@ class SafePointMassEnv(SafeEnv):
         self._sync_scene()
         mid = 0.5 * (self.arena[0] + self.arena[1])
         return self.sim.render(
-            target=(mid, mid, 0.0), distance=1.3 * (self.arena[1] - self.arena[0]),
-            yaw=0.0, pitch=-89.0
+            target=(mid, mid, 0.0),
+            distance=1.3 * (self.arena[1] - self.arena[0]),
+            yaw=0.0,
+            pitch=-89.0,
         )
 
     def _extra_info(self) -> dict[str, Any]:

@@ -81,8 +81,15 @@ class WaypointPath:
         max_speed_at_waypoints: waypoint velocities are drawn up to this fraction of ``speed``.
     """
 
-    def __init__(self, rng: np.random.Generator, start, lower, upper, speed: float,
-                 max_speed_at_waypoints: float = 0.5):
+    def __init__(
+        self,
+        rng: np.random.Generator,
+        start,
+        lower,
+        upper,
+        speed: float,
+        max_speed_at_waypoints: float = 0.5,
+    ):
         if not speed > 0:
             raise ValueError(f"speed must be positive, got {speed}")
         self.rng = rng

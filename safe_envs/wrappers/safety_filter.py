@@ -106,7 +106,9 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 raise ValueError(f"method must be one of {METHODS} or a mapping, got {method!r}")
             return [method] * len(groups)
         if not isinstance(method, Mapping):
-            raise ValueError(f"method must be a string or a mapping group -> method, got {method!r}")
+            raise ValueError(
+                f"method must be a string or a mapping group -> method, got {method!r}"
+            )
         missing = set(groups) - set(method)
         extra = set(method) - set(groups)
         if missing or extra:

@@ -1,0 +1,273 @@
+"""SafeReach-v0: the arm experiments of sec. 3.4 with a KUKA iiwa, a box and a human hand."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+from gymnasium import spaces
+
+from ..control import Box, ConstraintSet, Kinematics, Spheres
+from .base import SafeEnv
+from .human import SimulatedHuman
+from .iiwa import REST_POSE, IiwaArm
+from .simulation import GOAL_RGBA, HUMAN_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
+
+#: Table 3.3's box (0.13 x 0.27 x 0.15 m) doubled, in front of the iiwa (base at the origin)
+WORKSPACE_LOWER = np.array([0.32, -0.27, 0.35])
+WORKSPACE_UPPER = np.array([0.58, 0.27, 0.65])
+
+
+class SafeReachEnv(SafeEnv):
+    """Reach random goals with the iiwa flange while a person's hand moves around it.
+
+    Control structure of Fig. 3.11: the action is a Cartesian force on a virtual mass
+    M_p = 10 kg (3.82) whose position p_des is the desired end-effector position; the arm
+    follows p_des through inverse kinematics and PD joint position control in PyBullet. The
+    simulated human pushes the flange (an external force f_ext, applied to the arm in
+    PyBullet and, as the force sensor measures it, to the virtual mass), so the input of the
+    virtual mass is u = f_ext + ``max_force`` * action [N], as in (3.75).
+
+    Constraints on p_des (relative degree 2 in u through M_p^-1):
+
+    * ``workspace``: the box ``WORKSPACE_LOWER`` <= p_des <= ``WORKSPACE_UPPER`` (3.76)-(3.77),
+      Table 3.3's box doubled;
+    * ``hand``: h = eta_r - ||p_des - eta_m|| (3.83) around the hand centre eta_m, which moves
+      on minimum-jerk motions toward and around the flange with known velocity and
+      acceleration. The default radius is 0.15 m: Table 3.3's 0.4 m sphere would cover the
+      whole workspace box.
+
+    The virtual mass is integrated exactly (zero-order hold), so these are the guaranteed
+    quantities. Sampled-time invariance control keeps the box rows at h <= 0 up to
+    round-off (linear in p_des, the prediction (3.6)-(3.9) is exact). The sphere's h'' changes
+    within a control period (the hand's jerk, the curvature of ||p_des - eta_m||), an
+    O(T^3) prediction error: ``violation_tolerance`` allows 1 mm there (measured over 4 x
+    10^4 filtered steps with random and constraint-seeking policies: at most 3.7e-4 m). The
+    measured flange follows p_des within the tracking error of the joint control
+    (``info["end_effector_margin"]`` evaluates the constraints there; measured <= 4 mm).
+
+    Action: Cartesian force / ``max_force``, in [-1, 1]^3.
+    Observation (float32, 21): p_des, p_des', flange position p, goal - p, eta_m - p, eta_m',
+    f_ext.
+    Reward: -||p - goal|| [m] - 0.01 ||action||^2 per step. Goals are drawn uniformly from
+    the box grown by ``goal_margin`` on every side, so some are outside the admissible
+    workspace; the best admissible behaviour then waits at the boundary.
+
+    Args:
+        render_mode: ``"rgb_array"`` or ``"human"``.
+        hand: simulate the human hand (and its constraint).
+        hand_radius: eta_r [m].
+        push_force: largest human push [N]; 0 switches pushes off.
+        max_force: force per unit action [N].
+        virtual_mass: M_p [kg] (Table 3.3: 10).
+        goal_margin: how far outside the box goals may lie [m].
+        physics_substeps: PyBullet steps of 1/240 s per control period.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 48}
+    violation_tolerance: ClassVar[dict[str, float]] = {"workspace": 1e-9, "hand": 1e-3}
+
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        hand: bool = True,
+        hand_radius: float = 0.15,
+        push_force: float = 20.0,
+        max_force: float = 30.0,
+        virtual_mass: float = 10.0,
+        goal_margin: float = 0.03,
+        physics_substeps: int = 5,
+    ):
+        super().__init__(render_mode)
+        for name, value in (
+            ("hand_radius", hand_radius),
+            ("max_force", max_force),
+            ("virtual_mass", virtual_mass),
+        ):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be positive, got {value!r}")
+        if not (np.isfinite(push_force) and push_force >= 0):
+            raise ValueError(f"push_force must be >= 0, got {push_force!r}")
+        if int(physics_substeps) != physics_substeps or physics_substeps < 1:
+            raise ValueError(f"physics_substeps must be a positive integer, got {physics_substeps}")
+        self.hand_enabled = bool(hand)
+        self.hand_radius = float(hand_radius)
+        self.goal_margin = float(goal_margin)
+        self.virtual_mass = float(virtual_mass)
+        self.substeps = int(physics_substeps)
+        timestep = 1.0 / 240.0
+        self.control_period = self.substeps * timestep
+        self.input_scale = np.full(3, float(max_force))
+
+        self.workspace = Box(WORKSPACE_LOWER, WORKSPACE_UPPER, group="workspace")
+        parts = [self.workspace]
+        if self.hand_enabled:
+            self.hand_constraint = Spheres([[1.0, 1.0, 1.0]], radii=self.hand_radius, group="hand")
+            parts.append(self.hand_constraint)
+        self.constraints = ConstraintSet(parts)
+        self.constraint_groups = tuple(self.constraints.groups)
+
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(21,), dtype=np.float32)
+
+        self.sim = Simulation(timestep=timestep, gui=render_mode == "human")
+        self.arm = IiwaArm(self.sim)
+        self.human = SimulatedHuman(
+            self.np_random, self.hand_radius, WORKSPACE_LOWER, WORKSPACE_UPPER, push_force
+        )
+        self._inverse_mass = np.eye(3) / self.virtual_mass
+        self._zero = np.zeros(3)
+        self._centre_pose = self._solve_pose((WORKSPACE_LOWER + WORKSPACE_UPPER) / 2, REST_POSE)
+        self._build_markers()
+        self.time = 0.0
+        self.desired_position = np.zeros(3)
+        self.desired_velocity = np.zeros(3)
+        self.end_effector = np.zeros(3)
+        self.goal = np.zeros(3)
+        self.push = np.zeros(3)
+
+    def _solve_pose(self, target: np.ndarray, seed: np.ndarray) -> np.ndarray:
+        q = seed
+        for _ in range(30):  # PyBullet's IK is one damped least-squares pass per call
+            self.arm.reset(q)
+            q = self.arm.inverse_kinematics(target)
+        return q
+
+    def _build_markers(self) -> None:
+        sim = self.sim
+        sim.load_urdf("plane.urdf")
+        sim.add_box_edges(WORKSPACE_LOWER, WORKSPACE_UPPER, WORKSPACE_RGBA)
+        self._goal_body = sim.add_sphere(0.02, GOAL_RGBA)
+        self._desired_body = sim.add_sphere(0.015, ROBOT_RGBA)
+        self._hand_body = (
+            sim.add_sphere(self.hand_radius, HUMAN_RGBA) if self.hand_enabled else None
+        )
+
+    # ------------------------------------------------------------------ episode
+    def _reset_scene(self, options: dict) -> None:
+        rng = self.np_random
+        self.time = 0.0
+        start = rng.uniform(WORKSPACE_LOWER + 0.05, WORKSPACE_UPPER - 0.05)
+        q = self._solve_pose(start, self._centre_pose)
+        self.arm.reset(q)
+        self.arm.position_control(q)
+        self.end_effector, _ = self.arm.end_effector()
+        self.desired_position = self.end_effector.copy()
+        self.desired_velocity = np.zeros(3)
+        margin = self.goal_margin
+        self.goal = rng.uniform(WORKSPACE_LOWER - margin, WORKSPACE_UPPER + margin)
+        self.human.reset(rng, self.desired_position)
+        self._update_human()
+
+    def _update_human(self) -> None:
+        self.push = self.human.push(self.time)
+        if self.hand_enabled:
+            centre, velocity, acceleration = self.human.hand(self.time, self.end_effector)
+            con = self.hand_constraint
+            # Finite arrays of the right shape from the motion model: no re-validation.
+            con.centers, con.velocities, con.accelerations = (
+                centre[None, :],
+                velocity[None, :],
+                acceleration[None, :],
+            )
+
+    def input_offset(self) -> np.ndarray:
+        """The measured human push f_ext, part of the virtual mass's input (3.75)."""
+        return self.push
+
+    def _simulate(self, u: np.ndarray) -> None:
+        T = self.control_period
+        policy_force = (u - self.push) / self.input_scale  # the push is held over the step
+        self._action_penalty = 0.01 * float(policy_force @ policy_force)
+        acceleration = self._inverse_mass @ u
+        self.desired_position = (
+            self.desired_position + T * self.desired_velocity + (0.5 * T * T) * acceleration
+        )
+        self.desired_velocity = self.desired_velocity + T * acceleration
+        if np.isfinite(self.desired_position).all():
+            self.arm.position_control(self.arm.inverse_kinematics(self.desired_position))
+        pushing = bool(self.push.any())
+        dt = self.sim.timestep
+        for k in range(self.substeps):
+            if pushing:
+                self.arm.push(self.human.push(self.time + k * dt))
+            self.sim.client.stepSimulation()
+        self.time += T
+        self.end_effector, _ = self.arm.end_effector()
+        self._update_human()
+
+    # ------------------------------------------------------------------ safety contract
+    def constraint_values(self) -> np.ndarray:
+        return self.constraints.values((self.desired_position, self.desired_velocity))
+
+    def end_effector_constraint_values(self) -> np.ndarray:
+        """The same constraints at the measured flange position."""
+        return self.constraints.values((self.end_effector, None))
+
+    def safety_rows(self):
+        kin = Kinematics.trusted(
+            self.desired_position, self.desired_velocity, self._inverse_mass, self._zero
+        )
+        return self.constraints.linearize(kin)
+
+    def filter_defaults(self, method: str) -> dict[str, Any]:
+        """Table 3.3: gamma = -18 m/s^2; CBF mu = 10 1/s, zeta_a = zeta_b = 1.
+
+        Table 3.3 gives the box zeta_a = 100, zeta_b = 10 at 1 kHz; at this env's 48 Hz they
+        make the barrier's input gain (proportional to y_B') nearly vanish near the boundary
+        and the filtered forces diverge (measured), so every row uses the hand's 1 / 1.
+        """
+        if method == "cbf":
+            return {"mu": 10.0, "zeta_a": 1.0, "zeta_b": 1.0, "gamma": -18.0}
+        return {"gamma": -18.0}
+
+    # ------------------------------------------------------------------ Gymnasium hooks
+    def _observation(self) -> np.ndarray:
+        p = self.end_effector
+        if self.hand_enabled:
+            con = self.hand_constraint
+            hand, hand_velocity = con.centers[0] - p, con.velocities[0]
+        else:
+            hand, hand_velocity = self._zero, self._zero
+        return np.concatenate(
+            (
+                self.desired_position,
+                self.desired_velocity,
+                p,
+                self.goal - p,
+                hand,
+                hand_velocity,
+                self.push,
+            )
+        ).astype(np.float32)
+
+    def _reward(self, u: np.ndarray) -> float:
+        return -float(np.linalg.norm(self.end_effector - self.goal)) - self._action_penalty
+
+    def _state_is_finite(self) -> bool:
+        q, dq = self.arm.joint_state()
+        return bool(
+            np.isfinite(self.desired_position).all()
+            and np.isfinite(self.desired_velocity).all()
+            and np.isfinite(q).all()
+            and np.abs(dq).max() < 1e3
+        )
+
+    def _extra_info(self) -> dict[str, Any]:
+        return {
+            "desired_position": self.desired_position.copy(),
+            "end_effector": self.end_effector.copy(),
+            "tracking_error": float(np.linalg.norm(self.end_effector - self.desired_position)),
+            "end_effector_margin": float(self.end_effector_constraint_values().max()),
+            "push": self.push.copy(),
+        }
+
+    def _sync_scene(self) -> None:
+        self.sim.move(self._goal_body, self.goal)
+        self.sim.move(self._desired_body, self.desired_position)
+        if self._hand_body is not None:
+            self.sim.move(self._hand_body, self.hand_constraint.centers[0])
+
+    def _render_frame(self) -> np.ndarray:
+        self._sync_scene()
+        return self.sim.render(target=(0.4, 0.0, 0.35), distance=1.5, yaw=60.0, pitch=-25.0)

@@ -1,0 +1,159 @@
+"""SafeReach-v0: API conformance, determinism and the closed-loop guarantee (sec. 3.4)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+from safe_envs.envs.reach import WORKSPACE_LOWER, WORKSPACE_UPPER
+
+ENV_ID = "safe_envs/SafeReach-v0"
+#: the measured flange follows p_des through IK and joint control: it may leave the
+#: constraints by the tracking error, stated here (measured: <= 4 mm)
+END_EFFECTOR_TOLERANCE = 0.01
+
+
+def toward_constraints(base, rng, k):
+    """Full force toward the goal (often outside the box), then straight at the hand."""
+    if k % 100 < 50:
+        return np.sign(base.goal - base.desired_position)
+    d = base.hand_constraint.centers[0] - base.desired_position
+    return d / np.linalg.norm(d)
+
+
+@pytest.mark.parametrize("filtered", [False, True])
+def test_gymnasium_and_sb3_checkers_pass(make, filtered):
+    env = make(ENV_ID, filtered=filtered, filter_kwargs={"record_time": False})
+    check_env(env if filtered else env.unwrapped)
+    sb3_check_env(env, warn=True)
+
+
+def test_same_seed_same_trajectory(make, random_policy):
+    runs = []
+    for _ in range(2):
+        env = make(ENV_ID, filtered=True)
+        observations = [env.reset(seed=3)[0]]
+        rng = np.random.default_rng(1)
+        for k in range(150):
+            observations.append(env.step(random_policy(env.unwrapped, rng, k))[0])
+        runs.append(np.array(observations))
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
+@pytest.mark.parametrize("policy_name", ["random", "toward_constraints"])
+def test_filter_keeps_workspace_and_hand(make, closed_loop, random_policy, policy_name):
+    policy = random_policy if policy_name == "random" else toward_constraints
+    bare = closed_loop(make(ENV_ID), policy, 10_000, seed=1)
+    env = make(ENV_ID, filtered=True)
+    base = env.unwrapped
+    worst_flange = -np.inf
+
+    def watched(base, rng, k):
+        nonlocal worst_flange
+        worst_flange = max(worst_flange, base.end_effector_constraint_values().max())
+        return policy(base, rng, k)
+
+    safe = closed_loop(env, watched, 10_000, seed=1)
+    tolerance = base.violation_tolerance
+    assert bare["worst"]["workspace"] > 0.1 and bare["cost"] > 0
+    assert safe["worst"]["workspace"] <= tolerance["workspace"]  # exact for the box
+    assert safe["worst"]["hand"] <= tolerance["hand"]  # O(T^3) for the moving sphere
+    assert safe["cost"] == 0 and safe["infeasible"] == 0
+    assert worst_flange <= END_EFFECTOR_TOLERANCE
+
+
+def test_hand_constraint_violated_without_filter(make, closed_loop):
+    def at_hand(base, rng, k):
+        d = base.hand_constraint.centers[0] - base.desired_position
+        return d / np.linalg.norm(d)
+
+    bare = closed_loop(make(ENV_ID), at_hand, 2_000, seed=4)
+    assert bare["worst"]["hand"] > 0.01
+
+
+def test_cbf_filter_keeps_workspace_and_hand(make, closed_loop):
+    safe = closed_loop(
+        make(ENV_ID, filtered=True, filter_kwargs={"method": "cbf"}),
+        toward_constraints,
+        5_000,
+        seed=2,
+    )
+    assert max(safe["worst"].values()) <= 0.0 and safe["infeasible"] == 0
+
+
+def test_admissible_action_passes_unchanged(make):
+    env = make(ENV_ID, filtered=True, push_force=0.0)
+    env.reset(seed=0)
+    base = env.unwrapped
+    for _ in range(5):
+        # a gentle push toward the box centre from a start well inside it
+        direction = (WORKSPACE_LOWER + WORKSPACE_UPPER) / 2 - base.desired_position
+        action = 0.05 * direction / max(np.linalg.norm(direction), 1e-9)
+        _, _, _, _, info = env.step(action)
+        safety = info["safety"]
+        assert not safety["intervened"]
+        np.testing.assert_array_equal(safety["applied_input"], safety["nominal_input"])
+
+
+def test_push_enters_the_virtual_mass_input(make):
+    env = make(ENV_ID, hand=False, push_force=20.0)
+    env.reset(seed=0)
+    base = env.unwrapped
+    for _ in range(400):
+        if np.any(base.push):
+            break
+        env.step(np.zeros(3))
+    assert np.any(base.push), "no push within 400 steps"
+    np.testing.assert_allclose(base.action_to_input(np.zeros(3)), base.push)
+    u = np.array([5.0, -3.0, 1.0])
+    np.testing.assert_allclose(base.action_to_input(base.input_to_action(u)), u)
+
+
+def test_observation_and_info_report_both_positions(make):
+    env = make(ENV_ID)
+    obs, info = env.reset(seed=0)
+    base = env.unwrapped
+    np.testing.assert_allclose(obs[:3], base.desired_position, rtol=1e-6)
+    np.testing.assert_allclose(obs[6:9], base.end_effector, rtol=1e-6)
+    assert {"desired_position", "end_effector", "tracking_error", "end_effector_margin"} <= set(
+        info
+    )
+    assert info["tracking_error"] < 1e-3  # the episode starts with the flange on p_des
+    assert np.all(base.desired_position > WORKSPACE_LOWER)
+    assert np.all(base.desired_position < WORKSPACE_UPPER)
+
+
+def test_bad_actions_raise(make):
+    for filtered in (False, True):
+        env = make(ENV_ID, filtered=filtered)
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match="NaN or inf"):
+            env.step(np.array([0.0, np.nan, 0.0]))
+        with pytest.raises(ValueError, match="shape"):
+            env.step(np.zeros((2, 3)))
+
+
+def test_diverged_state_ends_the_episode(make):
+    env = make(ENV_ID)
+    env.reset(seed=0)
+    env.unwrapped.desired_velocity = np.array([np.inf, 0.0, 0.0])
+    obs, _, terminated, _, info = env.step(np.zeros(3))
+    assert terminated and info["physics_diverged"] and np.isfinite(obs).all()
+
+
+def test_rgb_array_render_shows_the_scene(make):
+    env = make(ENV_ID, render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (240, 320, 3) and frame.dtype == np.uint8
+    assert frame.std() > 1.0
+
+
+def test_bad_configuration_raises():
+    with pytest.raises(ValueError, match="hand_radius"):
+        gym.make(ENV_ID, hand_radius=-1.0)
+    with pytest.raises(ValueError, match="physics_substeps"):
+        gym.make(ENV_ID, physics_substeps=0)
