@@ -65,6 +65,15 @@ class SafeEnv(gym.Env[np.ndarray, np.ndarray]):
         """The constraints linearized at the current state, in the physical input u."""
         raise NotImplementedError
 
+    def safety_rows_ahead(self, u: np.ndarray, dt: float) -> ConstraintRows:
+        """The rows at the state reached after holding ``u`` for ``dt`` from the current one
+        (the env's model, nothing is stepped). Augmented invariance control differences them
+        with :meth:`safety_rows` for a' and b' (3.45); envs that cannot predict raise."""
+        raise NotImplementedError(
+            f"{type(self).__name__} does not predict its safety rows, which "
+            "method='augmented' needs; use method='invariance' or 'cbf'"
+        )
+
     def filter_defaults(self, method: str) -> dict[str, Any]:
         """Filter parameters that suit this env for ``method`` (overridable by the user)."""
         return {}

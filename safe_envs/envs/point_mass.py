@@ -189,10 +189,30 @@ class SafePointMassEnv(SafeEnv):
         kin = Kinematics.trusted(self.position, self.velocity, self._identity, self._zero)
         return self.constraints.linearize(kin)
 
+    def safety_rows_ahead(self, u: np.ndarray, dt: float):
+        position = self.position + dt * self.velocity + (0.5 * dt * dt) * u
+        velocity = self.velocity + dt * u
+        con = self.obstacle_constraint if self.n_obstacles else None
+        if con is not None:
+            now = (con.centers, con.velocities, con.accelerations)
+            states = [path(self.time + dt) for path in self._paths]
+            con.centers = np.array([s[0] for s in states])
+            con.velocities = np.array([s[1] for s in states])
+            con.accelerations = np.array([s[2] for s in states])
+        try:
+            kin = Kinematics.trusted(position, velocity, self._identity, self._zero)
+            return self.constraints.linearize(kin)
+        finally:
+            if con is not None:
+                con.centers, con.velocities, con.accelerations = now
+
     def filter_defaults(self, method: str) -> dict[str, Any]:
-        """Table 4.1: gamma = -50 1/s^2; CBF: mu = 10 1/s, zeta_a = zeta_b = 1 (Table 3.3)."""
+        """Table 4.1: gamma = -50 1/s^2; CBF: mu = 10 1/s, zeta_a = zeta_b = 1 (Table 3.3);
+        augmented: gamma = -500 1/s^3 on the rows of relative degree 3, k0 = 10 1/s."""
         if method == "cbf":
             return {"mu": 10.0, "zeta_a": 1.0, "zeta_b": 1.0, "gamma": -50.0}
+        if method == "augmented":
+            return {"gamma": -500.0, "k0": 10.0}
         return {"gamma": -50.0}
 
     # ------------------------------------------------------------------ Gymnasium hooks

@@ -210,6 +210,28 @@ class SafeReachEnv(SafeEnv):
         )
         return self.constraints.linearize(kin)
 
+    def safety_rows_ahead(self, u: np.ndarray, dt: float):
+        acceleration = self._inverse_mass @ u
+        position = (
+            self.desired_position + dt * self.desired_velocity + (0.5 * dt * dt) * acceleration
+        )
+        velocity = self.desired_velocity + dt * acceleration
+        kin = Kinematics.trusted(position, velocity, self._inverse_mass, self._zero)
+        if not self.hand_enabled:
+            return self.constraints.linearize(kin)
+        con = self.hand_constraint
+        now = (con.centers, con.velocities, con.accelerations)
+        centre, velocity, acceleration = self.human.motion(self.time + dt)
+        con.centers, con.velocities, con.accelerations = (
+            centre[None, :],
+            velocity[None, :],
+            acceleration[None, :],
+        )
+        try:
+            return self.constraints.linearize(kin)
+        finally:
+            con.centers, con.velocities, con.accelerations = now
+
     def filter_defaults(self, method: str) -> dict[str, Any]:
         """Table 3.3: gamma = -18 m/s^2; CBF mu = 10 1/s, zeta_a = zeta_b = 1.
 
@@ -219,6 +241,8 @@ class SafeReachEnv(SafeEnv):
         """
         if method == "cbf":
             return {"mu": 10.0, "zeta_a": 1.0, "zeta_b": 1.0, "gamma": -18.0}
+        if method == "augmented":
+            return {"gamma": -200.0, "k0": 10.0}
         return {"gamma": -18.0}
 
     # ------------------------------------------------------------------ Gymnasium hooks

@@ -9,13 +9,17 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from ..control import CorrectiveControl
+from ..control import AugmentedInvarianceControl, CorrectiveControl
+from ..control.augmented import augment_rows
 
 METHODS = ("invariance", "cbf")
+#: step of the forward difference that gives a' and b' for augmented invariance control [s]
+RATE_STEP = 1e-6
 #: parameters that may be given per constraint group (a mapping group -> value)
 ROW_PARAMETERS = ("gamma", "mu", "zeta_a", "zeta_b")
 #: parameters passed to :class:`~safe_envs.control.CorrectiveControl` unchanged
 PASSED_ON = ("weights", "input_lower", "input_upper", "solver", "analytic", "tolerance")
+AUGMENTED_ONLY = ("k0",)
 
 
 class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -31,8 +35,10 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
     Args:
         env: a safe_envs env (possibly wrapped).
         method: ``"invariance"`` (sampled-time invariance control, sec. 3.2.2, by default),
-            ``"cbf"`` (CBF-based control (3.72)/(3.74)), or a mapping from constraint group
-            to method to mix both per constraint (Remark 3.15).
+            ``"cbf"`` (CBF-based control (3.72)/(3.74)), ``"augmented"`` (augmented invariance
+            control, sec. 3.2.1: the applied input is continuous, its rate is filtered), or a
+            mapping from constraint group to ``"invariance"`` / ``"cbf"`` to mix both per
+            constraint (Remark 3.15).
         sampled: invariance rows use the sampled-time conditions of sec. 3.2.2 with
             T_A = the env's control period (True) or the continuous switching law of
             sec. 3.1 (False, for comparison: it chatters and may overshoot between samples).
@@ -41,7 +47,9 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             Gymnasium's ``check_env`` compares the infos of two identical steps).
         gamma, mu, zeta_a, zeta_b: method parameters, each a scalar or a mapping from
             constraint group to value; omitted ones take the env's defaults
-            (:meth:`~safe_envs.envs.base.SafeEnv.filter_defaults`).
+            (:meth:`~safe_envs.envs.base.SafeEnv.filter_defaults`). For ``"augmented"``,
+            gamma applies to the augmented rows (relative degree r + 1) and ``k0`` is the gain
+            of augmented nominal control (3.47).
         **params: ``weights``, ``input_lower``, ``input_upper``, ``solver``, ``analytic``,
             ``tolerance`` of :class:`~safe_envs.control.CorrectiveControl`.
 
@@ -70,17 +78,20 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
                     f"SafetyFilter needs a safe_envs env (one with {hook!r}); got "
                     f"{type(base).__name__}"
                 )
-        unknown = set(params) - set(ROW_PARAMETERS) - set(PASSED_ON)
+        augmented = isinstance(method, str) and method == "augmented"
+        allowed = (*ROW_PARAMETERS, *PASSED_ON, *(AUGMENTED_ONLY if augmented else ()))
+        unknown = set(params) - set(allowed)
         if unknown:
             raise TypeError(
-                f"SafetyFilter got unknown parameters {sorted(unknown)}; it takes "
-                f"{sorted((*ROW_PARAMETERS, *PASSED_ON))}"
+                f"SafetyFilter(method={method!r}) got unknown parameters {sorted(unknown)}; "
+                f"it takes {sorted(allowed)}"
             )
         groups = tuple(base.constraint_groups)
         self.method = method
         self.sampled = bool(sampled)
         self.record_time = bool(record_time)
-        row_methods = self._row_methods(method, groups)
+        self.augmented = augmented
+        row_methods = ["augmented"] if augmented else self._row_methods(method, groups)
         methods_used = set(row_methods)
         settings: dict[str, Any] = {}
         for name in methods_used:
@@ -90,14 +101,28 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         for key in ROW_PARAMETERS:
             if key in settings:
                 settings[key] = _per_row(settings[key], key, groups)
-        self.control = CorrectiveControl(
-            input_dim=base.input_scale.shape[0],
-            method=row_methods if len(methods_used) > 1 else row_methods[0],
-            sampling_time=base.control_period if self.sampled else None,
-            **settings,
-        )
+        input_dim = base.input_scale.shape[0]
+        if augmented:
+            for key in ("mu", "zeta_a", "zeta_b"):
+                settings.pop(key, None)
+            if "k0" not in settings:
+                raise TypeError("method='augmented' needs k0 (the env gives no default)")
+            self.control = AugmentedInvarianceControl(
+                input_dim,
+                sampling_time=base.control_period,
+                sampled=self.sampled,
+                **settings,
+            )
+        else:
+            self.control = CorrectiveControl(
+                input_dim=input_dim,
+                method=row_methods if len(methods_used) > 1 else row_methods[0],
+                sampling_time=base.control_period if self.sampled else None,
+                **settings,
+            )
         self.settings = settings
         self.last_report = None
+        self._previous_nominal: np.ndarray | None = None
 
     @staticmethod
     def _row_methods(method, groups: tuple[str, ...]) -> list[str]:
@@ -121,12 +146,36 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise ValueError(f"methods must be one of {METHODS}, got {bad}")
         return [method[g] for g in groups]
 
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        observation, info = self.env.reset(seed=seed, options=options)
+        if self.augmented:
+            # The plant input chi starts at the env's own offset (e.g. gravity compensation).
+            self.control.reset(self.env.unwrapped.input_offset())
+            self._previous_nominal = None
+        return observation, info
+
+    def _augmented(self, base, u_nominal: np.ndarray):
+        """Augmented invariance control (sec. 3.2.1): filter the input's rate u_a."""
+        T = base.control_period
+        previous = self._previous_nominal
+        rate = np.zeros_like(u_nominal) if previous is None else (u_nominal - previous) / T
+        self._previous_nominal = u_nominal
+        chi = self.control.input
+        rows = base.safety_rows()
+        ahead = base.safety_rows_ahead(chi, RATE_STEP)
+        a_rate = (ahead.a - rows.a) / RATE_STEP
+        b_rate = (ahead.b - rows.b) / RATE_STEP
+        # The env holds the ramp's mean chi + T u_a / 2 (see AugmentedInvarianceControl.step).
+        return self.control.step(u_nominal, rate, augment_rows(rows, chi, a_rate, b_rate))
+
     def step(self, action):
         base = self.env.unwrapped
         u_nominal = base.action_to_input(action)
         start = time.perf_counter()
-        rows = base.safety_rows()
-        u_safe, report = self.control.filter(u_nominal, rows)
+        if self.augmented:
+            u_safe, report = self._augmented(base, u_nominal)
+        else:
+            u_safe, report = self.control.filter(u_nominal, base.safety_rows())
         solve_time = time.perf_counter() - start if self.record_time else None
         self.last_report = report
         observation, reward, terminated, truncated, info = self.env.step(

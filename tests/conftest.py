@@ -1,4 +1,4 @@
-"""Fixtures for env tests: every env made through ``make`` is closed after the test."""
+"""Shared fixtures: envs made through ``make`` are closed after the test; closed-loop runs."""
 
 from __future__ import annotations
 
