@@ -113,7 +113,8 @@ class SafeEnv(gym.Env[np.ndarray, np.ndarray]):
         self._reset_scene(options or {})
         observation = self._observation()
         self._last_observation = observation
-        return observation, self._info(self.constraint_values())
+        self._last_h = self.constraint_values()
+        return observation, self._info(self._last_h)
 
     def step(self, action):
         if self._last_observation is None:
@@ -125,15 +126,19 @@ class SafeEnv(gym.Env[np.ndarray, np.ndarray]):
         u = self.action_to_input(action)
         self._simulate(u)
         if not self._state_is_finite():
-            # Never hand NaNs on: end the episode, repeat the last good observation.
+            # Never hand NaNs on: end the episode, repeat the last good observation and its
+            # constraint values (the info keys stay those of every other step).
             self._diverged = True
-            info = {"physics_diverged": True, "cost": 0, "applied_input": u}
+            info = self._info(self._last_h)
+            info["physics_diverged"] = True
+            info["applied_input"] = u
             return self._last_observation.copy(), 0.0, True, False, info
         if self.render_mode == "human":
             self._sync_scene()
         observation = self._observation()
         self._last_observation = observation
         h = self.constraint_values()
+        self._last_h = h
         info = self._info(h)
         info["applied_input"] = u
         reward = float(self._reward(u))

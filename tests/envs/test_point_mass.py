@@ -106,10 +106,13 @@ def test_bad_actions_raise(make):
 def test_diverged_physics_ends_the_episode(make):
     env = make(ENV_ID)
     env.reset(seed=0)
+    _, _, _, _, normal = env.step(np.zeros(2))
     env.unwrapped.velocity = np.array([np.nan, 0.0])
     obs, _, terminated, _, info = env.step(np.zeros(2))
     assert terminated and info["physics_diverged"]
     assert np.isfinite(obs).all()
+    assert set(info) == set(normal)  # the same keys as any other step
+    assert np.isfinite(info["constraint_margin"])
     with pytest.raises(RuntimeError, match="reset"):
         env.step(np.zeros(2))
 
