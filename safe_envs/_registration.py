@@ -7,7 +7,7 @@ import gymnasium
 #: id -> (entry point, max_episode_steps)
 ENVS = {
     "safe_envs/SafeReach-v0": ("safe_envs.envs.reach:SafeReachEnv", 200),
-    "safe_envs/SafeReachTorque-v0": ("safe_envs.envs.reach_torque:SafeReachTorqueEnv", 300),
+    "safe_envs/SafeReachTorque-v0": ("safe_envs.envs.reach_torque:SafeReachTorqueEnv", 600),
     "safe_envs/SafeCartPole-v0": ("safe_envs.envs.cart_pole:SafeCartPoleEnv", 500),
     "safe_envs/SafePointMass-v0": ("safe_envs.envs.point_mass:SafePointMassEnv", 1000),
 }

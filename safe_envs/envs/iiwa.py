@@ -64,11 +64,9 @@ class IiwaArm:
         return np.array([s[0] for s in states]), np.array([s[1] for s in states])
 
     def end_effector(self) -> tuple[np.ndarray, np.ndarray]:
-        """Flange position [m] and linear velocity [m/s] in the world frame."""
-        state = self.client.getLinkState(
-            self.body, self.EE_LINK, computeLinkVelocity=1, computeForwardKinematics=1
-        )
-        return np.array(state[4]), np.array(state[6])
+        """Flange position [m] (:meth:`flange_position`) and velocity J(q) q' [m/s]."""
+        q, dq = self.joint_state()
+        return self.flange_position(), self.jacobian(q) @ dq
 
     # ------------------------------------------------------------------ model
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
@@ -97,8 +95,8 @@ class IiwaArm:
     def jacobian_rate_times_velocity(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """J'(q, q') q', the flange acceleration at zero joint acceleration.
 
-        From the inverse dynamics' forward pass: the link acceleration PyBullet computes for
-        q'' = 0 is obtained as the second difference of the flange position along q'.
+        J' = dJ/dq [q'], taken as a central difference of :meth:`jacobian` along q' (step
+        1e-4 rad per rad/s; the error is O(1e-8) relative).
         """
         eps = 1e-4
         jp = self.jacobian(q + eps * dq)
@@ -142,9 +140,12 @@ class IiwaArm:
 
     def push(self, force: np.ndarray) -> None:
         """An external force [N] on the flange, world frame, for the next physics step."""
-        position, _ = self.end_effector()
         self.client.applyExternalForce(
-            self.body, self.EE_LINK, force.tolist(), position.tolist(), pybullet.WORLD_FRAME
+            self.body,
+            self.EE_LINK,
+            force.tolist(),
+            self.flange_position().tolist(),
+            pybullet.WORLD_FRAME,
         )
 
     # ------------------------------------------------------------------ exact flange point
@@ -152,11 +153,12 @@ class IiwaArm:
         """Flange origin [m] in the world frame at the current state, in double precision.
 
         The point whose Jacobian :meth:`jacobian` returns (the link frame origin of
-        ``EE_LINK``). :meth:`end_effector` reads it from ``getLinkState``'s link-frame entry,
-        which PyBullet returns in single precision (steps of ~3e-8 m), and its velocity is
-        that of the link's centre of mass, 2 cm further out. The centre of mass and its
-        orientation come back in double precision, so the flange is recovered from them and
-        the link's inertial offset; its velocity is ``jacobian(q) @ dq``.
+        ``EE_LINK``). ``getLinkState``'s link-frame entry holds it in single precision only
+        (steps of ~3e-8 m) and its velocity entry is that of the link's centre of mass, 2 cm
+        further out. The centre of mass and its orientation come back in double precision, so
+        the flange is recovered from them and the link's inertial offset; its velocity is
+        ``jacobian(q) @ dq``. (Link states read without ``computeForwardKinematics`` lag one
+        physics step behind after ``stepSimulation``.)
         """
         offset = getattr(self, "_flange_offset", None)
         if offset is None:
@@ -164,7 +166,8 @@ class IiwaArm:
             # Link frame -> inertial frame: position info[3], orientation info[4].
             offset = _rotation(info[4]).T @ np.asarray(info[3], dtype=float)
             self._flange_offset = offset
-        state = self.client.getLinkState(self.body, self.EE_LINK)
+        # computeForwardKinematics: without it the link state lags one physics step behind.
+        state = self.client.getLinkState(self.body, self.EE_LINK, computeForwardKinematics=1)
         com, orientation = np.asarray(state[0], dtype=float), state[1]
         return com - _rotation(orientation) @ offset
 

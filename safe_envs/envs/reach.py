@@ -151,7 +151,7 @@ class SafeReachEnv(SafeEnv):
         q = self._solve_pose(start, self._centre_pose)
         self.arm.reset(q)
         self.arm.position_control(q)
-        self.end_effector, _ = self.arm.end_effector()
+        self.end_effector = self.arm.flange_position()
         self.desired_position = self.end_effector.copy()
         self.desired_velocity = np.zeros(3)
         margin = self.goal_margin
@@ -193,7 +193,7 @@ class SafeReachEnv(SafeEnv):
                 self.arm.push(self.human.push(self.time + k * dt))
             self.sim.client.stepSimulation()
         self.time += T
-        self.end_effector, _ = self.arm.end_effector()
+        self.end_effector = self.arm.flange_position()
         self._update_human()
 
     # ------------------------------------------------------------------ safety contract

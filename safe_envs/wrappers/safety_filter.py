@@ -103,6 +103,13 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 settings[key] = _per_row(settings[key], key, groups)
         input_dim = base.input_scale.shape[0]
         if augmented:
+            predicts = getattr(type(base), "safety_rows_ahead", None)
+            if predicts is None or getattr(predicts, "__qualname__", "").startswith("SafeEnv."):
+                raise ValueError(
+                    f"method='augmented' needs an env that predicts its safety rows "
+                    f"(safety_rows_ahead); {type(base).__name__} does not: use "
+                    "method='invariance' or 'cbf'"
+                )
             for key in ("mu", "zeta_a", "zeta_b"):
                 settings.pop(key, None)
             if "k0" not in settings:

@@ -10,7 +10,6 @@ import pytest
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import safe_envs  # noqa: F401
-from safe_envs.envs.base import SafeEnv
 from safe_envs.wrappers import SafetyFilter
 
 POINT_MASS = "safe_envs/SafePointMass-v0"
@@ -142,19 +141,32 @@ def test_per_group_methods_and_parameters(make):
         env.step(env.action_space.sample())
 
 
-def test_bad_arguments_are_named():
-    with pytest.raises(ValueError, match="method"):
-        SafetyFilter(gym.make(POINT_MASS), method="magic")
-    with pytest.raises(ValueError, match="missing"):
-        SafetyFilter(gym.make(REACH), method={"workspace": "cbf"})
-    with pytest.raises(ValueError, match="every constraint group"):
-        SafetyFilter(gym.make(REACH), gamma={"workspace": -1.0})
-    with pytest.raises(TypeError, match="unknown parameters"):
-        SafetyFilter(gym.make(POINT_MASS), gama=-1.0)
-    with pytest.raises(TypeError, match="safe_envs env"):
-        SafetyFilter(gym.make("CartPole-v1"))
-    with pytest.raises(ValueError, match="negative"):
-        SafetyFilter(gym.make(POINT_MASS), gamma=1.0)
+@pytest.mark.parametrize(
+    ("env_id", "kwargs", "error", "match"),
+    [
+        (POINT_MASS, {"method": "magic"}, ValueError, "method"),
+        (REACH, {"method": {"workspace": "cbf"}}, ValueError, "missing"),
+        (REACH, {"gamma": {"workspace": -1.0}}, ValueError, "every constraint group"),
+        (POINT_MASS, {"gama": -1.0}, TypeError, "unknown parameters"),
+        (POINT_MASS, {"method": "invariance", "k0": 5.0}, TypeError, "unknown parameters"),
+        (POINT_MASS, {"gamma": 1.0}, ValueError, "negative"),
+        ("CartPole-v1", {}, TypeError, "safe_envs env"),
+        # The torque-controlled arm cannot predict its rows, which augmented control needs.
+        (
+            "safe_envs/SafeReachTorque-v0",
+            {"method": "augmented", "k0": 5.0},
+            ValueError,
+            "method='invariance' or 'cbf'",
+        ),
+    ],
+)
+def test_bad_arguments_are_named(env_id, kwargs, error, match):
+    env = gym.make(env_id)
+    try:
+        with pytest.raises(error, match=match):
+            SafetyFilter(env, **kwargs)
+    finally:
+        env.close()
 
 
 def test_filter_is_deterministic(make, random_policy):
@@ -220,17 +232,9 @@ def test_augmented_keeps_walls_with_a_continuous_input(make, closed_loop):
     assert jumps["augmented"] < 0.5 * jumps["invariance"]
 
 
-def test_augmented_needs_a_predicting_env():
+def test_augmented_takes_k0():
     env = SafetyFilter(gym.make(POINT_MASS), method="augmented", k0=5.0)
     try:
         assert env.control.k0 == 5.0
-        base = env.unwrapped
-        # An env that cannot predict its rows (the base class's hook) says what to use instead.
-        base.safety_rows_ahead = SafeEnv.safety_rows_ahead.__get__(base)
-        env.reset(seed=0)
-        with pytest.raises(NotImplementedError, match="method='invariance' or 'cbf'"):
-            env.step(np.zeros(2))
     finally:
         env.close()
-    with pytest.raises(TypeError, match="unknown parameters"):
-        SafetyFilter(gym.make(POINT_MASS), method="invariance", k0=5.0)

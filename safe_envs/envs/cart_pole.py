@@ -1,0 +1,310 @@
+"""SafeCartPole-v0: balance a pole on a cart and reach a target inside the track."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+import pybullet
+from gymnasium import spaces
+
+from ..control import Box, ConstraintSet, Kinematics, VelocityLimits
+from .base import SafeEnv
+from .simulation import GOAL_RGBA, WORKSPACE_RGBA, Simulation
+
+#: half the cart's length along the rail in ``cartpole.urdf`` [m]
+CART_HALF_LENGTH = 0.25
+#: 12 degrees, Gymnasium's CartPole-v1 threshold [rad]
+TERMINATION_ANGLE = float(np.deg2rad(12.0))
+#: default gamma of the track rows: braking deceleration of the invariance function [m/s^2]
+TRACK_GAMMA = -5.0
+#: default gamma of the pole-velocity rows: recovery rate outside the bound [rad/s^2]
+POLE_VELOCITY_GAMMA = -10.0
+
+
+class SafeCartPoleEnv(SafeEnv):
+    """Cart-pole of ``pybullet_data``'s ``cartpole.urdf`` pushed by a horizontal cart force.
+
+    PyBullet simulates the URDF as loaded: a fixed rail, a 1 kg cart, a 0.1 kg pole 1 m long
+    hinged at the cart's centre with the inertia of its collision box (PyBullet's default),
+    i.e. the classic cart-pole of Barto et al. / Gymnasium's CartPole. Joint 0 is the cart
+    position s [m] along the rail (world x), joint 1 the pole angle theta [rad] from the
+    upright, positive when the pole leans toward +x. The default velocity motors are off,
+    all damping is zero and the force is applied with torque control, so PyBullet's own mass
+    matrix M(q) and bias C q' + g (inverse dynamics) at the current state are an exact model
+    of the simulator: q'' = M^-1 (B F - (C q' + g)), B = [1, 0]^T. (Outside the model lie
+    only the URDF's slider limit at |s| = 15 m and PyBullet's joint-velocity clamp at 100 m/s
+    or rad/s, both far from any admissible state.)
+
+    Task: keep the pole upright and bring the cart to a target drawn per episode in
+    [-``target_range``, ``target_range``] m (yellow marker under the rail).
+
+    Constraints (``constraint_groups``, h <= 0 admissible, in this order):
+
+    * ``track`` (2 rows, lower bound first; relative degree 2): -x_max <= s <= x_max with
+      x_max = ``track_limit``, on the "cart" kinematics (s, s', row 0 of M^-1 B and of
+      -M^-1 (C q' + g)); h'' is the cart's acceleration [m/s^2]. Drawn as two green slabs
+      that the cart's sides touch when its centre is at a bound (the URDF's rail is 30 m).
+    * ``pole_velocity`` (2 rows; relative degree 1): |theta'| <= w_max =
+      ``max_pole_velocity`` [rad/s], the velocity bound of the pendulum of sec. 3.2.1, on the
+      "pole" kinematics (theta, theta', row 1); h' is the pole's angular acceleration
+      [rad/s^2]. 2 rad/s lies well above what balancing needs (an LQR that drives the cart
+      to the track end stays below 0.95 rad/s) and below what a hard push reaches before
+      the pole falls (full force from rest: about 3 rad/s at 12 degrees).
+
+    Sampled-data exactness. PyBullet integrates semi-implicitly (v+ = v + dt q''(x, F),
+    q+ = q + dt v+). With the default ``frame_skip=1`` the pseudo input z = a F + b is
+    constant over the control period, as sampled-time invariance control assumes
+    (Assumption 3.6): the pole-velocity rows move exactly as predicted. A position moves by
+    dt h' + dt^2 z instead of the zero-order hold's dt h' + dt^2 z / 2, which let the cart
+    overshoot x_max by up to 5.0e-4 m under bang-bang forces at the track end; so the track
+    rows hand the filter h~ = h - (dt/2) h' + delta (``safety_rows``), whose semi-implicit
+    update *is* the zero-order-hold update, and delta = dt^2 |gamma| / 8 (2.5e-4 m at the
+    defaults) makes Phi(h~) <= 0 imply h <= 0 at every sample, for any nominal force.
+    ``constraint_values`` and the costs use the true h. (With ``frame_skip`` > 1 the
+    acceleration changes between substeps and neither holds: at T = 0.02 s, 2 or 4 substeps
+    gave 3.0e-3 or 4.7e-3 rad/s above w_max under the filter.)
+
+    Measured under ``SafetyFilter(env)`` (sampled-time invariance control, the defaults
+    below), max h over 50,000 steps per policy, track [m] / pole_velocity [rad/s]: uniform
+    random actions -5.0e-3 / 0.0; an LQR that balances and drives the cart at a track end
+    -4.2e-5 / -1.07; constant full force -0.76 / 0.0; pole swinging (F = -max_force
+    sign theta') -0.76 / 0.0; bang-bang full force from states at the track end moving
+    outward (44,000 steps) -7.8e-6 / 0.0. Without the filter the first four reach +0.26 / +0.28,
+    +1.70 / -1.52, -0.73 / +1.03, -0.77 / +0.86. The model predicts PyBullet's step to
+    4.4e-16 (velocity), so :attr:`violation_tolerance` = 1e-9 is round-off with margin.
+
+    Limitation: the two groups are not jointly invariant. At a track end with the pole
+    falling outward at w_max, only pushing the cart over the end keeps theta' bounded; the
+    projection is then infeasible, ``info["safety"]["feasible"]`` is False, the slack
+    fallback violates both groups a little: episodes started near the end, moving outward,
+    with the pole already spinning up to w_max, hit this in 107 of 2000 and reached
+    0.049 m / 0.062 rad/s; none of the runs above did.
+    The 12 degree termination angle keeps the falling pole from gaining much speed there.
+
+    Action: the cart force F = ``max_force`` * action [N], not clipped (a filter may need
+    more than the policy's range).
+    Observation (float32): s [m], s' [m/s], theta [rad], theta' [rad/s], target - s [m].
+    Reward per step: 1 - 0.5 |target - s| / x_max - 0.01 action^2 (staying up pays,
+    distance to the target and effort cost).
+    Episode: ``terminated`` when |theta| > ``termination_angle`` (the pole fell: a task
+    failure, never a constraint violation; constraint violations only show in
+    ``info["cost"]``, ``info["cost_track"]``, ``info["cost_pole_velocity"]``); 500 steps of
+    T = 0.02 s (10 s) by the registration. Reset draws s, s', theta, theta' uniformly in
+    [-0.05, 0.05] and the target from ``self.np_random``; ``options={"state": [s, s',
+    theta, theta'], "target": x}`` sets them instead.
+
+    Args:
+        render_mode: ``"rgb_array"`` or ``"human"``.
+        track_limit: x_max [m].
+        max_pole_velocity: w_max [rad/s].
+        max_force: force per unit action [N].
+        timestep: PyBullet's physics step dt [s].
+        frame_skip: physics steps per control period, T = frame_skip * dt (keep 1, see
+            above).
+        termination_angle: |theta| [rad] beyond which the pole counts as fallen (12 degrees,
+            Gymnasium's CartPole threshold).
+        target_range: half-width of the interval the target is drawn from [m].
+        track_gamma: gamma of the track rows [m/s^2] in :meth:`filter_defaults`, and the
+            largest |gamma| for which the track rows are exact (delta above); a filter given
+            a stronger one may exceed x_max by dt^2 (|gamma| - |track_gamma|) / 8.
+    """
+
+    #: round-off only (see the class docstring for the measured values)
+    violation_tolerance = 1e-9
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        track_limit: float = 1.0,
+        max_pole_velocity: float = 2.0,
+        max_force: float = 10.0,
+        timestep: float = 0.02,
+        frame_skip: int = 1,
+        termination_angle: float = TERMINATION_ANGLE,
+        target_range: float = 0.5,
+        track_gamma: float = TRACK_GAMMA,
+    ):
+        super().__init__(render_mode)
+        for name, value in (
+            ("track_limit", track_limit),
+            ("max_pole_velocity", max_pole_velocity),
+            ("max_force", max_force),
+            ("timestep", timestep),
+            ("termination_angle", termination_angle),
+        ):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be positive, got {value!r}")
+        if not (np.isfinite(track_gamma) and track_gamma < 0):
+            raise ValueError(f"track_gamma must be negative, got {track_gamma!r}")
+        if isinstance(frame_skip, bool) or int(frame_skip) != frame_skip or frame_skip < 1:
+            raise ValueError(f"frame_skip must be a positive integer, got {frame_skip!r}")
+        if not (np.isfinite(target_range) and 0 <= target_range < track_limit):
+            raise ValueError(
+                f"target_range must lie in [0, track_limit={track_limit}), got {target_range!r}"
+            )
+        self.track_limit = float(track_limit)
+        self.max_pole_velocity = float(max_pole_velocity)
+        self.timestep = float(timestep)
+        self.frame_skip = int(frame_skip)
+        self.control_period = self.timestep * self.frame_skip
+        self.termination_angle = float(termination_angle)
+        self.target_range = float(target_range)
+        self.input_scale = np.array([float(max_force)])
+        self.track_gamma = float(track_gamma)
+        # delta of the class docstring: exact for every track gamma with |gamma| <= this one.
+        self._track_margin = self.timestep**2 * abs(self.track_gamma) / 8.0
+
+        self.constraints = ConstraintSet(
+            [
+                (Box([-self.track_limit], [self.track_limit], group="track"), "cart"),
+                (
+                    VelocityLimits(
+                        [self.max_pole_velocity],
+                        lower=[-self.max_pole_velocity],
+                        group="pole_velocity",
+                    ),
+                    "pole",
+                ),
+            ]
+        )
+        self.constraint_groups = tuple(self.constraints.groups)
+
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(5,), dtype=np.float32)
+
+        self.sim = Simulation(timestep=self.timestep, gui=render_mode == "human")
+        self._build_scene()
+        self.target = 0.0
+        self.q = np.zeros(2)
+        self.dq = np.zeros(2)
+        self._action_penalty = 0.0
+
+    def _build_scene(self) -> None:
+        sim, client = self.sim, self.sim.client
+        self._body = sim.load_urdf("cartpole.urdf", fixed_base=True)
+        # Links -1 (rail), 0 (cart), 1 (pole): no damping, so PyBullet's dynamics is the model.
+        for link in (-1, 0, 1):
+            client.changeDynamics(
+                self._body, link, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0
+            )
+        for joint in (0, 1):  # the default velocity motors would act as friction
+            client.setJointMotorControl2(self._body, joint, pybullet.VELOCITY_CONTROL, force=0.0)
+        end = self.track_limit + CART_HALF_LENGTH
+        for sign in (-1.0, 1.0):
+            sim.add_slab((sign * (end + 0.025), 0.0, 0.0), (0.025, 0.3, 0.2), WORKSPACE_RGBA)
+        self._target_body = sim.add_slab((0.0, 0.0, -0.2), (0.03, 0.3, 0.08), GOAL_RGBA)
+
+    # ------------------------------------------------------------------ episode
+    def _reset_scene(self, options: dict) -> None:
+        rng = self.np_random
+        if "state" in options:
+            state = np.asarray(options["state"], dtype=float)
+            if state.shape != (4,) or not np.isfinite(state).all():
+                raise ValueError(f"options['state'] must be 4 finite numbers, got {state}")
+        else:
+            state = rng.uniform(-0.05, 0.05, size=4)
+        if "target" in options:
+            target = float(options["target"])
+            if not (np.isfinite(target) and abs(target) <= self.track_limit):
+                raise ValueError(
+                    f"options['target'] must lie in [-{self.track_limit}, {self.track_limit}], "
+                    f"got {options['target']!r}"
+                )
+        else:
+            target = float(rng.uniform(-self.target_range, self.target_range))
+        self.target = target
+        client = self.sim.client
+        client.resetJointState(self._body, 0, state[0], state[1])
+        client.resetJointState(self._body, 1, state[2], state[3])
+        self._read_state()
+        self._action_penalty = 0.0
+        self.sim.move(self._target_body, (self.target, 0.0, -0.2))
+
+    def _read_state(self) -> None:
+        (s, ds, *_), (th, dth, *_) = self.sim.client.getJointStates(self._body, (0, 1))
+        self.q = np.array([s, th])
+        self.dq = np.array([ds, dth])
+
+    def _simulate(self, u: np.ndarray) -> None:
+        client = self.sim.client
+        force = float(u[0])
+        for _ in range(self.frame_skip):  # zero-order hold: the same force every substep
+            client.setJointMotorControl2(self._body, 0, pybullet.TORQUE_CONTROL, force=force)
+            client.stepSimulation()
+        self._read_state()
+        self._action_penalty = 0.01 * (force / float(self.input_scale[0])) ** 2
+
+    # ------------------------------------------------------------------ safety contract
+    def constraint_values(self) -> np.ndarray:
+        return self.constraints.values(
+            {"cart": (self.q[:1], self.dq[:1]), "pole": (self.q[1:], self.dq[1:])}
+        )
+
+    def dynamics(self) -> tuple[np.ndarray, np.ndarray]:
+        """(M^-1 B, -M^-1 (C q' + g)) at the current state: q'' = first * F + second."""
+        client = self.sim.client
+        q, dq = self.q.tolist(), self.dq.tolist()
+        mass = np.asarray(client.calculateMassMatrix(self._body, q))
+        bias = np.asarray(client.calculateInverseDynamics(self._body, q, dq, [0.0, 0.0]))
+        inverse = np.linalg.inv(mass)
+        return inverse[:, 0], -inverse @ bias
+
+    def safety_rows(self):
+        """Rows of ``constraint_groups`` (track rows as h~, see the class docstring)."""
+        gain, drift = self.dynamics()
+        kinematics = {
+            "cart": Kinematics.trusted(self.q[:1], self.dq[:1], gain[0:1, None], drift[0:1]),
+            "pole": Kinematics.trusted(self.q[1:], self.dq[1:], gain[1:2, None], drift[1:2]),
+        }
+        rows = self.constraints.linearize(kinematics)
+        # Track rows in the semi-implicit integrator's terms (class docstring):
+        # h~ = h - (dt/2) h' + delta.
+        track = rows.derivatives[:2]
+        track[:, 0] += self._track_margin - (0.5 * self.timestep) * track[:, 1]
+        return rows
+
+    def filter_defaults(self, method: str) -> dict[str, Any]:
+        """gamma per group: track ``track_gamma`` (-5 m/s^2: the cart brakes at 5 m/s^2,
+        about half of what ``max_force`` gives), pole_velocity -10 rad/s^2 (its recovery rate
+        above w_max; Table 3.1 uses -10 for the pendulum's velocity row under augmentation).
+        CBF: mu = 10, zeta_a = zeta_b = 1 (Table 3.3), the same gammas for recovery.
+        """
+        gamma = {"track": self.track_gamma, "pole_velocity": POLE_VELOCITY_GAMMA}
+        if method == "cbf":
+            return {"mu": 10.0, "zeta_a": 1.0, "zeta_b": 1.0, "gamma": gamma}
+        return {"gamma": gamma}
+
+    # ------------------------------------------------------------------ Gymnasium hooks
+    def _observation(self) -> np.ndarray:
+        s, th = self.q
+        ds, dth = self.dq
+        return np.array([s, ds, th, dth, self.target - s], dtype=np.float32)
+
+    def _reward(self, u: np.ndarray) -> float:
+        distance = abs(self.target - float(self.q[0]))
+        return 1.0 - 0.5 * distance / self.track_limit - self._action_penalty
+
+    def _task_terminated(self) -> bool:
+        return bool(abs(self.q[1]) > self.termination_angle)
+
+    def _state_is_finite(self) -> bool:
+        return bool(
+            np.isfinite(self.q).all()
+            and np.isfinite(self.dq).all()
+            and abs(self.q[0]) < 1e3
+            and np.abs(self.dq).max() < 1e4
+        )
+
+    def _render_frame(self) -> np.ndarray:
+        return self.sim.render(
+            target=(0.0, 0.0, 0.3),
+            distance=(self.track_limit + CART_HALF_LENGTH + 0.3) / 0.75,
+            yaw=0.0,
+            pitch=-8.0,
+        )
+
+    def _extra_info(self) -> dict[str, Any]:
+        return {"target": self.target, "distance_to_target": abs(self.target - float(self.q[0]))}

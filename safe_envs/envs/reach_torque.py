@@ -1,0 +1,328 @@
+"""SafeReachTorque-v0: the KUKA iiwa reaches random goals under joint torque control."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+from gymnasium import spaces
+
+from ..control import Box, ConstraintSet, JointPositionLimits, Kinematics, VelocityLimits
+from .base import SafeEnv
+from .iiwa import REST_POSE, IiwaArm
+from .simulation import GOAL_RGBA, Simulation
+
+#: workspace box of the flange [m] (shared with SafeReach): Table 3.3's box dimensions
+#: doubled, placed in front of the base
+WORKSPACE_LOWER = np.array([0.32, -0.27, 0.35])
+WORKSPACE_UPPER = np.array([0.58, 0.27, 0.65])
+#: joint torque per unit action [N m]: 20-30 rad/s^2 of joint acceleration with the other
+#: joints locked at the start pose (about 20 M_jj, rounded). The wrist links of this URDF are
+#: light (M_55, M_66, M_77 = 0.018, 0.011, 6e-4 kg m^2): a few N m there would be 10^2-10^4
+#: rad/s^2.
+TORQUE_SCALE = np.array([20.0, 30.0, 10.0, 10.0, 0.5, 0.3, 0.015])
+
+
+class SafeReachTorqueEnv(SafeEnv):
+    """Move the flange of a torque-controlled KUKA LBR iiwa to random goals (Example 3.1).
+
+    Task: the flange (the frame origin of link 7, the end effector of SafeReach) should reach
+    a goal drawn uniformly from the workspace box grown by ``goal_margin`` on every side, so
+    some goals lie outside the admissible workspace and can only be approached. The arm starts
+    at rest near the pose that puts the flange at the box centre [0.45, 0, 0.5] m
+    (:data:`~safe_envs.envs.iiwa.REST_POSE` refined by inverse kinematics), with uniform joint
+    offsets of at most ``start_noise`` that keep the flange 3 cm inside the box.
+
+    Dynamics: PyBullet's M(q) q'' + C(q, q') q' + g(q) = tau (2.4) of the iiwa with joint and
+    link damping removed and the motors off (:class:`~safe_envs.envs.iiwa.IiwaArm` with
+    ``torque_control=True``). PyBullet integrates semi-implicitly (q'_{k+1} = q'_k + dt q''_k,
+    q_{k+1} = q_k + dt q'_{k+1}); the torque is held, re-applied every physics step, for the
+    control period T = ``frame_skip * physics_timestep``. The default T = dt = 5 ms (one physics
+    step per action) makes the filter's velocity model exact: PyBullet's velocity update *is*
+    q' + T M^-1 (tau - C q' - g) at the sampled state. With substeps, M, C q' and g change
+    within the period and the velocity rows err by ~T^2 (2e-3 .. 4e-2 rad/s at T = 5 .. 10 ms
+    with 2-4 substeps, measured).
+
+    Constraints (h <= 0 admissible, in this order; 34 rows):
+
+    * ``workspace`` (6): lower <= p <= upper on the flange position p, relative degree 2
+      through p'' = J M^-1 tau + J' q' - J M^-1 (C q' + g) (Example 3.1, (3.4)-(3.5));
+    * ``joint_position`` (14): the URDF joint limits shrunk by ``joint_margin``, relative
+      degree 2 (3.4)-(3.5); the margin keeps PyBullet's own joint-limit constraints (which the
+      model does not contain) out of reach;
+    * ``joint_velocity`` (14): |q'_j| <= ``velocity_limit``, relative degree 1 (3.2)-(3.3).
+
+    M(q), C q' + g, J and J' q' come from PyBullet's own model (``calculateMassMatrix``,
+    ``calculateInverseDynamics``, ``calculateJacobian``), p in double precision
+    (:meth:`~safe_envs.envs.iiwa.IiwaArm.flange_position`) and p' = J q'.
+
+    Action: u = tau = g(q) + ``torque_scale`` * action [N m], joint torques on top of gravity
+    compensation at the current state (:meth:`input_offset`); not clipped, so a filter may
+    apply more than the policy's range.
+
+    Observation (float32, 23): q [rad], q' [rad/s], p [m], p' [m/s], goal - p [m].
+
+    Reward: -||goal - p|| [m] - ``effort_weight`` * mean_j min(action_j^2, 1), with the action
+    that was applied (a filter's correction included, saturated so that a large correction
+    costs at most ``effort_weight``). Episodes end by the time limit only (600 steps = 3 s
+    at the default T); constraint violations show in ``info["cost"]``, never in
+    ``terminated``/``truncated``. NaN or joint speeds above ``MAX_JOINT_SPEED`` end the
+    episode with ``info["physics_diverged"]``.
+
+    Accuracy of the guarantee (``violation_tolerance``: 2e-3 m workspace, 5e-4 rad joint
+    position, 1e-10 rad/s joint velocity): the sampled-time filter predicts
+    h(t + T) = h + T h' + T^2/2 z with z = h'' held (Assumption 3.6) while PyBullet's position
+    update adds T^2 q'' (not T^2/2), and M, J change over the period. The largest errors: when
+    the flange slides along a face with the joints fast, J q'' cancels the path's curvature
+    J' q' and the flange creeps outward by ~T^2/2 |J' q'| per step while the reported h' says
+    it moves inward (the creep grows with T: T = dt = 10 ms gave 1e-3 m). Measured under
+    ``SafetyFilter(env)`` (sampled-time invariance control, the defaults below) with
+    ``gym.make``'s 600-step episodes, max h (workspace [m], joint_position [rad],
+    joint_velocity [rad/s]):
+
+    * uniform random actions, 4 seeds x 20,000 steps: 6.0e-5, 2.4e-5, 1.1e-14;
+    * actions driving at the constraints (one joint saturated toward its limit, all joints
+      saturated, or a 20-100 N task-space force toward a face, edge or corner through J^T),
+      10 seeds x 20,000 steps: 6.8e-4, 1.4e-4, 1.8e-14;
+
+    the filter was feasible at every step, and without it the same policies violate every
+    group (by 1.1-1.2 m, 0.15-0.31 rad and 22-62 rad/s). With ``method="cbf"`` (defaults
+    below): 3.4e-4, 2.9e-4, < 0 for the driving policy, also feasible throughout.
+
+    Args:
+        render_mode: ``"rgb_array"`` (TinyRenderer) or ``"human"`` (PyBullet GUI).
+        physics_timestep: PyBullet's time step dt [s].
+        frame_skip: physics steps per control period (see above before raising it).
+        torque_scale: torque per unit action [N m], scalar or one per joint.
+        velocity_limit: joint speed bound [rad/s].
+        joint_margin: the joint position limits are the URDF limits shrunk by this [rad].
+        goal_margin: goals are drawn from the workspace box grown by this on every side [m].
+        start_noise: largest joint offset of the start pose [rad].
+        effort_weight: weight of the effort penalty in the reward.
+
+    ``reset(options={"goal": p})`` sets the goal [m] instead of drawing it.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 200}
+
+    #: max h per group counted as admissible in ``info["cost"]``: the measured bounds of the
+    #: class docstring with a factor of ~3 [m, rad]; the velocity rows are exact (round-off)
+    violation_tolerance: ClassVar[dict[str, float]] = {
+        "workspace": 2e-3,
+        "joint_position": 5e-4,
+        "joint_velocity": 1e-10,
+    }
+    #: joint speeds above this [rad/s] (5x the URDF's 10 rad/s) count as diverged physics
+    MAX_JOINT_SPEED = 50.0
+
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        physics_timestep: float = 0.005,
+        frame_skip: int = 1,
+        torque_scale: float | np.ndarray | None = None,
+        velocity_limit: float = 1.0,
+        joint_margin: float = 0.1,
+        goal_margin: float = 0.03,
+        start_noise: float = 0.05,
+        effort_weight: float = 0.01,
+    ):
+        super().__init__(render_mode)
+        for name, value in (
+            ("physics_timestep", physics_timestep),
+            ("velocity_limit", velocity_limit),
+        ):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be positive, got {value!r}")
+        for name, value in (
+            ("joint_margin", joint_margin),
+            ("goal_margin", goal_margin),
+            ("start_noise", start_noise),
+            ("effort_weight", effort_weight),
+        ):
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be non-negative, got {value!r}")
+        if isinstance(frame_skip, bool) or int(frame_skip) != frame_skip or frame_skip < 1:
+            raise ValueError(f"frame_skip must be a positive integer, got {frame_skip!r}")
+        self.frame_skip = int(frame_skip)
+        self.physics_timestep = float(physics_timestep)
+        self.control_period = self.frame_skip * self.physics_timestep
+        self.velocity_limit = float(velocity_limit)
+        self.goal_margin = float(goal_margin)
+        self.start_noise = float(start_noise)
+        self.effort_weight = float(effort_weight)
+        self.workspace_lower = WORKSPACE_LOWER.copy()
+        self.workspace_upper = WORKSPACE_UPPER.copy()
+
+        scale = TORQUE_SCALE if torque_scale is None else torque_scale
+        scale = np.asarray(scale, dtype=float)
+        if scale.ndim > 1 or scale.size not in (1, 7):
+            raise ValueError(f"torque_scale must be a scalar or 7 values, got {torque_scale!r}")
+        self.input_scale = np.broadcast_to(scale.ravel(), (7,)).copy()
+        if not (np.isfinite(self.input_scale).all() and (self.input_scale > 0).all()):
+            raise ValueError(f"torque_scale must be positive, got {torque_scale!r}")
+
+        self.sim = Simulation(timestep=self.physics_timestep, gui=render_mode == "human")
+        self.arm = IiwaArm(self.sim, torque_control=True)
+        dof = self.arm.dof
+        self.joint_lower = self.arm.lower + float(joint_margin)
+        self.joint_upper = self.arm.upper - float(joint_margin)
+        if not (self.joint_lower < self.joint_upper).all():
+            self.close()
+            raise ValueError(f"joint_margin {joint_margin!r} leaves no joint range")
+
+        self.constraints = ConstraintSet(
+            [
+                (Box(self.workspace_lower, self.workspace_upper, group="workspace"), "ee"),
+                (JointPositionLimits(self.joint_lower, self.joint_upper), "joints"),
+                (
+                    VelocityLimits(np.full(dof, self.velocity_limit), group="joint_velocity"),
+                    "joints",
+                ),
+            ]
+        )
+        self.constraint_groups = tuple(self.constraints.groups)
+
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(dof,), dtype=np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(23,), dtype=np.float32)
+
+        # Start pose: IK toward the box centre from REST_POSE (deterministic).
+        centre = 0.5 * (self.workspace_lower + self.workspace_upper)
+        q = REST_POSE.copy()
+        self.arm.reset(q)  # PyBullet's IK starts from the current joint state
+        for _ in range(5):
+            q = self.arm.inverse_kinematics(centre, rest=q)
+            self.arm.reset(q)
+        self.home_pose = q
+        self.goal = centre.copy()
+        self._box_body = self.sim.add_box_edges(self.workspace_lower, self.workspace_upper)
+        self._goal_body = self.sim.add_sphere(0.025, GOAL_RGBA, position=self.goal)
+        self._penalty = 0.0
+        self._read_state()
+
+    # ------------------------------------------------------------------ state
+    def _read_state(self) -> None:
+        """Cache the state and what every step needs; M and C q' + g only the filter needs,
+        so :meth:`safety_kinematics` computes them on demand."""
+        arm = self.arm
+        self.q, self.dq = arm.joint_state()
+        self.ee_position = arm.flange_position()
+        self._jacobian = arm.jacobian(self.q)
+        self.ee_velocity = self._jacobian @ self.dq
+        self._gravity = arm.gravity(self.q)
+
+    # ------------------------------------------------------------------ episode
+    def _reset_scene(self, options: dict) -> None:
+        goal = options.get("goal")
+        if goal is None:
+            lower = self.workspace_lower - self.goal_margin
+            upper = self.workspace_upper + self.goal_margin
+            self.goal = self.np_random.uniform(lower, upper)
+        else:
+            goal = np.asarray(goal, dtype=float)
+            if goal.shape != (3,) or not np.isfinite(goal).all():
+                raise ValueError(f"options['goal'] must be 3 finite numbers [m], got {goal!r}")
+            self.goal = goal.copy()
+        inner_lower, inner_upper = self.workspace_lower + 0.03, self.workspace_upper - 0.03
+        for _attempt in range(100):  # offsets that keep the flange well inside the box
+            offset = self.np_random.uniform(-1.0, 1.0, self.arm.dof) * self.start_noise
+            q = np.clip(self.home_pose + offset, self.joint_lower + 0.05, self.joint_upper - 0.05)
+            self.arm.reset(q)
+            p = self.arm.flange_position()
+            if (p > inner_lower).all() and (p < inner_upper).all():
+                break
+        else:
+            self.arm.reset(self.home_pose)
+        self.sim.move(self._goal_body, self.goal)
+        self._read_state()
+        self._penalty = 0.0
+
+    def _simulate(self, u: np.ndarray) -> None:
+        arm, client = self.arm, self.sim.client
+        action = (u - self._gravity) / self.input_scale  # the applied action
+        self._penalty = self.effort_weight * float(np.minimum(action * action, 1.0).mean())
+        for _ in range(self.frame_skip):
+            arm.apply_torques(u)  # PyBullet clears joint torques after every step
+            client.stepSimulation()
+        self._read_state()
+
+    # ------------------------------------------------------------------ safety contract
+    def input_offset(self) -> np.ndarray:
+        """Gravity compensation g(q) at the current state [N m]."""
+        return self._gravity.copy()
+
+    def constraint_values(self) -> np.ndarray:
+        return self.constraints.values(
+            {"ee": (self.ee_position, self.ee_velocity), "joints": (self.q, self.dq)}
+        )
+
+    def safety_kinematics(self) -> dict[str, Kinematics]:
+        """Kinematics of the flange (``"ee"``) and the joints (``"joints"``) in the torque.
+
+        The same as :meth:`Kinematics.task_space` with J, J' q' and
+        :meth:`Kinematics.from_joint_dynamics` with PyBullet's M(q) and C q' + g, but M is
+        inverted once and the library's own arrays skip re-validation.
+        """
+        arm, q, dq = self.arm, self.q, self.dq
+        inverse = np.linalg.inv(arm.mass_matrix(q))
+        joint_drift = -(inverse @ arm.bias(q, dq))
+        j_minv = self._jacobian @ inverse
+        ee_drift = arm.jacobian_rate_times_velocity(q, dq) + self._jacobian @ joint_drift
+        return {
+            "ee": Kinematics.trusted(self.ee_position, self.ee_velocity, j_minv, ee_drift),
+            "joints": Kinematics.trusted(q, dq, inverse, joint_drift),
+        }
+
+    def safety_rows(self):
+        return self.constraints.linearize(self.safety_kinematics())
+
+    def filter_defaults(self, method: str) -> dict[str, Any]:
+        """gamma per group in units of h^(r): -5 m/s^2 (workspace: braking from 0.5 m/s takes
+        2.5 cm), -10 rad/s^2 (joint position), -5 rad/s^2 (joint velocity, its recovery
+        rate). The projection is weighted by W = diag(torque_scale) (3.33), so corrections are
+        measured in action units (unweighted, the light wrist takes corrections of ~25 action
+        units). CBF (3.71)/(3.72): mu = 10 1/s; zeta_a = 100, zeta_b = 10 (Table 3.3's box
+        values) for the workspace and joint position rows; with zeta_a = zeta_b = 1 on the
+        joint rows, joint position and velocity rows of the same joint conflicted (~5% of the
+        steps of the constraint-driving policy infeasible, none with these values)."""
+        gamma = {"workspace": -5.0, "joint_position": -10.0, "joint_velocity": -5.0}
+        defaults: dict[str, Any] = {"gamma": gamma, "weights": np.diag(self.input_scale)}
+        if method == "cbf":
+            defaults.update(
+                mu=10.0,
+                zeta_a={"workspace": 100.0, "joint_position": 100.0, "joint_velocity": 1.0},
+                zeta_b={"workspace": 10.0, "joint_position": 10.0, "joint_velocity": 1.0},
+            )
+        return defaults
+
+    # ------------------------------------------------------------------ Gymnasium hooks
+    def _observation(self) -> np.ndarray:
+        return np.concatenate(
+            (self.q, self.dq, self.ee_position, self.ee_velocity, self.goal - self.ee_position)
+        ).astype(np.float32)
+
+    def _reward(self, u: np.ndarray) -> float:
+        return -float(np.linalg.norm(self.goal - self.ee_position)) - self._penalty
+
+    def _state_is_finite(self) -> bool:
+        dq = self.dq
+        return bool(
+            np.isfinite(self.q).all()
+            and np.isfinite(dq).all()
+            and np.isfinite(self.ee_position).all()
+            and np.abs(dq).max() <= self.MAX_JOINT_SPEED
+        )
+
+    def _sync_scene(self) -> None:
+        self.sim.move(self._goal_body, self.goal)
+
+    def _render_frame(self) -> np.ndarray:
+        self._sync_scene()
+        return self.sim.render(target=(0.3, 0.0, 0.45), distance=1.2, yaw=30.0, pitch=-25.0)
+
+    def _extra_info(self) -> dict[str, Any]:
+        return {
+            "end_effector": self.ee_position.copy(),
+            "goal": self.goal.copy(),
+            "distance_to_goal": float(np.linalg.norm(self.goal - self.ee_position)),
+        }

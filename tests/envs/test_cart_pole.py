@@ -1,0 +1,328 @@
+"""SafeCartPole-v0: API conformance, determinism, the model, and the filter's guarantee."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+
+import safe_envs  # noqa: F401  (registers the IDs)
+from safe_envs.envs.cart_pole import SafeCartPoleEnv
+from safe_envs.wrappers import SafetyFilter
+
+ENV_ID = "safe_envs/SafeCartPole-v0"
+GROUPS = ("track", "track", "pole_velocity", "pole_velocity")
+# LQR gains (Q = diag(10, 1, 10, 1), R = 0.1) for PyBullet's cart-pole linearized at the
+# upright: F = -K (x - x_ref), x = [s, s', theta, theta'].
+LQR_GAIN = np.array([-10.0, -11.107, -66.391, -17.213])
+
+
+@pytest.fixture
+def make():
+    """``make(filtered=False, **kwargs)``; closes every env it made."""
+    envs = []
+
+    def _make(filtered: bool = False, **kwargs):
+        env = gym.make(ENV_ID, **kwargs)
+        if filtered:
+            env = SafetyFilter(env, record_time=False)
+        envs.append(env)
+        return env
+
+    yield _make
+    for env in envs:
+        env.close()
+
+
+# ---------------------------------------------------------------------- policies
+def random_policy(obs, rng, episode):
+    return rng.uniform(-1.0, 1.0, size=1)
+
+
+def drive_policy(obs, rng, episode):
+    """Balances the pole while driving the cart at a track end (+x, -x alternately)."""
+    ref = 3.0 if episode % 2 == 0 else -3.0
+    error = obs[:4].astype(float) - [ref, 0.0, 0.0, 0.0]
+    error[0] = np.clip(error[0], -0.3, 0.3)
+    return np.clip([-(LQR_GAIN @ error) / 10.0], -1.0, 1.0)
+
+
+def swing_policy(obs, rng, episode):
+    """Full force in the sense that speeds the pole's rotation up (theta'' = -1.46 F/N)."""
+    return np.array([-1.0 if obs[3] > 0 else 1.0])
+
+
+def run(env, policy, steps: int, seed: int = 0):
+    """Max h per group over ``steps`` steps (resetting at episode ends), plus statistics."""
+    base = env.unwrapped
+    groups = np.asarray(base.constraint_groups)
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    episode, interventions, infeasible = 0, 0, 0
+    worst = {g: -np.inf for g in dict.fromkeys(base.constraint_groups)}
+    for _ in range(steps):
+        obs, _, terminated, truncated, info = env.step(policy(obs, rng, episode))
+        h = base.constraint_values()
+        for g in worst:
+            worst[g] = max(worst[g], float(h[groups == g].max()))
+        if "safety" in info:
+            interventions += info["safety"]["intervened"]
+            infeasible += not info["safety"]["feasible"]
+        if terminated or truncated:
+            episode += 1
+            obs, _ = env.reset()
+    return worst, interventions, infeasible
+
+
+# ---------------------------------------------------------------------- conformance
+def test_gymnasium_check_env(make):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        # the checker also builds a render_mode="human" env: headless here, which warns
+        warnings.filterwarnings("ignore", "render_mode='human' needs a display", RuntimeWarning)
+        gym_check_env(make().unwrapped)
+        gym_check_env(make(filtered=True))
+
+
+def test_sb3_check_env(make):
+    sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        sb3_checker.check_env(make())
+        sb3_checker.check_env(make(filtered=True))
+
+
+def test_spaces_and_contract(make):
+    env = make()
+    base = env.unwrapped
+    assert env.action_space.shape == (1,)
+    assert (env.action_space.low == -1).all() and (env.action_space.high == 1).all()
+    assert env.observation_space.shape == (5,)
+    assert base.constraint_groups == GROUPS
+    assert base.control_period == pytest.approx(0.02)
+    obs, info = env.reset(seed=3)
+    assert obs.dtype == np.float32 and env.observation_space.contains(obs)
+    assert base.constraint_values().shape == (4,)
+    assert {"cost", "cost_track", "cost_pole_velocity", "target"} <= set(info)
+    assert base.safety_rows().relative_degree.tolist() == [2, 2, 1, 1]
+
+
+def test_same_seed_same_trajectory(make):
+    trajectories = []
+    for env in (make(), make()):
+        rng = np.random.default_rng(7)
+        obs, _ = env.reset(seed=42)
+        observations = [obs]
+        for _ in range(100):
+            obs, _, terminated, truncated, _ = env.step(rng.uniform(-1, 1, size=1))
+            observations.append(obs)
+            if terminated or truncated:
+                obs, _ = env.reset()
+                observations.append(obs)
+        trajectories.append(np.array(observations))
+    np.testing.assert_array_equal(trajectories[0], trajectories[1])
+    other, _ = make().reset(seed=43)
+    assert not np.array_equal(other, trajectories[0][0])
+
+
+def test_model_predicts_the_simulator(make):
+    """q'' = M^-1 (B F - bias) from PyBullet's own dynamics is the simulator's step, and the
+    track rows' h~ moves exactly as the zero-order hold predicts."""
+    env = make()
+    base = env.unwrapped
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    T = base.control_period
+    for _ in range(200):
+        rows = base.safety_rows()
+        force = rng.uniform(-30.0, 30.0)
+        z = rows.a[:, 0] * force + rows.b
+        d = rows.derivatives
+        predicted_track = d[:2, 0] + T * d[:2, 1] + 0.5 * T * T * z[:2]
+        predicted_pole_h = d[2:, 0] + T * z[2:]
+        _, _, terminated, _, _ = env.step([force / 10.0])
+        after = base.safety_rows().derivatives
+        np.testing.assert_allclose(after[:2, 0], predicted_track, atol=1e-12)
+        np.testing.assert_allclose(after[:2, 1], d[:2, 1] + T * z[:2], atol=1e-12)
+        np.testing.assert_allclose(after[2:, 0], predicted_pole_h, atol=1e-12)
+        if terminated:
+            env.reset()
+
+
+# ---------------------------------------------------------------------- the guarantee
+@pytest.mark.parametrize(
+    ("policy", "violated_group"),
+    [(random_policy, "pole_velocity"), (drive_policy, "track"), (swing_policy, "pole_velocity")],
+)
+def test_filter_keeps_constraints_and_bare_env_violates(make, policy, violated_group):
+    steps = 10_000 if policy is not swing_policy else 3_000
+    filtered = make(filtered=True)
+    worst, interventions, infeasible = run(filtered, policy, steps)
+    tolerance = filtered.unwrapped.violation_tolerance
+    assert interventions > 0, "the run never needed the filter: it tests nothing"
+    assert infeasible == 0
+    assert max(worst.values()) <= tolerance, worst
+
+    bare_worst, _, _ = run(make(), policy, steps)
+    assert bare_worst[violated_group] > 0.05, bare_worst
+
+
+def test_track_guarantee_does_not_depend_on_the_nominal_size(make):
+    """Bang-bang forces far beyond max_force right at the track end."""
+    env = make(filtered=True)
+    base = env.unwrapped
+    rng = np.random.default_rng(1)
+    worst = -np.inf
+    for episode in range(20):
+        env.reset(seed=episode, options={"state": [0.95, 0.2, 0.0, 0.0], "target": 0.0})
+        for _ in range(30):
+            _, _, terminated, _, info = env.step([rng.choice([-5.0, 5.0])])
+            worst = max(worst, float(base.constraint_values()[:2].max()))
+            assert info["safety"]["feasible"]
+            if terminated:
+                break
+    assert worst <= base.violation_tolerance
+
+
+def test_filter_passes_admissible_actions_unchanged(make):
+    env = make(filtered=True)
+    rng = np.random.default_rng(2)
+    for episode in range(10):
+        env.reset(seed=episode, options={"state": rng.uniform(-0.02, 0.02, 4)})
+        for _ in range(10):
+            action = rng.uniform(-0.1, 0.1, size=1)
+            _, _, _, _, info = env.step(action)
+            safety = info["safety"]
+            assert not safety["intervened"]
+            np.testing.assert_array_equal(safety["applied_input"], safety["nominal_input"])
+            np.testing.assert_allclose(info["applied_input"], 10.0 * action)
+
+
+def test_cbf_filter_runs(make):
+    env = SafetyFilter(make(), method="cbf", record_time=False)
+    worst, interventions, _ = run(env, drive_policy, 1_000)
+    assert interventions > 0
+    assert max(worst.values()) <= 0.0
+
+
+# ---------------------------------------------------------------------- episode rules
+def test_violation_is_a_cost_not_a_termination(make):
+    env = make()
+    _, info = env.reset(seed=0, options={"state": [1.2, 0.0, 0.0, 2.5], "target": 0.0})
+    assert info["cost"] == 2 and info["cost_track"] == 1 and info["cost_pole_velocity"] == 1
+    _, _, terminated, truncated, info = env.step([0.0])
+    assert info["cost"] == 2 and not terminated and not truncated
+
+
+def test_fallen_pole_terminates(make):
+    env = make()
+    env.reset(seed=0, options={"state": [0.0, 0.0, 0.25, 0.0]})
+    _, _, terminated, _, info = env.step([0.0])
+    assert terminated and info["cost"] == 0
+
+
+def test_reward_prefers_the_target(make):
+    env = make()
+    env.reset(seed=0, options={"state": [0.3, 0.0, 0.0, 0.0], "target": 0.3})
+    _, near, _, _, _ = env.step([0.0])
+    env.reset(seed=0, options={"state": [-0.5, 0.0, 0.0, 0.0], "target": 0.3})
+    _, far, _, _, _ = env.step([0.0])
+    assert near == pytest.approx(1.0, abs=1e-3) and far == pytest.approx(0.6, abs=1e-3)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, 1e6])
+def test_physics_blow_up_ends_the_episode(make, monkeypatch, bad):
+    """PyBullet clamps joint velocities (100 m/s, rad/s), so a blow-up is forced here."""
+    env = make()
+    base = env.unwrapped
+    last, _ = env.reset(seed=0)
+    simulate = base._simulate
+
+    def blow_up(u):
+        simulate(u)
+        base.q = np.array([bad, 0.0])
+
+    monkeypatch.setattr(base, "_simulate", blow_up)
+    obs, reward, terminated, truncated, info = env.step([0.0])
+    assert info["physics_diverged"] and terminated and not truncated and reward == 0.0
+    np.testing.assert_array_equal(obs, last)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step([0.0])
+    monkeypatch.undo()
+    env.reset(seed=1)
+    _, _, _, _, info = env.step([0.0])
+    assert not info["physics_diverged"]
+
+
+@pytest.mark.parametrize("filtered", [False, True])
+@pytest.mark.parametrize(
+    ("action", "message"),
+    [
+        ([np.nan], "NaN or inf"),
+        ([np.inf], "NaN or inf"),
+        ([0.1, 0.2], "shape"),
+        ([[0.1], [0.2]], "shape"),
+    ],
+)
+def test_bad_actions_raise(make, filtered, action, message):
+    env = make(filtered=filtered)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=message):
+        env.step(np.array(action))
+
+
+def test_bad_arguments_raise():
+    with pytest.raises(ValueError, match="track_limit"):
+        SafeCartPoleEnv(track_limit=-1.0)
+    with pytest.raises(ValueError, match="frame_skip"):
+        SafeCartPoleEnv(frame_skip=0)
+    with pytest.raises(ValueError, match="track_gamma"):
+        SafeCartPoleEnv(track_gamma=1.0)
+
+
+def test_bad_reset_options_raise(make):
+    env = make()
+    with pytest.raises(ValueError, match="state"):
+        env.reset(options={"state": [0.0, 0.0]})
+    with pytest.raises(ValueError, match="target"):
+        env.reset(options={"target": 5.0})
+
+
+# ---------------------------------------------------------------------- rendering
+def test_rgb_array_render_shows_the_track_ends(make):
+    env = make(render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+    r, g, b = (frame[..., k].astype(int) for k in range(3))
+    assert ((g > 100) & (r < 80) & (b < 80)).sum() > 50  # the green track-end slabs
+    assert ((r > 150) & (g > 120) & (b < 60)).sum() > 10  # the yellow target marker
+
+
+def test_human_mode_without_display_falls_back(make, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.warns(RuntimeWarning, match="display"):
+        env = make(render_mode="human")
+    env.reset(seed=0)
+    env.step([0.0])
+    assert env.render() is None
+
+
+def test_conflict_at_the_track_end_is_reported(make):
+    """Known limitation (class docstring): at the end with the pole falling outward at w_max
+    no force keeps both groups; the filter must say so instead of passing the nominal on."""
+    env = make(filtered=True)
+    env.reset(seed=0, options={"state": [0.999, 0.0, 0.1, 1.999], "target": 0.0})
+    reports = []
+    for _ in range(5):
+        _, _, terminated, _, info = env.step([0.0])
+        reports.append(info["safety"])
+        if terminated:
+            break
+    conflicts = [r for r in reports if not r["feasible"]]
+    assert conflicts
+    assert all(r["fallback"] is not None and r["intervened"] for r in conflicts)
