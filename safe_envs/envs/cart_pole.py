@@ -82,6 +82,14 @@ class SafeCartPoleEnv(SafeEnv):
     0.049 m / 0.062 rad/s; none of the runs above did.
     The 12 degree termination angle keeps the falling pole from gaining much speed there.
 
+    Augmented invariance control (``SafetyFilter(env, method="augmented")``, sec. 3.2.1, the
+    thesis's own pendulum setting): :meth:`safety_rows_ahead` evaluates PyBullet's model at
+    the predicted state for a' and b'. With a policy that swings the pole at full force it
+    keeps both groups (max h <= 0) while the force changes by at most 0.95 N per step
+    (10.6 N under standard invariance control). A random policy that wanders to the track
+    ends meets the conflict above far more often (71-356 infeasible steps in 10^4 for the
+    gammas tried), since the track rows become relative degree 3 and brake through the jerk.
+
     Action: the cart force F = ``max_force`` * action [N], not clipped (a filter may need
     more than the policy's range).
     Observation (float32): s [m], s' [m/s], theta [rad], theta' [rad/s], target - s [m].
@@ -243,21 +251,38 @@ class SafeCartPoleEnv(SafeEnv):
             {"cart": (self.q[:1], self.dq[:1]), "pole": (self.q[1:], self.dq[1:])}
         )
 
-    def dynamics(self) -> tuple[np.ndarray, np.ndarray]:
-        """(M^-1 B, -M^-1 (C q' + g)) at the current state: q'' = first * F + second."""
+    def dynamics(
+        self, q: np.ndarray | None = None, dq: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(M^-1 B, -M^-1 (C q' + g)) at (q, q'), the current state by default:
+        q'' = first * F + second."""
         client = self.sim.client
-        q, dq = self.q.tolist(), self.dq.tolist()
-        mass = np.asarray(client.calculateMassMatrix(self._body, q))
-        bias = np.asarray(client.calculateInverseDynamics(self._body, q, dq, [0.0, 0.0]))
+        q = self.q if q is None else q
+        dq = self.dq if dq is None else dq
+        mass = np.asarray(client.calculateMassMatrix(self._body, q.tolist()))
+        bias = np.asarray(
+            client.calculateInverseDynamics(self._body, q.tolist(), dq.tolist(), [0.0, 0.0])
+        )
         inverse = np.linalg.inv(mass)
         return inverse[:, 0], -inverse @ bias
 
     def safety_rows(self):
         """Rows of ``constraint_groups`` (track rows as h~, see the class docstring)."""
+        return self._rows_at(self.q, self.dq)
+
+    def safety_rows_ahead(self, u: np.ndarray, dt: float):
+        """Rows at the state PyBullet's model reaches holding the force ``u`` for ``dt``
+        (M and C q' + g evaluated there; nothing is stepped)."""
         gain, drift = self.dynamics()
+        acceleration = gain * float(u[0]) + drift
+        dq = self.dq + dt * acceleration
+        return self._rows_at(self.q + dt * self.dq + (0.5 * dt * dt) * acceleration, dq)
+
+    def _rows_at(self, q: np.ndarray, dq: np.ndarray):
+        gain, drift = self.dynamics(q, dq)
         kinematics = {
-            "cart": Kinematics.trusted(self.q[:1], self.dq[:1], gain[0:1, None], drift[0:1]),
-            "pole": Kinematics.trusted(self.q[1:], self.dq[1:], gain[1:2, None], drift[1:2]),
+            "cart": Kinematics.trusted(q[:1], dq[:1], gain[0:1, None], drift[0:1]),
+            "pole": Kinematics.trusted(q[1:], dq[1:], gain[1:2, None], drift[1:2]),
         }
         rows = self.constraints.linearize(kinematics)
         # Track rows in the semi-implicit integrator's terms (class docstring):
@@ -275,6 +300,10 @@ class SafeCartPoleEnv(SafeEnv):
         gamma = {"track": self.track_gamma, "pole_velocity": POLE_VELOCITY_GAMMA}
         if method == "cbf":
             return {"mu": 10.0, "zeta_a": 1.0, "zeta_b": 1.0, "gamma": gamma}
+        if method == "augmented":
+            # Table 3.1: gamma = -10 on the augmented pole-velocity rows (now relative
+            # degree 2); the track rows become relative degree 3 [m/s^3].
+            return {"gamma": {"track": -50.0, "pole_velocity": -10.0}, "k0": 5.0}
         return {"gamma": gamma}
 
     # ------------------------------------------------------------------ Gymnasium hooks

@@ -326,3 +326,32 @@ def test_conflict_at_the_track_end_is_reported(make):
     conflicts = [r for r in reports if not r["feasible"]]
     assert conflicts
     assert all(r["fallback"] is not None and r["intervened"] for r in conflicts)
+
+
+def test_augmented_control_keeps_the_pole_velocity_with_a_continuous_force():
+    """Sec. 3.2.1's pendulum setting: the velocity bound becomes a relative-degree-2 row of
+    the augmented system; the force changes by small steps instead of switching."""
+    jumps, worst = {}, {}
+    for method in ("invariance", "augmented"):
+        env = SafetyFilter(gym.make(ENV_ID), method=method, record_time=False)
+        try:
+            rng = np.random.default_rng(0)
+            obs, _ = env.reset(seed=0)
+            base, previous, largest, episode = env.unwrapped, None, 0.0, 0
+            peak = -np.inf
+            for _ in range(3000):
+                obs, _, terminated, truncated, info = env.step(swing_policy(obs, rng, episode))
+                u = float(info["safety"]["applied_input"][0])
+                if previous is not None:
+                    largest = max(largest, abs(u - previous))
+                previous = u
+                peak = max(peak, float(base.constraint_values().max()))
+                assert info["safety"]["feasible"]
+                if terminated or truncated:
+                    obs, _ = env.reset()
+                    previous, episode = None, episode + 1
+            jumps[method], worst[method] = largest, peak
+        finally:
+            env.close()
+    assert worst["invariance"] <= 1e-9 and worst["augmented"] <= 1e-9
+    assert jumps["augmented"] < 0.2 * jumps["invariance"]
