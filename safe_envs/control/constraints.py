@@ -308,30 +308,41 @@ class Spheres(Constraint):
 
     def _parts(self, kin: Kinematics):
         _check_dim(self, kin, self.dim)
-        e = kin.position - self.centers
-        d = np.sqrt(np.einsum("ij,ij->i", e, e))
-        if d.min() < 1e-12:
+        k = self.count
+        # Rows e, e' and c - eta'' per sphere; one batched Gram product gives every dot
+        # product the rows need (e.e, e.e', e.(c - eta''), e'.e').
+        X = np.empty((k, 3, self.dim))
+        e = X[:, 0]
+        np.subtract(kin.position, self.centers, out=e)
+        if kin.order == 2:
+            np.subtract(kin.velocity, self.velocities, out=X[:, 1])
+            np.subtract(kin.drift, self.accelerations, out=X[:, 2])
+        else:
+            X[:, 1] = 0.0
+            np.subtract(self.velocities, kin.drift, out=X[:, 2])
+        gram = X[:, :2] @ X.transpose(0, 2, 1)  # (k, 2, 3)
+        squared = gram[:, 0, 0]
+        if squared.min() < 1e-24:
             # At the centre the direction is undefined; any unit direction keeps rows finite.
-            coincident = d < 1e-12
+            coincident = squared < 1e-24
             e[coincident] = 0.0
             e[coincident, 0] = 1e-12
-            d[coincident] = 1e-12
-        inv = 1.0 / d
+            gram = X[:, :2] @ X.transpose(0, 2, 1)
+            squared = gram[:, 0, 0]
+        inv = 1.0 / np.sqrt(squared)
         # keep-out rows: h = r - d, h' = -d', h'' = -d''; keep-in rows: the negatives.
-        h = self.radii - d
-        a = (e @ kin.input_map) * (-inv)[:, None]
+        h = self.radii - squared * inv
+        a = (e * (-inv)[:, None]) @ kin.input_map
         if kin.order == 1:
-            b = np.einsum("ij,ij->i", e, self.velocities - kin.drift) * inv
-            return _signed(self.sign, h[:, None], a, b, 1)
-        e_dot = kin.velocity - self.velocities
-        radial = np.einsum("ij,ij->i", e, e_dot) * inv  # d' = e^T e'/d
-        # d'' = e^T e''/d + ||e'||^2/d - (e^T e')^2/d^3 with e'' = A u + c - eta''.
-        b = (
-            radial * radial
-            - np.einsum("ij,ij->i", e_dot, e_dot)
-            - np.einsum("ij,ij->i", e, kin.drift - self.accelerations)
-        ) * inv
-        return _signed(self.sign, np.column_stack((h, -radial)), a, b, 2)
+            # h' = -e.(A u + c - eta')/d
+            return _signed(self.sign, h[:, None], a, gram[:, 0, 2] * inv, 1)
+        radial = gram[:, 0, 1] * inv  # d' = e.e'/d
+        # d'' = e.e''/d + ||e'||^2/d - (e.e')^2/d^3 with e'' = A u + c - eta''.
+        b = (radial * radial - gram[:, 1, 1] - gram[:, 0, 2]) * inv
+        derivatives = np.empty((k, 2))
+        derivatives[:, 0] = h
+        derivatives[:, 1] = -radial
+        return _signed(self.sign, derivatives, a, b, 2)
 
 
 def _signed(sign: float, derivatives, a, b, degree: int):
