@@ -11,6 +11,7 @@ import numpy as np
 
 from ..control import AugmentedInvarianceControl, CorrectiveControl
 from ..control.augmented import augment_rows
+from ..envs.base import SafeEnv
 
 METHODS = ("invariance", "cbf")
 #: step of the forward difference that gives a' and b' for augmented invariance control [s]
@@ -103,8 +104,10 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 settings[key] = _per_row(settings[key], key, groups)
         input_dim = base.input_scale.shape[0]
         if augmented:
-            predicts = getattr(type(base), "safety_rows_ahead", None)
-            if predicts is None or getattr(predicts, "__qualname__", "").startswith("SafeEnv."):
+            if getattr(type(base), "safety_rows_ahead", None) in (
+                None,
+                SafeEnv.safety_rows_ahead,  # the base class's hook only raises
+            ):
                 raise ValueError(
                     f"method='augmented' needs an env that predicts its safety rows "
                     f"(safety_rows_ahead); {type(base).__name__} does not: use "
