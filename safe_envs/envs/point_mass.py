@@ -32,7 +32,15 @@ class SafePointMassEnv(SafeEnv):
     prediction (3.6)-(3.9) is exact). For the obstacles h'' changes within a control period
     (the centre's jerk, the curvature of ||p - c_i||), an O(T^3) prediction error:
     ``violation_tolerance`` allows 1 mm there (measured over 4 x 10^4 filtered steps with
-    random and obstacle-seeking policies: at most 9.9e-5 m at T = 0.02 s).
+    random and obstacle-seeking policies, 12 x 10^4 steps: at most 1.9e-4 m at T = 0.02 s).
+
+    Obstacles move in lanes (``layout="lanes"``, see :meth:`_obstacle_regions`): strips in x
+    far enough apart, and from the walls, that the robot always fits between, so no two
+    constraints can pin it and the filter stays feasible. ``layout="free"`` lets every obstacle
+    roam the whole arena; then two obstacles (or one and a wall) can pinch the robot, the
+    filter reports ``info["safety"]["feasible"] = False`` and its fallback, and the constraints
+    may be violated (measured with 4 obstacles at 2 m/s and walls: 34 infeasible steps in 10^4,
+    obstacles entered by 0.82 m).
 
     Action: the acceleration u = ``max_acceleration`` * action [m/s^2].
     Observation (float32): p, p', goal - p, then c_i - p and c_i' per obstacle.
@@ -47,6 +55,7 @@ class SafePointMassEnv(SafeEnv):
         arena: (lower, upper) corner coordinate of the square arena [m].
         max_acceleration: acceleration per unit action [m/s^2].
         control_period: T_A [s].
+        layout: ``"lanes"`` (pinch-free, the default) or ``"free"`` (see above).
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
@@ -66,8 +75,11 @@ class SafePointMassEnv(SafeEnv):
         goal_tolerance: float = 0.5,
         max_acceleration: float = 2.0,
         control_period: float = 0.02,
+        layout: str = "lanes",
     ):
         super().__init__(render_mode)
+        if layout not in ("lanes", "free"):
+            raise ValueError(f"layout must be 'lanes' or 'free', got {layout!r}")
         if int(obstacles) != obstacles or obstacles < 0:
             raise ValueError(f"obstacles must be a non-negative integer, got {obstacles!r}")
         if obstacles == 0 and not walls:
@@ -93,6 +105,8 @@ class SafePointMassEnv(SafeEnv):
         self.goal_tolerance = float(goal_tolerance)
         self.control_period = float(control_period)
         self.input_scale = np.full(2, float(max_acceleration))
+        self.layout = layout
+        self.obstacle_regions = self._obstacle_regions()
 
         parts = []
         if self.n_obstacles:
@@ -147,21 +161,57 @@ class SafePointMassEnv(SafeEnv):
         self.time = 0.0
         self.position = self.start.copy()
         self.velocity = np.zeros(2)
-        margin = 0.5 * self.robot_radius + self.obstacle_radius
-        lower = np.array([self.arena[0] + margin] * 2)
-        upper = np.array([self.arena[1] - margin] * 2)
-        clearance = self.robot_radius + self.obstacle_radius + 1.0
+        clearance = self.robot_radius + self.obstacle_radius + 3.0
         self._paths = []
-        for _ in range(self.n_obstacles):
+        for lower, upper in self.obstacle_regions:
             for _attempt in range(1000):  # obstacles start clear of the robot
                 start = self.np_random.uniform(lower, upper)
-                if np.linalg.norm(start - self.start) > clearance + 2.0:
+                if np.linalg.norm(start - self.start) > clearance:
                     break
             self._paths.append(
-                WaypointPath(self.np_random, start, lower, upper, self.obstacle_speed)
+                WaypointPath(
+                    self.np_random,
+                    start,
+                    lower,
+                    upper,
+                    self.obstacle_speed,
+                    max_speed_at_waypoints=0.0,
+                )
             )
         self._move_obstacles()
         self._distance = float(np.linalg.norm(self.goal - self.position))
+
+    def _obstacle_regions(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The box each obstacle's waypoints are drawn from.
+
+        Obstacles stop at every waypoint (zero waypoint velocity, as Table 4.1's motions), so
+        a centre never leaves its box. ``"lanes"``: one strip in x per obstacle, the strips
+        apart by a robot diameter + 0.5 m between obstacle surfaces, and (with walls) the same
+        gap to every wall: the robot can never be pinched, so the constraints never conflict.
+        ``"free"``: every obstacle anywhere in the arena (pinches possible).
+        """
+        r_o, r_x, n = self.obstacle_radius, self.robot_radius, self.n_obstacles
+        inset = r_o + 2.0 * r_x + 0.5 if self.walls else r_o
+        lo, hi = self.arena[0] + inset, self.arena[1] - inset
+        if hi <= lo:
+            raise ValueError(f"the arena {self.arena} leaves no room for the obstacles")
+        if self.layout == "free" or n == 0:
+            return [(np.array([lo, lo]), np.array([hi, hi]))] * n
+        gap = 2.0 * r_o + 2.0 * r_x + 0.5
+        width = (hi - lo - (n - 1) * gap) / n
+        if width < 0.5:
+            raise ValueError(
+                f"{n} obstacles of radius {r_o} m do not fit into pinch-free lanes of the arena "
+                f"{self.arena}; use fewer or smaller obstacles, a larger arena, or "
+                "layout='free' (the robot may then be pinched and the filter infeasible)"
+            )
+        return [
+            (
+                np.array([lo + i * (width + gap), lo]),
+                np.array([lo + i * (width + gap) + width, hi]),
+            )
+            for i in range(n)
+        ]
 
     def _move_obstacles(self) -> None:
         if not self.n_obstacles:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -130,3 +132,36 @@ def test_bad_configuration_raises():
         gym.make(ENV_ID, obstacles=0)
     with pytest.raises(ValueError, match="control_period"):
         gym.make(ENV_ID, control_period=0.0)
+
+
+@pytest.mark.parametrize("walls", [False, True])
+def test_lanes_leave_the_robot_room_between_obstacles_and_walls(walls):
+    env = gym.make(ENV_ID, walls=walls)
+    try:
+        base = env.unwrapped
+        gap = 2 * base.robot_radius  # the robot must fit between any two surfaces
+        regions = base.obstacle_regions
+        for (_, upper), (lower, _) in itertools.pairwise(regions):
+            assert lower[0] - upper[0] - 2 * base.obstacle_radius > gap
+        if walls:
+            lo, hi = base.arena
+            for lower, upper in regions:
+                assert (lower - base.obstacle_radius - lo > gap).all()
+                assert (hi - upper - base.obstacle_radius > gap).all()
+        # The centres never leave their lane (they stop at every waypoint).
+        env.reset(seed=3)
+        for _ in range(3000):
+            env.step(np.zeros(2))
+            for centre, (lower, upper) in zip(
+                base.obstacle_constraint.centers, regions, strict=True
+            ):
+                assert (centre >= lower - 1e-9).all() and (centre <= upper + 1e-9).all()
+    finally:
+        env.close()
+
+
+def test_too_many_obstacles_for_lanes_say_what_to_do():
+    with pytest.raises(ValueError, match="layout='free'"):
+        gym.make(ENV_ID, obstacles=3, walls=True)
+    env = gym.make(ENV_ID, obstacles=4, walls=True, layout="free")
+    env.close()
