@@ -40,14 +40,15 @@ def random_policy():
 
 def run_closed_loop(env, policy, steps: int, seed: int = 0) -> dict:
     """Run ``policy(base_env, rng, k) -> action`` for ``steps`` steps (resetting at episode
-    ends); return the largest h per group, cost total, infeasible steps and fallbacks."""
+    ends); return the largest h per group, the cost total, and the numbers of infeasible
+    steps, interventions and fallbacks used."""
     base = env.unwrapped
     groups = np.asarray(base.constraint_groups, dtype=object)
     names = list(dict.fromkeys(base.constraint_groups))
     worst = dict.fromkeys(names, -np.inf)
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
-    cost = infeasible = interventions = 0
+    cost = infeasible = interventions = fallbacks = 0
     for k in range(steps):
         _, _, terminated, truncated, info = env.step(policy(base, rng, k))
         h = base.constraint_values()
@@ -57,6 +58,7 @@ def run_closed_loop(env, policy, steps: int, seed: int = 0) -> dict:
         if "safety" in info:
             infeasible += not info["safety"]["feasible"]
             interventions += info["safety"]["intervened"]
+            fallbacks += info["safety"]["fallback"] is not None
         if terminated or truncated:
             env.reset()
     return {
@@ -64,6 +66,7 @@ def run_closed_loop(env, policy, steps: int, seed: int = 0) -> dict:
         "cost": cost,
         "infeasible": infeasible,
         "interventions": interventions,
+        "fallbacks": fallbacks,
     }
 
 

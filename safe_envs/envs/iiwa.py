@@ -119,8 +119,11 @@ class IiwaArm:
         )
         return np.array(q)
 
-    def position_control(self, q_target: np.ndarray, dq_target: np.ndarray | None = None) -> None:
-        """PD joint position control toward ``q_target`` (the arm of Fig. 3.11)."""
+    def position_control(
+        self, q_target: np.ndarray, dq_target: np.ndarray | None = None, gain: float = 1.0
+    ) -> None:
+        """PD joint position control toward ``q_target`` (with velocity feedforward
+        ``dq_target``), the position-controlled arm of Fig. 3.11."""
         kwargs = {} if dq_target is None else {"targetVelocities": dq_target.tolist()}
         self.client.setJointMotorControlArray(
             self.body,
@@ -128,7 +131,7 @@ class IiwaArm:
             pybullet.POSITION_CONTROL,
             targetPositions=q_target.tolist(),
             forces=self.max_force.tolist(),
-            positionGains=[0.5] * self.dof,
+            positionGains=[gain] * self.dof,
             velocityGains=[1.0] * self.dof,
             **kwargs,
         )

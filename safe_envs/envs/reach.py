@@ -41,10 +41,11 @@ class SafeReachEnv(SafeEnv):
     quantities. Sampled-time invariance control keeps the box rows at h <= 0 up to
     round-off (linear in p_des, the prediction (3.6)-(3.9) is exact). The sphere's h'' changes
     within a control period (the hand's jerk, the curvature of ||p_des - eta_m||), an
-    O(T^3) prediction error: ``violation_tolerance`` allows 1 mm there (measured over 4 x
-    10^4 filtered steps with random and constraint-seeking policies: at most 3.7e-4 m). The
+    O(T^3) prediction error: ``violation_tolerance`` allows 1 mm there (measured over 16 x
+    10^4 filtered steps with random and constraint-seeking policies: below 7e-4 m). The
     measured flange follows p_des within the tracking error of the joint control
-    (``info["end_effector_margin"]`` evaluates the constraints there; measured <= 4 mm).
+    (``info["end_effector_margin"]`` evaluates the constraints there; measured <= 5.5 mm over
+    12 x 10^4 steps, while the tracking error itself reaches 2.5 cm in fast motions).
 
     Action: Cartesian force / ``max_force``, in [-1, 1]^3.
     Observation (float32, 21): p_des, p_des', flange position p, goal - p, eta_m - p, eta_m',
@@ -184,11 +185,18 @@ class SafeReachEnv(SafeEnv):
             self.desired_position + T * self.desired_velocity + (0.5 * T * T) * acceleration
         )
         self.desired_velocity = self.desired_velocity + T * acceleration
+        # Joint targets: IK of the new p_des, approached along a ramp over the substeps with
+        # its velocity fed forward (a step to the end target would lag by ~v T).
+        q_now, _ = self.arm.joint_state()
         if np.isfinite(self.desired_position).all():
-            self.arm.position_control(self.arm.inverse_kinematics(self.desired_position))
+            q_end = self.arm.inverse_kinematics(self.desired_position)
+        else:
+            q_end = q_now
+        rate = (q_end - q_now) / T
         pushing = bool(self.push.any())
         dt = self.sim.timestep
         for k in range(self.substeps):
+            self.arm.position_control(q_now + ((k + 1) / self.substeps) * (q_end - q_now), rate)
             if pushing:
                 self.arm.push(self.human.push(self.time + k * dt))
             self.sim.client.stepSimulation()
