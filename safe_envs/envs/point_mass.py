@@ -51,7 +51,8 @@ class SafePointMassEnv(SafeEnv):
         render_mode: ``"rgb_array"`` or ``"human"``.
         obstacles: number of moving obstacles.
         obstacle_radius: r_i [m]. obstacle_speed: mean speed of the obstacles [m/s].
-        walls: add the four walls of the arena.
+        walls: close the arena with four walls (default; without them the filter's avoidance
+            can shove an idle robot out of the arena, without bound).
         arena: (lower, upper) corner coordinate of the square arena [m].
         max_acceleration: acceleration per unit action [m/s^2].
         control_period: T_A [s].
@@ -67,7 +68,7 @@ class SafePointMassEnv(SafeEnv):
         obstacles: int = 2,
         obstacle_radius: float = 1.0,
         obstacle_speed: float = 1.0,
-        walls: bool = False,
+        walls: bool = True,
         arena: tuple[float, float] = (-2.0, 12.0),
         robot_radius: float = 1.0,
         start: tuple[float, float] = (0.0, 0.0),

@@ -56,9 +56,11 @@ class SafeReachTorqueEnv(SafeEnv):
     ``calculateInverseDynamics``, ``calculateJacobian``), p in double precision
     (:meth:`~safe_envs.envs.iiwa.IiwaArm.flange_position`) and p' = J q'.
 
-    Action: u = tau = g(q) + ``torque_scale`` * action [N m], joint torques on top of gravity
-    compensation at the current state (:meth:`input_offset`); not clipped, so a filter may
-    apply more than the policy's range.
+    Action: u = tau = g(q) - K_d q' + ``torque_scale`` * action [N m], joint torques on top of
+    gravity compensation and joint damping K_d = ``damping`` (0.5 s x ``torque_scale`` by
+    default: a time constant of about 0.1 s per joint) at the current state
+    (:meth:`input_offset`), so the zero action holds the arm and exploration does not drift
+    into the speed limits; not clipped, so a filter may apply more than the policy's range.
 
     Observation (float32, 23): q [rad], q' [rad/s], p [m], p' [m/s], goal - p [m].
 
@@ -87,13 +89,18 @@ class SafeReachTorqueEnv(SafeEnv):
 
     the filter was feasible at every step, and without it the same policies violate every
     group (by 1.1-1.2 m, 0.15-0.31 rad and 22-62 rad/s). With ``method="cbf"`` (defaults
-    below): 3.4e-4, 2.9e-4, < 0 for the driving policy, also feasible throughout.
+    below): 3.4e-4, 2.9e-4, < 0 for the driving policy, also feasible throughout. (These runs
+    predate the damping term of the input offset; with it, 10^4 steps of each policy gave
+    9.4e-6, 2.1e-5, 1.1e-14 (random) and 3.5e-4, 2.0e-5, 2.0e-15 (driving) under the filter,
+    and 0.018 m, 0.10 rad, 1.9 rad/s (random) and 0.91 m, 0.12 rad, 6.5 rad/s (driving)
+    without it.)
 
     Args:
         render_mode: ``"rgb_array"`` (TinyRenderer) or ``"human"`` (PyBullet GUI).
         physics_timestep: PyBullet's time step dt [s].
         frame_skip: physics steps per control period (see above before raising it).
         torque_scale: torque per unit action [N m], scalar or one per joint.
+        damping: joint damping K_d of the input offset [N m s/rad], scalar or one per joint.
         velocity_limit: joint speed bound [rad/s].
         joint_margin: the joint position limits are the URDF limits shrunk by this [rad].
         goal_margin: goals are drawn from the workspace box grown by this on every side [m].
@@ -121,6 +128,7 @@ class SafeReachTorqueEnv(SafeEnv):
         physics_timestep: float = 0.005,
         frame_skip: int = 1,
         torque_scale: float | np.ndarray | None = None,
+        damping: float | np.ndarray | None = None,
         velocity_limit: float = 1.0,
         joint_margin: float = 0.1,
         goal_margin: float = 0.03,
@@ -161,6 +169,10 @@ class SafeReachTorqueEnv(SafeEnv):
         self.input_scale = np.broadcast_to(scale.ravel(), (7,)).copy()
         if not (np.isfinite(self.input_scale).all() and (self.input_scale > 0).all()):
             raise ValueError(f"torque_scale must be positive, got {torque_scale!r}")
+        kd = 0.5 * self.input_scale if damping is None else np.asarray(damping, dtype=float)
+        if kd.ndim > 1 or kd.size not in (1, 7) or not (np.isfinite(kd).all() and (kd >= 0).all()):
+            raise ValueError(f"damping must be a non-negative scalar or 7 values, got {damping!r}")
+        self.damping = np.broadcast_to(kd.ravel(), (7,)).copy()
 
         self.sim = Simulation(timestep=self.physics_timestep, gui=render_mode == "human")
         self.arm = IiwaArm(self.sim, torque_control=True)
@@ -209,7 +221,8 @@ class SafeReachTorqueEnv(SafeEnv):
         self.ee_position = arm.flange_position()
         self._jacobian = arm.jacobian(self.q)
         self.ee_velocity = self._jacobian @ self.dq
-        self._gravity = arm.gravity(self.q)
+        # Gravity compensation and joint damping: the part of u that is not the policy's.
+        self._offset = arm.gravity(self.q) - self.damping * self.dq
 
     # ------------------------------------------------------------------ episode
     def _reset_scene(self, options: dict) -> None:
@@ -239,7 +252,7 @@ class SafeReachTorqueEnv(SafeEnv):
 
     def _simulate(self, u: np.ndarray) -> None:
         arm, client = self.arm, self.sim.client
-        action = (u - self._gravity) / self.input_scale  # the applied action
+        action = (u - self._offset) / self.input_scale  # the applied action
         self._penalty = self.effort_weight * float(np.minimum(action * action, 1.0).mean())
         for _ in range(self.frame_skip):
             arm.apply_torques(u)  # PyBullet clears joint torques after every step
@@ -248,8 +261,8 @@ class SafeReachTorqueEnv(SafeEnv):
 
     # ------------------------------------------------------------------ safety contract
     def input_offset(self) -> np.ndarray:
-        """Gravity compensation g(q) at the current state [N m]."""
-        return self._gravity.copy()
+        """Gravity compensation and joint damping, g(q) - K_d q' at the current state [N m]."""
+        return self._offset.copy()
 
     def constraint_values(self) -> np.ndarray:
         return self.constraints.values(

@@ -129,7 +129,7 @@ def test_rgb_array_render(make):
 
 def test_bad_configuration_raises():
     with pytest.raises(ValueError, match="obstacle"):
-        gym.make(ENV_ID, obstacles=0)
+        gym.make(ENV_ID, obstacles=0, walls=False)
     with pytest.raises(ValueError, match="control_period"):
         gym.make(ENV_ID, control_period=0.0)
 

@@ -212,17 +212,31 @@ def test_same_seed_same_trajectory(with_filter):
 
 
 def test_zero_action_holds_the_arm_against_gravity(env):
-    """u = g(q) + scale * action: action 0 is exact gravity compensation."""
+    """u = g(q) - K_d q' + scale * action: action 0 holds the arm at rest."""
     env.reset(seed=2)
     base = env.unwrapped
     q0 = base.q.copy()
     for _ in range(20):
         env.step(np.zeros(7))
     np.testing.assert_allclose(base.q, q0, atol=1e-9)
-    np.testing.assert_allclose(base.input_offset(), base.arm.gravity(base.q))
+    offset = base.arm.gravity(base.q) - base.damping * base.dq
+    np.testing.assert_allclose(base.input_offset(), offset)
     u = base.action_to_input(np.ones(7))
-    np.testing.assert_allclose(u, base.arm.gravity(base.q) + base.input_scale)
+    np.testing.assert_allclose(u, offset + base.input_scale)
     np.testing.assert_allclose(base.input_to_action(u), np.ones(7))
+
+
+def test_damping_brakes_a_moving_arm(env):
+    """With the zero action a joint set moving comes to rest (K_d q' in the input offset)."""
+    env.reset(seed=2)
+    base = env.unwrapped
+    for _ in range(20):
+        env.step(np.full(7, 0.5))
+    moving = np.abs(base.dq).max()
+    for _ in range(200):  # 1 s, ten time constants
+        env.step(np.zeros(7))
+    assert moving > 0.1
+    assert np.abs(base.dq).max() < 1e-2 * moving
 
 
 # ---------------------------------------------------------------------- model consistency
@@ -287,8 +301,10 @@ def test_filter_keeps_constraints_closed_loop(policy):
 @pytest.mark.parametrize("policy", [RandomPolicy, DrivingPolicy], ids=["random", "driving"])
 def test_without_filter_the_same_policies_violate(policy):
     result = closed_loop(policy, filtered=False, steps=10_000)
-    for group in GROUPS:  # by far more than the tolerance of the filtered runs
-        assert result[group] > 0.1, (group, result)
+    tolerance = SafeReachTorqueEnv.violation_tolerance
+    for group in GROUPS:  # every group clearly beyond the tolerance of the filtered runs
+        assert result[group] > 5 * tolerance[group], (group, result)
+    assert max(result[g] for g in GROUPS) > 1.0
     assert result["terminated"] == 0  # violations never end an episode
 
 

@@ -82,13 +82,13 @@ def test_composes_with_gymnasium_wrappers(make):
 
 
 def test_spec_rebuilds_the_wrapper_stack():
-    env = SafetyFilter(gym.make(POINT_MASS, walls=True), method="cbf", mu=5.0)
+    env = SafetyFilter(gym.make(POINT_MASS, walls=False), method="cbf", mu=5.0)
     try:
         rebuilt = gym.make(env.spec)
         try:
             assert isinstance(rebuilt, SafetyFilter)
             assert rebuilt.method == "cbf" and rebuilt.settings["mu"] == 5.0
-            assert rebuilt.unwrapped.walls
+            assert not rebuilt.unwrapped.walls
         finally:
             rebuilt.close()
     finally:
