@@ -27,6 +27,19 @@ from ..control import ConstraintRows
 from .simulation import Simulation
 
 
+def require_positive(allow_zero: bool = False, **values: float) -> None:
+    """ValueError naming the first constructor argument that is not a finite positive (or,
+    with ``allow_zero``, non-negative) number."""
+    for name, value in values.items():
+        try:
+            ok = bool(np.isfinite(value) and (value >= 0 if allow_zero else value > 0))
+        except TypeError:
+            ok = False
+        if not ok:
+            kind = "non-negative" if allow_zero else "positive"
+            raise ValueError(f"{name} must be a {kind} number, got {value!r}")
+
+
 class SafeEnv(gym.Env[np.ndarray, np.ndarray]):
     """Base of the single-agent envs; subclasses implement the hooks at the bottom.
 

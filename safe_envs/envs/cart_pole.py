@@ -9,7 +9,7 @@ import pybullet
 from gymnasium import spaces
 
 from ..control import Box, ConstraintSet, Kinematics, VelocityLimits
-from .base import SafeEnv
+from .base import SafeEnv, require_positive
 from .simulation import GOAL_RGBA, WORKSPACE_RGBA, Simulation
 
 #: half the cart's length along the rail in ``cartpole.urdf`` [m]
@@ -136,15 +136,13 @@ class SafeCartPoleEnv(SafeEnv):
         track_gamma: float = TRACK_GAMMA,
     ):
         super().__init__(render_mode)
-        for name, value in (
-            ("track_limit", track_limit),
-            ("max_pole_velocity", max_pole_velocity),
-            ("max_force", max_force),
-            ("timestep", timestep),
-            ("termination_angle", termination_angle),
-        ):
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be positive, got {value!r}")
+        require_positive(
+            track_limit=track_limit,
+            max_pole_velocity=max_pole_velocity,
+            max_force=max_force,
+            timestep=timestep,
+            termination_angle=termination_angle,
+        )
         if not (np.isfinite(track_gamma) and track_gamma < 0):
             raise ValueError(f"track_gamma must be negative, got {track_gamma!r}")
         if isinstance(frame_skip, bool) or int(frame_skip) != frame_skip or frame_skip < 1:

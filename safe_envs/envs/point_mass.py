@@ -8,7 +8,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..control import Box, ConstraintSet, Kinematics, Spheres
-from .base import SafeEnv
+from .base import SafeEnv, require_positive
 from .simulation import GOAL_RGBA, OBSTACLE_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
 from .trajectories import WaypointPath
 
@@ -85,16 +85,14 @@ class SafePointMassEnv(SafeEnv):
             raise ValueError(f"obstacles must be a non-negative integer, got {obstacles!r}")
         if obstacles == 0 and not walls:
             raise ValueError("SafePointMass needs at least one obstacle or walls=True")
-        for name, value in (
-            ("obstacle_radius", obstacle_radius),
-            ("obstacle_speed", obstacle_speed),
-            ("robot_radius", robot_radius),
-            ("max_acceleration", max_acceleration),
-            ("control_period", control_period),
-            ("goal_tolerance", goal_tolerance),
-        ):
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be positive, got {value!r}")
+        require_positive(
+            obstacle_radius=obstacle_radius,
+            obstacle_speed=obstacle_speed,
+            robot_radius=robot_radius,
+            max_acceleration=max_acceleration,
+            control_period=control_period,
+            goal_tolerance=goal_tolerance,
+        )
         self.n_obstacles = int(obstacles)
         self.obstacle_radius = float(obstacle_radius)
         self.obstacle_speed = float(obstacle_speed)

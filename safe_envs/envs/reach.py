@@ -8,7 +8,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..control import Box, ConstraintSet, Kinematics, Spheres
-from .base import SafeEnv
+from .base import SafeEnv, require_positive
 from .human import SimulatedHuman
 from .iiwa import REST_POSE, IiwaArm
 from .simulation import GOAL_RGBA, HUMAN_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
@@ -80,15 +80,8 @@ class SafeReachEnv(SafeEnv):
         physics_substeps: int = 5,
     ):
         super().__init__(render_mode)
-        for name, value in (
-            ("hand_radius", hand_radius),
-            ("max_force", max_force),
-            ("virtual_mass", virtual_mass),
-        ):
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be positive, got {value!r}")
-        if not (np.isfinite(push_force) and push_force >= 0):
-            raise ValueError(f"push_force must be >= 0, got {push_force!r}")
+        require_positive(hand_radius=hand_radius, max_force=max_force, virtual_mass=virtual_mass)
+        require_positive(allow_zero=True, push_force=push_force)
         if int(physics_substeps) != physics_substeps or physics_substeps < 1:
             raise ValueError(f"physics_substeps must be a positive integer, got {physics_substeps}")
         self.hand_enabled = bool(hand)

@@ -8,14 +8,11 @@ import numpy as np
 from gymnasium import spaces
 
 from ..control import Box, ConstraintSet, JointPositionLimits, Kinematics, VelocityLimits
-from .base import SafeEnv
+from .base import SafeEnv, require_positive
 from .iiwa import REST_POSE, IiwaArm
+from .reach import WORKSPACE_LOWER, WORKSPACE_UPPER  # the same box as SafeReach
 from .simulation import GOAL_RGBA, Simulation
 
-#: workspace box of the flange [m] (shared with SafeReach): Table 3.3's box dimensions
-#: doubled, placed in front of the base
-WORKSPACE_LOWER = np.array([0.32, -0.27, 0.35])
-WORKSPACE_UPPER = np.array([0.58, 0.27, 0.65])
 #: joint torque per unit action [N m]: 20-30 rad/s^2 of joint acceleration with the other
 #: joints locked at the start pose (about 20 M_jj, rounded). The wrist links of this URDF are
 #: light (M_55, M_66, M_77 = 0.018, 0.011, 6e-4 kg m^2): a few N m there would be 10^2-10^4
@@ -136,20 +133,14 @@ class SafeReachTorqueEnv(SafeEnv):
         effort_weight: float = 0.01,
     ):
         super().__init__(render_mode)
-        for name, value in (
-            ("physics_timestep", physics_timestep),
-            ("velocity_limit", velocity_limit),
-        ):
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be positive, got {value!r}")
-        for name, value in (
-            ("joint_margin", joint_margin),
-            ("goal_margin", goal_margin),
-            ("start_noise", start_noise),
-            ("effort_weight", effort_weight),
-        ):
-            if not (np.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be non-negative, got {value!r}")
+        require_positive(physics_timestep=physics_timestep, velocity_limit=velocity_limit)
+        require_positive(
+            allow_zero=True,
+            joint_margin=joint_margin,
+            goal_margin=goal_margin,
+            start_noise=start_noise,
+            effort_weight=effort_weight,
+        )
         if isinstance(frame_skip, bool) or int(frame_skip) != frame_skip or frame_skip < 1:
             raise ValueError(f"frame_skip must be a positive integer, got {frame_skip!r}")
         self.frame_skip = int(frame_skip)
