@@ -5,8 +5,11 @@ import pytest
 
 from safe_envs.control import (
     AugmentedInvarianceControl,
+    Box,
+    ConstraintSet,
     CorrectiveControl,
     HalfSpaces,
+    Kinematics,
     VelocityLimits,
 )
 from safe_envs.control.augmented import augment_rows
@@ -84,3 +87,34 @@ def test_position_constraint_with_the_integrator_ramp_followed_exactly():
         worst = max(worst, p)
     assert worst <= 1e-9
     assert worst > -1e-3  # it presses against the wall
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known limit: the relative-degree-3 rows of opposite box faces do not compose "
+    "(each face brakes the jerk and ends accelerating toward the other face); see "
+    "docs/envs.md, 'Known limits'",
+)
+def test_opposite_faces_of_a_box_under_augmented_control():
+    """A 1-D mass between two walls 0.26 m apart, nominal force switching every 1.2 s,
+    plant following the integrator ramp exactly: the sampled-time augmented filter should
+    keep |p| <= 0.13 and stay feasible; today both faces become active and it is not."""
+    T = 0.02
+    constraints = ConstraintSet([Box([-0.13], [0.13])])
+    control = AugmentedInvarianceControl(1, k0=10.0, sampling_time=T, gamma=-500.0)
+    p, v, previous = np.zeros(1), np.zeros(1), np.zeros(1)
+    worst, infeasible = -np.inf, 0
+    for k in range(3000):
+        u_nominal = np.array([30.0 if (k // 60) % 2 == 0 else -30.0])
+        rate, previous = (u_nominal - previous) / T, u_nominal
+        rows = constraints.linearize(Kinematics(p, v, np.eye(1), np.zeros(1)))
+        chi = control.input
+        _, report = control.step(
+            u_nominal, rate, augment_rows(rows, chi, np.zeros((2, 1)), np.zeros(2))
+        )
+        infeasible += not report.feasible
+        u_a = control.rate
+        p, v = p + T * v + T * T / 2 * chi + T**3 / 6 * u_a, v + T * chi + T * T / 2 * u_a
+        worst = max(worst, float(constraints.values((p, v)).max()))
+    assert infeasible == 0
+    assert worst <= 1e-9
