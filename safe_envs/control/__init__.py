@@ -8,7 +8,8 @@ constraints -> rows -> conditions -> projection:
   (sec. 3.1), its sampled-time variant (sec. 3.2.2) and CBF-based control (sec. 3.3);
 * :mod:`.projection` -- the projection (3.31)/(3.38) with QP backends and fallbacks;
 * :class:`CorrectiveControl` -- all of it behind one ``filter(u_nominal, rows)`` call;
-* :class:`AugmentedInvarianceControl` -- augmented invariance control (sec. 3.2.1).
+* :class:`AugmentedInvarianceControl` -- augmented invariance control (sec. 3.2.1);
+* :mod:`.uncertainty` -- descriptions of uncertain constraint parameters (ch. 4).
 """
 
 from .augmented import AugmentedInvarianceControl
@@ -28,24 +29,38 @@ from .invariance import corrective_pseudo_input, invariance_function
 from .projection import Projection, Projector
 from .report import FilterReport
 from .rows import ConstraintRows
+from .uncertainty import (
+    BallUncertainty,
+    BoxUncertainty,
+    GaussianUncertainty,
+    RadialUncertainty,
+    SampledUncertainty,
+    scenario_count,
+)
 
 __all__ = [
     "AugmentedInvarianceControl",
+    "BallUncertainty",
     "BoundednessCondition",
     "Box",
+    "BoxUncertainty",
     "Constraint",
     "ConstraintRows",
     "ConstraintSet",
     "CorrectiveControl",
     "FilterReport",
+    "GaussianUncertainty",
     "HalfSpaces",
     "JointPositionLimits",
     "Kinematics",
     "LyapunovRate",
     "Projection",
     "Projector",
+    "RadialUncertainty",
+    "SampledUncertainty",
     "Spheres",
     "VelocityLimits",
     "corrective_pseudo_input",
     "invariance_function",
+    "scenario_count",
 ]
