@@ -10,6 +10,7 @@ vectorized pass: h and its derivatives up to r - 1, a and b with h^(r) = a u + b
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from contextlib import contextmanager
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -301,6 +302,21 @@ class Spheres(Constraint):
             if accelerations is None
             else _as_rows(accelerations, "center accelerations", shape)
         )
+
+    def set_state(self, centers: np.ndarray, velocities: np.ndarray, accelerations: np.ndarray):
+        """:meth:`move` without the checks, for ``(k, d)`` float arrays from the caller's own
+        motion model (the per-step path of an env)."""
+        self.centers, self.velocities, self.accelerations = centers, velocities, accelerations
+
+    @contextmanager
+    def moved(self, centers: np.ndarray, velocities: np.ndarray, accelerations: np.ndarray):
+        """The centres at another state for the ``with`` block (e.g. a prediction), then back."""
+        now = (self.centers, self.velocities, self.accelerations)
+        self.set_state(centers, velocities, accelerations)
+        try:
+            yield self
+        finally:
+            self.set_state(*now)
 
     def values(self, position: ArrayLike, velocity: ArrayLike | None = None) -> np.ndarray:
         d = np.linalg.norm(np.asarray(position, dtype=float) - self.centers, axis=1)

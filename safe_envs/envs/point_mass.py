@@ -212,15 +212,14 @@ class SafePointMassEnv(SafeEnv):
             for i in range(n)
         ]
 
+    def _obstacle_states(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Centres, velocities and accelerations of the obstacles at ``t``, each (k, 2)."""
+        states = [path(t) for path in self._paths]
+        return tuple(np.array([s[j] for s in states]) for j in range(3))
+
     def _move_obstacles(self) -> None:
-        if not self.n_obstacles:
-            return
-        states = [path(self.time) for path in self._paths]
-        con = self.obstacle_constraint
-        # The paths give finite arrays of the right shape: set them without re-validation.
-        con.centers = np.array([s[0] for s in states])
-        con.velocities = np.array([s[1] for s in states])
-        con.accelerations = np.array([s[2] for s in states])
+        if self.n_obstacles:
+            self.obstacle_constraint.set_state(*self._obstacle_states(self.time))
 
     def _simulate(self, u: np.ndarray) -> None:
         T = self.control_period
@@ -240,20 +239,11 @@ class SafePointMassEnv(SafeEnv):
 
     def safety_rows_ahead(self, u: np.ndarray, dt: float):
         position = self.position + dt * self.velocity + (0.5 * dt * dt) * u
-        velocity = self.velocity + dt * u
-        con = self.obstacle_constraint if self.n_obstacles else None
-        if con is not None:
-            now = (con.centers, con.velocities, con.accelerations)
-            states = [path(self.time + dt) for path in self._paths]
-            con.centers = np.array([s[0] for s in states])
-            con.velocities = np.array([s[1] for s in states])
-            con.accelerations = np.array([s[2] for s in states])
-        try:
-            kin = Kinematics.trusted(position, velocity, self._identity, self._zero)
+        kin = Kinematics.trusted(position, self.velocity + dt * u, self._identity, self._zero)
+        if not self.n_obstacles:
             return self.constraints.linearize(kin)
-        finally:
-            if con is not None:
-                con.centers, con.velocities, con.accelerations = now
+        with self.obstacle_constraint.moved(*self._obstacle_states(self.time + dt)):
+            return self.constraints.linearize(kin)
 
     def filter_defaults(self, method: str) -> dict[str, Any]:
         """Table 4.1: gamma = -50 1/s^2; CBF: mu = 10 1/s, zeta_a = zeta_b = 1 (Table 3.3);

@@ -157,12 +157,8 @@ class SafeReachEnv(SafeEnv):
         self.push = self.human.push(self.time)
         if self.hand_enabled:
             centre, velocity, acceleration = self.human.hand(self.time, self.end_effector)
-            con = self.hand_constraint
-            # Finite arrays of the right shape from the motion model: no re-validation.
-            con.centers, con.velocities, con.accelerations = (
-                centre[None, :],
-                velocity[None, :],
-                acceleration[None, :],
+            self.hand_constraint.set_state(
+                centre[None, :], velocity[None, :], acceleration[None, :]
             )
 
     def input_offset(self) -> np.ndarray:
@@ -220,18 +216,9 @@ class SafeReachEnv(SafeEnv):
         kin = Kinematics.trusted(position, velocity, self._inverse_mass, self._zero)
         if not self.hand_enabled:
             return self.constraints.linearize(kin)
-        con = self.hand_constraint
-        now = (con.centers, con.velocities, con.accelerations)
         centre, velocity, acceleration = self.human.motion(self.time + dt)
-        con.centers, con.velocities, con.accelerations = (
-            centre[None, :],
-            velocity[None, :],
-            acceleration[None, :],
-        )
-        try:
+        with self.hand_constraint.moved(centre[None, :], velocity[None, :], acceleration[None, :]):
             return self.constraints.linearize(kin)
-        finally:
-            con.centers, con.velocities, con.accelerations = now
 
     def filter_defaults(self, method: str) -> dict[str, Any]:
         """Table 3.3: gamma = -18 m/s^2; CBF mu = 10 1/s, zeta_a = zeta_b = 1.

@@ -9,7 +9,22 @@ from __future__ import annotations
 import numpy as np
 
 
-class MinimumJerk:
+class _Segment:
+    """A motion over [t0, t0 + duration], held at its ends."""
+
+    duration: float
+    t0: float
+
+    @property
+    def end_time(self) -> float:
+        return self.t0 + self.duration
+
+    def _phase(self, t: float) -> float:
+        """s = (t - t0) / duration, clamped to [0, 1]."""
+        return min(max((t - self.t0) / self.duration, 0.0), 1.0)
+
+
+class MinimumJerk(_Segment):
     """Minimum-jerk motion from ``start`` to ``goal`` in ``duration`` seconds.
 
     q(s) = q0 + (qf - q0)(10 s^3 - 15 s^4 + 6 s^5), s = t / duration: zero velocity and
@@ -24,14 +39,10 @@ class MinimumJerk:
         self.duration = float(duration)
         self.t0 = float(t0)
 
-    @property
-    def end_time(self) -> float:
-        return self.t0 + self.duration
-
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position, velocity, acceleration at time ``t`` (held at the ends)."""
         T = self.duration
-        s = min(max((t - self.t0) / T, 0.0), 1.0)
+        s = self._phase(t)
         s2 = s * s
         shape = s2 * s * (10.0 - 15.0 * s + 6.0 * s2)
         rate = s2 * (30.0 - 60.0 * s + 30.0 * s2) / T
@@ -39,7 +50,7 @@ class MinimumJerk:
         return self.start + shape * self.delta, rate * self.delta, curvature * self.delta
 
 
-class HermiteSegment:
+class HermiteSegment(_Segment):
     """The cubic of sec. 4.5.3 from (q0, q0') to (qf, qf') in ``duration`` seconds.
 
     q = (1 - s) q0 + s qf + (s - s^2)(d1 (1 - s) + d2 s) with d1 = t_T q0' - (qf - q0),
@@ -57,13 +68,9 @@ class HermiteSegment:
         self.c1, self.c2, self.c3 = qf - q0 + d1, d2 - 2.0 * d1, d1 - d2
         self.duration, self.t0 = T, float(t0)
 
-    @property
-    def end_time(self) -> float:
-        return self.t0 + self.duration
-
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         T = self.duration
-        s = min(max((t - self.t0) / T, 0.0), 1.0)
+        s = self._phase(t)
         position = self.q0 + s * (self.c1 + s * (self.c2 + s * self.c3))
         velocity = (self.c1 + s * (2.0 * self.c2 + 3.0 * s * self.c3)) / T
         acceleration = (2.0 * self.c2 + 6.0 * s * self.c3) / (T * T)

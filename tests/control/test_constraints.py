@@ -194,3 +194,16 @@ def test_joint_and_task_space_kinematics_of_a_torque_controlled_robot():
     np.testing.assert_allclose(point.input_map @ tau + point.drift, p_dd, rtol=1e-5, atol=1e-6)
     rows = ConstraintSet([(JointPositionLimits([-1, -1], [1, 1]), "q"), (Box([0, 0], [1, 1]), "p")])
     assert rows.linearize({"q": joints, "p": point}).relative_degree.tolist() == [2] * 8
+
+
+def test_spheres_moved_restores_the_state_after_the_block():
+    spheres = Spheres([[0.0, 0.0]], radii=1.0, velocities=[[1.0, 0.0]])
+    before = (spheres.centers, spheres.velocities, spheres.accelerations)
+    there = np.array([[3.0, 0.0]])
+    with spheres.moved(there, np.zeros((1, 2)), np.zeros((1, 2))):
+        assert spheres.values([0.0, 0.0])[0] == pytest.approx(1.0 - 3.0)
+    assert spheres.values([0.0, 0.0])[0] == pytest.approx(1.0)
+    for now, then in zip(
+        (spheres.centers, spheres.velocities, spheres.accelerations), before, strict=True
+    ):
+        assert now is then
