@@ -89,3 +89,85 @@ def barrier_conditions(
     G[outside] = a[outside]
     g[outside] = z_c - b[outside]
     return G, g, np.where(outside, np.inf, barrier), outside
+
+
+def uncertain_barrier_conditions(
+    derivatives: np.ndarray,
+    relative_degree: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    bounds,
+    mu: np.ndarray,
+    zeta_a: np.ndarray,
+    zeta_b: np.ndarray,
+    gamma: np.ndarray,
+):
+    """Robust / probabilistic CBF conditions (4.18) / (4.25): G u + C |u| <= g.
+
+    ``derivatives``, ``a``, ``b`` are the nominal rows and ``bounds`` their
+    :class:`~.rows.UncertaintyBounds`. The true condition B'_true <= mu / B_true must hold for
+    every instance within the bounds:
+
+    * r = 1: B' = s(y)(a u + b) with s = 1/(y (1 + y)) and mu / (B s) increasing in y = -h, so
+      the worst instance has y = -(h + Delta_h^max) (B + Delta_B^max of (4.18)), and
+      a u + |Delta_a|^T |u| + b + Delta_b^max <= mu / (B s) at that y;
+    * r = 2: B' = -s(y) y' - kappa(y') h'' with kappa = 2 zeta_a zeta_b y'/(1 + zeta_b y'^2)^2
+      (see :func:`barrier_conditions`). With y, y' and h'' in their intervals, the sup of
+      -s y' is taken over the corners, B + Delta_B^max = B(y_min, max |y'|), and with
+      kappa = kappa_m + t kappa_r (|t| <= 1) over its range,
+      sup(-kappa h'') <= -kappa_m (a u + b) + |kappa_m| |Delta_a|^T |u| + max(-kappa_m Delta_b)
+      + kappa_r (|a|^T |u| + |b| + |Delta_a|^T |u| + max |Delta_b|):
+      one condition of the form (4.18) per row, with Delta_a_B and Delta_b_B bounded by
+      interval arithmetic (Lemma 4.1).
+
+    Rows whose worst instance is outside the admissible set (h + Delta_h^max >= 0) carry the
+    invariance recovery condition on the robust chain, as in :func:`barrier_conditions`.
+    Returns ``(G, C, g, barrier, outside)``.
+    """
+    robust = derivatives + bounds.derivative_max
+    C = bounds.a_abs_max.copy()
+    G, g, barrier, outside = barrier_conditions(
+        robust, relative_degree, a, b + bounds.b_max, mu, zeta_a, zeta_b, gamma
+    )
+    second = relative_degree == 2
+    if outside is not None:
+        second = second & ~outside
+    if not second.any():
+        return G, C, g, barrier, outside
+    i = np.flatnonzero(second)
+    za, zb = zeta_a[i], zeta_b[i]
+    y_lo = np.maximum(-robust[i, 0], _Y_MIN)
+    y_hi = np.maximum(-(derivatives[i, 0] + bounds.derivative_min[i, 0]), y_lo)
+    dy_lo = -(derivatives[i, 1] + bounds.derivative_max[i, 1])
+    dy_hi = -(derivatives[i, 1] + bounds.derivative_min[i, 1])
+    s_hi = 1.0 / (y_lo * (1.0 + y_lo))
+    s_lo = 1.0 / (y_hi * (1.0 + y_hi))
+    drift = np.max(
+        [-s_hi * dy_lo, -s_hi * dy_hi, -s_lo * dy_lo, -s_lo * dy_hi], axis=0
+    )  # sup of -s y'
+    q = np.maximum(dy_lo**2, dy_hi**2)
+    b_max_value = np.log1p(1.0 / y_lo) + za * zb * q / (1.0 + zb * q)
+
+    def kappa(v):
+        return 2.0 * za * zb * v / (1.0 + zb * v * v) ** 2
+
+    peak = 1.0 / np.sqrt(3.0 * zb)  # kappa's extremes lie at +-1/sqrt(3 zeta_b)
+    values = [kappa(dy_lo), kappa(dy_hi)]
+    values.append(np.where((dy_lo < peak) & (peak < dy_hi), kappa(peak), values[0]))
+    values.append(np.where((dy_lo < -peak) & (-peak < dy_hi), kappa(-peak), values[0]))
+    k_lo, k_hi = np.min(values, axis=0), np.max(values, axis=0)
+    k_m, k_r = 0.5 * (k_lo + k_hi), 0.5 * (k_hi - k_lo)
+    b_nom = b[i]
+    db_lo, db_hi = bounds.b_min[i], bounds.b_max[i]
+    G[i] = (-k_m)[:, None] * a[i]
+    C[i] = np.abs(k_m)[:, None] * C[i] + k_r[:, None] * (np.abs(a[i]) + C[i])
+    g[i] = (
+        mu[i] / b_max_value
+        - drift
+        + k_m * b_nom
+        - np.maximum(-k_m * db_lo, -k_m * db_hi)
+        - k_r * (np.abs(b_nom) + np.maximum(-db_lo, db_hi))
+    )
+    barrier = barrier.copy()
+    barrier[i] = b_max_value
+    return G, C, g, barrier, outside

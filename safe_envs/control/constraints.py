@@ -16,7 +16,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ._validation import as_matrix, as_vector
-from .rows import ConstraintRows
+from .bounds import half_space_bounds, sphere_bounds
+from .rows import ConstraintRows, stack_bounds
+from .satisfaction import Bounded, Scenarios
 
 
 class Kinematics:
@@ -147,6 +149,20 @@ class Constraint:
         """The constraint functions h (<= 0 admissible) at a position (and velocity)."""
         raise NotImplementedError
 
+    #: dimension of the translation an uncertain position of this primitive is described in
+    #: (None: the primitive has no uncertainty model).
+    uncertainty_dim: int | None = None
+
+    def _bounded_parts(self, kin: Kinematics, radius: np.ndarray):
+        """``(parts, UncertaintyBounds)`` when the geometry is translated by an unknown
+        Delta with ||Delta|| <= radius (per row of the group), Lemma 4.1."""
+        raise ValueError(f"{type(self).__name__} constraints have no uncertainty model")
+
+    def _scenario_parts(self, kin: Kinematics, offsets: np.ndarray):
+        """Parts of every scenario: the geometry translated by ``offsets`` (N, count, dim);
+        row s * count + i is scenario s of row i (sec. 4.3)."""
+        raise ValueError(f"{type(self).__name__} constraints have no uncertainty model")
+
 
 class HalfSpaces(Constraint):
     """Linear constraints h = N p - o <= 0, (2.6); one row per normal.
@@ -175,6 +191,23 @@ class HalfSpaces(Constraint):
         if kin.order == 1:
             return h[:, None], a, b, 1
         return np.column_stack((h, n @ kin.velocity)), a, b, 2
+
+    @property
+    def uncertainty_dim(self) -> int:
+        return self.normals.shape[1]
+
+    def _bounded_parts(self, kin: Kinematics, radius: np.ndarray):
+        parts = self._parts(kin)
+        return parts, half_space_bounds(self.normals, radius, kin.order, kin.input_dim)
+
+    def _scenario_parts(self, kin: Kinematics, offsets: np.ndarray):
+        derivatives, a, b, degree = self._parts(kin)
+        # h = N (p - Delta_s) - o: only h moves, by -N_i . Delta_s,i.
+        shift = np.einsum("id,sid->si", self.normals, offsets).reshape(-1)
+        n = offsets.shape[0]
+        chain = np.tile(derivatives, (n, 1))
+        chain[:, 0] -= shift
+        return chain, np.tile(a, (n, 1)), np.tile(b, n), degree
 
 
 class Box(HalfSpaces):
@@ -322,43 +355,81 @@ class Spheres(Constraint):
         d = np.linalg.norm(np.asarray(position, dtype=float) - self.centers, axis=1)
         return self.sign * (self.radii - d)
 
+    @property
+    def uncertainty_dim(self) -> int:
+        return self.dim
+
     def _parts(self, kin: Kinematics):
         _check_dim(self, kin, self.dim)
-        k = self.count
-        # Rows e, e' and c - eta'' per sphere; one batched Gram product gives every dot
-        # product the rows need (e.e, e.e', e.(c - eta''), e'.e').
-        X = np.empty((k, 3, self.dim))
-        e = X[:, 0]
-        np.subtract(kin.position, self.centers, out=e)
+        return _sphere_parts(
+            kin, self.centers, self.velocities, self.accelerations, self.radii, self.sign
+        )[:4]
+
+    def _bounded_parts(self, kin: Kinematics, radius: np.ndarray):
+        """(4.36)-(4.40): the centres lie within ``radius`` of the nominal ones, see
+        :mod:`.bounds`."""
+        _check_dim(self, kin, self.dim)
+        *parts, X = _sphere_parts(
+            kin, self.centers, self.velocities, self.accelerations, self.radii, self.sign
+        )
         if kin.order == 2:
-            np.subtract(kin.velocity, self.velocities, out=X[:, 1])
-            np.subtract(kin.drift, self.accelerations, out=X[:, 2])
+            bounds = sphere_bounds(self.sign, X[:, 0], X[:, 1], X[:, 2], kin.input_map, radius)
         else:
-            X[:, 1] = 0.0
-            np.subtract(self.velocities, kin.drift, out=X[:, 2])
-        gram = X[:, :2] @ X.transpose(0, 2, 1)  # (k, 2, 3)
+            bounds = sphere_bounds(self.sign, X[:, 0], None, -X[:, 2], kin.input_map, radius)
+        return tuple(parts), bounds
+
+    def _scenario_parts(self, kin: Kinematics, offsets: np.ndarray):
+        """Rows of every scenario centre c_bar + Delta_s in one vectorized pass (4.26)."""
+        _check_dim(self, kin, self.dim)
+        n = offsets.shape[0]
+        centers = (self.centers[None] + offsets).reshape(-1, self.dim)
+        return _sphere_parts(
+            kin,
+            centers,
+            np.tile(self.velocities, (n, 1)),
+            np.tile(self.accelerations, (n, 1)),
+            np.tile(self.radii, n),
+            self.sign,
+        )[:4]
+
+
+def _sphere_parts(kin: Kinematics, centers, velocities, accelerations, radii, sign: float):
+    """Rows of spheres h = sign (r - ||p - eta||), plus the stacked (e, e', c - eta'') rows."""
+    k, dim = centers.shape
+    # Rows e, e' and c - eta'' per sphere; one batched Gram product gives every dot
+    # product the rows need (e.e, e.e', e.(c - eta''), e'.e').
+    X = np.empty((k, 3, dim))
+    e = X[:, 0]
+    np.subtract(kin.position, centers, out=e)
+    if kin.order == 2:
+        np.subtract(kin.velocity, velocities, out=X[:, 1])
+        np.subtract(kin.drift, accelerations, out=X[:, 2])
+    else:
+        X[:, 1] = 0.0
+        np.subtract(velocities, kin.drift, out=X[:, 2])
+    gram = X[:, :2] @ X.transpose(0, 2, 1)  # (k, 2, 3)
+    squared = gram[:, 0, 0]
+    if squared.min() < 1e-24:
+        # At the centre the direction is undefined; any unit direction keeps rows finite.
+        coincident = squared < 1e-24
+        e[coincident] = 0.0
+        e[coincident, 0] = 1e-12
+        gram = X[:, :2] @ X.transpose(0, 2, 1)
         squared = gram[:, 0, 0]
-        if squared.min() < 1e-24:
-            # At the centre the direction is undefined; any unit direction keeps rows finite.
-            coincident = squared < 1e-24
-            e[coincident] = 0.0
-            e[coincident, 0] = 1e-12
-            gram = X[:, :2] @ X.transpose(0, 2, 1)
-            squared = gram[:, 0, 0]
-        inv = 1.0 / np.sqrt(squared)
-        # keep-out rows: h = r - d, h' = -d', h'' = -d''; keep-in rows: the negatives.
-        h = self.radii - squared * inv
-        a = (e * (-inv)[:, None]) @ kin.input_map
-        if kin.order == 1:
-            # h' = -e.(A u + c - eta')/d
-            return _signed(self.sign, h[:, None], a, gram[:, 0, 2] * inv, 1)
-        radial = gram[:, 0, 1] * inv  # d' = e.e'/d
-        # d'' = e.e''/d + ||e'||^2/d - (e.e')^2/d^3 with e'' = A u + c - eta''.
-        b = (radial * radial - gram[:, 1, 1] - gram[:, 0, 2]) * inv
-        derivatives = np.empty((k, 2))
-        derivatives[:, 0] = h
-        derivatives[:, 1] = -radial
-        return _signed(self.sign, derivatives, a, b, 2)
+    inv = 1.0 / np.sqrt(squared)
+    # keep-out rows: h = r - d, h' = -d', h'' = -d''; keep-in rows: the negatives.
+    h = radii - squared * inv
+    a = (e * (-inv)[:, None]) @ kin.input_map
+    if kin.order == 1:
+        # h' = -e.(A u + c - eta')/d
+        return (*_signed(sign, h[:, None], a, gram[:, 0, 2] * inv, 1), X)
+    radial = gram[:, 0, 1] * inv  # d' = e.e'/d
+    # d'' = e.e''/d + ||e'||^2/d - (e.e')^2/d^3 with e'' = A u + c - eta''.
+    b = (radial * radial - gram[:, 1, 1] - gram[:, 0, 2]) * inv
+    derivatives = np.empty((k, 2))
+    derivatives[:, 0] = h
+    derivatives[:, 1] = -radial
+    return (*_signed(sign, derivatives, a, b, 2), X)
 
 
 def _signed(sign: float, derivatives, a, b, degree: int):
@@ -393,25 +464,32 @@ class ConstraintSet:
     def count(self) -> int:
         return sum(con.count for con, _ in self.items)
 
-    def linearize(self, kinematics: Kinematics | Mapping[str, Kinematics]) -> ConstraintRows:
-        """Rows of every constraint, in the order the primitives were given."""
+    def linearize(
+        self,
+        kinematics: Kinematics | Mapping[str, Kinematics],
+        uncertain: Mapping[str, Bounded | Scenarios] | None = None,
+    ) -> ConstraintRows:
+        """Rows of every constraint, in the order the primitives were given.
+
+        Args:
+            kinematics: one :class:`Kinematics`, or one per name the primitives were given.
+            uncertain: for constraint groups whose geometry is known only up to a translation
+                (ch. 4): :class:`~.satisfaction.Bounded` -- rows with the bounds of Lemma 4.1
+                (robust) / 4.2 (probabilistic) for a ball of the given radius -- or
+                :class:`~.satisfaction.Scenarios` -- one row per scenario (sec. 4.3).
+                Groups not named are exactly known.
+        """
         if isinstance(kinematics, Kinematics):
             kinematics = {"default": kinematics}
+        if uncertain:
+            return self._linearize_uncertain(kinematics, uncertain)
         try:
             parts = [con._parts(kinematics[key]) for con, key in self.items]
         except KeyError as err:
             raise ValueError(
                 f"no kinematics named {err.args[0]!r}; got {sorted(kinematics)}"
             ) from None
-        if len(parts) == 1:
-            derivatives, a, b, _ = parts[0]
-        else:
-            width = max(part[0].shape[1] for part in parts)
-            derivatives = np.concatenate(
-                [part[0] if part[0].shape[1] == width else _pad(part[0], width) for part in parts]
-            )
-            a = np.concatenate([part[1] for part in parts])
-            b = np.concatenate([part[2] for part in parts])
+        derivatives, a, b = _concatenate(parts)
         key = tuple(part[3] for part in parts)
         degree = self._degrees.get(key)
         if degree is None:  # relative degrees depend only on the kinematics' orders: cache
@@ -424,11 +502,69 @@ class ConstraintSet:
             self._degrees[key] = degree
         return ConstraintRows.trusted(derivatives, a, b, degree, self.groups)
 
+    def _linearize_uncertain(self, kinematics, uncertain) -> ConstraintRows:
+        unknown = set(uncertain) - set(self.groups)
+        if unknown:
+            raise ValueError(
+                f"uncertain groups {sorted(unknown)} are not constraint groups of this set; "
+                f"groups: {sorted(set(self.groups))}"
+            )
+        parts, bounds, groups = [], [], []
+        for con, key in self.items:
+            kin = kinematics.get(key)
+            if kin is None:
+                raise ValueError(f"no kinematics named {key!r}; got {sorted(kinematics)}")
+            spec = uncertain.get(con.group)
+            if spec is None:
+                part, bound = con._parts(kin), None
+            elif isinstance(spec, Bounded):
+                part, bound = con._bounded_parts(kin, spec.radii(con.count))
+            elif isinstance(spec, Scenarios):
+                part, bound = con._scenario_parts(kin, spec.for_rows(con)), None
+            else:
+                raise ValueError(
+                    f"uncertain[{con.group!r}] must be Bounded or Scenarios, got {spec!r}"
+                )
+            parts.append(part)
+            bounds.append(bound)
+            groups.append(np.full(part[1].shape[0], con.group, dtype=object))
+        derivatives, a, b = _concatenate(parts)
+        degree = np.concatenate(
+            [np.full(part[1].shape[0], part[3], dtype=np.int64) for part in parts]
+        )
+        return ConstraintRows.trusted(
+            derivatives,
+            a,
+            b,
+            degree,
+            np.concatenate(groups),
+            stack_bounds(
+                bounds,
+                [part[1].shape[0] for part in parts],
+                derivatives.shape[1],
+                a.shape[1],
+            ),
+        )
+
     def values(self, positions: Mapping[str, tuple] | tuple) -> np.ndarray:
         """h of every constraint from ``(position, velocity)`` per kinematics name."""
         if not isinstance(positions, Mapping):
             positions = {"default": positions}
         return np.concatenate([con.values(*positions[key]) for con, key in self.items])
+
+
+def _concatenate(parts):
+    if len(parts) == 1:
+        return parts[0][:3]
+    width = max(part[0].shape[1] for part in parts)
+    derivatives = np.concatenate(
+        [part[0] if part[0].shape[1] == width else _pad(part[0], width) for part in parts]
+    )
+    return (
+        derivatives,
+        np.concatenate([part[1] for part in parts]),
+        np.concatenate([part[2] for part in parts]),
+    )
 
 
 def _pad(derivatives: np.ndarray, width: int) -> np.ndarray:

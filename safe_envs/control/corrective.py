@@ -10,6 +10,13 @@ chosen method for every constraint row and projects the nominal input onto them:
 * both at once, chosen per row (Remark 3.15), plus the optional boundedness condition of
   Theorem 3.3 and optional input bounds.
 
+Rows with :class:`~.rows.UncertaintyBounds` (robust or probabilistic satisfaction, ch. 4) use
+the robust invariance function (4.14)-(4.15) -- the invariance function of the chain
+h^(k) + Delta_h^(k),max -- for the active set (Def. 4.3 / 4.5) and z_c, and the conditions
+a u + |Delta_a|^max^T |u| + b + Delta_b^max <= z_c (4.17) / (4.24), or the CBF conditions
+(4.18) / (4.25) of :func:`.barrier.uncertain_barrier_conditions`. Scenario rows (4.26) /
+(4.27) are ordinary rows, one per scenario; any mix shares one projection (Theorem 4.10).
+
 The projection (3.31)/(3.38) with cost (3.32) or (3.33) lives in :mod:`.projection`.
 """
 
@@ -23,7 +30,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ._validation import as_vector, per_row
-from .barrier import barrier_conditions
+from .barrier import barrier_conditions, uncertain_barrier_conditions
 from .boundedness import BoundednessCondition, LyapunovRate
 from .invariance import corrective_pseudo_input, invariance_function
 from .projection import Projection, Projector
@@ -167,33 +174,59 @@ class CorrectiveControl:
             )
         p = self._params(rows.a.shape[0])
         D, r, a, b = rows.derivatives, rows.relative_degree, rows.a, rows.b
+        U = rows.uncertainty
+        C = None  # |Delta_a|^max of (4.17): the gain of |u| in each row's condition
+        rows_nominal = rows
+        if U is not None:
+            # Worst instance of the chain (4.15) and of b (4.17); a keeps its nominal value.
+            D = D + U.derivative_max
+            b = b + U.b_max
+            C = U.a_abs_max
+            rows = ConstraintRows.trusted(D, a, b, r, rows.groups)
 
         # Conditions that hold regardless of the invariance active set: CBF rows (3.74) and
         # the boundedness condition (3.39).
         fixed_G: list[np.ndarray] = []
         fixed_g: list[np.ndarray] = []
+        fixed_C: list[np.ndarray] = []
         outside = p.none
         barrier_values = None
         if p.any_barrier:
             sel = slice(None) if p.all_barrier else p.barrier
-            barrier_G, barrier_g, barrier_values, out = barrier_conditions(
-                D[sel],
-                r[sel],
-                a[sel],
-                b[sel],
-                p.mu[sel],
-                p.zeta_a[sel],
-                p.zeta_b[sel],
-                p.gamma[sel],
-            )
+            if U is None:
+                barrier_G, barrier_g, barrier_values, out = barrier_conditions(
+                    D[sel],
+                    r[sel],
+                    a[sel],
+                    b[sel],
+                    p.mu[sel],
+                    p.zeta_a[sel],
+                    p.zeta_b[sel],
+                    p.gamma[sel],
+                )
+                barrier_C = None
+            else:
+                barrier_G, barrier_C, barrier_g, barrier_values, out = uncertain_barrier_conditions(
+                    rows_nominal.derivatives[sel],
+                    r[sel],
+                    a[sel],
+                    rows_nominal.b[sel],
+                    U.subset(sel),
+                    p.mu[sel],
+                    p.zeta_a[sel],
+                    p.zeta_b[sel],
+                    p.gamma[sel],
+                )
             if out is not None:
                 outside = out if p.all_barrier else _scatter(p.none, p.barrier, out)
             fixed_G.append(barrier_G)
             fixed_g.append(barrier_g)
+            fixed_C.append(barrier_C)
         if lyapunov is not None:
             row, bound = self.boundedness.row(lyapunov, u_no)
             fixed_G.append(row[None, :])
             fixed_g.append(np.array([bound]))
+            fixed_C.append(None)
 
         if p.all_barrier:
             phi = None
@@ -210,6 +243,7 @@ class CorrectiveControl:
                 values = phi
                 if (
                     peak < 0
+                    and C is None
                     and self.sampling_time is None
                     and lyapunov is None
                     and self.projector.within_bounds(u_no)
@@ -232,7 +266,9 @@ class CorrectiveControl:
                     )
 
         if self.sampling_time is not None and phi is not None:
-            return self._sampled(u_no, rows, phi, p, fixed_G, fixed_g, values, outside)
+            return self._sampled(
+                u_no, rows, C, phi, p, (fixed_G, fixed_g, fixed_C), values, outside
+            )
 
         if phi is None:
             active = p.none
@@ -242,19 +278,30 @@ class CorrectiveControl:
                 active &= ~p.barrier
         if active.any():
             z_c = corrective_pseudo_input(phi[active], D[active], r[active], p.gamma[active])
-            G, g = _stack([a[active], *fixed_G], [z_c - b[active], *fixed_g], self.input_dim)
+            G, g, G_abs = _stack(
+                [a[active], *fixed_G],
+                [z_c - b[active], *fixed_g],
+                self.input_dim,
+                None if C is None else [C[active], *fixed_C],
+            )
         else:
-            G, g = _stack(fixed_G, fixed_g, self.input_dim)
-        proj = self.projector.project(u_no, G, g)
+            G, g, G_abs = _stack(fixed_G, fixed_g, self.input_dim, fixed_C)
+        proj = self.projector.project(u_no, G, g, G_abs)
         return proj.u, self._report(u_no, proj, active, values, rows, outside, 1, p)
 
-    def _sampled(self, u_no, rows, phi, p, fixed_G, fixed_g, values, outside):
-        """Algorithm 1: grow B_max until the extended active set (3.52) stops changing."""
+    def _sampled(self, u_no, rows, C, phi, p, fixed, values, outside):
+        """Algorithm 1: grow B_max until the extended active set (3.52) stops changing.
+
+        With uncertainty bounds the chain is the worst instance and z its worst pseudo input
+        a u + |Delta_a|^max^T |u| + b + Delta_b^max; Phi^max is monotone in both, so the
+        interval bound of every instance is below the one computed here.
+        """
+        fixed_G, fixed_g, fixed_C = fixed
         D, r, a, b = rows.derivatives, rows.relative_degree, rows.a, rows.b
         m = self.input_dim
         if fixed_G or not self.projector.within_bounds(u_no):
-            G, g = _stack(fixed_G, fixed_g, m)
-            proj = self.projector.project(u_no, G, g)
+            G, g, G_abs = _stack(fixed_G, fixed_g, m, fixed_C)
+            proj = self.projector.project(u_no, G, g, G_abs)
             iterations = 1
         else:
             proj = Projection(u_no.copy(), "nominal", True)
@@ -263,9 +310,10 @@ class CorrectiveControl:
         b_max = np.zeros(rows.a.shape[0], dtype=bool)
         z_c = np.empty(rows.a.shape[0])
         while True:
-            phi_max = max_invariance_over_interval(
-                D, r, p.gamma, a @ proj.u + b, self.sampling_time, phi
-            )
+            z = a @ proj.u + b
+            if C is not None:
+                z = z + C @ np.abs(proj.u)
+            phi_max = max_invariance_over_interval(D, r, p.gamma, z, self.sampling_time, phi)
             if p.any_barrier:
                 phi_max[p.barrier] = -np.inf
             if grown:
@@ -281,8 +329,13 @@ class CorrectiveControl:
             z_c[new] = _sampled_pseudo_input(
                 phi[new], D[new], r[new], p.gamma[new], self.sampling_time
             )
-            G, g = _stack([a[b_max], *fixed_G], [z_c[b_max] - b[b_max], *fixed_g], m)
-            proj = self.projector.project(u_no, G, g)
+            G, g, G_abs = _stack(
+                [a[b_max], *fixed_G],
+                [z_c[b_max] - b[b_max], *fixed_g],
+                m,
+                None if C is None else [C[b_max], *fixed_C],
+            )
+            proj = self.projector.project(u_no, G, g, G_abs)
             iterations += 1
         return proj.u, self._report(u_no, proj, b_max, values, rows, outside, iterations, p)
 
@@ -377,11 +430,18 @@ def _sampled_pseudo_input(phi, D, r, gamma, T) -> np.ndarray:
     return z_c
 
 
-def _stack(G_parts, g_parts, m: int):
+def _stack(G_parts, g_parts, m: int, C_parts=None):
+    """Stacked conditions G u (+ C |u|) <= g; C is None when no part has a |u| term."""
+    if C_parts is not None and all(c is None for c in C_parts):
+        C_parts = None
+    if C_parts is not None:
+        pairs = zip(G_parts, C_parts, strict=True)
+        C_parts = [np.zeros_like(G) if c is None else c for G, c in pairs if G.shape[0]]
     G_parts = [p for p in G_parts if p.shape[0]]
     g_parts = [p for p in g_parts if p.shape[0]]
     if not G_parts:
-        return np.zeros((0, m)), np.zeros(0)
+        return np.zeros((0, m)), np.zeros(0), None
     if len(G_parts) == 1:
-        return G_parts[0], g_parts[0]
-    return np.concatenate(G_parts), np.concatenate(g_parts)
+        return G_parts[0], g_parts[0], None if C_parts is None else C_parts[0]
+    C = None if C_parts is None else np.concatenate(C_parts)
+    return np.concatenate(G_parts), np.concatenate(g_parts), C

@@ -17,6 +17,15 @@ conditions (or every backend fails) the documented fallbacks apply, in this orde
 
 Either way the result is finite and within the input bounds; ``feasible`` says whether it
 satisfies every condition, and ``violated`` lists the conditions it does not.
+
+Robust and probabilistic conditions (4.17), (4.18), (4.24), (4.25) add a term C |u| with
+C >= 0 (``abs_gain``): G u + C |u| <= g, a convex set (Corollary 4.2.1). For a sign vector
+sigma, G u + (C o sigma) u <= g is a relaxation of it (sigma_j u_j <= |u_j|); when the
+minimizer of the relaxed problem -- solved like any other, analytic solution included -- satisfies
+the true conditions it is the exact solution. sigma starts at the signs of the nominal input
+and follows the solution once; if that does not settle, the problem is lifted to (u, s) with
+s >= u, s >= -u and G u + C s <= g, exact up to a cost of 1e-9 on s (moving u by that
+relative amount from the exact minimizer), with the same fallbacks.
 """
 
 from __future__ import annotations
@@ -109,6 +118,7 @@ class Projector:
         self.analytic = analytic
         self.tolerance = float(tolerance)
         self.slack_weight = float(slack_weight)
+        self._lifted: dict[tuple[int, ...], Projector] = {}  # by the columns |u| enters
 
     def within_bounds(self, u: np.ndarray) -> bool:
         if not self.bounded:
@@ -130,8 +140,100 @@ class Projector:
             return False
         return not (G @ u - g > self._tolerances(G, g, u)).any() and self.within_bounds(u)
 
-    def project(self, u_nominal: np.ndarray, G: np.ndarray, g: np.ndarray) -> Projection:
-        """Solve the projection; never raises for numerical reasons and never returns NaN."""
+    def project(
+        self,
+        u_nominal: np.ndarray,
+        G: np.ndarray,
+        g: np.ndarray,
+        abs_gain: np.ndarray | None = None,
+    ) -> Projection:
+        """Solve the projection; never raises for numerical reasons and never returns NaN.
+
+        ``abs_gain`` (C >= 0, shaped like G) adds the robust term: G u + C |u| <= g.
+        """
+        if abs_gain is not None and abs_gain.shape[0] and abs_gain.any():
+            return self._project_robust(u_nominal, G, g, abs_gain)
+        return self._project_linear(u_nominal, G, g)
+
+    def _robust_tolerances(self, G, g, C, u):
+        magnitude = np.abs(u)
+        return self.tolerance * (1.0 + np.abs(g) + np.abs(G) @ magnitude + C @ magnitude)
+
+    def _project_robust(self, u_nominal, G, g, C) -> Projection:
+        """G u + C |u| <= g by sign-fixed relaxations, then the lifted problem (module doc)."""
+        residual = G @ u_nominal + C @ np.abs(u_nominal) - g
+        if not math.isfinite(residual.sum()) and not (
+            np.isfinite(G).all() and np.isfinite(g).all() and np.isfinite(C).all()
+        ):
+            raise ValueError("conditions G u <= g contain NaN or inf (check the constraint rows)")
+        violated = residual > self._robust_tolerances(G, g, C, u_nominal)
+        if not violated.any() and self.within_bounds(u_nominal):
+            return Projection(u_nominal.copy(), "nominal", True, nominal_violated=violated)
+
+        def holds(u: np.ndarray) -> bool:
+            excess = G @ u + C @ np.abs(u) - g
+            return bool(
+                np.isfinite(u).all()
+                and not (excess > self._robust_tolerances(G, g, C, u)).any()
+                and self.within_bounds(u)
+            )
+
+        sigma = np.where(u_nominal >= 0.0, 1.0, -1.0)
+        for _ in range(2):
+            proj = self._project_linear(u_nominal, G + C * sigma, g)
+            if not proj.feasible:
+                break  # the relaxation is infeasible, so is the problem itself
+            if holds(proj.u):
+                proj.nominal_violated = violated
+                return proj
+            new = np.where(proj.u > 0, 1.0, np.where(proj.u < 0, -1.0, sigma))
+            if (new == sigma).all():
+                break
+            sigma = new
+        return self._project_lifted(u_nominal, G, g, C, violated)
+
+    def _project_lifted(self, u_nominal, G, g, C, violated) -> Projection:
+        """min over (u, s) with s >= |u| on the columns C uses; exact up to the 1e-9 s cost."""
+        used = np.flatnonzero(C.any(axis=0))
+        k = used.size
+        lifted = self._lifted.get(tuple(used))
+        if lifted is None:
+            eps = 1e-9 * float(np.trace(self.hessian)) / self.m
+            weights = np.zeros((self.m + k, self.m + k))
+            weights[: self.m, : self.m] = np.linalg.cholesky(self.w_wt)
+            weights[self.m :, self.m :] = np.eye(k) / math.sqrt(eps)
+            lower = None if self.lower is None else np.concatenate((self.lower, np.zeros(k)))
+            upper = None if self.upper is None else np.concatenate((self.upper, np.full(k, np.inf)))
+            lifted = Projector(
+                self.m + k,
+                weights=weights,
+                lower=lower,
+                upper=upper,
+                solver=self.solver,
+                analytic=self.analytic,
+                tolerance=self.tolerance,
+                slack_weight=self.slack_weight,
+            )
+            self._lifted[tuple(used)] = lifted
+        n = G.shape[0]
+        select = np.zeros((k, self.m))
+        select[np.arange(k), used] = 1.0
+        G_lift = np.zeros((n + 2 * k, self.m + k))
+        G_lift[:n, : self.m] = G
+        G_lift[:n, self.m :] = C[:, used]
+        G_lift[n : n + k, : self.m] = select
+        G_lift[n + k :, : self.m] = -select
+        G_lift[n:, self.m :] = np.vstack((-np.eye(k), -np.eye(k)))
+        g_lift = np.concatenate((g, np.zeros(2 * k)))
+        x_nominal = np.concatenate((u_nominal, np.zeros(k)))
+        proj = lifted._project_linear(x_nominal, G_lift, g_lift)
+        u = proj.u[: self.m]
+        excess = G @ u + C @ np.abs(u) - g
+        bad = np.flatnonzero(excess > self._robust_tolerances(G, g, C, u))
+        feasible = bad.size == 0 and self.within_bounds(u)
+        return Projection(u, proj.path, feasible, proj.solver, proj.solver_status, bad, violated)
+
+    def _project_linear(self, u_nominal: np.ndarray, G: np.ndarray, g: np.ndarray) -> Projection:
         residual = G @ u_nominal - g
         if not math.isfinite(residual.sum()) and not (
             np.isfinite(G).all() and np.isfinite(g).all()

@@ -3,6 +3,11 @@
 One row per constraint i holds the state of its integrator chain h_i, h_i', ..., h_i^(r_i - 1)
 (3.6)-(3.8), the I/O-linearization h_i^(r_i) = a_i u + b_i (3.1) and the relative degree r_i.
 All arrays are stacked over constraints so that methods vectorize instead of looping.
+
+Rows of constraints with uncertain parameters (ch. 4) also carry :class:`UncertaintyBounds`:
+the bounds (4.13) of Lemma 4.1 (robust) or Lemma 4.2 (probabilistic) on how far the true h^(k),
+a_i and b_i can lie from the nominal values in the rows. Scenario rows (sec. 4.3) need no
+bounds: each scenario is a row of its own.
 """
 
 from __future__ import annotations
@@ -12,6 +17,73 @@ from collections.abc import Sequence
 import numpy as np
 
 from ._validation import as_matrix, as_vector
+
+
+class UncertaintyBounds:
+    """Bounds (4.13) on the uncertainties (4.4)-(4.7) of ``l`` rows for an input of dim ``m``.
+
+    The true values lie within (for robust rows: surely, Lemma 4.1; for probabilistic rows:
+    whenever the parameter lies in D_p, Lemma 4.2):
+
+    * h^(k) + ``derivative_min[:, k]`` <= h^(k)_true <= h^(k) + ``derivative_max[:, k]``;
+    * |a_true,j - a_j| <= ``a_abs_max[:, j]`` (the |Delta_a|^max of (4.17));
+    * b + ``b_min`` <= b_true <= b + ``b_max``.
+
+    Rows whose parameters are exactly known have zeros everywhere.
+    """
+
+    __slots__ = ("a_abs_max", "b_max", "b_min", "derivative_max", "derivative_min")
+
+    def __init__(self, derivative_min, derivative_max, a_abs_max, b_min, b_max) -> None:
+        self.derivative_min = derivative_min
+        self.derivative_max = derivative_max
+        self.a_abs_max = a_abs_max
+        self.b_min = b_min
+        self.b_max = b_max
+
+    @classmethod
+    def zeros(cls, count: int, width: int, input_dim: int) -> UncertaintyBounds:
+        """Bounds of exactly known rows."""
+        chain = np.zeros((count, width))
+        return cls(chain, chain, np.zeros((count, input_dim)), np.zeros(count), np.zeros(count))
+
+    def checked(self, count: int, width: int, input_dim: int) -> UncertaintyBounds:
+        """The bounds validated against the rows' shapes (ValueError naming the problem)."""
+        lo = as_matrix(self.derivative_min, "derivative_min", (count, None))
+        hi = as_matrix(self.derivative_max, "derivative_max", (count, None))
+        if lo.shape[1] > width or hi.shape[1] > width:
+            raise ValueError(f"derivative bounds have more than the rows' {width} columns")
+        lo, hi = _pad_columns(lo, width).copy(), _pad_columns(hi, width).copy()
+        a_abs = as_matrix(self.a_abs_max, "a_abs_max", (count, input_dim))
+        b_min = as_vector(self.b_min, "b_min", count) if count else np.zeros(0)
+        b_max = as_vector(self.b_max, "b_max", count) if count else np.zeros(0)
+        if (lo > 0).any() or (hi < 0).any() or (b_min > 0).any() or (b_max < 0).any():
+            raise ValueError(
+                "uncertainty bounds must contain zero (the nominal value is one instance): "
+                "derivative_min, b_min <= 0 <= derivative_max, b_max"
+            )
+        if (a_abs < 0).any():
+            raise ValueError("a_abs_max must be non-negative")
+        return UncertaintyBounds(lo, hi, a_abs, b_min, b_max)
+
+    def subset(self, mask) -> UncertaintyBounds:
+        return UncertaintyBounds(
+            self.derivative_min[mask],
+            self.derivative_max[mask],
+            self.a_abs_max[mask],
+            self.b_min[mask],
+            self.b_max[mask],
+        )
+
+    def widened(self, width: int) -> UncertaintyBounds:
+        """The same bounds with chain columns up to ``width`` (new columns zero)."""
+        return UncertaintyBounds(
+            _pad_columns(self.derivative_min, width),
+            _pad_columns(self.derivative_max, width),
+            self.a_abs_max,
+            self.b_min,
+            self.b_max,
+        )
 
 
 class ConstraintRows:
@@ -24,9 +96,11 @@ class ConstraintRows:
         b: ``(l,)`` offsets b_i of (3.1), including a_i e_u for a known input error.
         relative_degree: ``(l,)`` integers r_i >= 1.
         groups: ``(l,)`` labels naming the constraint group of each row (e.g. "workspace").
+        uncertainty: :class:`UncertaintyBounds` of the rows, or None when every parameter
+            is exactly known (or each scenario is a row of its own).
     """
 
-    __slots__ = ("a", "b", "derivatives", "groups", "relative_degree")
+    __slots__ = ("a", "b", "derivatives", "groups", "relative_degree", "uncertainty")
 
     def __init__(
         self,
@@ -35,6 +109,7 @@ class ConstraintRows:
         b,
         relative_degree,
         groups: Sequence[str] | np.ndarray | None = None,
+        uncertainty: UncertaintyBounds | None = None,
     ) -> None:
         a = np.asarray(a, dtype=float)
         if a.ndim != 2:
@@ -66,20 +141,31 @@ class ConstraintRows:
         derivatives = derivatives.copy()
         for k in range(1, derivatives.shape[1]):
             derivatives[degree <= k, k] = 0.0
-        self._set(derivatives, a, b, degree.astype(np.int64), _groups(groups, count))
+        if uncertainty is not None:
+            if not isinstance(uncertainty, UncertaintyBounds):
+                raise ValueError("uncertainty must be UncertaintyBounds or None")
+            uncertainty = uncertainty.checked(count, derivatives.shape[1], a.shape[1])
+            for k in range(1, derivatives.shape[1]):
+                unused = degree <= k
+                uncertainty.derivative_min[unused, k] = 0.0
+                uncertainty.derivative_max[unused, k] = 0.0
+        self._set(derivatives, a, b, degree.astype(np.int64), _groups(groups, count), uncertainty)
 
-    def _set(self, derivatives, a, b, degree, groups) -> None:
+    def _set(self, derivatives, a, b, degree, groups, uncertainty=None) -> None:
         self.derivatives = derivatives
         self.a = a
         self.b = b
         self.relative_degree = degree
         self.groups = groups
+        self.uncertainty = uncertainty
 
     @classmethod
-    def trusted(cls, derivatives, a, b, relative_degree, groups) -> ConstraintRows:
+    def trusted(
+        cls, derivatives, a, b, relative_degree, groups, uncertainty=None
+    ) -> ConstraintRows:
         """Build rows from arrays already known to be consistent (the per-step fast path)."""
         rows = cls.__new__(cls)
-        rows._set(derivatives, a, b, relative_degree, groups)
+        rows._set(derivatives, a, b, relative_degree, groups, uncertainty)
         return rows
 
     @property
@@ -102,7 +188,12 @@ class ConstraintRows:
         """Rows for a known input error e_u (2.19): b_i + a_i e_u, (3.1)."""
         e_u = as_vector(input_error, "input_error", self.input_dim)
         return ConstraintRows.trusted(
-            self.derivatives, self.a, self.b + self.a @ e_u, self.relative_degree, self.groups
+            self.derivatives,
+            self.a,
+            self.b + self.a @ e_u,
+            self.relative_degree,
+            self.groups,
+            self.uncertainty,
         )
 
     def subset(self, mask: np.ndarray) -> ConstraintRows:
@@ -112,6 +203,7 @@ class ConstraintRows:
             self.b[mask],
             self.relative_degree[mask],
             self.groups[mask],
+            None if self.uncertainty is None else self.uncertainty.subset(mask),
         )
 
     @staticmethod
@@ -128,17 +220,14 @@ class ConstraintRows:
                 f"cannot stack rows with input dimensions {[p.input_dim for p in parts]}"
             )
         width = max(p.derivatives.shape[1] for p in parts)
-        derivatives = np.zeros((sum(p.count for p in parts), width))
-        start = 0
-        for p in parts:
-            derivatives[start : start + p.count, : p.derivatives.shape[1]] = p.derivatives
-            start += p.count
+        derivatives = np.concatenate([_pad_columns(p.derivatives, width) for p in parts])
         return ConstraintRows.trusted(
             derivatives,
             np.concatenate([p.a for p in parts]),
             np.concatenate([p.b for p in parts]),
             np.concatenate([p.relative_degree for p in parts]),
             np.concatenate([p.groups for p in parts]),
+            stack_bounds([p.uncertainty for p in parts], [p.count for p in parts], width, m),
         )
 
     def __repr__(self) -> str:
@@ -146,6 +235,33 @@ class ConstraintRows:
             f"ConstraintRows(count={self.count}, inputs={self.input_dim}, "
             f"relative_degree={self.relative_degree.tolist()})"
         )
+
+
+def stack_bounds(
+    bounds: Sequence[UncertaintyBounds | None], counts: Sequence[int], width: int, m: int
+) -> UncertaintyBounds | None:
+    """Concatenate the bounds of stacked rows (zeros for exactly known parts); None if none."""
+    if all(item is None for item in bounds):
+        return None
+    filled = [
+        UncertaintyBounds.zeros(n, width, m) if item is None else item.widened(width)
+        for item, n in zip(bounds, counts, strict=True)
+    ]
+    return UncertaintyBounds(
+        np.concatenate([f.derivative_min for f in filled]),
+        np.concatenate([f.derivative_max for f in filled]),
+        np.concatenate([f.a_abs_max for f in filled]),
+        np.concatenate([f.b_min for f in filled]),
+        np.concatenate([f.b_max for f in filled]),
+    )
+
+
+def _pad_columns(values: np.ndarray, width: int) -> np.ndarray:
+    if values.shape[1] >= width:
+        return values
+    out = np.zeros((values.shape[0], width))
+    out[:, : values.shape[1]] = values
+    return out
 
 
 def _groups(groups, count: int) -> np.ndarray:

@@ -69,9 +69,13 @@ class HermiteSegment(_Segment):
         self.duration, self.t0 = T, float(t0)
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity, acceleration at ``t``; outside the segment the position is
+        held (velocity and acceleration zero)."""
         T = self.duration
         s = self._phase(t)
         position = self.q0 + s * (self.c1 + s * (self.c2 + s * self.c3))
+        if not self.t0 <= t <= self.end_time:
+            return position, np.zeros_like(position), np.zeros_like(position)
         velocity = (self.c1 + s * (2.0 * self.c2 + 3.0 * s * self.c3)) / T
         acceleration = (2.0 * self.c2 + 6.0 * s * self.c3) / (T * T)
         return position, velocity, acceleration
