@@ -23,9 +23,12 @@ C >= 0 (``abs_gain``): G u + C |u| <= g, a convex set (Corollary 4.2.1). For a s
 sigma, G u + (C o sigma) u <= g is a relaxation of it (sigma_j u_j <= |u_j|); when the
 minimizer of the relaxed problem -- solved like any other, analytic solution included -- satisfies
 the true conditions it is the exact solution. sigma starts at the signs of the nominal input
-and follows the solution once; if that does not settle, the problem is lifted to (u, s) with
-s >= u, s >= -u and G u + C s <= g, exact up to a cost of 1e-9 on s (moving u by that
-relative amount from the exact minimizer), with the same fallbacks.
+and follows the solution once. If that does not settle (typically the minimizer lies on a
+kink, u_j = 0), the condition is written exactly as the linear rows (G + C o sigma) u <= g for
+every sign vector sigma over the columns where C is non-zero -- at most 2^4 rows per
+condition -- or, for more such columns, lifted to (u, s) with s >= u, s >= -u and
+G u + C s <= g, exact up to a cost of 1e-9 on s (moving u by that relative amount from the
+exact minimizer). The usual fallbacks apply to either.
 """
 
 from __future__ import annotations
@@ -40,6 +43,9 @@ from numpy.typing import ArrayLike
 from scipy.linalg.lapack import dposv
 
 from .qp import solve_dense_qp
+
+#: at most this many columns with a |u| term: exact sign enumeration instead of lifting
+_ENUMERATED_COLUMNS = 4
 
 
 @dataclass(slots=True)
@@ -190,7 +196,21 @@ class Projector:
             if (new == sigma).all():
                 break
             sigma = new
+        used = np.flatnonzero(C.any(axis=0))
+        if used.size <= _ENUMERATED_COLUMNS:
+            return self._project_enumerated(u_nominal, G, g, C, used, violated)
         return self._project_lifted(u_nominal, G, g, C, violated)
+
+    def _project_enumerated(self, u_nominal, G, g, C, used, violated) -> Projection:
+        """G u + C |u| <= g as the rows (G + C o sigma) u <= g for all sigma in {-1, 1}^used."""
+        signs = np.array(np.meshgrid(*[[-1.0, 1.0]] * used.size)).reshape(used.size, -1).T
+        n, k = G.shape[0], signs.shape[0]
+        expanded = np.repeat(G[:, None, :], k, axis=1)  # (n, k, m)
+        expanded[:, :, used] += C[:, None, used] * signs[None]
+        proj = self._project_linear(u_nominal, expanded.reshape(n * k, self.m), np.repeat(g, k))
+        proj.violated = np.unique(proj.violated // k)
+        proj.nominal_violated = violated
+        return proj
 
     def _project_lifted(self, u_nominal, G, g, C, violated) -> Projection:
         """min over (u, s) with s >= |u| on the columns C uses; exact up to the 1e-9 s cost."""

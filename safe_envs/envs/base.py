@@ -18,6 +18,7 @@ range, and a safety filter may need a larger input than the policy can ask for (
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -25,6 +26,22 @@ import numpy as np
 
 from ..control import ConstraintRows
 from .simulation import Simulation
+
+
+def check_uncertainty(model, dim: int, name: str):
+    """``model`` if it is an uncertainty description (``sample``, ``radius``, ``bound``) of
+    ``dim`` dimensions, or None; ValueError naming the argument otherwise."""
+    if model is None:
+        return None
+    if not all(hasattr(model, attr) for attr in ("sample", "radius", "bound", "dim")):
+        raise ValueError(
+            f"{name} must be an uncertainty model from safe_envs.control (BallUncertainty, "
+            f"BoxUncertainty, RadialUncertainty, GaussianUncertainty, SampledUncertainty), "
+            f"got {model!r}"
+        )
+    if model.dim != dim:
+        raise ValueError(f"{name} must be {dim}-dimensional, got a {model.dim}-dimensional model")
+    return model
 
 
 def require_positive(allow_zero: bool = False, **values: float) -> None:
@@ -74,9 +91,22 @@ class SafeEnv(gym.Env[np.ndarray, np.ndarray]):
         """h of every guaranteed constraint at the current state (``<= 0`` admissible)."""
         raise NotImplementedError
 
-    def safety_rows(self) -> ConstraintRows:
-        """The constraints linearized at the current state, in the physical input u."""
+    def safety_rows(self, uncertain: Mapping[str, Any] | None = None) -> ConstraintRows:
+        """The constraints linearized at the current state, in the physical input u.
+
+        For an env with :attr:`uncertainty`, the rows are those of the constraint geometry
+        the filter is told (the nominal / measured positions), and ``uncertain`` maps groups
+        to :class:`~safe_envs.control.satisfaction.Bounded` or ``Scenarios`` row specs
+        (see :meth:`~safe_envs.control.ConstraintSet.linearize`).
+        """
         raise NotImplementedError
+
+    @property
+    def uncertainty(self) -> dict[str, Any]:
+        """The uncertainty model per constraint group whose true geometry the filter does not
+        know (ch. 4): e.g. ``{"obstacles": BallUncertainty(0.2, 2)}``. Empty: every
+        constraint is known exactly (the default)."""
+        return getattr(self, "_uncertainty", {})
 
     def safety_rows_ahead(self, u: np.ndarray, dt: float) -> ConstraintRows:
         """The rows at the state reached after holding ``u`` for ``dt`` from the current one

@@ -20,11 +20,12 @@ class SimulatedHuman:
         rng: the env's ``np_random`` (re-bound at every reset).
         hand_radius: radius eta_r of the hand sphere [m].
         box_lower, box_upper: the workspace box; hand targets are kept outside the box grown
-            by ``0.3 * hand_radius``, so the sphere covers at most 0.7 radii of the box's depth
-            and the end effector always has room to give way.
+            by ``clearance`` (default ``0.3 * hand_radius``), so the sphere covers at most 0.7
+            radii of the box's depth and the end effector always has room to give way.
         push_force: largest push [N]; 0 disables pushes.
         push_interval: mean time between pushes [s].
         hand_speed: range of the hand's mean speed per motion [m/s].
+        clearance: see ``box_lower``.
     """
 
     def __init__(
@@ -36,10 +37,11 @@ class SimulatedHuman:
         push_force: float = 20.0,
         push_interval: float = 2.0,
         hand_speed: tuple[float, float] = (0.3, 0.7),
+        clearance: float | None = None,
     ):
         self.rng = rng
         self.radius = float(hand_radius)
-        clearance = 0.3 * self.radius
+        clearance = 0.3 * self.radius if clearance is None else float(clearance)
         self.keep_out_lower = np.asarray(box_lower, float) - clearance
         self.keep_out_upper = np.asarray(box_upper, float) + clearance
         self.push_force = float(push_force)

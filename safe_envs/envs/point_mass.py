@@ -8,7 +8,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..control import Box, ConstraintSet, Kinematics, Spheres
-from .base import SafeEnv, require_positive
+from .base import SafeEnv, check_uncertainty, require_positive
 from .simulation import GOAL_RGBA, OBSTACLE_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
 from .trajectories import WaypointPath
 
@@ -43,7 +43,8 @@ class SafePointMassEnv(SafeEnv):
     obstacles entered by 0.82 m).
 
     Action: the acceleration u = ``max_acceleration`` * action [m/s^2].
-    Observation (float32): p, p', goal - p, then c_i - p and c_i' per obstacle.
+    Observation (float32): p, p', goal - p, then c_i - p and c_i' per obstacle (the nominal
+    centres when ``obstacle_uncertainty`` is set).
     Reward: progress toward the goal, d_{k-1} - d_k [m], plus 10 on arrival, minus
     0.01 ||action||^2. The episode ends (``terminated``) when ||p - goal|| < ``goal_tolerance``.
 
@@ -57,6 +58,15 @@ class SafePointMassEnv(SafeEnv):
         max_acceleration: acceleration per unit action [m/s^2].
         control_period: T_A [s].
         layout: ``"lanes"`` (pinch-free, the default) or ``"free"`` (see above).
+        obstacle_uncertainty: None (default: the filter knows the obstacles exactly) or an
+            uncertainty model from :mod:`safe_envs.control` in 2-D, e.g.
+            ``RadialUncertainty(0.5, alpha=5)`` (4.30)-(4.33) or ``GaussianUncertainty``.
+            Each reset draws a constant error Delta_i per obstacle from it: the true centre
+            (what collides, is drawn and counts in :meth:`constraint_values`) is the
+            filter's nominal centre c_bar_i(t) + Delta_i (4.30); observations and
+            :meth:`safety_rows` carry c_bar_i, and :attr:`uncertainty` gives the model to
+            ``SafetyFilter(..., satisfaction=...)``. Lanes leave 0.5 m between the robot and
+            the obstacles' nominal surfaces: robust margins up to 0.25 m keep them pinch-free.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
@@ -77,6 +87,7 @@ class SafePointMassEnv(SafeEnv):
         max_acceleration: float = 2.0,
         control_period: float = 0.02,
         layout: str = "lanes",
+        obstacle_uncertainty=None,
     ):
         super().__init__(render_mode)
         if layout not in ("lanes", "free"):
@@ -106,19 +117,34 @@ class SafePointMassEnv(SafeEnv):
         self.input_scale = np.full(2, float(max_acceleration))
         self.layout = layout
         self.obstacle_regions = self._obstacle_regions()
+        model = check_uncertainty(obstacle_uncertainty, 2, "obstacle_uncertainty")
+        if model is not None and not self.n_obstacles:
+            raise ValueError("obstacle_uncertainty needs obstacles > 0")
+        self._uncertainty = {} if model is None else {"obstacles": model}
+        self.obstacle_errors = np.zeros((self.n_obstacles, 2))
 
-        parts = []
-        if self.n_obstacles:
-            self.obstacle_constraint = Spheres(
+        def obstacle_spheres() -> Spheres:
+            return Spheres(
                 np.zeros((self.n_obstacles, 2)),
                 radii=self.robot_radius + self.obstacle_radius,
                 group="obstacles",
             )
-            parts.append(self.obstacle_constraint)
+
+        walls = []
         if self.walls:
             lo, hi = self.arena[0] + self.robot_radius, self.arena[1] - self.robot_radius
-            parts.append(Box([lo, lo], [hi, hi], group="walls"))
-        self.constraints = ConstraintSet(parts)
+            walls.append(Box([lo, lo], [hi, hi], group="walls"))
+        if self.n_obstacles:
+            # The true obstacles, and the nominal ones the filter is told (the same object
+            # when they are known exactly).
+            self.obstacle_constraint = obstacle_spheres()
+            self.obstacle_estimate = obstacle_spheres() if model else self.obstacle_constraint
+            self.constraints = ConstraintSet([self.obstacle_constraint, *walls])
+            self.told_constraints = (
+                ConstraintSet([self.obstacle_estimate, *walls]) if model else self.constraints
+            )
+        else:
+            self.constraints = self.told_constraints = ConstraintSet(walls)
         self.constraint_groups = tuple(self.constraints.groups)
 
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
@@ -177,6 +203,9 @@ class SafePointMassEnv(SafeEnv):
                     max_speed_at_waypoints=0.0,
                 )
             )
+        model = self._uncertainty.get("obstacles")
+        if model is not None:
+            self.obstacle_errors = model.sample(self.np_random, self.n_obstacles)
         self._move_obstacles()
         self._distance = float(np.linalg.norm(self.goal - self.position))
 
@@ -213,13 +242,17 @@ class SafePointMassEnv(SafeEnv):
         ]
 
     def _obstacle_states(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Centres, velocities and accelerations of the obstacles at ``t``, each (k, 2)."""
+        """Nominal centres, velocities and accelerations of the obstacles at ``t``, (k, 2)."""
         states = [path(t) for path in self._paths]
         return tuple(np.array([s[j] for s in states]) for j in range(3))
 
     def _move_obstacles(self) -> None:
         if self.n_obstacles:
-            self.obstacle_constraint.set_state(*self._obstacle_states(self.time))
+            centres, velocities, accelerations = self._obstacle_states(self.time)
+            if self._uncertainty:
+                self.obstacle_estimate.set_state(centres, velocities, accelerations)
+                centres = centres + self.obstacle_errors
+            self.obstacle_constraint.set_state(centres, velocities, accelerations)
 
     def _simulate(self, u: np.ndarray) -> None:
         T = self.control_period
@@ -233,17 +266,17 @@ class SafePointMassEnv(SafeEnv):
     def constraint_values(self) -> np.ndarray:
         return self.constraints.values((self.position, self.velocity))
 
-    def safety_rows(self):
+    def safety_rows(self, uncertain=None):
         kin = Kinematics.trusted(self.position, self.velocity, self._identity, self._zero)
-        return self.constraints.linearize(kin)
+        return self.told_constraints.linearize(kin, uncertain)
 
     def safety_rows_ahead(self, u: np.ndarray, dt: float):
         position = self.position + dt * self.velocity + (0.5 * dt * dt) * u
         kin = Kinematics.trusted(position, self.velocity + dt * u, self._identity, self._zero)
         if not self.n_obstacles:
-            return self.constraints.linearize(kin)
-        with self.obstacle_constraint.moved(*self._obstacle_states(self.time + dt)):
-            return self.constraints.linearize(kin)
+            return self.told_constraints.linearize(kin)
+        with self.obstacle_estimate.moved(*self._obstacle_states(self.time + dt)):
+            return self.told_constraints.linearize(kin)
 
     def filter_defaults(self, method: str) -> dict[str, Any]:
         """Table 4.1: gamma = -50 1/s^2; CBF: mu = 10 1/s, zeta_a = zeta_b = 1 (Table 3.3);
@@ -258,7 +291,7 @@ class SafePointMassEnv(SafeEnv):
     def _observation(self) -> np.ndarray:
         parts = [self.position, self.velocity, self.goal - self.position]
         if self.n_obstacles:
-            con = self.obstacle_constraint
+            con = self.obstacle_estimate  # what the robot's sensors report
             parts.append((con.centers - self.position).ravel())
             parts.append(con.velocities.ravel())
         return np.concatenate(parts).astype(np.float32)

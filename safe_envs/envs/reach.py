@@ -8,7 +8,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..control import Box, ConstraintSet, Kinematics, Spheres
-from .base import SafeEnv, require_positive
+from .base import SafeEnv, check_uncertainty, require_positive
 from .human import SimulatedHuman
 from .iiwa import REST_POSE, IiwaArm
 from .simulation import GOAL_RGBA, HUMAN_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
@@ -63,6 +63,16 @@ class SafeReachEnv(SafeEnv):
         virtual_mass: M_p [kg] (Table 3.3: 10).
         goal_margin: how far outside the box goals may lie [m].
         physics_substeps: PyBullet steps of 1/240 s per control period.
+        hand_uncertainty: None (default: the hand tracker is exact) or a 3-D uncertainty
+            model from :mod:`safe_envs.control` (e.g. ``BallUncertainty(0.05, 3)``,
+            ``GaussianUncertainty(0.02**2 * np.eye(3))``). Each reset draws a constant
+            tracker error Delta: the simulated human's hand (what pushes, is drawn and counts
+            in :meth:`constraint_values`) is at the tracked centre eta_m + Delta (2.18); the
+            observation and :meth:`safety_rows` carry the tracked eta_m, and
+            :attr:`uncertainty` gives the model to ``SafetyFilter(..., satisfaction=...)``.
+            The hand then keeps 2 rho more distance from the box (rho: the model's bound, or
+            its 99 % radius when unbounded), which leaves the end effector the room to give
+            way that it has with an exact tracker.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 48}
@@ -78,6 +88,7 @@ class SafeReachEnv(SafeEnv):
         virtual_mass: float = 10.0,
         goal_margin: float = 0.03,
         physics_substeps: int = 5,
+        hand_uncertainty=None,
     ):
         super().__init__(render_mode)
         require_positive(hand_radius=hand_radius, max_force=max_force, virtual_mass=virtual_mass)
@@ -93,12 +104,27 @@ class SafeReachEnv(SafeEnv):
         self.control_period = self.substeps * timestep
         self.input_scale = np.full(3, float(max_force))
 
+        model = check_uncertainty(hand_uncertainty, 3, "hand_uncertainty")
+        if model is not None and not self.hand_enabled:
+            raise ValueError("hand_uncertainty needs hand=True")
+        self._uncertainty = {} if model is None else {"hand": model}
+        self.hand_error = np.zeros(3)
         self.workspace = Box(WORKSPACE_LOWER, WORKSPACE_UPPER, group="workspace")
         parts = [self.workspace]
+        told = [self.workspace]
         if self.hand_enabled:
+            # The true hand, and the tracked one the filter is told (the same object when the
+            # tracker is exact).
             self.hand_constraint = Spheres([[1.0, 1.0, 1.0]], radii=self.hand_radius, group="hand")
+            self.hand_estimate = (
+                Spheres([[1.0, 1.0, 1.0]], radii=self.hand_radius, group="hand")
+                if model
+                else self.hand_constraint
+            )
             parts.append(self.hand_constraint)
+            told.append(self.hand_estimate)
         self.constraints = ConstraintSet(parts)
+        self.told_constraints = ConstraintSet(told) if model else self.constraints
         self.constraint_groups = tuple(self.constraints.groups)
 
         self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
@@ -106,8 +132,21 @@ class SafeReachEnv(SafeEnv):
 
         self.sim = Simulation(timestep=timestep, gui=render_mode == "human")
         self.arm = IiwaArm(self.sim)
+        # With an uncertain tracker the filter keeps the end effector up to 2 rho further away
+        # (the tracked centre may be rho off, and the filter covers rho around it): the hand
+        # keeps that much more distance from the box, so the end effector has the same room
+        # to give way as with an exact tracker (rho: the bound, or the 99 % radius).
+        clearance = 0.3 * self.hand_radius
+        if model is not None:
+            rho = model.bound if np.isfinite(model.bound) else model.radius(0.99)
+            clearance += 2.0 * rho
         self.human = SimulatedHuman(
-            self.np_random, self.hand_radius, WORKSPACE_LOWER, WORKSPACE_UPPER, push_force
+            self.np_random,
+            self.hand_radius,
+            WORKSPACE_LOWER,
+            WORKSPACE_UPPER,
+            push_force,
+            clearance=clearance,
         )
         self._inverse_mass = np.eye(3) / self.virtual_mass
         self._zero = np.zeros(3)
@@ -151,15 +190,19 @@ class SafeReachEnv(SafeEnv):
         margin = self.goal_margin
         self.goal = rng.uniform(WORKSPACE_LOWER - margin, WORKSPACE_UPPER + margin)
         self.human.reset(rng, self.desired_position)
+        model = self._uncertainty.get("hand")
+        if model is not None:
+            self.hand_error = model.sample(rng, 1)[0]
         self._update_human()
 
     def _update_human(self) -> None:
         self.push = self.human.push(self.time)
         if self.hand_enabled:
             centre, velocity, acceleration = self.human.hand(self.time, self.end_effector)
-            self.hand_constraint.set_state(
-                centre[None, :], velocity[None, :], acceleration[None, :]
-            )
+            state = (centre[None, :], velocity[None, :], acceleration[None, :])
+            self.hand_constraint.set_state(*state)
+            if self._uncertainty:
+                self.hand_estimate.set_state(centre[None, :] - self.hand_error, *state[1:])
 
     def input_offset(self) -> np.ndarray:
         """The measured human push f_ext, part of the virtual mass's input (3.75)."""
@@ -201,11 +244,11 @@ class SafeReachEnv(SafeEnv):
         """The same constraints at the measured flange position."""
         return self.constraints.values((self.end_effector, None))
 
-    def safety_rows(self):
+    def safety_rows(self, uncertain=None):
         kin = Kinematics.trusted(
             self.desired_position, self.desired_velocity, self._inverse_mass, self._zero
         )
-        return self.constraints.linearize(kin)
+        return self.told_constraints.linearize(kin, uncertain)
 
     def safety_rows_ahead(self, u: np.ndarray, dt: float):
         acceleration = self._inverse_mass @ u
@@ -215,10 +258,11 @@ class SafeReachEnv(SafeEnv):
         velocity = self.desired_velocity + dt * acceleration
         kin = Kinematics.trusted(position, velocity, self._inverse_mass, self._zero)
         if not self.hand_enabled:
-            return self.constraints.linearize(kin)
+            return self.told_constraints.linearize(kin)
         centre, velocity, acceleration = self.human.motion(self.time + dt)
-        with self.hand_constraint.moved(centre[None, :], velocity[None, :], acceleration[None, :]):
-            return self.constraints.linearize(kin)
+        centre = centre - self.hand_error
+        with self.hand_estimate.moved(centre[None, :], velocity[None, :], acceleration[None, :]):
+            return self.told_constraints.linearize(kin)
 
     def filter_defaults(self, method: str) -> dict[str, Any]:
         """Table 3.3: gamma = -18 m/s^2; CBF mu = 10 1/s, zeta_a = zeta_b = 1.
@@ -237,7 +281,7 @@ class SafeReachEnv(SafeEnv):
     def _observation(self) -> np.ndarray:
         p = self.end_effector
         if self.hand_enabled:
-            con = self.hand_constraint
+            con = self.hand_estimate  # what the tracker reports
             hand, hand_velocity = con.centers[0] - p, con.velocities[0]
         else:
             hand, hand_velocity = self._zero, self._zero

@@ -11,6 +11,7 @@ import numpy as np
 
 from ..control import AugmentedInvarianceControl, CorrectiveControl
 from ..control.augmented import augment_rows
+from ..control.satisfaction import Robust, Scenario, satisfaction_type
 from ..envs.base import SafeEnv
 
 METHODS = ("invariance", "cbf")
@@ -51,13 +52,27 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             (:meth:`~safe_envs.envs.base.SafeEnv.filter_defaults`). For ``"augmented"``,
             gamma applies to the augmented rows (relative degree r + 1) and ``k0`` is the gain
             of augmented nominal control (3.47).
+        satisfaction: for envs whose constraint geometry is uncertain
+            (:attr:`~safe_envs.envs.base.SafeEnv.uncertainty` non-empty, e.g.
+            ``SafePointMass-v0`` with ``obstacle_uncertainty``): ``"robust"`` (Def. 4.1,
+            Theorems 4.2/4.3; the default, needs a bounded model), ``"probabilistic"``
+            (Def. 4.4, Theorems 4.5/4.6, with ``p``), ``"scenario"`` (Def. 4.6, Theorems
+            4.8/4.9, with ``p`` and ``beta``: N_i scenarios per constraint, redrawn at every
+            reset from the wrapper's generator, seeded by ``reset(seed=...)``),
+            ``"nominal"`` (ignore the uncertainty: the filter trusts the nominal geometry),
+            an instance of :class:`~safe_envs.control.satisfaction.Robust` /
+            ``Probabilistic`` / ``Scenario``, or a mapping from uncertain group to any of
+            these (mixes share one QP, Theorem 4.10).
+        p, beta: satisfaction probability and confidence for the names above (0.9, 0.1:
+            Table 4.1).
         **params: ``weights``, ``input_lower``, ``input_upper``, ``solver``, ``analytic``,
             ``tolerance`` of :class:`~safe_envs.control.CorrectiveControl`.
 
     ``info["safety"]`` gets: ``nominal_input``, ``applied_input``, ``intervened``,
     ``correction_norm``, ``active_count``, ``margin`` (max h before the step), ``feasible``,
     ``fallback``, ``solver``, ``solver_status``, ``path``, ``solve_time`` [s] (linearization and
-    filter; None when ``record_time=False``), ``method``.
+    filter; None when ``record_time=False``), ``method``; with an uncertain env also
+    ``satisfaction`` (group -> type name).
     """
 
     def __init__(
@@ -66,10 +81,20 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         method: str | Mapping[str, str] = "invariance",
         sampled: bool = True,
         record_time: bool = True,
+        satisfaction: Any = None,
+        p: float = 0.9,
+        beta: float = 0.1,
         **params: Any,
     ):
         gym.utils.RecordConstructorArgs.__init__(
-            self, method=method, sampled=sampled, record_time=record_time, **params
+            self,
+            method=method,
+            sampled=sampled,
+            record_time=record_time,
+            satisfaction=satisfaction,
+            p=p,
+            beta=beta,
+            **params,
         )
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
@@ -133,6 +158,69 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.settings = settings
         self.last_report = None
         self._previous_nominal: np.ndarray | None = None
+        self.satisfaction = self._satisfaction_types(base, satisfaction, p, beta)
+        if self.satisfaction and augmented:
+            raise ValueError(
+                "method='augmented' has no uncertain-constraint variant; use method='invariance'"
+                " or 'cbf' with satisfaction=..., or satisfaction='nominal'"
+            )
+        self._input_dim = input_dim
+        self._rng: np.random.Generator | None = None
+        self._uncertain = self._row_specs(base, draw=False)
+
+    @staticmethod
+    def _satisfaction_types(base, satisfaction, p: float, beta: float) -> dict[str, Any]:
+        """Satisfaction type per uncertain group (groups set to "nominal" are left out)."""
+        models = dict(getattr(base, "uncertainty", {}) or {})
+        if not models:
+            if satisfaction not in (None, "nominal"):
+                raise ValueError(
+                    f"satisfaction={satisfaction!r} needs an env with uncertain constraints; "
+                    f"{type(base).__name__} knows its constraints exactly (see its "
+                    "*_uncertainty option)"
+                )
+            return {}
+        if isinstance(satisfaction, Mapping):
+            extra = set(satisfaction) - set(models)
+            if extra:
+                raise ValueError(
+                    f"satisfaction names groups {sorted(extra)} that are not uncertain; "
+                    f"uncertain groups: {sorted(models)}"
+                )
+            chosen = {g: satisfaction.get(g, "robust") for g in models}
+        else:
+            chosen = dict.fromkeys(models, "robust" if satisfaction is None else satisfaction)
+        types = {}
+        for group, spec in chosen.items():
+            kind = satisfaction_type(spec, p, beta)
+            if kind is None:
+                continue
+            if isinstance(kind, Robust) and not np.isfinite(models[group].bound):
+                raise ValueError(
+                    f"robust satisfaction of {group!r} needs a bounded uncertainty model "
+                    f"(Assumption 4.1); {type(models[group]).__name__} is unbounded: pass "
+                    "satisfaction='probabilistic' or 'scenario'"
+                )
+            types[group] = kind
+        return types
+
+    def _row_specs(self, base, draw: bool) -> dict[str, Any] | None:
+        """Bounded / Scenarios row specs per uncertain group (scenarios drawn when ``draw``)."""
+        if not self.satisfaction:
+            return None
+        models = base.uncertainty
+        counts = {g: int((np.asarray(base.constraint_groups) == g).sum()) for g in models}
+        specs = {}
+        for group, kind in self.satisfaction.items():
+            if isinstance(kind, Scenario):
+                if not draw:
+                    continue  # drawn at reset
+                if self._rng is None:
+                    self._rng = np.random.default_rng()
+                specs[group] = kind.rows(models[group], counts[group], self._input_dim, self._rng)
+            else:
+                specs[group] = kind.rows(models[group], counts[group], self._input_dim, None)
+        return specs
 
     @staticmethod
     def _row_methods(method, groups: tuple[str, ...]) -> list[str]:
@@ -158,6 +246,10 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         observation, info = self.env.reset(seed=seed, options=options)
+        if self.satisfaction:
+            if seed is not None:
+                self._rng = np.random.default_rng([seed, 4])  # the wrapper's own stream
+            self._uncertain = self._row_specs(self.env.unwrapped, draw=True)
         if self.augmented:
             # The plant input chi starts at the env's own offset (e.g. gravity compensation).
             self.control.reset(self.env.unwrapped.input_offset())
@@ -184,6 +276,10 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         start = time.perf_counter()
         if self.augmented:
             u_safe, report = self._augmented(base, u_nominal)
+        elif self._uncertain is not None:
+            if len(self._uncertain) < len(self.satisfaction):
+                raise RuntimeError("call reset() before step(): scenarios are drawn at reset")
+            u_safe, report = self.control.filter(u_nominal, base.safety_rows(self._uncertain))
         else:
             u_safe, report = self.control.filter(u_nominal, base.safety_rows())
         solve_time = time.perf_counter() - start if self.record_time else None
@@ -199,6 +295,8 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             solve_time=solve_time,
             method=self.method,
         )
+        if self.satisfaction:
+            safety["satisfaction"] = {g: k.name for g, k in self.satisfaction.items()}
         info["safety"] = safety
         return observation, reward, terminated, truncated, info
 
