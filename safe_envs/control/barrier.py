@@ -91,6 +91,10 @@ def barrier_conditions(
     return G, g, np.where(outside, np.inf, barrier), outside
 
 
+#: pieces of the range of y_B' for the r = 2 robust CBF conditions (two conditions each)
+Y_RATE_PIECES = 8
+
+
 def uncertain_barrier_conditions(
     derivatives: np.ndarray,
     relative_degree: np.ndarray,
@@ -110,64 +114,84 @@ def uncertain_barrier_conditions(
 
     * r = 1: B' = s(y)(a u + b) with s = 1/(y (1 + y)) and mu / (B s) increasing in y = -h, so
       the worst instance has y = -(h + Delta_h^max) (B + Delta_B^max of (4.18)), and
-      a u + |Delta_a|^T |u| + b + Delta_b^max <= mu / (B s) at that y;
+      a u + |Delta_a|^T |u| + b + Delta_b^max <= mu / (B s) at that y: one condition.
     * r = 2: B' = -s(y) y' - kappa(y') h'' with kappa = 2 zeta_a zeta_b y'/(1 + zeta_b y'^2)^2
-      (see :func:`barrier_conditions`). With y, y' and h'' in their intervals, the sup of
-      -s y' is taken over the corners, B + Delta_B^max = B(y_min, max |y'|), and with
-      kappa = kappa_m + t kappa_r (|t| <= 1) over its range,
-      sup(-kappa h'') <= -kappa_m (a u + b) + |kappa_m| |Delta_a|^T |u| + max(-kappa_m Delta_b)
-      + kappa_r (|a|^T |u| + |b| + |Delta_a|^T |u| + max |Delta_b|):
-      one condition of the form (4.18) per row, with Delta_a_B and Delta_b_B bounded by
-      interval arithmetic (Lemma 4.1).
+      (see :func:`barrier_conditions`), y in [y_min, y_max], h'' in
+      [a u + b + Delta_b^min - |Delta_a|^T |u|, a u + b + Delta_b^max + |Delta_a|^T |u|]. The
+      drift -s y' and the gain kappa both depend on y', so the range of y' is cut into
+      ``Y_RATE_PIECES`` pieces; on each, sup(-s y') is taken over the corners,
+      B + Delta_B^max = B(y_min, max |y'|), and -kappa h'' is linear in kappa, so its sup is
+      reached at one of the two extreme values kappa_e of kappa on the piece: one condition
+      -kappa_e a u + |kappa_e| |Delta_a|^T |u| <= mu / B^max - sup(-s y') + kappa_e (b +
+      Delta_b^min or Delta_b^max) per extreme and piece, each of the form (4.18) with
+      Delta_a_B, Delta_b_B bounded by interval arithmetic (Lemma 4.1). Cutting the range
+      keeps the coupling of drift and gain: one interval for both would demand
+      sup(-s y') <= mu / B even where kappa can vanish, which no input achieves.
 
     Rows whose worst instance is outside the admissible set (h + Delta_h^max >= 0) carry the
     invariance recovery condition on the robust chain, as in :func:`barrier_conditions`.
-    Returns ``(G, C, g, barrier, outside)``.
+    Returns ``(G, C, g, barrier, outside, owner)``; ``owner[j]`` is the row of condition j
+    (None when there is one condition per row).
     """
     robust = derivatives + bounds.derivative_max
     C = bounds.a_abs_max.copy()
     G, g, barrier, outside = barrier_conditions(
         robust, relative_degree, a, b + bounds.b_max, mu, zeta_a, zeta_b, gamma
     )
-    second = relative_degree == 2
+    # Rows of relative degree 2 with an uncertainty (exact rows keep their one condition).
+    uncertain = (
+        (bounds.derivative_max[:, :2] != 0).any(axis=1)
+        | (bounds.derivative_min[:, :2] != 0).any(axis=1)
+        | (bounds.a_abs_max != 0).any(axis=1)
+        | (bounds.b_min != 0)
+        | (bounds.b_max != 0)
+    )
+    second = (relative_degree == 2) & uncertain
     if outside is not None:
         second = second & ~outside
     if not second.any():
-        return G, C, g, barrier, outside
+        return G, C, g, barrier, outside, None
     i = np.flatnonzero(second)
-    za, zb = zeta_a[i], zeta_b[i]
+    K = Y_RATE_PIECES
+    za, zb = zeta_a[i][:, None], zeta_b[i][:, None]
     y_lo = np.maximum(-robust[i, 0], _Y_MIN)
     y_hi = np.maximum(-(derivatives[i, 0] + bounds.derivative_min[i, 0]), y_lo)
     dy_lo = -(derivatives[i, 1] + bounds.derivative_max[i, 1])
     dy_hi = -(derivatives[i, 1] + bounds.derivative_min[i, 1])
-    s_hi = 1.0 / (y_lo * (1.0 + y_lo))
-    s_lo = 1.0 / (y_hi * (1.0 + y_hi))
-    drift = np.max(
-        [-s_hi * dy_lo, -s_hi * dy_hi, -s_lo * dy_lo, -s_lo * dy_hi], axis=0
-    )  # sup of -s y'
-    q = np.maximum(dy_lo**2, dy_hi**2)
-    b_max_value = np.log1p(1.0 / y_lo) + za * zb * q / (1.0 + zb * q)
+    edges = dy_lo[:, None] + (dy_hi - dy_lo)[:, None] * np.linspace(0.0, 1.0, K + 1)
+    lo, hi = edges[:, :-1], edges[:, 1:]  # (k, K) pieces [lo, hi] of y'
+    s_hi = (1.0 / (y_lo * (1.0 + y_lo)))[:, None]
+    s_lo = (1.0 / (y_hi * (1.0 + y_hi)))[:, None]
+    drift = np.maximum.reduce([-s_hi * lo, -s_hi * hi, -s_lo * lo, -s_lo * hi])
+    q = np.maximum(lo * lo, hi * hi)
+    b_max_value = np.log1p(1.0 / y_lo)[:, None] + za * zb * q / (1.0 + zb * q)
 
     def kappa(v):
         return 2.0 * za * zb * v / (1.0 + zb * v * v) ** 2
 
     peak = 1.0 / np.sqrt(3.0 * zb)  # kappa's extremes lie at +-1/sqrt(3 zeta_b)
-    values = [kappa(dy_lo), kappa(dy_hi)]
-    values.append(np.where((dy_lo < peak) & (peak < dy_hi), kappa(peak), values[0]))
-    values.append(np.where((dy_lo < -peak) & (-peak < dy_hi), kappa(-peak), values[0]))
-    k_lo, k_hi = np.min(values, axis=0), np.max(values, axis=0)
-    k_m, k_r = 0.5 * (k_lo + k_hi), 0.5 * (k_hi - k_lo)
-    b_nom = b[i]
-    db_lo, db_hi = bounds.b_min[i], bounds.b_max[i]
-    G[i] = (-k_m)[:, None] * a[i]
-    C[i] = np.abs(k_m)[:, None] * C[i] + k_r[:, None] * (np.abs(a[i]) + C[i])
-    g[i] = (
-        mu[i] / b_max_value
-        - drift
-        + k_m * b_nom
-        - np.maximum(-k_m * db_lo, -k_m * db_hi)
-        - k_r * (np.abs(b_nom) + np.maximum(-db_lo, db_hi))
+    values = [kappa(lo), kappa(hi)]
+    values.append(np.where((lo < peak) & (peak < hi), kappa(peak), values[0]))
+    values.append(np.where((lo < -peak) & (-peak < hi), kappa(-peak), values[0]))
+    extremes = np.stack([np.min(values, axis=0), np.max(values, axis=0)], axis=-1)  # (k,K,2)
+    rest = (mu[i][:, None] / b_max_value - drift)[:, :, None]
+    b_side = np.where(
+        extremes >= 0,
+        (b[i] + bounds.b_min[i])[:, None, None],
+        (b[i] + bounds.b_max[i])[:, None, None],
     )
+    count = 2 * K
+    G_new = (-extremes.reshape(-1, count))[:, :, None] * a[i][:, None, :]
+    C_new = np.abs(extremes.reshape(-1, count))[:, :, None] * C[i][:, None, :]
+    g_new = (rest + extremes * b_side).reshape(-1, count)
+    keep = np.ones(G.shape[0], dtype=bool)
+    keep[i] = False
+    rows = np.concatenate([np.flatnonzero(keep), np.repeat(i, count)])
+    order = np.argsort(rows, kind="stable")
+    m = a.shape[1]
+    G_all = np.concatenate([G[keep], G_new.reshape(-1, m)])[order]
+    C_all = np.concatenate([C[keep], C_new.reshape(-1, m)])[order]
+    g_all = np.concatenate([g[keep], g_new.reshape(-1)])[order]
     barrier = barrier.copy()
-    barrier[i] = b_max_value
-    return G, C, g, barrier, outside
+    barrier[i] = b_max_value.max(axis=1)
+    return G_all, C_all, g_all, barrier, outside, rows[order]

@@ -189,6 +189,7 @@ class CorrectiveControl:
         fixed_G: list[np.ndarray] = []
         fixed_g: list[np.ndarray] = []
         fixed_C: list[np.ndarray] = []
+        barrier_owner = None  # condition -> row among the CBF rows, when not one each
         outside = p.none
         barrier_values = None
         if p.any_barrier:
@@ -206,7 +207,7 @@ class CorrectiveControl:
                 )
                 barrier_C = None
             else:
-                barrier_G, barrier_C, barrier_g, barrier_values, out = uncertain_barrier_conditions(
+                conditions = uncertain_barrier_conditions(
                     rows_nominal.derivatives[sel],
                     r[sel],
                     a[sel],
@@ -217,6 +218,7 @@ class CorrectiveControl:
                     p.zeta_b[sel],
                     p.gamma[sel],
                 )
+                barrier_G, barrier_C, barrier_g, barrier_values, out, barrier_owner = conditions
             if out is not None:
                 outside = out if p.all_barrier else _scatter(p.none, p.barrier, out)
             fixed_G.append(barrier_G)
@@ -267,7 +269,7 @@ class CorrectiveControl:
 
         if self.sampling_time is not None and phi is not None:
             return self._sampled(
-                u_no, rows, C, phi, p, (fixed_G, fixed_g, fixed_C), values, outside
+                u_no, rows, C, phi, p, (fixed_G, fixed_g, fixed_C), values, outside, barrier_owner
             )
 
         if phi is None:
@@ -287,9 +289,9 @@ class CorrectiveControl:
         else:
             G, g, G_abs = _stack(fixed_G, fixed_g, self.input_dim, fixed_C)
         proj = self.projector.project(u_no, G, g, G_abs)
-        return proj.u, self._report(u_no, proj, active, values, rows, outside, 1, p)
+        return proj.u, self._report(u_no, proj, active, values, rows, outside, 1, p, barrier_owner)
 
-    def _sampled(self, u_no, rows, C, phi, p, fixed, values, outside):
+    def _sampled(self, u_no, rows, C, phi, p, fixed, values, outside, barrier_owner=None):
         """Algorithm 1: grow B_max until the extended active set (3.52) stops changing.
 
         With uncertainty bounds the chain is the worst instance and z its worst pseudo input
@@ -337,7 +339,9 @@ class CorrectiveControl:
             )
             proj = self.projector.project(u_no, G, g, G_abs)
             iterations += 1
-        return proj.u, self._report(u_no, proj, b_max, values, rows, outside, iterations, p)
+        return proj.u, self._report(
+            u_no, proj, b_max, values, rows, outside, iterations, p, barrier_owner
+        )
 
     def _report(
         self,
@@ -349,6 +353,7 @@ class CorrectiveControl:
         outside,
         iterations,
         p: _RowParameters,
+        barrier_owner: np.ndarray | None = None,
     ) -> FilterReport:
         u = proj.u
         invariance_active = active
@@ -362,7 +367,12 @@ class CorrectiveControl:
             # shaped the correction) or it is outside and carries the recovery condition. Its
             # conditions follow the invariance rows' conditions in the projection.
             offset = int(active.sum())
-            shaped = proj.nominal_violated[offset : offset + p.barrier_count]
+            if barrier_owner is None:
+                shaped = proj.nominal_violated[offset : offset + p.barrier_count]
+            else:  # several conditions per CBF row (uncertain r = 2 rows): any of them
+                conditions = proj.nominal_violated[offset : offset + barrier_owner.shape[0]]
+                shaped = np.zeros(p.barrier_count, dtype=bool)
+                np.logical_or.at(shaped, barrier_owner, conditions)
             if shaped.any() or outside.any():
                 active = active.copy()
                 active[p.barrier] = shaped | outside[p.barrier]
@@ -371,9 +381,12 @@ class CorrectiveControl:
             # Positions in the stacked conditions -> constraint indices (-1: boundedness row).
             owners = [np.flatnonzero(invariance_active)]
             if p.any_barrier:
-                owners.append(np.flatnonzero(p.barrier))
+                barrier_rows = np.flatnonzero(p.barrier)
+                owners.append(
+                    barrier_rows if barrier_owner is None else barrier_rows[barrier_owner]
+                )
             owners.append(np.array([-1]))
-            violated = np.concatenate(owners)[violated]
+            violated = np.unique(np.concatenate(owners)[violated])
         return FilterReport(
             active,
             values,

@@ -42,6 +42,15 @@ def test_robust_keeps_every_constraint_trajectory_while_nominal_violates(alpha):
     assert nominal.worst_h.max() > 0.3
 
 
+def test_robust_cbf_keeps_every_constraint_trajectory():
+    """Theorem 4.3 (CBF (3.72) with the conditions (4.18))."""
+    robust = run_case(Case("robust", 5.0, method="cbf", params=COARSE))
+    nominal = run_case(Case("nominal", 5.0, method="cbf", params=COARSE))
+    assert robust.worst_h.max() <= 0.0 and robust.infeasible_steps == 0
+    assert robust.final_distance < 1e-2
+    assert (nominal.h_violation_rate > 0.3).all()
+
+
 @pytest.mark.parametrize("alpha", [1.0, 5.0])
 def test_probabilistic_violation_rate_is_at_most_one_minus_p(alpha):
     result = run_case(Case("probabilistic", alpha, params=COARSE, trajectories=TRAJECTORIES))
