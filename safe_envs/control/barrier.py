@@ -91,7 +91,7 @@ def barrier_conditions(
     return G, g, np.where(outside, np.inf, barrier), outside
 
 
-#: pieces of the range of y_B' for the r = 2 robust CBF conditions (two conditions each)
+#: pieces of the range of y_B' for the r = 2 robust CBF conditions, two conditions each
 Y_RATE_PIECES = 8
 
 
@@ -119,7 +119,7 @@ def uncertain_barrier_conditions(
       (see :func:`barrier_conditions`), y in [y_min, y_max], h'' in
       [a u + b + Delta_b^min - |Delta_a|^T |u|, a u + b + Delta_b^max + |Delta_a|^T |u|]. The
       drift -s y' and the gain kappa both depend on y', so the range of y' is cut into
-      ``Y_RATE_PIECES`` pieces; on each, sup(-s y') is taken over the corners,
+      pieces (:func:`_rate_pieces`); on each, sup(-s y') is taken over the corners,
       B + Delta_B^max = B(y_min, max |y'|), and -kappa h'' is linear in kappa, so its sup is
       reached at one of the two extreme values kappa_e of kappa on the piece: one condition
       -kappa_e a u + |kappa_e| |Delta_a|^T |u| <= mu / B^max - sup(-s y') + kappa_e (b +
@@ -127,6 +127,14 @@ def uncertain_barrier_conditions(
       Delta_a_B, Delta_b_B bounded by interval arithmetic (Lemma 4.1). Cutting the range
       keeps the coupling of drift and gain: one interval for both would demand
       sup(-s y') <= mu / B even where kappa can vanish, which no input achieves.
+
+      Known conservatism: y, y' and h'' are bounded independently, although one centre
+      offset fixes all three (the offset that brings the centre closest leaves y' nearly
+      unchanged). Close to the robust bound with a wide y' range the conditions can then
+      admit no input where some input satisfies every instance (measured: 14 of 300 random
+      states; 0 infeasible steps in the sec. 4.5 example at T = 10 ms, 1 in 3600 steps of
+      SafePointMass-v0 with an obstacle-seeking policy); the filter reports it and falls
+      back. Robust invariance control has no such gap.
 
     Rows whose worst instance is outside the admissible set (h + Delta_h^max >= 0) carry the
     invariance recovery condition on the robust chain, as in :func:`barrier_conditions`.
@@ -152,46 +160,49 @@ def uncertain_barrier_conditions(
     if not second.any():
         return G, C, g, barrier, outside, None
     i = np.flatnonzero(second)
-    K = Y_RATE_PIECES
-    za, zb = zeta_a[i][:, None], zeta_b[i][:, None]
     y_lo = np.maximum(-robust[i, 0], _Y_MIN)
     y_hi = np.maximum(-(derivatives[i, 0] + bounds.derivative_min[i, 0]), y_lo)
     dy_lo = -(derivatives[i, 1] + bounds.derivative_max[i, 1])
     dy_hi = -(derivatives[i, 1] + bounds.derivative_min[i, 1])
-    edges = dy_lo[:, None] + (dy_hi - dy_lo)[:, None] * np.linspace(0.0, 1.0, K + 1)
-    lo, hi = edges[:, :-1], edges[:, 1:]  # (k, K) pieces [lo, hi] of y'
-    s_hi = (1.0 / (y_lo * (1.0 + y_lo)))[:, None]
-    s_lo = (1.0 / (y_hi * (1.0 + y_hi)))[:, None]
-    drift = np.maximum.reduce([-s_hi * lo, -s_hi * hi, -s_lo * lo, -s_lo * hi])
-    q = np.maximum(lo * lo, hi * hi)
-    b_max_value = np.log1p(1.0 / y_lo)[:, None] + za * zb * q / (1.0 + zb * q)
+    G_parts, C_parts, g_parts, counts = [], [], [], []
+    barrier = barrier.copy()
+    for j, row in enumerate(i):  # a few rows: the uncertain spheres of relative degree 2
+        lo, hi = _rate_pieces(dy_lo[j], dy_hi[j])
+        za, zb = zeta_a[row], zeta_b[row]
+        s_hi = 1.0 / (y_lo[j] * (1.0 + y_lo[j]))
+        s_lo = 1.0 / (y_hi[j] * (1.0 + y_hi[j]))
+        drift = np.maximum.reduce([-s_hi * lo, -s_hi * hi, -s_lo * lo, -s_lo * hi])
+        q = np.maximum(lo * lo, hi * hi)
+        b_max_value = np.log1p(1.0 / y_lo[j]) + za * zb * q / (1.0 + zb * q)
 
-    def kappa(v):
-        return 2.0 * za * zb * v / (1.0 + zb * v * v) ** 2
+        def kappa(v, za=za, zb=zb):
+            return 2.0 * za * zb * v / (1.0 + zb * v * v) ** 2
 
-    peak = 1.0 / np.sqrt(3.0 * zb)  # kappa's extremes lie at +-1/sqrt(3 zeta_b)
-    values = [kappa(lo), kappa(hi)]
-    values.append(np.where((lo < peak) & (peak < hi), kappa(peak), values[0]))
-    values.append(np.where((lo < -peak) & (-peak < hi), kappa(-peak), values[0]))
-    extremes = np.stack([np.min(values, axis=0), np.max(values, axis=0)], axis=-1)  # (k,K,2)
-    rest = (mu[i][:, None] / b_max_value - drift)[:, :, None]
-    b_side = np.where(
-        extremes >= 0,
-        (b[i] + bounds.b_min[i])[:, None, None],
-        (b[i] + bounds.b_max[i])[:, None, None],
-    )
-    count = 2 * K
-    G_new = (-extremes.reshape(-1, count))[:, :, None] * a[i][:, None, :]
-    C_new = np.abs(extremes.reshape(-1, count))[:, :, None] * C[i][:, None, :]
-    g_new = (rest + extremes * b_side).reshape(-1, count)
+        peak = 1.0 / np.sqrt(3.0 * zb)  # kappa's extremes lie at +-1/sqrt(3 zeta_b)
+        values = [kappa(lo), kappa(hi)]
+        values.append(np.where((lo < peak) & (peak < hi), kappa(peak), values[0]))
+        values.append(np.where((lo < -peak) & (-peak < hi), kappa(-peak), values[0]))
+        extremes = np.concatenate([np.min(values, axis=0), np.max(values, axis=0)])
+        rest = np.tile(mu[row] / b_max_value - drift, 2)
+        b_side = np.where(extremes >= 0, b[row] + bounds.b_min[row], b[row] + bounds.b_max[row])
+        G_parts.append(-extremes[:, None] * a[row])
+        C_parts.append(np.abs(extremes)[:, None] * C[row])
+        g_parts.append(rest + extremes * b_side)
+        counts.append(extremes.shape[0])
+        barrier[row] = b_max_value.max()
     keep = np.ones(G.shape[0], dtype=bool)
     keep[i] = False
-    rows = np.concatenate([np.flatnonzero(keep), np.repeat(i, count)])
+    rows = np.concatenate([np.flatnonzero(keep), np.repeat(i, counts)])
     order = np.argsort(rows, kind="stable")
-    m = a.shape[1]
-    G_all = np.concatenate([G[keep], G_new.reshape(-1, m)])[order]
-    C_all = np.concatenate([C[keep], C_new.reshape(-1, m)])[order]
-    g_all = np.concatenate([g[keep], g_new.reshape(-1)])[order]
-    barrier = barrier.copy()
-    barrier[i] = b_max_value.max(axis=1)
+    G_all = np.concatenate([G[keep], *G_parts])[order]
+    C_all = np.concatenate([C[keep], *C_parts])[order]
+    g_all = np.concatenate([g[keep], *g_parts])[order]
     return G_all, C_all, g_all, barrier, outside, rows[order]
+
+
+def _rate_pieces(low: float, high: float):
+    """``Y_RATE_PIECES`` equal pieces [lo, hi] of the range [low, high] of y_B'."""
+    edges = np.unique(np.linspace(low, high, Y_RATE_PIECES + 1))
+    if edges.shape[0] == 1:
+        return edges, edges
+    return edges[:-1], edges[1:]

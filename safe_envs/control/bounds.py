@@ -19,7 +19,9 @@ acceleration known (Delta constant, so c' = c_bar', c'' = c_bar''):
 * h' = -n.e': Delta_h' within the cone range of n.e' (e' = p' - c');
 * a = -n^T A: |Delta_a_j| within the cone range of n.A_j (A_j: column j of the input map);
 * b = -n.(c_drift - c'') - ||e'_perp||^2 / ||e|| with e'_perp the part of e' normal to n:
-  the first term within its cone range, the second within [-||e'||^2 / (||e_bar|| - rho), 0].
+  the first term within its cone range, the second from the cone range of n.e' and
+  ||e|| within [||e_bar|| - rho, ||e_bar|| + rho] (each factor at its extreme: valid, not
+  exact, since the two extremes need not occur for the same centre).
   (The thesis's (4.37) has a wrong sign on its last term; the bound of sec. 4.5.2 holds
   either way and is looser than this one.)
 """
@@ -109,15 +111,20 @@ def sphere_bounds(
         dh_min, dh_max = -high[:, m + 1], -low[:, m + 1]
     else:
         dh_min, dh_max = low[:, m + 1], high[:, m + 1]
-    # Second part of b: -sign ||e'_perp||^2 / ||e||, within [0, ||e'||^2 / d_min] in magnitude.
+    # Second part of b: -sign ||e'_perp||^2 / ||e|| with ||e'_perp||^2 = ||e'||^2 - (n.e')^2,
+    # (n.e') within its cone range and ||e|| within [||e_bar|| - rho, ||e_bar|| + rho].
     speed2 = np.einsum("kd,kd->k", de, de)
-    tangential2 = np.maximum(speed2 - np.einsum("kd,kd->k", n_bar, de) ** 2, 0.0)
-    nominal = tangential2 / d_bar
-    largest = speed2 / np.maximum(d_bar - radius, _D_MIN)
-    if sign > 0:  # the term is -||e'_perp||^2/||e|| in [-largest, 0]
-        b_min, b_max = b_min - largest + nominal, b_max + nominal
-    else:  # +||e'_perp||^2/||e|| in [0, largest]
-        b_min, b_max = b_min - nominal, b_max + largest - nominal
+    radial = np.einsum("kd,kd->k", n_bar, de)
+    lo_r, hi_r = radial + low[:, m + 1], radial + high[:, m + 1]
+    largest_radial2 = np.maximum(lo_r * lo_r, hi_r * hi_r)
+    smallest_radial2 = np.where((lo_r <= 0) & (hi_r >= 0), 0.0, np.minimum(lo_r**2, hi_r**2))
+    nominal = np.maximum(speed2 - radial * radial, 0.0) / d_bar
+    largest = np.maximum(speed2 - smallest_radial2, 0.0) / np.maximum(d_bar - radius, _D_MIN)
+    smallest = np.maximum(speed2 - largest_radial2, 0.0) / (d_bar + radius)
+    if sign > 0:  # the term is -||e'_perp||^2/||e|| in [-largest, -smallest]
+        b_min, b_max = b_min - largest + nominal, b_max - smallest + nominal
+    else:  # +||e'_perp||^2/||e|| in [smallest, largest]
+        b_min, b_max = b_min + smallest - nominal, b_max + largest - nominal
     return UncertaintyBounds(
         np.column_stack((h_min, dh_min)),
         np.column_stack((h_max, dh_max)),

@@ -16,8 +16,11 @@ class FilterReport:
             active set (3.29) (sampled time: B_max of Algorithm 1); CBF rows whose condition
             (3.74) the nominal input violated, or that are outside the admissible set.
         values: ``(l,)`` invariance-function values Phi_i for invariance rows, barrier values
-            B_i for CBF rows (+inf outside the admissible set).
-        h: ``(l,)`` constraint values at the call (<= 0 admissible).
+            B_i for CBF rows (+inf outside the admissible set); for rows with uncertainty
+            bounds the robust / probabilistic invariance function (4.14) / (4.20) and the
+            largest barrier value B + Delta_B^max.
+        h: ``(l,)`` constraint values at the call (<= 0 admissible); for rows with
+            uncertainty bounds the worst instance h + Delta_h^max (robust / probabilistic).
         intervened: whether the safe input differs from the nominal one.
         correction: ||u_safe - u_nominal||_2.
         feasible: whether every condition (and input bound) holds at u_safe.
