@@ -380,9 +380,9 @@ def test_robust_cbf_conditions_hold_for_every_sampled_instance(order):
 
 
 @pytest.mark.xfail(
-    reason="robust r = 2 CBF conditions are conservative enough to be empty in benign states "
-    "(sup(-s y') and kappa bounded separately per piece of the y' range)",
-    strict=False,
+    reason="known limit: robust r = 2 CBF conditions bound y, y' and h'' independently and can "
+    "be empty in benign states (see safe_envs.control.barrier.uncertain_barrier_conditions)",
+    strict=True,
 )
 def test_robust_cbf_accepts_an_input_that_satisfies_every_instance():
     """Tangential motion at 2 m/s, 5 cm outside the robust bound: u = 0 satisfies the CBF
