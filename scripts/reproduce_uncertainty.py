@@ -218,7 +218,7 @@ def write_figure(results: list[CaseResult], path: str) -> bool:
         return False
     any_case = next(iter(chosen.values())).case
     params = any_case.params
-    k = round(FIGURE_TIME / params.step)
+    k = min(round(FIGURE_TIME / params.step), round(params.duration / params.step))
     times = np.linspace(0.0, params.duration, 500)
     c_path, _, _ = centres(params, times)
     c_now, _, _ = centres(params, np.array([FIGURE_TIME]))

@@ -24,3 +24,18 @@ def test_readme_examples_run():
             obj = namespace.get(name)
             if obj is not None and hasattr(obj, "close"):
                 obj.close()
+
+
+def test_uncertainty_guide_examples_run():
+    """docs/uncertainty.md's examples, the same way."""
+    guide = README.parent / "docs" / "uncertainty.md"
+    blocks = re.findall(r"```python\n(.*?)```", guide.read_text(), flags=re.S)
+    assert len(blocks) >= 2
+    namespace: dict = {}
+    try:
+        for index, code in enumerate(blocks):
+            exec(compile(code, f"docs/uncertainty.md block {index}", "exec"), namespace)
+    finally:
+        env = namespace.get("env")
+        if env is not None:
+            env.close()
