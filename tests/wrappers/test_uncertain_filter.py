@@ -191,3 +191,21 @@ def test_cbf_with_robust_obstacles(make, closed_loop):
         assert run["fallbacks"] == run["infeasible"]
         infeasible += run["infeasible"]
     assert infeasible <= 5
+
+
+@pytest.mark.parametrize(
+    "env_id, kwargs",
+    [
+        (POINT_MASS, {"obstacle_uncertainty": RadialUncertainty(0.5, 5.0)}),
+        (REACH, {"hand_uncertainty": BallUncertainty(0.03, 3)}),
+    ],
+)
+@pytest.mark.parametrize("satisfaction", ["robust", "scenario"])
+def test_checkers_pass_with_uncertainty(make, env_id, kwargs, satisfaction):
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    filter_kwargs = {"record_time": False, "satisfaction": satisfaction}
+    env = make(env_id, filtered=True, filter_kwargs=filter_kwargs, **kwargs)
+    check_env(env, skip_render_check=True)
+    sb3_check_env(env, warn=True)
