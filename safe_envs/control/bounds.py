@@ -47,15 +47,16 @@ def cone_range(direction: np.ndarray, vectors: np.ndarray, cos_phi: np.ndarray, 
     inf n.v = ||v|| cos(min(theta + phi, pi)). Returns ``(low, high)``, each ``(k, j)``: the
     inf and the sup minus n_bar.v (low <= 0 <= high).
     """
-    norms = np.sqrt(np.einsum("kjd,kjd->kj", vectors, vectors))
-    nominal = np.einsum("kd,kjd->kj", direction, vectors)
-    cos_theta = np.clip(nominal / np.where(norms > 0, norms, 1.0), -1.0, 1.0)
-    sin_theta = np.sqrt(1.0 - cos_theta * cos_theta)
+    squared = np.einsum("kjd,kjd->kj", vectors, vectors)
+    norms = np.sqrt(squared)
+    nominal = np.einsum("kd,kjd->kj", direction, vectors)  # ||v|| cos(theta)
+    across = np.sqrt(np.maximum(squared - nominal * nominal, 0.0))  # ||v|| sin(theta)
     c, s = cos_phi[:, None], sin_phi[:, None]
-    rotated = cos_theta * c
-    spread = sin_theta * s
-    high = norms * np.where(cos_theta < c, rotated + spread, 1.0) - nominal
-    low = norms * np.where(cos_theta > -c, rotated - spread, -1.0) - nominal
+    turned = nominal * (c - 1.0)  # ||v|| cos(theta -+ phi) - n_bar.v = turned +- spread
+    spread = across * s
+    limit = norms * c
+    high = np.where(nominal < limit, turned + spread, norms - nominal)  # theta > phi
+    low = np.where(nominal > -limit, turned - spread, -norms - nominal)  # theta + phi < pi
     return np.minimum(low, 0.0), np.maximum(high, 0.0)
 
 

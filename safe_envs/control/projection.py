@@ -21,14 +21,14 @@ satisfies every condition, and ``violated`` lists the conditions it does not.
 Robust and probabilistic conditions (4.17), (4.18), (4.24), (4.25) add a term C |u| with
 C >= 0 (``abs_gain``): G u + C |u| <= g, a convex set (Corollary 4.2.1). For a sign vector
 sigma, G u + (C o sigma) u <= g is a relaxation of it (sigma_j u_j <= |u_j|); when the
-minimizer of the relaxed problem -- solved like any other, analytic solution included -- satisfies
-the true conditions it is the exact solution. sigma starts at the signs of the nominal input
-and follows the solution once. If that does not settle (typically the minimizer lies on a
-kink, u_j = 0), the condition is written exactly as the linear rows (G + C o sigma) u <= g for
-every sign vector sigma over the columns where C is non-zero -- at most 2^4 rows per
-condition -- or, for more such columns, lifted to (u, s) with s >= u, s >= -u and
-G u + C s <= g, exact up to a cost of 1e-9 on s (moving u by that relative amount from the
-exact minimizer). The usual fallbacks apply to either.
+minimizer of the relaxed problem (solved like any other, analytic solution included) satisfies
+the true conditions, it is the exact solution. sigma is the signs of the nominal input (with
+more than 4 columns carrying a |u| term it then follows the solution once). If that fails
+(typically the minimizer lies on a kink, u_j = 0), the condition is written exactly as the
+linear rows (G + C o sigma) u <= g for every sign vector sigma over the columns where C is
+non-zero -- at most 2^4 rows per condition -- or, for more such columns, lifted to (u, s)
+with s >= u, s >= -u and G u + C s <= g, exact up to a cost of 1e-9 on s (moving u by that
+relative amount from the exact minimizer). The usual fallbacks apply to either.
 """
 
 from __future__ import annotations
@@ -46,6 +46,7 @@ from .qp import solve_dense_qp
 
 #: at most this many columns with a |u| term: exact sign enumeration instead of lifting
 _ENUMERATED_COLUMNS = 4
+_SIGNS: dict[int, np.ndarray] = {}
 
 
 @dataclass(slots=True)
@@ -184,8 +185,11 @@ class Projector:
                 and self.within_bounds(u)
             )
 
+        used = np.flatnonzero(C.any(axis=0))
+        enumerate_signs = used.size <= _ENUMERATED_COLUMNS
         sigma = np.where(u_nominal >= 0.0, 1.0, -1.0)
-        for _ in range(2):
+        # With few |u| columns the exact enumeration is cheaper than a second relaxation.
+        for _ in range(1 if enumerate_signs else 2):
             proj = self._project_linear(u_nominal, G + C * sigma, g)
             if not proj.feasible:
                 break  # the relaxation is infeasible, so is the problem itself
@@ -196,18 +200,24 @@ class Projector:
             if (new == sigma).all():
                 break
             sigma = new
-        used = np.flatnonzero(C.any(axis=0))
-        if used.size <= _ENUMERATED_COLUMNS:
+        if enumerate_signs:
             return self._project_enumerated(u_nominal, G, g, C, used, violated)
         return self._project_lifted(u_nominal, G, g, C, violated)
 
     def _project_enumerated(self, u_nominal, G, g, C, used, violated) -> Projection:
         """G u + C |u| <= g as the rows (G + C o sigma) u <= g for all sigma in {-1, 1}^used."""
-        signs = np.array(np.meshgrid(*[[-1.0, 1.0]] * used.size)).reshape(used.size, -1).T
+        signs = _SIGNS.get(used.size)
+        if signs is None:  # every vector in {-1, 1}^k, one per row
+            grid = np.meshgrid(*[[-1.0, 1.0]] * used.size)
+            signs = _SIGNS[used.size] = np.array(grid).reshape(used.size, -1).T
         n, k = G.shape[0], signs.shape[0]
         expanded = np.repeat(G[:, None, :], k, axis=1)  # (n, k, m)
         expanded[:, :, used] += C[:, None, used] * signs[None]
-        proj = self._project_linear(u_nominal, expanded.reshape(n * k, self.m), np.repeat(g, k))
+        # The minimizer usually lies on a kink here, where the analytic solution (3.38) on the
+        # violated rows does not apply (measured: QP in every call of the sec. 4.5 example).
+        proj = self._project_linear(
+            u_nominal, expanded.reshape(n * k, self.m), np.repeat(g, k), analytic=False
+        )
         proj.violated = np.unique(proj.violated // k)
         proj.nominal_violated = violated
         return proj
@@ -253,7 +263,9 @@ class Projector:
         feasible = bad.size == 0 and self.within_bounds(u)
         return Projection(u, proj.path, feasible, proj.solver, proj.solver_status, bad, violated)
 
-    def _project_linear(self, u_nominal: np.ndarray, G: np.ndarray, g: np.ndarray) -> Projection:
+    def _project_linear(
+        self, u_nominal: np.ndarray, G: np.ndarray, g: np.ndarray, analytic: bool = True
+    ) -> Projection:
         residual = G @ u_nominal - g
         if not math.isfinite(residual.sum()) and not (
             np.isfinite(G).all() and np.isfinite(g).all()
@@ -263,7 +275,7 @@ class Projector:
         any_violated = bool(violated.any())
         if not any_violated and self.within_bounds(u_nominal):
             return Projection(u_nominal.copy(), "nominal", True, nominal_violated=violated)
-        if self.analytic and any_violated:
+        if self.analytic and analytic and any_violated:
             u = self._analytic(u_nominal, G, g, residual, violated)
             if u is not None:
                 return Projection(u, "analytic", True, nominal_violated=violated)
