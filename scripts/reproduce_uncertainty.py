@@ -11,7 +11,8 @@ Each controller is evaluated against the same random constraint trajectories (dr
 constant centre error). A robust or probabilistic controller sees only the nominal centres,
 so one closed loop serves all trajectories; a scenario controller is run once per scenario
 set. Printed: Table 4.3's layout (share of trajectories with h_i > 0 and with Phi_i > 0 at
-any time; for scenario: minimum / maximum / average over the scenario sets), Table 4.4's
+any time, positive meaning above 1e-9 (round-off); for scenario: minimum / maximum / average
+over the scenario sets), Table 4.4's
 (share of scenario sets whose violation share exceeds 1 - p), and per case type the worst
 h, infeasible filter calls, median filter time per step and closed-loop wall time.
 
@@ -177,7 +178,7 @@ def print_tables(results: list[CaseResult], p: float) -> dict:
                 f" ({len(group)} sets)" if len(group) > 1 else ""
             )
             print(
-                f"{label:28s}{worst:10.4f}{infeasible:8d}{corrective:8d}"
+                f"{label:28s}{worst:10.2e}{infeasible:8d}{corrective:8d}"
                 f"{median * 1e6:8.1f}us{wall:7.1f}s"
             )
             summary["runs"][f"{satisfaction}/alpha={alpha:g}"] = {

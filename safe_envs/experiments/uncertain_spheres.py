@@ -31,6 +31,9 @@ from ..control import (
 from ..control.satisfaction import Probabilistic, Robust, Scenario
 
 SATISFACTIONS = ("nominal", "exact", "robust", "probabilistic", "scenario")
+#: h_i or Phi_i above this counts as positive (a violation) in the tables: round-off, the
+#: largest value the exactly informed filter reaches (2.3e-10 m at Table 4.1's parameters)
+POSITIVE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -103,7 +106,7 @@ class CaseResult:
 
     case: Case
     h_violation_rate: np.ndarray  # (2,) share of constraint trajectories with max h_i > 0
-    phi_violation_rate: np.ndarray  # (2,) share with max Phi_i > 0
+    phi_violation_rate: np.ndarray  # (2,) share with max Phi_i > 0 (both up to POSITIVE)
     worst_h: np.ndarray  # (2,) max over trajectories and time of h_i [m]
     infeasible_steps: int
     intervened_steps: int
@@ -240,8 +243,8 @@ def run_case(case: Case) -> CaseResult:
     final = float(np.linalg.norm(sim["path"][-1] - np.asarray(case.params.goal)))
     return CaseResult(
         case=case,
-        h_violation_rate=(max_h > 0).mean(axis=0),
-        phi_violation_rate=(max_phi > 0).mean(axis=0),
+        h_violation_rate=(max_h > POSITIVE).mean(axis=0),
+        phi_violation_rate=(max_phi > POSITIVE).mean(axis=0),
         worst_h=max_h.max(axis=0),
         infeasible_steps=sim["infeasible"],
         intervened_steps=sim["intervened"],
