@@ -101,3 +101,19 @@ def test_table_4_3_at_table_4_1_parameters():
         probabilistic = run_case(Case("probabilistic", alpha, params=params))
         assert (probabilistic.h_violation_rate <= 0.1 + _margin(0.1, 1000)).all()
     assert math.isclose(Parameters().r_max * 0.9**5, 0.295245)
+
+
+@pytest.mark.slow
+def test_scenario_p_beta_over_many_sets():
+    """60 scenario sets per alpha (T_A = 10 ms): the share of sets exceeding 1 - p on a
+    constraint is at most beta within the one-sided 99.9 % binomial margin."""
+    sets = 60
+    for alpha in (1.0, 5.0):
+        rates = np.array(
+            [
+                run_case(Case("scenario", alpha, scenario_seed=s, params=COARSE)).h_violation_rate
+                for s in range(sets)
+            ]
+        )
+        exceeding = (rates > 1.0 - COARSE.p).mean(axis=0)  # per constraint
+        assert (exceeding <= binom.ppf(0.999, sets, COARSE.beta) / sets).all(), exceeding
