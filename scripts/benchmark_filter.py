@@ -36,10 +36,8 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import gc
 import platform
 import sys
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -60,6 +58,7 @@ from safe_envs.control import (
 from safe_envs.control.barrier import barrier_conditions
 from safe_envs.control.invariance import corrective_pseudo_input, invariance_function
 from safe_envs.control.sampled import adapted_gamma
+from safe_envs.experiments.timing import time_rounds
 
 GAMMA = -18.0
 SAMPLING_TIME = 1e-3
@@ -257,30 +256,8 @@ def binding_count(G, h, u, tol: float = 1e-7) -> int:
 def time_interleaved(
     functions: dict[str, Callable[[], object]], calls: int, warmup: int, rounds: int
 ) -> dict[str, float]:
-    """Median microseconds per call of each function.
-
-    The calls are split into ``rounds`` blocks and the functions take turns block by block, so
-    a slow phase of the (noisy, shared) machine hits every column alike.
-    """
-    for fn in functions.values():
-        for _ in range(warmup):
-            fn()
-    samples = {name: np.empty(calls, dtype=np.int64) for name in functions}
-    bounds = np.linspace(0, calls, rounds + 1).astype(int)
-    clock = time.perf_counter_ns
-    gc.collect()
-    gc.disable()
-    try:
-        for k in range(rounds):
-            lo, hi = bounds[k], bounds[k + 1]
-            for name, fn in functions.items():
-                out = samples[name]
-                for i in range(lo, hi):
-                    t0 = clock()
-                    fn()
-                    out[i] = clock() - t0
-    finally:
-        gc.enable()
+    """Median microseconds per call of each function (interleaved rounds, see time_rounds)."""
+    samples = time_rounds(functions, calls, warmup, rounds)
     return {name: float(np.median(s)) / 1e3 for name, s in samples.items()}
 
 

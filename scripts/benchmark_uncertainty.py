@@ -51,7 +51,6 @@ import gc
 import platform
 import sys
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,6 +59,7 @@ import scipy
 import safe_envs
 from safe_envs.control import ConstraintSet, CorrectiveControl, Kinematics, Spheres
 from safe_envs.control.satisfaction import Probabilistic, Robust, Scenario
+from safe_envs.experiments.timing import time_rounds
 from safe_envs.experiments.uncertain_spheres import (
     Case,
     Parameters,
@@ -82,32 +82,6 @@ THESIS_SCENARIO_OVER_ROBUST = 8.0  # Table 4.2: < 40 s vs < 5 s
 # --------------------------------------------------------------------------------------------
 # Timing
 # --------------------------------------------------------------------------------------------
-
-
-def time_rounds(
-    columns: dict[tuple, Callable[[], object]], calls: int, warmup: int, rounds: int
-) -> dict[tuple, np.ndarray]:
-    """Nanoseconds of every call of every column, the columns taking turns block by block."""
-    for fn in columns.values():
-        for _ in range(warmup):
-            fn()
-    samples = {key: np.empty(calls, dtype=np.int64) for key in columns}
-    bounds = np.linspace(0, calls, rounds + 1).astype(int)
-    clock = time.perf_counter_ns
-    gc.collect()
-    gc.disable()
-    try:
-        for k in range(rounds):
-            lo, hi = bounds[k], bounds[k + 1]
-            for key, fn in columns.items():
-                out = samples[key]
-                for i in range(lo, hi):
-                    t0 = clock()
-                    fn()
-                    out[i] = clock() - t0
-    finally:
-        gc.enable()
-    return samples
 
 
 def timer_overhead_ns(calls: int = 20000) -> float:

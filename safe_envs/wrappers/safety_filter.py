@@ -62,7 +62,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             ``"nominal"`` (ignore the uncertainty: the filter trusts the nominal geometry),
             an instance of :class:`~safe_envs.control.satisfaction.Robust` /
             ``Probabilistic`` / ``Scenario``, or a mapping from uncertain group to any of
-            these (mixes share one QP, Theorem 4.10).
+            these (groups it leaves out are robust; mixes share one QP, Theorem 4.10).
         p, beta: satisfaction probability and confidence for the names above (0.9, 0.1:
             Table 4.1).
         **params: ``weights``, ``input_lower``, ``input_upper``, ``solver``, ``analytic``,

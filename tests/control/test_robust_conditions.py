@@ -28,6 +28,7 @@ import pytest
 import qpsolvers
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from uncertain_instances import shifted_sphere_rows
 
 from safe_envs.control import (
     Box,
@@ -197,25 +198,6 @@ def test_infeasible_projection_with_abs_terms_falls_back_finitely(bounds):
 # the sec. 4.5 system: p'' = u in 2-D, two spheres h = (r_x + r_i) - ||p - c_i||
 
 
-def shifted_rows(kin, spheres: Spheres, offsets):
-    """True rows of every instance: (n, count, ...) arrays from a plain Spheres primitive
-    holding all the translated centres."""
-    n, count, dim = offsets.shape
-    shifted = Spheres(
-        (spheres.centers[None] + offsets).reshape(-1, dim),
-        np.tile(spheres.radii, n),
-        keep=spheres.keep,
-        velocities=np.tile(spheres.velocities, (n, 1)),
-        accelerations=np.tile(spheres.accelerations, (n, 1)),
-    )
-    rows = shifted.linearize(kin)
-    return (
-        rows.derivatives.reshape(n, count, -1),
-        rows.a.reshape(n, count, -1),
-        rows.b.reshape(n, count),
-    )
-
-
 def instances(rng, n: int, count: int, radius: float, dim: int = 2):
     """Offsets ||Delta|| <= radius: half on the boundary, half uniform inside."""
     directions = rng.normal(size=(n, count, dim))
@@ -285,7 +267,7 @@ def test_robust_invariance_conditions_hold_for_every_sampled_instance(order):
         z_c = corrective_pseudo_input(phi_rob, robust, rows.relative_degree, gamma)
         active_rows += int(active.sum())
 
-        chains, a_true, b_true = shifted_rows(kin, spheres, instances(rng, 400, 2, RHO))
+        chains, a_true, b_true = shifted_sphere_rows(kin, spheres, instances(rng, 400, 2, RHO))
         # the robust condition itself, as the filter stated it (4.17)
         robust_lhs = rows.a @ u + U.a_abs_max @ np.abs(u) + rows.b + U.b_max
         assert (robust_lhs[active] <= z_c[active] + TOL * (1 + np.abs(robust_lhs[active]))).all()
@@ -372,7 +354,7 @@ def test_robust_cbf_conditions_hold_for_every_sampled_instance(order):
             continue
         feasible += 1
         corrected += report.intervened
-        chains, a_true, b_true = shifted_rows(kin, spheres, instances(rng, 400, 2, RHO))
+        chains, a_true, b_true = shifted_sphere_rows(kin, spheres, instances(rng, 400, 2, RHO))
         rate, bound, scale = cbf_rate(chains, a_true, b_true, u, order, mu, zeta_a, zeta_b)
         assert (rate <= bound + TOL * (1.0 + scale)).all()
     assert feasible >= 26
@@ -390,7 +372,7 @@ def test_robust_cbf_accepts_an_input_that_satisfies_every_instance():
     robust conditions (4.18) admit no input at all (feasible False, slack fallback)."""
     kin = Kinematics([0.0, 0.0], [0.0, 2.0], np.eye(2))
     spheres = Spheres([[2.55, 0.0]], R, group="obstacles")
-    chains, a_true, b_true = shifted_rows(
+    chains, a_true, b_true = shifted_sphere_rows(
         kin, spheres, instances(np.random.default_rng(0), 20000, 1, RHO)
     )
     rate, bound, _ = cbf_rate(chains, a_true, b_true, np.zeros(2), 2, 10.0, 1.0, 1.0)
@@ -539,7 +521,7 @@ def test_mixed_satisfaction_types_and_methods_in_one_projection():
         chain_rob = rows.derivatives[4:5] + U.derivative_max[4:5]
         phi_rob = invariance_function(chain_rob, rows.relative_degree[4:5], gamma[4:5])
         z_rob = corrective_pseudo_input(phi_rob, chain_rob, rows.relative_degree[4:5], gamma[4:5])
-        chains, a_true, b_true = shifted_rows(kin, robust, instances(rng, 300, 2, RHO))
+        chains, a_true, b_true = shifted_sphere_rows(kin, robust, instances(rng, 300, 2, RHO))
         z_true = np.einsum("nim,m->ni", a_true, u) + b_true
         if phi_rob[0] >= 0:
             checked_active += 1

@@ -1,0 +1,40 @@
+"""Interleaved per-call timing for the benchmark scripts (``scripts/benchmark_*.py``)."""
+
+from __future__ import annotations
+
+import gc
+import time
+from collections.abc import Callable, Hashable
+
+import numpy as np
+
+
+def time_rounds(
+    columns: dict[Hashable, Callable[[], object]], calls: int, warmup: int, rounds: int
+) -> dict[Hashable, np.ndarray]:
+    """Nanoseconds of every call of every column (``calls`` each, after ``warmup`` calls).
+
+    The calls are split into ``rounds`` blocks and the columns take turns block by block, so
+    a slow phase of a noisy, shared machine hits every column alike; garbage collection is off
+    while timing.
+    """
+    for fn in columns.values():
+        for _ in range(warmup):
+            fn()
+    samples = {key: np.empty(calls, dtype=np.int64) for key in columns}
+    bounds = np.linspace(0, calls, rounds + 1).astype(int)
+    clock = time.perf_counter_ns
+    gc.collect()
+    gc.disable()
+    try:
+        for k in range(rounds):
+            lo, hi = bounds[k], bounds[k + 1]
+            for key, fn in columns.items():
+                out = samples[key]
+                for i in range(lo, hi):
+                    t0 = clock()
+                    fn()
+                    out[i] = clock() - t0
+    finally:
+        gc.enable()
+    return samples
