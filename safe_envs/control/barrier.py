@@ -128,13 +128,15 @@ def uncertain_barrier_conditions(
       keeps the coupling of drift and gain: one interval for both would demand
       sup(-s y') <= mu / B even where kappa can vanish, which no input achieves.
 
-      Known conservatism: y, y' and h'' are bounded independently, although one centre
-      offset fixes all three (the offset that brings the centre closest leaves y' nearly
-      unchanged). Close to the robust bound with a wide y' range the conditions can then
-      admit no input where some input satisfies every instance (measured: 14 of 300 random
-      states; 0 infeasible steps in the sec. 4.5 example at T = 10 ms, 1 in 3600 steps of
-      SafePointMass-v0 with an obstacle-seeking policy); the filter reports it and falls
-      back. Robust invariance control has no such gap.
+      Known limits, both near the robust bound: (1) y, y' and h'' are bounded independently,
+      although one centre offset fixes all three; (2) the barrier's y'^2 term makes B' grow
+      when an instance that already moves away accelerates away, so instances with y' of
+      both signs ask for opposite inputs. The conditions can then admit no input (a strict
+      xfail test holds a state where u = 0 satisfies every instance); the filter reports it
+      and falls back. Measured in the sec. 4.5 example, alpha = 5: 1 of 5000 steps at
+      T_A = 10 ms, 74 of 20000 at 1 ms (20 s); SafePointMass-v0 with an obstacle-seeking
+      policy: 1 of 3600 steps; no constraint violated. Robust invariance control has neither
+      gap.
 
     Rows whose worst instance is outside the admissible set (h + Delta_h^max >= 0) carry the
     invariance recovery condition on the robust chain, as in :func:`barrier_conditions`.
@@ -167,7 +169,7 @@ def uncertain_barrier_conditions(
     G_parts, C_parts, g_parts, counts = [], [], [], []
     barrier = barrier.copy()
     for j, row in enumerate(i):  # a few rows: the uncertain spheres of relative degree 2
-        lo, hi = _rate_pieces(dy_lo[j], dy_hi[j])
+        lo, hi = _rate_pieces(dy_lo[j], dy_hi[j], y_lo[j], mu[row], zeta_a[row])
         za, zb = zeta_a[row], zeta_b[row]
         s_hi = 1.0 / (y_lo[j] * (1.0 + y_lo[j]))
         s_lo = 1.0 / (y_hi[j] * (1.0 + y_hi[j]))
@@ -200,9 +202,26 @@ def uncertain_barrier_conditions(
     return G_all, C_all, g_all, barrier, outside, rows[order]
 
 
-def _rate_pieces(low: float, high: float):
-    """``Y_RATE_PIECES`` equal pieces [lo, hi] of the range [low, high] of y_B'."""
-    edges = np.unique(np.linspace(low, high, Y_RATE_PIECES + 1))
+def _rate_pieces(low: float, high: float, y_min: float, mu: float, zeta_a: float):
+    """Pieces [lo, hi] of the range [low, high] of y_B' for :func:`uncertain_barrier_conditions`.
+
+    ``Y_RATE_PIECES`` equal pieces, and where y_B' < 0 (approaching the bound: the drift -s y'
+    is positive while the gain kappa vanishes with y') pieces that shrink geometrically toward
+    y' = 0 until the last starts at -eps with s(y_min) eps = mu / (2 B_bound),
+    B_bound = B(y_min) + zeta_a >= B: its drift leaves half of the allowed rate mu / B. Near the
+    robust bound s grows like 1 / y, so equal pieces alone would leave no input there.
+    """
+    points = list(np.linspace(low, high, Y_RATE_PIECES + 1))
+    if low < 0.0 < high or high <= 0.0:
+        s_max = 1.0 / (y_min * (1.0 + y_min))
+        eps = mu / (2.0 * s_max * (np.log1p(1.0 / y_min) + zeta_a))
+        start = min(high, 0.0)
+        if low < start - eps:
+            # from low toward start - eps: |y' - start| shrinks by a constant ratio
+            span = start - low
+            ratio = (eps / span) ** (1.0 / Y_RATE_PIECES)
+            points += list(start - span * ratio ** np.arange(1, Y_RATE_PIECES + 1))
+    edges = np.unique(points)
     if edges.shape[0] == 1:
         return edges, edges
     return edges[:-1], edges[1:]

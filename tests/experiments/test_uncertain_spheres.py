@@ -45,7 +45,7 @@ def test_robust_keeps_every_constraint_trajectory_while_nominal_violates(alpha):
 def test_robust_cbf_keeps_every_constraint_trajectory():
     """Theorem 4.3 (CBF (3.72) with the conditions (4.18)). The r = 2 conditions bound y, y'
     and h'' independently (see uncertain_barrier_conditions): near the robust bound a few
-    steps find no input and fall back (measured: 5 of 5000); the constraints still hold."""
+    steps find no input and fall back (measured: 1 of 5000); the constraints still hold."""
     robust = run_case(Case("robust", 5.0, method="cbf", params=COARSE))
     nominal = run_case(Case("nominal", 5.0, method="cbf", params=COARSE))
     assert robust.worst_h.max() <= 0.0
