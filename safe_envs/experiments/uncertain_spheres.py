@@ -210,8 +210,18 @@ def simulate(case: Case):
     }
 
 
+#: times at which no constraint trajectory can come closer than this to h = 0 or Phi = 0 are
+#: not evaluated one by one [m]
+SKIP_BELOW = -0.05
+
+
 def evaluate(case: Case, path: np.ndarray, velocity: np.ndarray, chunk: int = 2000):
     """Max over time of h_i and Phi_i (3.10) for every evaluated constraint trajectory.
+
+    Every trajectory's h_i is at most h_bar_i + max ||Delta|| and its Phi_i at most that plus
+    ||p' - c_bar_i'||^2 / (2 |gamma|) (|h'| <= ||p' - c'||, c' = c_bar'); times where this bound
+    is below ``SKIP_BELOW`` for both constraints are skipped (exact for the violation shares,
+    and for maxima above ``SKIP_BELOW``; a maximum below it is reported as that bound).
 
     Returns ``(max_h, max_phi)``, each (trajectories, 2).
     """
@@ -219,20 +229,31 @@ def evaluate(case: Case, path: np.ndarray, velocity: np.ndarray, chunk: int = 20
     errors = true_errors(case)  # (n, 2, 2)
     times = np.arange(path.shape[0]) * params.step
     radius = np.asarray(params.radii) + params.robot_radius
+    c_all, dc_all, _ = centres(params, times)  # (t, 2, 2)
+    spread = np.linalg.norm(errors, axis=2).max(axis=0)  # (2,) largest drawn error
+    rel = velocity[:, None, :] - dc_all
+    bound_h = radius - np.linalg.norm(path[:, None, :] - c_all, axis=2) + spread
+    bound_phi = bound_h + np.einsum("tid,tid->ti", rel, rel) / (2.0 * abs(params.gamma))
+    keep = np.flatnonzero((bound_phi > SKIP_BELOW).any(axis=1))
     n = errors.shape[0]
     max_h = np.full((n, 2), -np.inf)
     max_phi = np.full((n, 2), -np.inf)
-    for start in range(0, path.shape[0], chunk):
-        sl = slice(start, start + chunk)
-        c, dc, _ = centres(params, times[sl])  # (t, 2, 2)
-        e = path[sl, None, None, :] - c[:, None] - errors[None]  # (t, n, 2, 2)
-        de = velocity[sl, None, None, :] - dc[:, None]  # constant error: c' = c_bar'
+    for start in range(0, keep.shape[0], chunk):
+        idx = keep[start : start + chunk]
+        c, dc = c_all[idx], dc_all[idx]
+        e = path[idx, None, None, :] - c[:, None] - errors[None]  # (t, n, 2, 2)
+        de = velocity[idx, None, None, :] - dc[:, None]  # constant error: c' = c_bar'
         d = np.sqrt(np.einsum("tnid,tnid->tni", e, e))
         h = radius - d
         dh = -np.einsum("tnid,tnid->tni", e, np.broadcast_to(de, e.shape)) / d
         phi = np.where(dh > 0, h - dh * dh / (2.0 * params.gamma), h)
         np.maximum(max_h, h.max(axis=0), out=max_h)
         np.maximum(max_phi, phi.max(axis=0), out=max_phi)
+    skipped = np.ones(path.shape[0], dtype=bool)
+    skipped[keep] = False
+    if skipped.any():
+        np.maximum(max_h, bound_h[skipped].max(axis=0), out=max_h, where=max_h < SKIP_BELOW)
+        np.maximum(max_phi, bound_phi[skipped].max(axis=0), out=max_phi, where=max_phi < SKIP_BELOW)
     return max_h, max_phi
 
 

@@ -117,3 +117,20 @@ def test_scenario_p_beta_over_many_sets():
         )
         exceeding = (rates > 1.0 - COARSE.p).mean(axis=0)  # per constraint
         assert (exceeding <= binom.ppf(0.999, sets, COARSE.beta) / sets).all(), exceeding
+
+
+def test_skipping_far_times_changes_no_result(monkeypatch):
+    """evaluate() skips times where no trajectory can come within 5 cm of h = 0 or Phi = 0:
+    the shares and every maximum above -5 cm equal those of the full evaluation."""
+    from safe_envs.experiments import uncertain_spheres as module
+
+    case = Case("probabilistic", 5.0, params=Parameters(step=2e-2), trajectories=300)
+    sim = module.simulate(case)
+    fast = module.evaluate(case, sim["path"], sim["velocity"])
+    monkeypatch.setattr(module, "SKIP_BELOW", -1e12)
+    full = module.evaluate(case, sim["path"], sim["velocity"])
+    for a, b in zip(fast, full, strict=True):
+        assert np.array_equal(a > module.POSITIVE, b > module.POSITIVE)
+        near = b > -0.05
+        np.testing.assert_array_equal(a[near], b[near])
+        assert (a >= b).all()  # below -5 cm: an upper bound
