@@ -9,7 +9,8 @@ constraints -> rows -> conditions -> projection:
 * :mod:`.projection` -- the projection (3.31)/(3.38) with QP backends and fallbacks;
 * :class:`CorrectiveControl` -- all of it behind one ``filter(u_nominal, rows)`` call;
 * :class:`AugmentedInvarianceControl` -- augmented invariance control (sec. 3.2.1);
-* :mod:`.uncertainty` -- descriptions of uncertain constraint parameters (ch. 4).
+* :mod:`.uncertainty`, :mod:`.satisfaction`, :mod:`.bounds` -- uncertain constraint parameters
+  (ch. 4): models, robust / probabilistic / scenario satisfaction, the bounds of Lemma 4.1.
 """
 
 from .augmented import AugmentedInvarianceControl
@@ -28,7 +29,8 @@ from .corrective import CorrectiveControl
 from .invariance import corrective_pseudo_input, invariance_function
 from .projection import Projection, Projector
 from .report import FilterReport
-from .rows import ConstraintRows
+from .rows import ConstraintRows, UncertaintyBounds
+from .satisfaction import Bounded, Probabilistic, Robust, Scenario, Scenarios
 from .uncertainty import (
     BallUncertainty,
     BoxUncertainty,
@@ -41,6 +43,7 @@ from .uncertainty import (
 __all__ = [
     "AugmentedInvarianceControl",
     "BallUncertainty",
+    "Bounded",
     "BoundednessCondition",
     "Box",
     "BoxUncertainty",
@@ -54,11 +57,16 @@ __all__ = [
     "JointPositionLimits",
     "Kinematics",
     "LyapunovRate",
+    "Probabilistic",
     "Projection",
     "Projector",
     "RadialUncertainty",
+    "Robust",
     "SampledUncertainty",
+    "Scenario",
+    "Scenarios",
     "Spheres",
+    "UncertaintyBounds",
     "VelocityLimits",
     "corrective_pseudo_input",
     "invariance_function",
