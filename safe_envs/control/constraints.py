@@ -459,6 +459,7 @@ class ConstraintSet:
             [np.full(con.count, con.group, dtype=object) for con, _ in self.items]
         )
         self._degrees: dict[tuple[int, ...], np.ndarray] = {}
+        self._group_names = frozenset(self.groups)
 
     @property
     def count(self) -> int:
@@ -503,11 +504,11 @@ class ConstraintSet:
         return ConstraintRows.trusted(derivatives, a, b, degree, self.groups)
 
     def _linearize_uncertain(self, kinematics, uncertain) -> ConstraintRows:
-        unknown = set(uncertain) - set(self.groups)
+        unknown = set(uncertain) - self._group_names
         if unknown:
             raise ValueError(
                 f"uncertain groups {sorted(unknown)} are not constraint groups of this set; "
-                f"groups: {sorted(set(self.groups))}"
+                f"groups: {sorted(self._group_names)}"
             )
         parts, bounds, groups = [], [], []
         for con, key in self.items:

@@ -247,6 +247,8 @@ def stack_bounds(
         UncertaintyBounds.zeros(n, width, m) if item is None else item.widened(width)
         for item, n in zip(bounds, counts, strict=True)
     ]
+    if len(filled) == 1:
+        return filled[0]
     return UncertaintyBounds(
         np.concatenate([f.derivative_min for f in filled]),
         np.concatenate([f.derivative_max for f in filled]),
