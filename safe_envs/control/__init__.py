@@ -10,7 +10,9 @@ constraints -> rows -> conditions -> projection:
 * :class:`CorrectiveControl` -- all of it behind one ``filter(u_nominal, rows)`` call;
 * :class:`AugmentedInvarianceControl` -- augmented invariance control (sec. 3.2.1);
 * :mod:`.uncertainty`, :mod:`.satisfaction`, :mod:`.bounds` -- uncertain constraint parameters
-  (ch. 4): models, robust / probabilistic / scenario satisfaction, the bounds of Lemma 4.1.
+  (ch. 4): models, robust / probabilistic / scenario satisfaction, the bounds of Lemma 4.1;
+* :mod:`.sharing` -- shared constraint satisfaction of several agents (sec. 5.1): priority
+  communities, active agents, weights (5.6) and the per-agent conditions (5.4).
 """
 
 from .augmented import AugmentedInvarianceControl
