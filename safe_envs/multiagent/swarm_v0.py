@@ -125,6 +125,8 @@ class SwarmParallelEnv(ParallelEnv):
         self.position = self.layout.starts.copy()
         self.velocity = np.zeros_like(self.position)
         self.goals = self.layout.goals.copy()
+        self.pushes = self.layout.pushes.copy()
+        self._distance = np.linalg.norm(self.goals - self.position, axis=1)
         self.cycle = 0
 
     # ------------------------------------------------------------------ set-up
