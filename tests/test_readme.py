@@ -9,16 +9,14 @@ from pathlib import Path
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
-def test_readme_examples_run():
-    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
-    assert len(blocks) >= 3
+def run_python_blocks(path: Path, minimum: int, shorten=lambda code: code) -> None:
+    """Run the file's ```python blocks in order in one namespace; close ``vec`` / ``env``."""
+    blocks = re.findall(r"```python\n(.*?)```", path.read_text(), flags=re.S)
+    assert len(blocks) >= minimum
     namespace: dict = {}
     try:
         for index, code in enumerate(blocks):
-            # The training example would run for minutes: same code, 256 steps.
-            code = re.sub(r"\.learn\(\s*[\d_]+\s*\)", ".learn(256)", code)
-            code = code.replace('PPO("MlpPolicy", vec,', 'PPO("MlpPolicy", vec, n_steps=64,')
-            exec(compile(code, f"README block {index}", "exec"), namespace)
+            exec(compile(shorten(code), f"{path.name} block {index}", "exec"), namespace)
     finally:
         for name in ("vec", "env"):
             obj = namespace.get(name)
@@ -26,16 +24,16 @@ def test_readme_examples_run():
                 obj.close()
 
 
+def _short_training(code: str) -> str:
+    """The training example would run for minutes: same code, 256 steps."""
+    code = re.sub(r"\.learn\(\s*[\d_]+\s*\)", ".learn(256)", code)
+    return code.replace('PPO("MlpPolicy", vec,', 'PPO("MlpPolicy", vec, n_steps=64,')
+
+
+def test_readme_examples_run():
+    run_python_blocks(README, 3, _short_training)
+
+
 def test_uncertainty_guide_examples_run():
     """docs/uncertainty.md's examples, the same way."""
-    guide = README.parent / "docs" / "uncertainty.md"
-    blocks = re.findall(r"```python\n(.*?)```", guide.read_text(), flags=re.S)
-    assert len(blocks) >= 2
-    namespace: dict = {}
-    try:
-        for index, code in enumerate(blocks):
-            exec(compile(code, f"docs/uncertainty.md block {index}", "exec"), namespace)
-    finally:
-        env = namespace.get("env")
-        if env is not None:
-            env.close()
+    run_python_blocks(README.parent / "docs" / "uncertainty.md", 2)

@@ -460,6 +460,8 @@ class ConstraintSet:
         )
         self._degrees: dict[tuple[int, ...], np.ndarray] = {}
         self._group_names = frozenset(self.groups)
+        # (rows, degree) per primitive -> (relative degrees, group labels) of uncertain rows
+        self._uncertain_labels: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
     @property
     def count(self) -> int:
@@ -510,7 +512,7 @@ class ConstraintSet:
                 f"uncertain groups {sorted(unknown)} are not constraint groups of this set; "
                 f"groups: {sorted(self._group_names)}"
             )
-        parts, bounds, groups = [], [], []
+        parts, bounds = [], []
         for con, key in self.items:
             kin = kinematics.get(key)
             if kin is None:
@@ -528,17 +530,25 @@ class ConstraintSet:
                 )
             parts.append(part)
             bounds.append(bound)
-            groups.append(np.full(part[1].shape[0], con.group, dtype=object))
         derivatives, a, b = _concatenate(parts)
-        degree = np.concatenate(
-            [np.full(part[1].shape[0], part[3], dtype=np.int64) for part in parts]
-        )
+        key = tuple((part[1].shape[0], part[3]) for part in parts)
+        labels = self._uncertain_labels.get(key)
+        if labels is None:  # row counts and degrees repeat from step to step: cache
+            degree = np.concatenate([np.full(n, r, dtype=np.int64) for n, r in key])
+            groups = np.concatenate(
+                [
+                    np.full(n, con.group, dtype=object)
+                    for (n, _), (con, _) in zip(key, self.items, strict=True)
+                ]
+            )
+            labels = self._uncertain_labels[key] = (degree, groups)
+        degree, groups = labels
         return ConstraintRows.trusted(
             derivatives,
             a,
             b,
             degree,
-            np.concatenate(groups),
+            groups,
             stack_bounds(
                 bounds,
                 [part[1].shape[0] for part in parts],

@@ -202,7 +202,7 @@ class Projector:
             sigma = new
         if enumerate_signs:
             return self._project_enumerated(u_nominal, G, g, C, used, violated)
-        return self._project_lifted(u_nominal, G, g, C, violated)
+        return self._project_lifted(u_nominal, G, g, C, used, violated)
 
     def _project_enumerated(self, u_nominal, G, g, C, used, violated) -> Projection:
         """G u + C |u| <= g as the rows (G + C o sigma) u <= g for all sigma in {-1, 1}^used."""
@@ -222,9 +222,8 @@ class Projector:
         proj.nominal_violated = violated
         return proj
 
-    def _project_lifted(self, u_nominal, G, g, C, violated) -> Projection:
+    def _project_lifted(self, u_nominal, G, g, C, used, violated) -> Projection:
         """min over (u, s) with s >= |u| on the columns C uses; exact up to the 1e-9 s cost."""
-        used = np.flatnonzero(C.any(axis=0))
         k = used.size
         lifted = self._lifted.get(tuple(used))
         if lifted is None:

@@ -93,7 +93,8 @@ class Robust:
         if not math.isfinite(model.bound):
             raise ValueError(
                 f"robust satisfaction needs a bounded uncertainty (Assumption 4.1); "
-                f"{type(model).__name__} is unbounded: use Probabilistic(p) or Scenario(p, beta)"
+                f"{type(model).__name__} is unbounded: use probabilistic or scenario satisfaction "
+                "(Probabilistic(p), Scenario(p, beta))"
             )
         return Bounded(model.bound)
 

@@ -44,6 +44,13 @@ def check_uncertainty(model, dim: int, name: str):
     return model
 
 
+def check_render_mode(render_mode: str | None, modes) -> str | None:
+    """``render_mode`` if it is one of ``modes`` or None; ValueError naming the choices."""
+    if render_mode is not None and render_mode not in modes:
+        raise ValueError(f"render_mode must be one of {modes} or None, got {render_mode!r}")
+    return render_mode
+
+
 def require_positive(allow_zero: bool = False, **values: float) -> None:
     """ValueError naming the first constructor argument that is not a finite positive (or,
     with ``allow_zero``, non-negative) number."""
@@ -77,12 +84,7 @@ class SafeEnv(gym.Env[np.ndarray, np.ndarray]):
     sim: Simulation
 
     def __init__(self, render_mode: str | None = None):
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode must be one of {self.metadata['render_modes']} or None, "
-                f"got {render_mode!r}"
-            )
-        self.render_mode = render_mode
+        self.render_mode = check_render_mode(render_mode, self.metadata["render_modes"])
         self._last_observation: np.ndarray | None = None
         self._diverged = False
 

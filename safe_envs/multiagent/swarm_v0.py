@@ -32,7 +32,8 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec, wrappers
 
-from ..envs.base import require_positive
+from ..control.sharing import check_priorities
+from ..envs.base import check_render_mode, require_positive
 from ..envs.simulation import GOAL_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
 from .scenarios import SCENARIOS, layout
 
@@ -80,11 +81,6 @@ class SwarmParallelEnv(ParallelEnv):
     ):
         if scenario not in SCENARIOS:
             raise ValueError(f"scenario must be one of {SCENARIOS}, got {scenario!r}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode must be one of {self.metadata['render_modes']} or None, "
-                f"got {render_mode!r}"
-            )
         if n is not None and (int(n) != n or n < 2):
             raise ValueError(f"n must be an integer >= 2, got {n!r}")
         require_positive(
@@ -101,7 +97,7 @@ class SwarmParallelEnv(ParallelEnv):
         self.control_period = float(control_period)
         self.max_cycles = int(max_cycles)
         self.goal_tolerance = float(goal_tolerance)
-        self.render_mode = render_mode
+        self.render_mode = check_render_mode(render_mode, self.metadata["render_modes"])
         self._rng = np.random.default_rng()
         self.layout = layout(scenario, n, np.random.default_rng(0), 0.0)
         count = self.layout.starts.shape[0]
@@ -134,9 +130,9 @@ class SwarmParallelEnv(ParallelEnv):
     def _check_priorities(priorities, count: int) -> np.ndarray:
         if priorities is None:
             return np.ones(count)
-        c = np.asarray(priorities, dtype=float)
-        if c.shape != (count,) or not np.isfinite(c).all() or (c <= 0).any():
-            raise ValueError(f"priorities must be {count} positive numbers, got {priorities!r}")
+        c = check_priorities(priorities)
+        if c.shape != (count,):
+            raise ValueError(f"priorities must be {count} numbers, one per agent, got {c}")
         return c
 
     def _walls(self) -> tuple[np.ndarray, np.ndarray]:

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..control import AugmentedInvarianceControl, CorrectiveControl
 from ..control.augmented import augment_rows
-from ..control.satisfaction import Robust, Scenario, satisfaction_type
+from ..control.satisfaction import Scenario, satisfaction_type
 from ..envs.base import SafeEnv
 
 METHODS = ("invariance", "cbf")
@@ -195,13 +195,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             kind = satisfaction_type(spec, p, beta)
             if kind is None:
                 continue
-            if isinstance(kind, Robust) and not np.isfinite(models[group].bound):
-                raise ValueError(
-                    f"robust satisfaction of {group!r} needs a bounded uncertainty model "
-                    f"(Assumption 4.1); {type(models[group]).__name__} is unbounded: pass "
-                    "satisfaction='probabilistic' or 'scenario'"
-                )
-            types[group] = kind
+            types[group] = kind  # Robust on an unbounded model raises in _row_specs
         return types
 
     def _row_specs(self, base, draw: bool) -> dict[str, Any] | None:
