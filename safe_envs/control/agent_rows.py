@@ -1,0 +1,202 @@
+"""Constraint rows of several agents, each row involving a few of them (thesis sec. 5.1).
+
+A multi-agent constraint i has the I/O-linearization h_i^(r) = sum_j alpha_ij^T u_j + b_i
+(5.2). Inter-agent constraints involve two agents, environmental ones one (Remark 5.2), so
+the stacked ``(l, n m)`` matrix of (5.2) is almost all zeros. :class:`AgentRows` keeps only the
+blocks: ``a[i, k]`` is alpha_ij^T for the agent ``j = agents[i, k]`` in slot k, with
+``agents[i, k] = -1`` (and a zero block) for unused slots. Everything that does not depend on
+the input -- invariance functions, barrier values, pseudo inputs -- works on these rows exactly
+as on single-agent :class:`~.rows.ConstraintRows`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from ._validation import as_vector
+from .rows import ConstraintRows
+
+
+class AgentRows:
+    """I/O-linearization of ``l`` constraints of ``n`` agents with ``m`` inputs each.
+
+    Attributes:
+        derivatives: ``(l, r_max)`` chain states h^(k) (columns ``k >= r_i`` zero).
+        a: ``(l, K, m)`` blocks alpha_ij^T, one per slot.
+        agents: ``(l, K)`` agent index of each slot, -1 for an unused slot.
+        b: ``(l,)`` offsets b_i of (5.2).
+        relative_degree: ``(l,)`` r_i (the same for every agent, Assumption 5.1).
+        groups: ``(l,)`` constraint group labels (e.g. ``"agents"``, ``"walls"``).
+        keys: ``(l,)`` integer labels the env uses to name each row (e.g. the index of the
+            row in ``constraint_values()``), kept through :meth:`subset`.
+        n_agents: n.
+    """
+
+    __slots__ = ("a", "agents", "b", "derivatives", "groups", "keys", "n_agents", "relative_degree")
+
+    def __init__(
+        self,
+        derivatives,
+        a,
+        agents,
+        b,
+        relative_degree,
+        n_agents: int,
+        groups: Sequence[str] | np.ndarray | None = None,
+        keys=None,
+    ) -> None:
+        a = np.asarray(a, dtype=float)
+        if a.ndim != 3:
+            raise ValueError(f"a must be (constraints, slots, inputs), got shape {a.shape}")
+        count, slots, _ = a.shape
+        agents = np.asarray(agents)
+        if agents.shape != (count, slots) or not np.issubdtype(agents.dtype, np.integer):
+            raise ValueError(f"agents must be ({count}, {slots}) integers, got {agents.shape}")
+        if isinstance(n_agents, bool) or int(n_agents) != n_agents or n_agents < 1:
+            raise ValueError(f"n_agents must be a positive integer, got {n_agents!r}")
+        if count and (agents.min() < -1 or agents.max() >= n_agents):
+            raise ValueError(f"agent indices must lie in [-1, {n_agents - 1}]")
+        if not np.isfinite(a).all():
+            raise ValueError("a contains NaN or inf")
+        if (np.abs(a[agents < 0]) > 0).any():
+            raise ValueError("unused slots (agent -1) must have zero blocks")
+        base = ConstraintRows(derivatives, a.reshape(count, -1), b, relative_degree, groups)
+        if keys is None:
+            keys = np.arange(count)
+        keys = np.asarray(keys)
+        if keys.shape != (count,) or not np.issubdtype(keys.dtype, np.integer):
+            raise ValueError(f"keys must be {count} integers")
+        self._set(
+            base.derivatives,
+            a,
+            agents.astype(np.int64),
+            base.b,
+            base.relative_degree,
+            int(n_agents),
+            base.groups,
+            keys.astype(np.int64),
+        )
+
+    def _set(self, derivatives, a, agents, b, degree, n_agents, groups, keys) -> None:
+        self.derivatives = derivatives
+        self.a = a
+        self.agents = agents
+        self.b = b
+        self.relative_degree = degree
+        self.n_agents = n_agents
+        self.groups = groups
+        self.keys = keys
+
+    @classmethod
+    def trusted(
+        cls, derivatives, a, agents, b, relative_degree, n_agents, groups, keys
+    ) -> AgentRows:
+        """Rows from arrays already known to be consistent (the per-step fast path)."""
+        rows = cls.__new__(cls)
+        rows._set(derivatives, a, agents, b, relative_degree, n_agents, groups, keys)
+        return rows
+
+    @property
+    def h(self) -> np.ndarray:
+        return self.derivatives[:, 0]
+
+    @property
+    def count(self) -> int:
+        return self.a.shape[0]
+
+    @property
+    def input_dim(self) -> int:
+        """m, the input dimension of each agent."""
+        return self.a.shape[2]
+
+    def __len__(self) -> int:
+        return self.a.shape[0]
+
+    def involved(self) -> np.ndarray:
+        """``(l, n)`` mask: agent j appears in row i."""
+        out = np.zeros((self.count, self.n_agents), dtype=bool)
+        rows, slots = np.nonzero(self.agents >= 0)
+        out[rows, self.agents[rows, slots]] = True
+        return out
+
+    def shared(self) -> np.ndarray:
+        """``(l,)`` mask of inter-agent rows (more than one agent in the row)."""
+        return (self.agents >= 0).sum(axis=1) > 1
+
+    def stacked_a(self) -> np.ndarray:
+        """The dense ``(l, n m)`` matrix of (5.2) (for tests and small problems)."""
+        m = self.input_dim
+        out = np.zeros((self.count, self.n_agents * m))
+        for k in range(self.agents.shape[1]):
+            rows = np.flatnonzero(self.agents[:, k] >= 0)
+            cols = self.agents[rows, k][:, None] * m + np.arange(m)[None, :]
+            np.add.at(out, (rows[:, None], cols), self.a[rows, k])
+        return out
+
+    def residual(self, u: np.ndarray) -> np.ndarray:
+        """``(l,)`` sum_j alpha_ij^T u_j for the stacked inputs ``u`` of shape ``(n, m)``."""
+        safe = np.where(self.agents >= 0, self.agents, 0)
+        return np.einsum("lkm,lkm->l", self.a, u[safe])
+
+    def subset(self, mask) -> AgentRows:
+        return AgentRows.trusted(
+            self.derivatives[mask],
+            self.a[mask],
+            self.agents[mask],
+            self.b[mask],
+            self.relative_degree[mask],
+            self.n_agents,
+            self.groups[mask],
+            self.keys[mask],
+        )
+
+    @staticmethod
+    def stack(parts: Sequence[AgentRows]) -> AgentRows:
+        """Concatenate rows of the same agents (slots and chain widths padded)."""
+        if not parts:
+            raise ValueError("stack needs at least one AgentRows")
+        n, m = parts[0].n_agents, parts[0].input_dim
+        if any(p.n_agents != n or p.input_dim != m for p in parts):
+            raise ValueError("cannot stack rows of different agent counts or input dimensions")
+        slots = max(p.agents.shape[1] for p in parts)
+        width = max(p.derivatives.shape[1] for p in parts)
+
+        def pad(p: AgentRows):
+            extra = slots - p.agents.shape[1]
+            a = np.concatenate((p.a, np.zeros((p.count, extra, m))), axis=1)
+            agents = np.concatenate((p.agents, np.full((p.count, extra), -1)), axis=1)
+            d = np.zeros((p.count, width))
+            d[:, : p.derivatives.shape[1]] = p.derivatives
+            return d, a, agents
+
+        padded = [pad(p) for p in parts]
+        return AgentRows.trusted(
+            np.concatenate([x[0] for x in padded]),
+            np.concatenate([x[1] for x in padded]),
+            np.concatenate([x[2] for x in padded]),
+            np.concatenate([p.b for p in parts]),
+            np.concatenate([p.relative_degree for p in parts]),
+            n,
+            np.concatenate([p.groups for p in parts]),
+            np.concatenate([p.keys for p in parts]),
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"AgentRows(count={self.count}, agents={self.n_agents}, inputs={self.input_dim}, "
+            f"slots={self.agents.shape[1]})"
+        )
+
+
+def agent_inputs(u, n: int, m: int, name: str = "u") -> np.ndarray:
+    """``u`` as a finite ``(n, m)`` array (ValueError naming the problem otherwise)."""
+    arr = np.asarray(u, dtype=float)
+    if arr.shape != (n, m):
+        raise ValueError(f"{name} must have shape ({n}, {m}), got {arr.shape}")
+    as_vector(arr.reshape(-1), name)
+    return arr
+
+
+__all__ = ["AgentRows", "agent_inputs"]

@@ -1,0 +1,708 @@
+"""Shared corrective control of several agents (thesis sec. 5.1, 5.2).
+
+``u_safe, report = control.filter(u_nominal, rows, priorities, communities)`` takes the
+``(n, m)`` nominal inputs of n agents and the :class:`~.agent_rows.AgentRows` of their
+environmental and inter-agent constraints, builds each row's condition on the stacked input
+exactly as single-agent corrective control does (invariance control, sec. 3.1, in continuous
+or sampled time, sec. 3.2.2; or CBF-based control, sec. 3.3),
+
+    sum_j alpha_ij^T u_j <= g_i     (5.2),
+
+and shares it between the agents in one of three ways:
+
+* ``"centralized"`` (sec. 5.1.1): one projection over the stacked inputs (5.1). The problem
+  separates into the groups of agents joined by conditions, so each group is solved on its
+  own, starting from the conditions the nominal input violates and adding any that the
+  solution violates until none is (the solution of a relaxation that satisfies every
+  condition is the solution).
+* ``"distributed"`` (sec. 5.1.2, Theorem 5.1): each agent projects its own input (5.3) onto
+  its weighted conditions (5.4) with the weights (5.6) over the active agents of the minimal
+  priority community (Defs. 5.2-5.5). Inactive agents are in higher communities; their safe
+  inputs are computed first (highest community first), so the active agents know them
+  (Corollary 5.1.2). Environmental rows stay with their agent (Remark 5.2). With trap
+  handling (sec. 5.2.2) every agent whose nominal input violates its conditions is checked
+  for a trap by Farkas' lemma (Theorem 5.2, :mod:`.traps`), and Algorithm 2 re-assigns the
+  priority communities of the emergency communities (Def. 5.8) until no agent is trapped.
+* ``"independent"``: every involved agent enforces every condition alone, taking the others'
+  nominal inputs as known -- the conservative baseline the thesis argues against (sec. 5.1).
+
+An agent whose conditions no input satisfies gets the projection's documented fallback (the
+least-violating input, :mod:`.projection`) and ``feasible = False`` in the report.
+
+``input_limit`` bounds every input component, |u_j,k| <= input_limit (beyond the thesis,
+which has no input bounds, ch. 6). Distributed sharing needs it in practice: two nearly
+parallel conditions of opposite sense (a disc pressed against a wall by a neighbour that
+touches it a hair off the wall's normal) admit only inputs of enormous magnitude along the
+wall (measured: 1.2e5 m/s^2 in Fig. 5.8b's corners). With the limit such an agent is trapped
+-- the bounds enter the Farkas LP as rows -- and Algorithm 2 resolves it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse
+import scipy.sparse.csgraph
+from numpy.typing import ArrayLike
+
+from .agent_rows import AgentRows, agent_inputs
+from .barrier import barrier_conditions
+from .corrective import METHODS, _sampled_pseudo_input
+from .invariance import corrective_pseudo_input, invariance_function
+from .projection import Projector
+from .sampled import max_invariance_over_interval
+from .sharing import AFFECTED_TOLERANCE, check_priorities
+from .traps import TrapState, assign_communities, nearly_active, trap_certificate
+
+SHARING = ("distributed", "centralized", "independent")
+_BIG = np.iinfo(np.int64).max
+#: Algorithm 1 (sampled time) stops growing B_max after this many projections
+_MAX_SAMPLED_ITERATIONS = 50
+
+
+@dataclass(slots=True)
+class SharedReport:
+    """Report of one shared filter call (per row and per agent).
+
+    Attributes:
+        values: ``(l,)`` invariance functions Phi_i (CBF: barrier values, +inf outside).
+        h: ``(l,)`` constraint values.
+        active: ``(l,)`` rows whose condition entered the projection: the active set
+            (3.29) / B_max of Algorithm 1, or CBF rows whose condition the nominal violated.
+        correction: ``(n,)`` ||u_safe,j - u_nominal,j||.
+        feasible: ``(n,)`` whether the agent's input satisfies all of its conditions.
+        trapped: ``(n,)`` agents trapped (Def. 5.6) with the final communities.
+        trapped_before: ``(n,)`` agents trapped with the given communities (trap events).
+        communities: ``(n,)`` the priority communities used (after Algorithm 2).
+        reassigned: ``(n,)`` agents whose community Algorithm 2 changed this step.
+        emergency: ``(n,)`` emergency community label (Def. 5.8), -1 for none.
+        priorities: ``(n,)`` c_j used for the weights (5.6).
+        weight: ``(n,)`` mean weight w_ij over the agent's shared conditions (nan if none).
+        conditions: ``(n,)`` number of conditions on each agent's input.
+        fallback: ``(n,)`` fallback used per agent (None when solved exactly).
+        certificates: Farkas certificates of the agents trapped before re-assignment.
+        rounds: Algorithm 2 rounds; iterations: projections of Algorithm 1.
+    """
+
+    values: np.ndarray
+    h: np.ndarray
+    active: np.ndarray
+    correction: np.ndarray
+    feasible: np.ndarray
+    trapped: np.ndarray
+    trapped_before: np.ndarray
+    communities: np.ndarray
+    reassigned: np.ndarray
+    emergency: np.ndarray
+    priorities: np.ndarray
+    weight: np.ndarray
+    conditions: np.ndarray
+    fallback: list
+    certificates: dict = field(default_factory=dict)
+    rounds: int = 0
+    iterations: int = 1
+
+    @property
+    def intervened(self) -> np.ndarray:
+        return self.correction > 0.0
+
+    def agent(self, j: int) -> dict:
+        """Plain summary of agent j for ``info[agent]["safety"]``."""
+        weight = float(self.weight[j])
+        return {
+            "intervened": bool(self.correction[j] > 0.0),
+            "correction_norm": float(self.correction[j]),
+            "conditions": int(self.conditions[j]),
+            "feasible": bool(self.feasible[j]),
+            "fallback": self.fallback[j],
+            "priority": float(self.priorities[j]),
+            "community": int(self.communities[j]),
+            "weight_share": None if math.isnan(weight) else weight,
+            "trapped": bool(self.trapped_before[j]),
+            "reassigned": bool(self.reassigned[j]),
+        }
+
+
+@dataclass(slots=True)
+class _Conditions:
+    """Conditions on the stacked input: sum_k blocks[q, k] u_{agents[q, k]} <= g[q]."""
+
+    blocks: np.ndarray  # (c, K, m)
+    agents: np.ndarray  # (c, K), -1 unused
+    g: np.ndarray  # (c,)
+    row: np.ndarray  # (c,) index of the constraint row
+
+
+@dataclass(slots=True)
+class _Solution:
+    u: np.ndarray
+    feasible: np.ndarray
+    fallback: list
+    weight: np.ndarray
+    conditions: np.ndarray
+    trapped: np.ndarray
+    severity: np.ndarray
+    certificates: dict
+
+
+class SharedCorrectiveControl:
+    """Corrective control of n agents with shared constraints (see the module docstring).
+
+    Args:
+        n_agents: n.
+        input_dim: m, each agent's input dimension.
+        method: ``"invariance"`` or ``"cbf"``.
+        sharing: ``"distributed"``, ``"centralized"`` or ``"independent"``.
+        gamma, mu, zeta_a, zeta_b: the single-agent parameters (see
+            :class:`~.corrective.CorrectiveControl`), a number or a mapping from constraint
+            group to number.
+        sampling_time: T_A for the sampled-time invariance control of sec. 3.2.2.
+        trap_handling: re-assign communities by Algorithm 2 when an agent is trapped
+            (distributed sharing; traps are detected and reported either way).
+        hold_communities: keep the communities Algorithm 2 assigned in the next steps, for
+            the members of the emergency community that stay joined to another member by a
+            nearly active constraint (sec. 5.2.2: the assignment is monitored constantly, and
+            Algorithm 2 runs again whenever an agent is trapped). Without it every step
+            starts from the given communities, the trap recurs at once, and in Fig. 5.8b's
+            corners the agents keep trading places instead of coming to rest (measured).
+            :meth:`reset` forgets held communities.
+        threshold: Phi_th of Def. 5.7 (nearly active constraints) [units of h].
+        input_limit: bound on |u_j,k| (see the module docstring), or None.
+        solver, analytic, tolerance: as for :class:`~.projection.Projector`.
+    """
+
+    def __init__(
+        self,
+        n_agents: int,
+        input_dim: int,
+        method: str = "invariance",
+        sharing: str = "distributed",
+        gamma: float | Mapping[str, float] = -1.0,
+        mu: float | Mapping[str, float] = 10.0,
+        zeta_a: float | Mapping[str, float] = 1.0,
+        zeta_b: float | Mapping[str, float] = 1.0,
+        sampling_time: float | None = None,
+        trap_handling: bool = True,
+        hold_communities: bool = True,
+        threshold: float = 0.05,
+        input_limit: float | None = None,
+        solver: str = "daqp",
+        analytic: bool = True,
+        tolerance: float = 1e-9,
+    ):
+        for name, value in (("n_agents", n_agents), ("input_dim", input_dim)):
+            if isinstance(value, bool) or int(value) != value or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        if sharing not in SHARING:
+            raise ValueError(f"sharing must be one of {SHARING}, got {sharing!r}")
+        if sampling_time is not None and not (
+            isinstance(sampling_time, (int, float, np.floating))
+            and math.isfinite(sampling_time)
+            and sampling_time > 0
+        ):
+            raise ValueError(f"sampling_time must be a positive number, got {sampling_time!r}")
+        if not (isinstance(threshold, (int, float, np.floating)) and math.isfinite(threshold)):
+            raise ValueError(f"threshold must be a finite number, got {threshold!r}")
+        if input_limit is not None and not (
+            isinstance(input_limit, (int, float, np.floating))
+            and math.isfinite(input_limit)
+            and input_limit > 0
+        ):
+            raise ValueError(f"input_limit must be a positive number or None, got {input_limit!r}")
+        self.input_limit = None if input_limit is None else float(input_limit)
+        self.n = int(n_agents)
+        self.m = int(input_dim)
+        self.method = method
+        self.sharing = sharing
+        self.sampling_time = None if sampling_time is None else float(sampling_time)
+        self.trap_handling = bool(trap_handling) and sharing == "distributed"
+        self.hold = bool(hold_communities)
+        self._held: tuple[np.ndarray, np.ndarray] | None = None  # (levels, members)
+        self.threshold = float(threshold)
+        self.tolerance = float(tolerance)
+        self._parameters = {}
+        for name, value, sign in (
+            ("gamma", gamma, -1),
+            ("mu", mu, 1),
+            ("zeta_a", zeta_a, 1),
+            ("zeta_b", zeta_b, 1),
+        ):
+            self._parameters[name] = _check_parameter(name, value, sign)
+        self._projector_options = {"solver": solver, "analytic": analytic, "tolerance": tolerance}
+        Projector(1, **self._projector_options)  # checks the solver name now
+        self._projectors: dict[int, Projector] = {}
+
+    # ------------------------------------------------------------------ public
+    def filter(
+        self,
+        u_nominal: ArrayLike,
+        rows: AgentRows,
+        priorities: ArrayLike | None = None,
+        communities: ArrayLike | None = None,
+    ) -> tuple[np.ndarray, SharedReport]:
+        """The safe inputs ``(n, m)`` and a :class:`SharedReport`.
+
+        Args:
+            u_nominal: ``(n, m)`` nominal inputs.
+            rows: the constraints at the current state.
+            priorities: c_j of Def. 5.1 (weights (5.6)); default all 1.
+            communities: integer priority community of each agent (Def. 5.2, lowest
+                evades first); default all in one community.
+        """
+        n, m = self.n, self.m
+        u_no = agent_inputs(u_nominal, n, m, "u_nominal")
+        if not isinstance(rows, AgentRows):
+            raise ValueError(f"rows must be AgentRows, got {type(rows).__name__}")
+        if rows.n_agents != n or rows.input_dim != m:
+            raise ValueError(
+                f"rows are for {rows.n_agents} agents with {rows.input_dim} inputs; the filter "
+                f"has {n} agents with {m}"
+            )
+        c = np.ones(n) if priorities is None else check_priorities(priorities)
+        if c.shape != (n,):
+            raise ValueError(f"priorities must be {n} numbers, one per agent, got {c.shape}")
+        levels = np.zeros(n, dtype=np.int64) if communities is None else np.asarray(communities)
+        if levels.shape != (n,) or not np.issubdtype(levels.dtype, np.integer):
+            raise ValueError(f"communities must be {n} integers, one per agent")
+        levels = levels.astype(np.int64)
+
+        D, r, b = rows.derivatives, rows.relative_degree, rows.b
+        gamma = self._per_row("gamma", rows.groups)
+        if not np.isfinite(D).all() or not np.isfinite(b).all():
+            raise ValueError("constraint rows contain NaN or inf (check the state)")
+        phi = invariance_function(D, r, gamma)
+        state = _StepState(self, u_no, rows, c, self._held_levels(levels, rows, phi), phi)
+        state.given = levels
+
+        if self.method == "cbf":
+            flat = rows.a.reshape(rows.count, -1)
+            G, g, barrier, _ = barrier_conditions(
+                D,
+                r,
+                flat,
+                b,
+                self._per_row("mu", rows.groups),
+                self._per_row("zeta_a", rows.groups),
+                self._per_row("zeta_b", rows.groups),
+                gamma,
+            )
+            conditions = _Conditions(G.reshape(rows.a.shape), rows.agents, g, np.arange(rows.count))
+            solution = state.solve(conditions)
+            excess = np.einsum("lkm,lkm->l", conditions.blocks, u_no[state.safe]) - g
+            active = excess > self.tolerance * (1.0 + np.abs(g))
+            return solution.u, state.report(solution, barrier, active, 1)
+
+        if self.sampling_time is None:
+            active = phi >= 0
+            if not active.any():
+                solution = state.nominal()
+                return solution.u, state.report(solution, phi, active, 0)
+            z_c = corrective_pseudo_input(phi[active], D[active], r[active], gamma[active])
+            index = np.flatnonzero(active)
+            conditions = _Conditions(rows.a[active], rows.agents[active], z_c - b[active], index)
+            solution = state.solve(conditions)
+            return solution.u, state.report(solution, phi, active, 1)
+        return self._sampled(state, phi, gamma)
+
+    # ------------------------------------------------------------------ internals
+    def _sampled(self, state: _StepState, phi: np.ndarray, gamma: np.ndarray):
+        """Algorithm 1 on the stacked input: grow B_max until no row can become active."""
+        rows, T = state.rows, self.sampling_time
+        D, r, b = rows.derivatives, rows.relative_degree, rows.b
+        solution = state.nominal()
+        b_max = np.zeros(rows.count, dtype=bool)
+        z_c = np.empty(rows.count)
+        iterations = 0
+        while iterations < _MAX_SAMPLED_ITERATIONS:
+            z = rows.residual(solution.u) + b
+            phi_max = max_invariance_over_interval(D, r, gamma, z, T, phi)
+            phi_max[b_max] = -np.inf
+            top = phi_max.max() if phi_max.shape[0] else -np.inf
+            if not math.isfinite(top) and top != -math.inf:
+                raise ValueError("constraint rows contain NaN or inf (check the state)")
+            if top < 0:
+                break
+            new = phi_max >= 0
+            b_max |= new
+            z_c[new] = _sampled_pseudo_input(phi[new], D[new], r[new], gamma[new], T)
+            index = np.flatnonzero(b_max)
+            conditions = _Conditions(
+                rows.a[b_max], rows.agents[b_max], z_c[b_max] - b[b_max], index
+            )
+            solution = state.solve(conditions)
+            iterations += 1
+        return solution.u, state.report(solution, phi, b_max, iterations)
+
+    def reset(self) -> None:
+        """Forget the communities held from earlier steps (a new episode)."""
+        self._held = None
+
+    def _held_levels(self, levels: np.ndarray, rows: AgentRows, phi: np.ndarray) -> np.ndarray:
+        """The given levels, with the held ones of emergency members still nearly active."""
+        if self._held is None:
+            return levels
+        held, members = self._held
+        near = nearly_active(phi, self.threshold) & rows.shared()
+        pairs = _agent_pairs(rows.agents[near])
+        joined = members[pairs[:, 0]] & members[pairs[:, 1]]
+        keep = np.zeros(self.n, dtype=bool)
+        keep[pairs[joined].reshape(-1)] = True
+        if not keep.any():
+            self._held = None
+            return levels
+        self._held = (held, keep)
+        out = levels.copy()
+        out[keep] = held[keep]
+        return out
+
+    def _per_row(self, name: str, groups: np.ndarray) -> np.ndarray:
+        value = self._parameters[name]
+        if not isinstance(value, dict):
+            return np.full(groups.shape[0], value)
+        missing = set(np.unique(groups)) - set(value)
+        if missing:
+            raise ValueError(f"{name} has no value for the constraint groups {sorted(missing)}")
+        out = np.empty(groups.shape[0])
+        for group, v in value.items():
+            out[groups == group] = v
+        return out
+
+    def projector(self, dim: int) -> Projector:
+        proj = self._projectors.get(dim)
+        if proj is None:
+            limit = self.input_limit
+            bounds = (
+                {}
+                if limit is None
+                else {"lower": np.full(dim, -limit), "upper": np.full(dim, limit)}
+            )
+            proj = self._projectors[dim] = Projector(dim, **self._projector_options, **bounds)
+        return proj
+
+    def clipped(self, u: np.ndarray) -> np.ndarray:
+        """``u`` within the input limit (a copy)."""
+        if self.input_limit is None:
+            return u.copy()
+        return np.clip(u, -self.input_limit, self.input_limit)
+
+
+class _StepState:
+    """The data of one filter call, shared by the sharing modes and Algorithm 2."""
+
+    def __init__(self, control: SharedCorrectiveControl, u_no, rows, c, levels, phi):
+        self.control = control
+        self.u_no = u_no
+        self.rows = rows
+        self.c = c
+        self.levels = levels
+        self.phi = phi
+        self.communities = levels
+        self.given = levels
+        self.emergency = np.full(control.n, -1, dtype=np.int64)
+        self.trapped_before = np.zeros(control.n, dtype=bool)
+        self.certificates: dict = {}
+        self.rounds = 0
+        self.safe = np.where(rows.agents >= 0, rows.agents, 0)
+        # projections already solved this call, by (agent, conditions): Algorithm 2 and
+        # Algorithm 1 re-solve many agents whose conditions did not change
+        self.memo: dict[tuple, tuple] = {}
+        self.environmental = ~rows.shared()
+
+    # -------------------------------------------------------------- results
+    def nominal(self) -> _Solution:
+        """Every agent at its nominal input (within the input limit), nothing violated."""
+        n = self.control.n
+        return _Solution(
+            self.control.clipped(self.u_no),
+            np.ones(n, dtype=bool),
+            [None] * n,
+            np.full(n, np.nan),
+            np.zeros(n, dtype=np.int64),
+            np.zeros(n, dtype=bool),
+            np.zeros(n, dtype=np.int64),
+            {},
+        )
+
+    def report(self, solution: _Solution, values, active, iterations) -> SharedReport:
+        diff = solution.u - self.u_no
+        correction = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        return SharedReport(
+            values=values,
+            h=self.rows.h,
+            active=active,
+            correction=correction,
+            feasible=solution.feasible,
+            trapped=solution.trapped,
+            trapped_before=self.trapped_before | solution.trapped,
+            communities=self.communities,
+            reassigned=self.communities != self.given,
+            emergency=self.emergency,
+            priorities=self.c,
+            weight=solution.weight,
+            conditions=solution.conditions,
+            fallback=solution.fallback,
+            certificates=self.certificates or solution.certificates,
+            rounds=self.rounds,
+            iterations=iterations,
+        )
+
+    # -------------------------------------------------------------- solving
+    def solve(self, conditions: _Conditions) -> _Solution:
+        sharing = self.control.sharing
+        if sharing == "centralized":
+            return self._centralized(conditions)
+        if sharing == "independent":
+            return self._project_agents(self._independent(conditions))
+        if not self.control.trap_handling:
+            solution = self._distributed(conditions, self.levels, detect_traps=True)
+            self.trapped_before = solution.trapped.copy()
+            return solution
+        return self._with_trap_handling(conditions)
+
+    def _with_trap_handling(self, conditions: _Conditions) -> _Solution:
+        """Algorithm 2 around the distributed solution (sec. 5.2.2)."""
+        last: dict[str, _Solution] = {}
+
+        def detect(communities: np.ndarray) -> TrapState:
+            solution = self._distributed(conditions, communities, detect_traps=True)
+            last["solution"] = solution
+            last["communities"] = np.asarray(communities).copy()
+            return TrapState(solution.trapped, solution.severity, solution.certificates)
+
+        first = detect(self.levels)
+        if not first.trapped.any():
+            return last["solution"]
+        self.trapped_before = first.trapped.copy()
+        self.certificates = dict(first.certificates)
+        rows = self.rows
+        near = nearly_active(self.phi, self.control.threshold) & rows.shared()
+        pairs = _agent_pairs(rows.agents[near])
+        assignment = assign_communities(self.levels, pairs, detect)
+        solution = last["solution"]
+        if not np.array_equal(last["communities"], assignment.communities):
+            detect(assignment.communities)
+            solution = last["solution"]
+        self.communities = assignment.communities
+        self.emergency = assignment.emergency
+        self.rounds = assignment.rounds
+        if self.control.hold and (assignment.emergency >= 0).any():
+            self.control._held = (assignment.communities.copy(), assignment.emergency >= 0)
+        return solution
+
+    def _distributed(self, conditions: _Conditions, levels, detect_traps: bool = False):
+        """The conditions (5.4) per agent, solved from the highest community down."""
+        blocks, agents, g = conditions.blocks, conditions.agents, conditions.g
+        safe = np.where(agents >= 0, agents, 0)
+        affected = (agents >= 0) & (np.abs(blocks).max(axis=2) > AFFECTED_TOLERANCE)
+        level = np.where(affected, levels[safe], _BIG)
+        lowest = level.min(axis=1)
+        active = affected & (level == lowest[:, None])
+        inverse = np.where(active, 1.0 / self.c[safe], 0.0)
+        total = inverse.sum(axis=1, keepdims=True)
+        weights = np.divide(inverse, total, out=np.zeros_like(inverse), where=total > 0)
+        shared = affected.sum(axis=1) > 1
+        result = self.nominal()
+        u = result.u
+        for value in np.unique(lowest[lowest < _BIG])[::-1]:
+            sel = lowest == value
+            known = np.einsum(
+                "qkm,qkm->q", np.where(active[sel][..., None], 0.0, blocks[sel]), u[safe[sel]]
+            )
+            allowance = g[sel] - known
+            q, k = np.nonzero(active[sel])
+            part = _AgentConditions(
+                owner=agents[sel][q, k],
+                G=blocks[sel][q, k],
+                h=weights[sel][q, k] * allowance[q],
+                weight=np.where(shared[sel][q], weights[sel][q, k], np.nan),
+                row=conditions.row[sel][q],
+            )
+            self._project_agents(part, result, detect_traps)
+        return result
+
+    def _independent(self, conditions: _Conditions):
+        """Every affected agent carries each condition alone, the others at their nominal."""
+        blocks, agents, g = conditions.blocks, conditions.agents, conditions.g
+        safe = np.where(agents >= 0, agents, 0)
+        affected = (agents >= 0) & (np.abs(blocks).max(axis=2) > AFFECTED_TOLERANCE)
+        contribution = np.einsum("qkm,qkm->qk", blocks, self.u_no[safe])
+        contribution = np.where(agents >= 0, contribution, 0.0)
+        others = contribution.sum(axis=1, keepdims=True) - contribution
+        q, k = np.nonzero(affected)
+        shared = affected.sum(axis=1) > 1
+        return _AgentConditions(
+            owner=agents[q, k],
+            G=blocks[q, k],
+            h=g[q] - others[q, k],
+            weight=np.where(shared[q], 1.0, np.nan),
+            row=conditions.row[q],
+        )
+
+    def _project_agents(
+        self, part: _AgentConditions, result: _Solution | None = None, detect_traps=False
+    ) -> _Solution:
+        """Project each agent's nominal input onto its own conditions."""
+        control = self.control
+        if result is None:
+            result = self.nominal()
+        if part.owner.shape[0] == 0:
+            return result
+        order = np.argsort(part.owner, kind="stable")
+        owner, G, h = part.owner[order], part.G[order], part.h[order]
+        weight, row = part.weight[order], part.row[order]
+        u0 = self.u_no[owner]
+        residual = np.einsum("qm,qm->q", G, u0) - h
+        tol = control.tolerance * (1.0 + np.abs(h) + np.einsum("qm,qm->q", np.abs(G), np.abs(u0)))
+        agents, starts, counts = np.unique(owner, return_index=True, return_counts=True)
+        result.conditions[agents] = counts
+        with np.errstate(invalid="ignore"):
+            sums = np.add.reduceat(np.nan_to_num(weight, nan=0.0), starts)
+            shared = np.add.reduceat((~np.isnan(weight)).astype(float), starts)
+            result.weight[agents] = np.where(shared > 0, sums / np.maximum(shared, 1), np.nan)
+        violated = np.add.reduceat((residual > tol).astype(np.int64), starts) > 0
+        limit = control.input_limit
+        if limit is not None:
+            violated |= (np.abs(self.u_no[agents]) > limit).any(axis=1)
+        todo = violated
+        single = violated & (counts == 1)
+        if single.any():
+            # One condition: the analytic projection (3.38), accepted within the input limit.
+            j, first = agents[single], starts[single]
+            row_G, excess = G[first], residual[first]
+            norm2 = np.einsum("qm,qm->q", row_G, row_G)
+            ok = norm2 > 0
+            u = u0[first] - row_G * (excess / np.where(ok, norm2, 1.0))[:, None]
+            if limit is not None:
+                ok &= (np.abs(u) <= limit).all(axis=1)
+            result.u[j[ok]] = u[ok]
+            todo = violated.copy()
+            todo[np.flatnonzero(single)[ok]] = False
+        projector = control.projector(control.m)
+        environmental = self.environmental
+        memo = self.memo
+        for j, s, count in zip(agents[todo], starts[todo], counts[todo], strict=True):
+            Gj, hj = G[s : s + count], h[s : s + count]
+            key = (int(j), Gj.tobytes(), hj.tobytes())
+            known = memo.get(key)
+            if known is None:
+                trapped, rows_j = False, None
+                if detect_traps:
+                    trapped, cert_rows = self._trap(Gj, hj)
+                    rows_j = row[s : s + count][cert_rows] if trapped else None
+                proj = projector.project(self.u_no[j], Gj, hj)
+                known = memo[key] = (proj.u, proj.feasible, proj.fallback, trapped, rows_j)
+            u, feasible, fallback, trapped, rows_j = known
+            result.u[j] = u
+            if trapped:
+                result.trapped[j] = True
+                result.severity[j] = int(environmental[rows_j].sum())
+                result.certificates[int(j)] = rows_j
+            if not feasible:
+                result.feasible[j] = False
+                result.fallback[j] = fallback
+        return result
+
+    def _trap(self, G: np.ndarray, h: np.ndarray) -> tuple[bool, np.ndarray]:
+        """Theorem 5.2 for one agent's conditions (and its input bounds): trapped, rows."""
+        limit, m = self.control.input_limit, self.control.m
+        if limit is None:
+            certificate = trap_certificate(G, h)
+            return certificate.trapped, certificate.rows
+        eye = np.eye(m)  # |u_k| <= limit are conditions too
+        certificate = trap_certificate(
+            np.vstack((G, eye, -eye)), np.concatenate((h, np.full(2 * m, limit)))
+        )
+        return certificate.trapped, certificate.rows[certificate.rows < G.shape[0]]
+
+    def _centralized(self, conditions: _Conditions) -> _Solution:
+        """One projection over the stacked inputs (5.1)-(5.2), solved per group of agents."""
+        control, n, m = self.control, self.control.n, self.control.m
+        blocks, agents, g = conditions.blocks, conditions.agents, conditions.g
+        safe = np.where(agents >= 0, agents, 0)
+        used = agents >= 0
+        result = self.nominal()
+        result.conditions = np.bincount(agents[used], minlength=n).astype(np.int64)
+        first = agents[np.arange(agents.shape[0]), np.argmax(used, axis=1)]
+        work = np.zeros(g.shape[0], dtype=bool)
+        for _ in range(n + 1):
+            excess = np.einsum("qkm,qkm->q", blocks, result.u[safe]) - g
+            scale = np.einsum("qkm,qkm->q", np.abs(blocks), np.abs(result.u[safe]))
+            new = (excess > control.tolerance * (1.0 + np.abs(g) + scale)) & ~work
+            if not new.any():
+                break
+            work |= new
+            labels = _components(n, agents[work])
+            touched = np.unique(labels[first[work]])
+            u = control.clipped(self.u_no)
+            feasible = np.ones(n, dtype=bool)
+            fallback: list = [None] * n
+            for label in touched:
+                members = np.flatnonzero(labels == label)
+                local = np.full(n, -1)
+                local[members] = np.arange(members.shape[0])
+                sel = np.flatnonzero(work & (labels[first] == label))
+                G = np.zeros((sel.shape[0], members.shape[0] * m))
+                for k in range(agents.shape[1]):
+                    have = used[sel, k]
+                    rows_k = np.flatnonzero(have)
+                    cols = local[agents[sel[rows_k], k]][:, None] * m + np.arange(m)
+                    np.add.at(G, (rows_k[:, None], cols), blocks[sel[rows_k], k])
+                proj = control.projector(members.shape[0] * m).project(
+                    self.u_no[members].reshape(-1), G, g[sel]
+                )
+                u[members] = proj.u.reshape(-1, m)
+                if not proj.feasible:
+                    feasible[members] = False
+                    for j in members:
+                        fallback[j] = proj.fallback
+            result.u, result.feasible, result.fallback = u, feasible, fallback
+        return result
+
+
+@dataclass(slots=True)
+class _AgentConditions:
+    """Conditions G_q u_{owner_q} <= h_q, each on one agent's input."""
+
+    owner: np.ndarray
+    G: np.ndarray
+    h: np.ndarray
+    weight: np.ndarray  # w_ij for shared rows, nan for environmental ones
+    row: np.ndarray
+
+
+def _agent_pairs(agents: np.ndarray) -> np.ndarray:
+    """``(e, 2)`` pairs of agents that share a row (all pairs of a row's used slots)."""
+    pairs = []
+    for a in range(agents.shape[1]):
+        for b in range(a + 1, agents.shape[1]):
+            both = (agents[:, a] >= 0) & (agents[:, b] >= 0)
+            pairs.append(np.column_stack((agents[both, a], agents[both, b])))
+    if not pairs:
+        return np.zeros((0, 2), dtype=np.int64)
+    return np.concatenate(pairs).astype(np.int64)
+
+
+def _components(n: int, agents: np.ndarray) -> np.ndarray:
+    """Connected-component label of every agent in the graph of rows joining agents."""
+    pairs = _agent_pairs(agents)
+    graph = scipy.sparse.coo_matrix(
+        (np.ones(pairs.shape[0]), (pairs[:, 0], pairs[:, 1])), shape=(n, n)
+    )
+    return scipy.sparse.csgraph.connected_components(graph, directed=False)[1]
+
+
+def _check_parameter(name: str, value, sign: int):
+    def check(v):
+        if not isinstance(v, (int, float, np.floating)) or not math.isfinite(v) or v * sign <= 0:
+            kind = "negative" if sign < 0 else "positive"
+            raise ValueError(f"{name} must be a finite {kind} number, got {v!r}")
+        return float(v)
+
+    if isinstance(value, Mapping):
+        return {str(k): check(v) for k, v in value.items()}
+    return check(value)
