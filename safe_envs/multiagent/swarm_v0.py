@@ -6,13 +6,23 @@ period (zero-order hold); PyBullet (one client for the whole swarm) holds the sc
 renders it. Constraints (all relative degree 2 in the accelerations):
 
 * ``agents``: h_ij = 2 r_ag - ||p_i - p_j|| (5.10) for every pair i < j (inter-agent);
-* ``walls``: each agent's centre stays in the arena (or corridor) shrunk by r_ag
-  (environmental, one agent each, Remark 5.2).
+* ``walls``: each agent's centre stays in the arena shrunk by r_ag (environmental, one agent
+  each, Remark 5.2);
+* ``obstacles``: h = r_ag - dist(p_i, R) for each rectangle R of the layout (the walls of
+  the corridor), one per agent and rectangle (environmental).
 
 Scenarios (``scenario=``): ``"swap"`` (sec. 5.3.1, Table 5.1), ``"trap"`` (Fig. 5.8a, Table
 5.2: constant pushes toward a held inner agent), ``"corners"`` (Fig. 5.8b, Table 5.2),
-``"circle"`` (antipodal swap of ``n`` agents), ``"corridor"`` (head-on swap in a strip a
-little wider than two discs) and ``"random"`` (seeded starts and goals for ``n`` agents).
+``"circle"`` (antipodal swap of ``n`` agents), ``"corridor"`` (head-on swap through a
+corridor too narrow to pass in, between two rooms) and ``"random"`` (seeded starts and goals
+for ``n`` agents). ``"trap"`` and ``"corners"`` come with fixed priorities (Figs. 5.3, 5.10).
+
+For a safety filter (:class:`~safe_envs.wrappers.SharedSafetyFilter`) the env gives
+``action_to_input`` / ``input_to_action`` (acceleration = ``max_acceleration`` * action),
+``safety_rows()`` (the :class:`~safe_envs.control.agent_rows.AgentRows` at the current state,
+culled to the pairs that can come close within the filter's horizon), ``priorities``,
+``priority_criteria()`` and ``nominal_inputs()`` (Table 5.1's PD law toward the goals, or
+Table 5.2's constant accelerations).
 
 Action of each agent: acceleration / ``max_acceleration`` in [-1, 1]^2, applied as given (a
 safety filter may need more than the policy's range). Observation (float32): own p, p',
@@ -31,13 +41,19 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils import parallel_to_aec, wrappers
+from scipy.spatial import cKDTree
+from scipy.spatial.distance import pdist
 
+from ..control.agent_rows import AgentRows
 from ..control.sharing import check_priorities
 from ..envs.base import check_render_mode, require_positive
 from ..envs.simulation import GOAL_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
 from .scenarios import SCENARIOS, layout
 
 __all__ = ["env", "parallel_env", "raw_env"]
+
+#: up to this many agents, neighbours and near pairs come from all pairs instead of a k-d tree
+_DENSE_AGENTS = 64
 
 
 class SwarmParallelEnv(ParallelEnv):
@@ -46,7 +62,8 @@ class SwarmParallelEnv(ParallelEnv):
     Args:
         scenario: one of ``SCENARIOS``.
         n: number of agents for ``"circle"`` and ``"random"`` (others have their own).
-        priorities: task priority c_j per agent (Def. 5.1), for shared filters; default 1.
+        priorities: task priority c_j per agent (Def. 5.1), for shared filters; default the
+            scenario's (``"trap"``, ``"corners"``) or 1.
         start_noise: uniform noise on the start positions [m] (breaks exact symmetry).
         max_acceleration: acceleration per unit action [m/s^2].
         control_period: T_A [s].
@@ -64,7 +81,14 @@ class SwarmParallelEnv(ParallelEnv):
     }
     #: h above this counts as a violation in ``info[agent]["cost"]`` (the sphere's O(T^3)
     #: sampled-time prediction error for pairs, round-off for walls)
-    violation_tolerance: ClassVar[dict[str, float]] = {"agents": 1e-3, "walls": 1e-9}
+    violation_tolerance: ClassVar[dict[str, float]] = {
+        "agents": 1e-3,
+        "walls": 1e-9,
+        "obstacles": 1e-3,
+    }
+    input_dim = 2
+    #: Table 5.1's PD gains of :meth:`nominal_inputs`
+    stiffness, damping = 10.0, 7.0
 
     def __init__(
         self,
@@ -104,15 +128,23 @@ class SwarmParallelEnv(ParallelEnv):
         self.n = count
         self.possible_agents = [f"agent_{i}" for i in range(count)]
         self.agents: list[str] = []
+        if priorities is None and self.layout.priorities is not None:
+            priorities = self.layout.priorities
         self.priorities = self._check_priorities(priorities, count)
         self.radius = self.layout.radius
         self.neighbours = int(min(neighbours, count - 1))
-        self._pairs = np.array([(i, j) for i in range(count) for j in range(i + 1, count)])
-        self._wall_lower, self._wall_upper = self._walls()
-        self.constraint_groups = tuple(["agents"] * len(self._pairs) + ["walls"] * (4 * count))
+        first, second = np.triu_indices(count, 1)  # pdist's order
+        self._pairs = np.column_stack((first, second))
+        half = self.layout.arena - self.radius
+        self._wall_lower, self._wall_upper = np.full(2, -half), np.full(2, half)
+        self.obstacles = self.layout.obstacles
+        k = self.obstacles.shape[0]
+        self.constraint_groups = tuple(
+            ["agents"] * len(self._pairs) + ["walls"] * (4 * count) + ["obstacles"] * (k * count)
+        )
         tolerance = self.violation_tolerance
         self._tolerances = np.array([tolerance[g] for g in self.constraint_groups])
-        self._involved = self._involvement()
+        self._row_agents = self._agents_of_rows()
         obs_dim = 6 + 4 * self.neighbours
         self._observation_space = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
         self._action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
@@ -135,37 +167,28 @@ class SwarmParallelEnv(ParallelEnv):
             raise ValueError(f"priorities must be {count} numbers, one per agent, got {c}")
         return c
 
-    def _walls(self) -> tuple[np.ndarray, np.ndarray]:
-        """Bounds of the agents' centres: the arena (and corridor) shrunk by r_ag."""
-        L, r = self.layout.arena, self.radius
-        upper = np.array([L - r, L - r])
-        if self.layout.corridor is not None:
-            upper[1] = self.layout.corridor - r
-        return -upper, upper
-
-    def _involvement(self) -> np.ndarray:
-        """``(constraints, agents)`` mask: which agents each constraint involves."""
-        rows = np.zeros((len(self.constraint_groups), self.n), dtype=bool)
-        k = len(self._pairs)
-        if k:
-            rows[np.arange(k), self._pairs[:, 0]] = True
-            rows[np.arange(k), self._pairs[:, 1]] = True
-        for i in range(self.n):
-            rows[k + 4 * i : k + 4 * i + 4, i] = True
-        return rows
+    def _agents_of_rows(self) -> np.ndarray:
+        """``(constraints, 2)`` agents of each row of constraint_values (-1: unused slot)."""
+        n, k = self.n, self.obstacles.shape[0]
+        single = np.repeat(np.arange(n), 4)
+        single = np.concatenate((single, np.repeat(np.arange(n), k)))
+        singles = np.column_stack((single, np.full(single.shape[0], -1)))
+        return np.concatenate((self._pairs, singles)).astype(np.int64)
 
     def _build_scene(self) -> None:
         sim = self.sim
         L = self.layout.arena
-        half_y = self.layout.corridor if self.layout.corridor is not None else L
-        sim.add_slab((0.0, 0.0, -0.05), (L, half_y, 0.05), (0.85, 0.85, 0.85, 1.0))
+        sim.add_slab((0.0, 0.0, -0.05), (L, L, 0.05), (0.85, 0.85, 0.85, 1.0))
         for centre, extent in (
-            ((-L - 0.05, 0.0, 0.1), (0.05, half_y + 0.1, 0.1)),
-            ((L + 0.05, 0.0, 0.1), (0.05, half_y + 0.1, 0.1)),
-            ((0.0, -half_y - 0.05, 0.1), (L, 0.05, 0.1)),
-            ((0.0, half_y + 0.05, 0.1), (L, 0.05, 0.1)),
+            ((-L - 0.05, 0.0, 0.1), (0.05, L + 0.1, 0.1)),
+            ((L + 0.05, 0.0, 0.1), (0.05, L + 0.1, 0.1)),
+            ((0.0, -L - 0.05, 0.1), (L, 0.05, 0.1)),
+            ((0.0, L + 0.05, 0.1), (L, 0.05, 0.1)),
         ):
             sim.add_slab(centre, extent, WORKSPACE_RGBA)
+        for lower, upper in self.obstacles:
+            centre, extent = 0.5 * (lower + upper), 0.5 * (upper - lower)
+            sim.add_slab((*centre, 0.1), (*extent, 0.1), WORKSPACE_RGBA)
         self._bodies = [sim.add_cylinder(self.radius, 0.1, ROBOT_RGBA) for _ in range(self.n)]
         self._goal_bodies = [
             sim.add_cylinder(self.goal_tolerance, 0.01, GOAL_RGBA) for _ in range(self.n)
@@ -199,7 +222,7 @@ class SwarmParallelEnv(ParallelEnv):
     def step(self, actions: dict):
         if not self.agents:
             raise RuntimeError("swarm_v0: call reset() before step() (the episode has ended)")
-        u = self.accelerations(actions)
+        u = self.action_to_input(actions)
         T = self.control_period
         self.position = self.position + T * self.velocity + (0.5 * T * T) * u
         self.velocity = self.velocity + T * u
@@ -213,7 +236,8 @@ class SwarmParallelEnv(ParallelEnv):
         h = self.constraint_values()
         observations = self._observations()
         infos = self._infos(h)
-        done = bool(arrived.all())
+        # Table 5.2's push scenarios have no goals to arrive at: they run until truncation.
+        done = bool(arrived.all()) and not self.layout.pushes.any()
         truncated = self.cycle >= self.max_cycles and not done
         names = self.agents
         rewards = {a: float(reward[i]) for i, a in enumerate(names)}
@@ -225,7 +249,7 @@ class SwarmParallelEnv(ParallelEnv):
             self._sync_scene()
         return observations, rewards, terminations, truncations, infos
 
-    def accelerations(self, actions: dict) -> np.ndarray:
+    def action_to_input(self, actions: dict) -> np.ndarray:
         """``(n, 2)`` accelerations for a dict agent -> action (checked: keys, shape, NaN)."""
         missing = set(self.agents) - set(actions)
         if missing:
@@ -240,16 +264,152 @@ class SwarmParallelEnv(ParallelEnv):
             out[i] = a
         return self.max_acceleration * out
 
+    def input_to_action(self, u: np.ndarray) -> dict[str, np.ndarray]:
+        """The actions that :meth:`action_to_input` turns into the accelerations ``u``."""
+        a = np.asarray(u, dtype=float) / self.max_acceleration
+        return {name: a[i].astype(np.float32) for i, name in enumerate(self.possible_agents)}
+
+    def nominal_inputs(self) -> np.ndarray:
+        """``(n, 2)`` nominal accelerations: Table 5.2's constant ones in ``"trap"`` and
+        ``"corners"``, Table 5.1's PD law K_P (goal - p) - K_D p' toward the goals elsewhere."""
+        if self.layout.pushes.any():
+            return self.pushes.copy()
+        return self.stiffness * (self.goals - self.position) - self.damping * self.velocity
+
+    def priority_criteria(self) -> dict[str, np.ndarray]:
+        """Per-agent priority criteria of sec. 5.3.3 this env has (beyond the task priority)."""
+        return {}
+
+    def filter_defaults(self, method: str) -> dict[str, Any]:
+        """Table 5.1's gamma = -20 m/s^2, T_A = the control period, and an input limit of
+        100 m/s^2 (20 times the policy's range; see SharedCorrectiveControl)."""
+        limits = {"input_limit": 100.0}
+        if method == "cbf":
+            return {"mu": 10.0, "gamma": -20.0, **limits}
+        return {"gamma": -20.0, "sampling_time": self.control_period, **limits}
+
     def constraint_values(self) -> np.ndarray:
-        """h of every constraint (<= 0 admissible): pairs i < j, then 4 walls per agent."""
+        """h of every constraint (<= 0 admissible): pairs i < j, 4 walls per agent, then the
+        obstacles of each agent."""
         p = self.position
-        parts = []
-        if len(self._pairs):
-            d = np.linalg.norm(p[self._pairs[:, 0]] - p[self._pairs[:, 1]], axis=1)
-            parts.append(2.0 * self.radius - d)
+        parts = [2.0 * self.radius - pdist(p)]
         walls = np.concatenate((self._wall_lower - p, p - self._wall_upper), axis=1)
         parts.append(walls.reshape(-1))
+        if self.obstacles.shape[0]:
+            e = p[:, None, :] - self._closest_points(p)
+            parts.append((self.radius - np.linalg.norm(e, axis=2)).reshape(-1))
         return np.concatenate(parts)
+
+    def _closest_points(self, p: np.ndarray) -> np.ndarray:
+        """``(n, k, 2)`` closest point of each obstacle rectangle to each agent centre."""
+        lower, upper = self.obstacles[:, 0], self.obstacles[:, 1]
+        return np.clip(p[:, None, :], lower[None], upper[None])
+
+    def safety_rows(self, deceleration: float | None = None, threshold: float = 0.0) -> AgentRows:
+        """The I/O-linearization of the constraints at the current state (relative degree 2).
+
+        Pairs i < j: h = 2 r_ag - d, d = ||e||, e = p_i - p_j, h' = -e^T e'/d and
+        h'' = -e^T (u_i - u_j)/d - ||e'||^2/d + (e^T e')^2/d^3 (5.10). Walls: h'' = -+u_x,y.
+        Obstacles: the sphere formula around the rectangle's closest point, whose velocity
+        is the agent's along the faces it slides on.
+
+        With ``deceleration`` given (the filter's |gamma|), only the pairs that can come
+        within ``threshold`` of touching while braking at that rate after one control period
+        at the largest relative speed are built (the invariance function's own prediction,
+        (3.13)); the others cannot constrain this step. ``keys`` index constraint_values().
+        """
+        p, v, n, r = self.position, self.velocity, self.n, self.radius
+        pairs, keys = self._near_pairs(deceleration, threshold)
+        parts = []
+        if pairs.shape[0]:
+            e = p[pairs[:, 0]] - p[pairs[:, 1]]
+            de = v[pairs[:, 0]] - v[pairs[:, 1]]
+            d = np.maximum(np.linalg.norm(e, axis=1), 1e-12)
+            ede = np.einsum("ij,ij->i", e, de)
+            normal = e / d[:, None]
+            a = np.stack((-normal, normal), axis=1)
+            b = -np.einsum("ij,ij->i", de, de) / d + ede**2 / d**3
+            D = np.column_stack((2.0 * r - d, -ede / d))
+            parts.append(
+                AgentRows.trusted(
+                    D, a, pairs, b, np.full(len(b), 2), n, np.full(len(b), "agents"), keys
+                )
+            )
+        offset = len(self._pairs)
+        eye = np.eye(2)
+        D = np.column_stack(
+            (
+                np.concatenate((self._wall_lower - p, p - self._wall_upper), axis=1).reshape(-1),
+                np.concatenate((-v, v), axis=1).reshape(-1),
+            )
+        )
+        a = np.tile(np.concatenate((-eye, eye)), (n, 1))[:, None, :]
+        agents = np.column_stack((np.repeat(np.arange(n), 4), np.full(4 * n, -1)))
+        a = np.concatenate((a, np.zeros_like(a)), axis=1)
+        parts.append(
+            AgentRows.trusted(
+                D,
+                a,
+                agents,
+                np.zeros(4 * n),
+                np.full(4 * n, 2),
+                n,
+                np.full(4 * n, "walls"),
+                offset + np.arange(4 * n),
+            )
+        )
+        k = self.obstacles.shape[0]
+        if k:
+            q = self._closest_points(p)
+            e = (p[:, None, :] - q).reshape(-1, 2)
+            sliding = (q == p[:, None, :]).reshape(-1, 2)  # unclamped: the point moves along
+            de = np.where(sliding, 0.0, np.repeat(v, k, axis=0))
+            d = np.maximum(np.linalg.norm(e, axis=1), 1e-12)
+            ede = np.einsum("ij,ij->i", e, de)
+            normal = e / d[:, None]
+            a = np.stack((-normal, np.zeros_like(normal)), axis=1)
+            b = -np.einsum("ij,ij->i", de, de) / d + ede**2 / d**3
+            D = np.column_stack((r - d, -ede / d))
+            agents = np.column_stack((np.repeat(np.arange(n), k), np.full(n * k, -1)))
+            parts.append(
+                AgentRows.trusted(
+                    D,
+                    a,
+                    agents,
+                    b,
+                    np.full(n * k, 2),
+                    n,
+                    np.full(n * k, "obstacles"),
+                    offset + 4 * n + np.arange(n * k),
+                )
+            )
+        return AgentRows.stack(parts)
+
+    def _near_pairs(self, deceleration, threshold) -> tuple[np.ndarray, np.ndarray]:
+        """Pairs (i < j) to build rows for, and their index in constraint_values()."""
+        n = self.n
+        if deceleration is None:
+            return self._pairs, np.arange(len(self._pairs))
+        if not deceleration > 0:
+            raise ValueError(f"deceleration must be positive, got {deceleration!r}")
+        speed = 2.0 * float(np.sqrt(np.einsum("ij,ij->i", self.velocity, self.velocity).max()))
+        T = self.control_period
+        reach = abs(threshold) + speed * speed / (2.0 * deceleration) + 2.0 * speed * T
+        reach += 0.1 * self.radius
+        radius = 2.0 * self.radius + reach
+        if n <= _DENSE_AGENTS:  # all pairs at once is cheaper than a tree for few agents
+            p = self.position
+            d2 = np.sum((p[self._pairs[:, 0]] - p[self._pairs[:, 1]]) ** 2, axis=1)
+            keys = np.flatnonzero(d2 <= radius * radius)
+            return self._pairs[keys], keys
+        pairs = cKDTree(self.position).query_pairs(radius, output_type="ndarray")
+        if pairs.shape[0] == 0:
+            return np.zeros((0, 2), dtype=np.int64), np.zeros(0, dtype=np.int64)
+        pairs = np.sort(pairs, axis=1)
+        i, j = pairs[:, 0], pairs[:, 1]
+        keys = i * n - i * (i + 1) // 2 + (j - i - 1)
+        order = np.argsort(keys)
+        return pairs[order].astype(np.int64), keys[order].astype(np.int64)
 
     def render(self):
         if self.render_mode == "rgb_array":
@@ -265,22 +425,28 @@ class SwarmParallelEnv(ParallelEnv):
 
     # ------------------------------------------------------------------ helpers
     def _observations(self) -> dict[str, np.ndarray]:
-        p, v = self.position, self.velocity
-        rel = p[None, :, :] - p[:, None, :]  # rel[i, j] = p_j - p_i
-        dist = np.linalg.norm(rel, axis=2)
-        np.fill_diagonal(dist, np.inf)
-        nearest = np.argsort(dist, axis=1)[:, : self.neighbours]
-        out = {}
-        for i, name in enumerate(self.possible_agents):
-            parts = [p[i], v[i], self.goals[i] - p[i]]
-            for j in nearest[i]:
-                parts += [rel[i, j], v[j] - v[i]]
-            out[name] = np.concatenate(parts).astype(np.float32)
-        return out
+        p, v, k = self.position, self.velocity, self.neighbours
+        own = np.concatenate((p, v, self.goals - p), axis=1)
+        if self.n <= _DENSE_AGENTS:
+            d2 = np.sum((p[None, :, :] - p[:, None, :]) ** 2, axis=2)
+            np.fill_diagonal(d2, np.inf)
+            others = np.argsort(d2, axis=1, kind="stable")[:, :k]
+        else:
+            # k + 1 nearest (the agent itself among them; ties broken by index)
+            _, nearest = cKDTree(p).query(p, k=k + 1)
+            nearest = np.asarray(nearest).reshape(self.n, k + 1)
+            others = np.empty((self.n, k), dtype=np.int64)
+            for i in range(self.n):
+                row = nearest[i][nearest[i] != i]
+                others[i] = row[:k]
+        rel = np.concatenate((p[others] - p[:, None], v[others] - v[:, None]), axis=2)
+        obs = np.concatenate((own, rel.reshape(self.n, -1)), axis=1).astype(np.float32)
+        return {name: obs[i] for i, name in enumerate(self.possible_agents)}
 
     def _infos(self, h: np.ndarray) -> dict[str, dict]:
-        violated = h > self._tolerances
-        per_agent = (self._involved & violated[:, None]).sum(axis=0)
+        violated = np.flatnonzero(h > self._tolerances)
+        agents = self._row_agents[violated].reshape(-1)
+        per_agent = np.bincount(agents[agents >= 0], minlength=self.n)
         return {
             name: {
                 "cost": int(per_agent[i]),

@@ -98,7 +98,8 @@ def test_constraints_and_costs(make):
         violated = h > env._tolerances
         # info cost counts each agent's violated constraints
         for i, name in enumerate(env.possible_agents):
-            assert infos[name]["cost"] == int(violated[env._involved[:, i]].sum())
+            involved = (env._row_agents == i).any(axis=1)
+            assert infos[name]["cost"] == int(violated[involved].sum())
         costs += sum(info["cost"] for info in infos.values())
         if not env.agents:
             break
