@@ -1,0 +1,216 @@
+"""The PettingZoo wrapper that puts shared corrective control between agents and their env."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.wrappers import BaseParallelWrapper
+
+from ..control.invariance import invariance_function
+from ..control.priorities import PriorityWeights, nearly_active_count, priority_shares
+from ..control.shared import SHARING, SharedCorrectiveControl
+from ..control.sharing import priority_communities
+
+METHODS = ("invariance", "cbf")
+#: parameters passed to :class:`~safe_envs.control.shared.SharedCorrectiveControl` unchanged
+PASSED_ON = (
+    "gamma",
+    "mu",
+    "zeta_a",
+    "zeta_b",
+    "input_limit",
+    "solver",
+    "analytic",
+    "tolerance",
+)
+#: the env hooks the filter needs (see safe_envs.multiagent.swarm_v0)
+HOOKS = ("safety_rows", "action_to_input", "input_to_action", "input_dim", "control_period")
+
+
+class SharedSafetyFilter(BaseParallelWrapper):
+    """Filter the joint action of all agents through shared corrective control (ch. 5).
+
+    Each step: the agents' actions become physical nominal inputs
+    (``action_to_input``), the env linearizes its environmental and inter-agent constraints
+    (``safety_rows``, culled to the pairs that can come close), the priorities and priority
+    communities are set (below), :class:`~safe_envs.control.shared.SharedCorrectiveControl`
+    returns the safe inputs, and the env is stepped with the actions that apply them.
+
+    Args:
+        env: a safe_envs multi-agent ParallelEnv (``swarm_v0``, ``dual_arm_v0``).
+        method: ``"invariance"`` (sampled-time invariance control, sec. 3.2.2, by default)
+            or ``"cbf"`` (sec. 3.3).
+        sharing: ``"distributed"`` (Theorem 5.1, with priorities), ``"centralized"``
+            (sec. 5.1.1) or ``"independent"`` (every agent enforces every constraint alone).
+        sampled: invariance control in sampled time with T_A = the env's control period.
+        communities: how priorities map to priority communities (Def. 5.2): None -- every
+            distinct priority value is its own community (the lowest evades alone);
+            ``"shared"`` -- one community, the effort is split by the weights (5.6); or the
+            boundaries s_0 < s_1 < ... of Def. 5.2.
+        priority_weights: the weights omega of the priority shares (5.9) as a
+            :class:`~safe_envs.control.priorities.PriorityWeights` or mapping criterion ->
+            weight. The criteria are the env's task priorities (``"task"``), the number of
+            nearly active constraints (Def. 5.7) of each agent, and whatever the env's
+            ``priority_criteria()`` gives (external force, joint limits, manipulability).
+            None: the task priorities alone.
+        trap_handling: Algorithm 2 when an agent is trapped (distributed only; traps are
+            detected by Farkas' lemma, Theorem 5.2, and reported either way).
+        hold_communities: keep re-assigned communities while the emergency community stays
+            nearly active (see :class:`~safe_envs.control.shared.SharedCorrectiveControl`).
+        threshold: |Phi_th| of the nearly active constraints (Def. 5.7), Table 5.2: 0.05 m.
+        cull: build inter-agent rows only for pairs that can come close this step.
+        record_time: put the wall-clock filter time into the infos (off where infos must
+            repeat exactly).
+        **params: ``gamma``, ``mu``, ``zeta_a``, ``zeta_b`` (a number or a mapping from
+            constraint group to number; the env's ``filter_defaults`` otherwise),
+            ``input_limit`` (bound on each input component, see
+            :class:`~safe_envs.control.shared.SharedCorrectiveControl`), ``solver``,
+            ``analytic``, ``tolerance``.
+
+    ``infos[agent]["safety"]``: ``intervened``, ``correction_norm``, ``conditions``,
+    ``feasible``, ``fallback``, ``priority``, ``community``, ``weight_share`` (mean weight
+    w_ij of its shared conditions), ``trapped`` (before re-assignment), ``reassigned``,
+    ``nominal_input``, ``applied_input``, ``solve_time`` (the whole filter call [s]) and
+    ``method`` / ``sharing``. ``last_report`` keeps the full
+    :class:`~safe_envs.control.shared.SharedReport`.
+    """
+
+    def __init__(
+        self,
+        env: ParallelEnv,
+        method: str = "invariance",
+        sharing: str = "distributed",
+        sampled: bool = True,
+        communities: str | Sequence[float] | None = None,
+        priority_weights: PriorityWeights | Mapping[str, float] | None = None,
+        trap_handling: bool = True,
+        hold_communities: bool = True,
+        threshold: float = 0.05,
+        cull: bool = True,
+        record_time: bool = True,
+        **params: Any,
+    ):
+        super().__init__(env)
+        base = env.unwrapped
+        for hook in HOOKS:
+            if not hasattr(base, hook):
+                raise TypeError(
+                    f"SharedSafetyFilter needs a safe_envs multi-agent env (one with {hook!r});"
+                    f" got {type(base).__name__}"
+                )
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        if sharing not in SHARING:
+            raise ValueError(f"sharing must be one of {SHARING}, got {sharing!r}")
+        unknown = set(params) - set(PASSED_ON)
+        if unknown:
+            raise TypeError(
+                f"SharedSafetyFilter got unknown parameters {sorted(unknown)}; it takes "
+                f"{sorted(PASSED_ON)} besides its named arguments"
+            )
+        if isinstance(communities, str) and communities != "shared":
+            raise ValueError(
+                f"communities must be None, 'shared' or community boundaries, got {communities!r}"
+            )
+        self.boundaries = (0.0, np.inf) if communities == "shared" else communities
+        if self.boundaries is not None:
+            priority_communities(np.ones(1), self.boundaries)  # checks the boundaries now
+        self.priority_weights = _priority_weights(priority_weights)
+        settings = dict(base.filter_defaults(method)) if hasattr(base, "filter_defaults") else {}
+        if not sampled or method == "cbf":
+            settings.pop("sampling_time", None)
+        elif "sampling_time" not in settings:
+            settings["sampling_time"] = base.control_period
+        settings.update(params)
+        self.method, self.sharing = method, sharing
+        self.threshold = float(threshold)
+        self.cull = bool(cull)
+        self.record_time = bool(record_time)
+        self.control = SharedCorrectiveControl(
+            len(base.possible_agents),
+            base.input_dim,
+            method=method,
+            sharing=sharing,
+            trap_handling=trap_handling,
+            hold_communities=hold_communities,
+            threshold=threshold,
+            **settings,
+        )
+        self.settings = settings
+        self.last_report = None
+        self.last_time: float | None = None
+
+    def _priorities(self, base, rows) -> np.ndarray:
+        task = np.asarray(getattr(base, "priorities", np.ones(self.control.n)), dtype=float)
+        if self.priority_weights is None:
+            return task
+        criteria = {"task": task}
+        weights = self.priority_weights
+        if weights.get("nearly_active", 0.0) > 0:
+            gamma = self.control._per_row("gamma", rows.groups)
+            phi = invariance_function(rows.derivatives, rows.relative_degree, gamma)
+            criteria["nearly_active"] = nearly_active_count(phi, rows.involved(), self.threshold)
+        if hasattr(base, "priority_criteria"):
+            criteria.update(base.priority_criteria())
+        # Criteria the weights leave out do not count; a weight without its criterion raises.
+        return priority_shares({k: v for k, v in criteria.items() if k in weights}, weights)
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        self.control.reset()
+        self.last_report = None
+        self.last_time: float | None = None
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, actions: dict):
+        base = self.env.unwrapped
+        u_nominal = base.action_to_input(actions)
+        start = time.perf_counter()
+        if self.cull and _culls(base):
+            gamma = self.control._parameters["gamma"]
+            decel = -max(gamma.values()) if isinstance(gamma, dict) else -gamma
+            rows = base.safety_rows(deceleration=decel, threshold=self.threshold)
+        else:
+            rows = base.safety_rows()
+        priorities = self._priorities(base, rows)
+        communities = priority_communities(priorities, self.boundaries)
+        u_safe, report = self.control.filter(u_nominal, rows, priorities, communities)
+        elapsed = time.perf_counter() - start if self.record_time else None
+        self.last_time = elapsed
+        self.last_report = report
+        observations, rewards, terminations, truncations, infos = self.env.step(
+            base.input_to_action(u_safe)
+        )
+        for j, name in enumerate(base.possible_agents):
+            if name not in infos:
+                continue
+            safety = report.agent(j)
+            safety.update(
+                nominal_input=u_nominal[j],
+                applied_input=u_safe[j],
+                solve_time=elapsed,
+                method=self.method,
+                sharing=self.sharing,
+            )
+            infos[name]["safety"] = safety
+        return observations, rewards, terminations, truncations, infos
+
+
+def _culls(base) -> bool:
+    """Whether the env's safety_rows can cull pairs (takes a deceleration)."""
+    import inspect
+
+    return "deceleration" in inspect.signature(base.safety_rows).parameters
+
+
+def _priority_weights(value) -> dict[str, float] | None:
+    if value is None:
+        return None
+    if isinstance(value, PriorityWeights):
+        return value.as_dict()
+    if isinstance(value, Mapping):
+        return {str(k): float(v) for k, v in value.items()}
+    raise ValueError(f"priority_weights must be PriorityWeights or a mapping, got {value!r}")
