@@ -7,8 +7,12 @@ times what the wrapper does each step: building the culled constraint rows
 (``safety_rows``) and the filter call. All configurations are stepped in turns, a block of
 steps each per round, so that a slow phase of this noisy machine hits all of them alike; an
 episode that ends is reset with the next seed. Printed: median and 90th percentile per
-step, per agent, the mean number of conditions, and the growth of the median between
-consecutive sizes next to the growth of n (linear growth: equal ratios).
+step, per agent, the mean number of conditions (rows that bind or may bind this step) and the
+time per condition, and the growth of the median between consecutive sizes next to the
+growth of n and of the conditions. The random layouts keep the density of agents fixed, but
+their goals spread over an arena that grows with sqrt(n), so larger swarms travel farther,
+meet more often and have more conditions per agent: the work per condition is the measure of
+how the filter itself scales.
 
 Usage::
 
@@ -93,23 +97,26 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\nper-step filter time (safety_rows + filter), {args.steps} steps per row")
     header = (
         f"{'n':>6} {'sharing':<12} {'median ms':>10} {'p90 ms':>8} {'us/agent':>9} "
-        f"{'conditions':>10} {'growth':>7} {'n growth':>8}"
+        f"{'conditions':>10} {'us/cond.':>9} {'growth':>7} {'n growth':>8} {'cond. growth':>12}"
     )
     print(header)
     print("-" * len(header))
-    previous: dict[str, tuple[int, float]] = {}
+    previous: dict[str, tuple[int, float, float]] = {}
     for run in runs:
         t = np.asarray(run.times)
         median = float(np.median(t))
-        growth = n_growth = ""
+        conditions = float(np.mean(run.conditions))
+        growth = n_growth = c_growth = ""
         if run.sharing in previous:
-            n0, m0 = previous[run.sharing]
+            n0, m0, c0 = previous[run.sharing]
             growth, n_growth = f"{median / m0:7.1f}", f"{run.n / n0:8.1f}"
-        previous[run.sharing] = (run.n, median)
+            c_growth = f"{conditions / c0:12.1f}" if c0 > 0 else ""
+        previous[run.sharing] = (run.n, median, conditions)
+        per_condition = f"{1e6 * median / conditions:9.1f}" if conditions > 0 else ""
         print(
             f"{run.n:>6} {run.sharing:<12} {1e3 * median:>10.3f} "
             f"{1e3 * np.percentile(t, 90):>8.3f} {1e6 * median / run.n:>9.1f} "
-            f"{np.mean(run.conditions):>10.1f} {growth:>7} {n_growth:>8}"
+            f"{conditions:>10.1f} {per_condition:>9} {growth:>7} {n_growth:>8} {c_growth:>12}"
         )
     print(
         "\nTargets (issue 5): distributed n = 100 under 5 ms, n = 1000 under 50 ms, growth "

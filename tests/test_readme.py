@@ -37,3 +37,8 @@ def test_readme_examples_run():
 def test_uncertainty_guide_examples_run():
     """docs/uncertainty.md's examples, the same way."""
     run_python_blocks(README.parent / "docs" / "uncertainty.md", 2)
+
+
+def test_multiagent_guide_examples_run():
+    """docs/multiagent.md's examples, the same way."""
+    run_python_blocks(README.parent / "docs" / "multiagent.md", 2)

@@ -52,10 +52,17 @@ from .agent_rows import AgentRows, agent_inputs
 from .barrier import barrier_conditions
 from .corrective import METHODS, _sampled_pseudo_input
 from .invariance import corrective_pseudo_input, invariance_function
+from .planar import project_polygons
 from .projection import Projector
 from .sampled import max_invariance_over_interval
 from .sharing import AFFECTED_TOLERANCE, check_priorities
-from .traps import TrapState, assign_communities, nearly_active, trap_certificate
+from .traps import (
+    TrapState,
+    assign_communities,
+    emergency_communities,
+    nearly_active,
+    trap_certificate,
+)
 
 SHARING = ("distributed", "centralized", "independent")
 _BIG = np.iinfo(np.int64).max
@@ -465,34 +472,56 @@ class _StepState:
         return self._with_trap_handling(conditions)
 
     def _with_trap_handling(self, conditions: _Conditions) -> _Solution:
-        """Algorithm 2 around the distributed solution (sec. 5.2.2)."""
-        last: dict[str, _Solution] = {}
+        """Algorithm 2 around the distributed solution (sec. 5.2.2).
 
-        def detect(communities: np.ndarray) -> TrapState:
-            solution = self._distributed(conditions, communities, detect_traps=True)
-            last["solution"] = solution
-            last["communities"] = np.asarray(communities).copy()
-            return TrapState(solution.trapped, solution.severity, solution.certificates)
-
-        first = detect(self.levels)
+        The agent graph joins the agents of nearly active inter-agent rows (Def. 5.7) and of
+        the shared rows that are conditions this step, so no condition links a member of an
+        emergency community to an outsider: re-assigning members' communities changes no
+        outsider's conditions, and each round re-solves the members only.
+        """
+        # Algorithm 1 solves several times per step: later solves start from the
+        # communities an earlier one assigned.
+        start = self.communities
+        first = self._distributed(conditions, start, detect_traps=True)
         if not first.trapped.any():
-            return last["solution"]
-        self.trapped_before = first.trapped.copy()
-        self.certificates = dict(first.certificates)
+            return first
+        self.trapped_before = self.trapped_before | first.trapped
+        self.certificates.update(first.certificates)
         rows = self.rows
         near = nearly_active(self.phi, self.control.threshold) & rows.shared()
-        pairs = _agent_pairs(rows.agents[near])
-        assignment = assign_communities(self.levels, pairs, detect)
-        solution = last["solution"]
+        in_conditions = (conditions.agents >= 0).sum(axis=1) > 1
+        pairs = np.concatenate(
+            (_agent_pairs(rows.agents[near]), _agent_pairs(conditions.agents[in_conditions]))
+        )
+        members = emergency_communities(self.control.n, pairs, first.trapped) >= 0
+        touches = (
+            members[np.where(conditions.agents >= 0, conditions.agents, 0)]
+            & (conditions.agents >= 0)
+        ).any(axis=1)
+        sub = _Conditions(
+            conditions.blocks[touches],
+            conditions.agents[touches],
+            conditions.g[touches],
+            conditions.row[touches],
+        )
+        last: dict[str, object] = {}
+
+        def detect(communities: np.ndarray) -> TrapState:
+            solution = _merged(
+                first, self._distributed(sub, communities, detect_traps=True), members
+            )
+            last["solution"], last["communities"] = solution, np.asarray(communities).copy()
+            return TrapState(solution.trapped, solution.severity, solution.certificates)
+
+        assignment = assign_communities(start, pairs, detect)
         if not np.array_equal(last["communities"], assignment.communities):
             detect(assignment.communities)
-            solution = last["solution"]
         self.communities = assignment.communities
         self.emergency = assignment.emergency
         self.rounds = assignment.rounds
         if self.control.hold and (assignment.emergency >= 0).any():
             self.control._held = (assignment.communities.copy(), assignment.emergency >= 0)
-        return solution
+        return last["solution"]
 
     def _distributed(self, conditions: _Conditions, levels, detect_traps: bool = False):
         """The conditions (5.4) per agent, solved from the highest community down."""
@@ -582,6 +611,8 @@ class _StepState:
             result.u[j[ok]] = u[ok]
             todo = violated.copy()
             todo[np.flatnonzero(single)[ok]] = False
+        if control.m == 2 and todo.any():
+            todo = self._planar(result, G, h, agents, starts, counts, todo)
         projector = control.projector(control.m)
         environmental = self.environmental
         memo = self.memo
@@ -606,6 +637,31 @@ class _StepState:
                 result.feasible[j] = False
                 result.fallback[j] = fallback
         return result
+
+    def _planar(self, result, G, h, agents, starts, counts, todo) -> np.ndarray:
+        """Two-dimensional inputs: every agent of ``todo`` at once (:mod:`.planar`).
+
+        Returns the agents left for the general projection: those whose conditions (with the
+        input bounds) admit no input -- trapped, to be certified by Farkas' lemma there.
+        """
+        limit = self.control.input_limit
+        index = np.flatnonzero(todo)
+        width = int(counts[index].max())
+        slot = np.arange(width)
+        valid = slot[None, :] < counts[index, None]
+        take = np.where(valid, starts[index, None] + slot[None, :], 0)
+        Gp = np.where(valid[..., None], G[take], 0.0)
+        hp = np.where(valid, h[take], 0.0)
+        if limit is not None:
+            box = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+            Gp = np.concatenate((Gp, np.broadcast_to(box, (index.size, 4, 2))), axis=1)
+            hp = np.concatenate((hp, np.full((index.size, 4), limit)), axis=1)
+            valid = np.concatenate((valid, np.ones((index.size, 4), dtype=bool)), axis=1)
+        u, found = project_polygons(self.u_no[agents[index]], Gp, hp, valid, self.control.tolerance)
+        result.u[agents[index[found]]] = u[found]
+        left = todo.copy()
+        left[index[found]] = False
+        return left
 
     def _trap(self, G: np.ndarray, h: np.ndarray) -> tuple[bool, np.ndarray]:
         """Theorem 5.2 for one agent's conditions (and its input bounds): trapped, rows."""
@@ -673,6 +729,22 @@ class _AgentConditions:
     h: np.ndarray
     weight: np.ndarray  # w_ij for shared rows, nan for environmental ones
     row: np.ndarray
+
+
+def _merged(base: _Solution, update: _Solution, members: np.ndarray) -> _Solution:
+    """``base`` with the entries of ``members`` taken from ``update``."""
+    out = _Solution(
+        np.where(members[:, None], update.u, base.u),
+        np.where(members, update.feasible, base.feasible),
+        [u if m else b for b, u, m in zip(base.fallback, update.fallback, members, strict=True)],
+        np.where(members, update.weight, base.weight),
+        np.where(members, update.conditions, base.conditions),
+        np.where(members, update.trapped, base.trapped),
+        np.where(members, update.severity, base.severity),
+        {j: c for j, c in base.certificates.items() if not members[j]},
+    )
+    out.certificates.update({j: c for j, c in update.certificates.items() if members[j]})
+    return out
 
 
 def _agent_pairs(agents: np.ndarray) -> np.ndarray:

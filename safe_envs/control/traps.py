@@ -352,17 +352,22 @@ def proximity(
     edges = _edges(n_agents, pairs)
     free = _agent_mask(free, n_agents, "free")
     members = _agent_mask(members, n_agents, "members")
-    inside = edges[members[edges[:, 0]] & members[edges[:, 1]]]
-    sources = np.flatnonzero(free & members)
     result = np.full(n_agents, n_agents, dtype=np.int64)
-    if sources.size == 0:
+    if not (free & members).any():
         return result
-    # One search from a virtual node n_agents joined to every free member.
-    virtual = np.column_stack((np.full(sources.size, n_agents), sources))
-    graph = _graph(n_agents + 1, np.vstack((inside, virtual)))
-    hops = shortest_path(graph, directed=False, unweighted=True, indices=n_agents)[:n_agents]
-    reached = np.isfinite(hops) & members
-    result[reached] = hops[reached].astype(np.int64) - 1
+    # The search runs on the members only (relabelled 0..k-1), from a virtual node k joined
+    # to every free member.
+    index = np.flatnonzero(members)
+    k = index.size
+    local = np.full(n_agents, -1, dtype=np.int64)
+    local[index] = np.arange(k)
+    inside = local[edges[members[edges[:, 0]] & members[edges[:, 1]]]]
+    sources = local[np.flatnonzero(free & members)]
+    virtual = np.column_stack((np.full(sources.size, k), sources))
+    graph = _graph(k + 1, np.vstack((inside.reshape(-1, 2), virtual)))
+    hops = shortest_path(graph, directed=False, unweighted=True, indices=k)[:k]
+    reached = np.isfinite(hops)
+    result[index[reached]] = hops[reached].astype(np.int64) - 1
     return result
 
 
@@ -465,4 +470,3 @@ def _grow(n, edges, emergency, trapped):
     new = (extra >= 0) & (emergency < 0)
     grown[new] = extra[new] + emergency.max() + 1
     return grown
-

@@ -119,6 +119,16 @@ class IiwaArm:
         )
         return np.array(q)
 
+    def solve_pose(self, target: np.ndarray, seed: np.ndarray, passes: int = 30) -> np.ndarray:
+        """Joint angles that put the flange at ``target``, starting from ``seed`` (the arm is
+        left there). PyBullet's IK is one damped least-squares pass per call."""
+        q = seed
+        for _ in range(passes):
+            self.reset(q)
+            q = self.inverse_kinematics(target)
+        self.reset(q)
+        return q
+
     def position_control(
         self, q_target: np.ndarray, dq_target: np.ndarray | None = None, gain: float = 1.0
     ) -> None:

@@ -150,7 +150,7 @@ class SafeReachEnv(SafeEnv):
         )
         self._inverse_mass = np.eye(3) / self.virtual_mass
         self._zero = np.zeros(3)
-        self._centre_pose = self._solve_pose((WORKSPACE_LOWER + WORKSPACE_UPPER) / 2, REST_POSE)
+        self._centre_pose = self.arm.solve_pose((WORKSPACE_LOWER + WORKSPACE_UPPER) / 2, REST_POSE)
         self._build_markers()
         self.time = 0.0
         self.desired_position = np.zeros(3)
@@ -158,13 +158,6 @@ class SafeReachEnv(SafeEnv):
         self.end_effector = np.zeros(3)
         self.goal = np.zeros(3)
         self.push = np.zeros(3)
-
-    def _solve_pose(self, target: np.ndarray, seed: np.ndarray) -> np.ndarray:
-        q = seed
-        for _ in range(30):  # PyBullet's IK is one damped least-squares pass per call
-            self.arm.reset(q)
-            q = self.arm.inverse_kinematics(target)
-        return q
 
     def _build_markers(self) -> None:
         sim = self.sim
@@ -181,7 +174,7 @@ class SafeReachEnv(SafeEnv):
         rng = self.np_random
         self.time = 0.0
         start = rng.uniform(WORKSPACE_LOWER + 0.05, WORKSPACE_UPPER - 0.05)
-        q = self._solve_pose(start, self._centre_pose)
+        q = self.arm.solve_pose(start, self._centre_pose)
         self.arm.reset(q)
         self.arm.position_control(q)
         self.end_effector = self.arm.flange_position()

@@ -258,9 +258,9 @@ class DualArmParallelEnv(ParallelEnv):
             for _ in self.arms
         )
         centre = 0.5 * (WORKSPACE_LOWER + WORKSPACE_UPPER)
-        self._centre_poses = [self._solve_pose(arm, centre, REST_POSE) for arm in self.arms]
+        self._centre_poses = [arm.solve_pose(centre, REST_POSE) for arm in self.arms]
         self._start_poses = [
-            self._solve_pose(arm, start, seed)
+            arm.solve_pose(start, seed)
             for arm, start, seed in zip(self.arms, THESIS_START, self._centre_poses, strict=True)
         ]
         self._build_markers()
@@ -294,16 +294,6 @@ class DualArmParallelEnv(ParallelEnv):
             raise ValueError(f"priorities must be 2 numbers (left, right), got {c}")
         self._priorities = c
 
-    @staticmethod
-    def _solve_pose(arm: IiwaArm, target: np.ndarray, seed: np.ndarray) -> np.ndarray:
-        """Joint angles that put ``arm``'s flange at ``target`` (the arm is left there)."""
-        q = seed
-        for _ in range(30):  # PyBullet's IK is one damped least-squares pass per call
-            arm.reset(q)
-            q = arm.inverse_kinematics(target)
-        arm.reset(q)
-        return q
-
     def _build_markers(self) -> None:
         sim = self.sim
         sim.add_box_edges(WORKSPACE_LOWER, WORKSPACE_UPPER, WORKSPACE_RGBA)
@@ -332,7 +322,7 @@ class DualArmParallelEnv(ParallelEnv):
         else:
             starts = self._separated_points(rng)
             poses = [
-                self._solve_pose(arm, start, seed)
+                arm.solve_pose(start, seed)
                 for arm, start, seed in zip(self.arms, starts, self._centre_poses, strict=True)
             ]
             self.goals = self._separated_points(rng)

@@ -30,7 +30,8 @@ goal - p, and for the ``neighbours`` nearest other agents their relative positio
 velocity (zero-padded). Reward: progress toward the goal [m] minus 0.01 ||action||^2, plus 1
 on arrival. An episode ends when every agent is within ``goal_tolerance`` of its goal
 (terminated) or after ``max_cycles`` steps (truncated). ``info[agent]`` has ``cost`` (the
-violated constraints involving the agent), ``at_goal`` and ``distance_to_goal``.
+violated constraints involving the agent), ``at_goal`` and ``distance_to_goal`` (not in
+``"trap"`` and ``"corners"``, whose agents have constant pushes instead of goals).
 """
 
 from __future__ import annotations
@@ -267,7 +268,7 @@ class SwarmParallelEnv(ParallelEnv):
     def input_to_action(self, u: np.ndarray) -> dict[str, np.ndarray]:
         """The actions that :meth:`action_to_input` turns into the accelerations ``u``."""
         a = np.asarray(u, dtype=float) / self.max_acceleration
-        return {name: a[i].astype(np.float32) for i, name in enumerate(self.possible_agents)}
+        return {name: a[i].copy() for i, name in enumerate(self.possible_agents)}  # exact
 
     def nominal_inputs(self) -> np.ndarray:
         """``(n, 2)`` nominal accelerations: Table 5.2's constant ones in ``"trap"`` and
@@ -386,30 +387,58 @@ class SwarmParallelEnv(ParallelEnv):
         return AgentRows.stack(parts)
 
     def _near_pairs(self, deceleration, threshold) -> tuple[np.ndarray, np.ndarray]:
-        """Pairs (i < j) to build rows for, and their index in constraint_values()."""
+        """Pairs (i < j) to build rows for, and their index in constraint_values().
+
+        A pair is kept when d - 2 r_ag <= reach(||v_i - v_j||), reach(w) = |threshold| +
+        w^2 / (2 deceleration) + 2 w T + 0.1 r_ag: w bounds |h'|, so Phi = h + h'^2/(2 |gamma|)
+        cannot come within the threshold of zero during the step otherwise. Candidates come
+        from each agent's own radius reach(2 ||v_i||) (one of the two agents of a kept pair
+        has the larger one), so a few fast agents do not widen every agent's search.
+        """
         n = self.n
         if deceleration is None:
             return self._pairs, np.arange(len(self._pairs))
         if not deceleration > 0:
             raise ValueError(f"deceleration must be positive, got {deceleration!r}")
-        speed = 2.0 * float(np.sqrt(np.einsum("ij,ij->i", self.velocity, self.velocity).max()))
-        T = self.control_period
-        reach = abs(threshold) + speed * speed / (2.0 * deceleration) + 2.0 * speed * T
-        reach += 0.1 * self.radius
-        radius = 2.0 * self.radius + reach
+        p, v, T = self.position, self.velocity, self.control_period
+
+        def reach(w):
+            return abs(threshold) + w * w / (2.0 * deceleration) + 2.0 * w * T + 0.1 * self.radius
+
         if n <= _DENSE_AGENTS:  # all pairs at once is cheaper than a tree for few agents
-            p = self.position
-            d2 = np.sum((p[self._pairs[:, 0]] - p[self._pairs[:, 1]]) ** 2, axis=1)
-            keys = np.flatnonzero(d2 <= radius * radius)
-            return self._pairs[keys], keys
-        pairs = cKDTree(self.position).query_pairs(radius, output_type="ndarray")
+            pairs = self._pairs
+        else:
+            speed = np.sqrt(np.einsum("ij,ij->i", v, v))
+            radii = 2.0 * self.radius + reach(2.0 * speed)
+            tree = cKDTree(p)
+            # Most agents within the 90th percentile's radius in one query; the faster ones
+            # (a few) search their own, larger radius.
+            typical = float(np.percentile(radii, 90))
+            found = [tree.query_pairs(typical, output_type="ndarray")]
+            fast = np.flatnonzero(radii > typical)
+            if fast.size:
+                lists = tree.query_ball_point(p[fast], radii[fast], return_sorted=False)
+                counts = np.fromiter((len(f) for f in lists), dtype=np.int64, count=fast.size)
+                others = np.fromiter(
+                    (j for f in lists for j in f), dtype=np.int64, count=counts.sum()
+                )
+                found.append(np.column_stack((np.repeat(fast, counts), others)))
+            both = np.concatenate(found).astype(np.int64)
+            lo, hi = both.min(axis=1), both.max(axis=1)
+            unique = np.unique((lo * n + hi)[lo != hi])  # a pair may be found twice
+            pairs = np.column_stack((unique // n, unique % n))
         if pairs.shape[0] == 0:
             return np.zeros((0, 2), dtype=np.int64), np.zeros(0, dtype=np.int64)
-        pairs = np.sort(pairs, axis=1)
+        e = p[pairs[:, 0]] - p[pairs[:, 1]]
+        w = np.sqrt(
+            np.einsum("ij,ij->i", v[pairs[:, 0]] - v[pairs[:, 1]], v[pairs[:, 0]] - v[pairs[:, 1]])
+        )
+        limit = 2.0 * self.radius + reach(w)
+        near = np.einsum("ij,ij->i", e, e) <= limit * limit
+        pairs = pairs[near].astype(np.int64)
         i, j = pairs[:, 0], pairs[:, 1]
-        keys = i * n - i * (i + 1) // 2 + (j - i - 1)
-        order = np.argsort(keys)
-        return pairs[order].astype(np.int64), keys[order].astype(np.int64)
+        keys = i * n - i * (i + 1) // 2 + (j - i - 1)  # pdist's order; sorted as pairs are
+        return pairs, keys
 
     def render(self):
         if self.render_mode == "rgb_array":
@@ -447,6 +476,10 @@ class SwarmParallelEnv(ParallelEnv):
         violated = np.flatnonzero(h > self._tolerances)
         agents = self._row_agents[violated].reshape(-1)
         per_agent = np.bincount(agents[agents >= 0], minlength=self.n)
+        if self.layout.pushes.any():  # Table 5.2's push scenarios have no goals
+            return {
+                name: {"cost": int(per_agent[i])} for i, name in enumerate(self.possible_agents)
+            }
         return {
             name: {
                 "cost": int(per_agent[i]),

@@ -216,14 +216,17 @@ def test_independent_enforcement_is_more_conservative_than_shared(make, seed):
     assert outcome["independent"].mean_correction > 1.1 * outcome["centralized"].mean_correction
 
 
+@pytest.mark.parametrize(
+    "n", [8, pytest.param(16, marks=pytest.mark.slow)]
+)  # fmt: skip
 @pytest.mark.parametrize("noise", [0.0, 0.01])
-def test_antipodal_swap_of_eight_no_collision(make, noise):
+def test_antipodal_swap_no_collision(make, n, noise):
     """Antipodal swap at Table 5.1's T = 1 ms; exactly symmetric, distributed sharing
     deadlocks in the centre (every agent's share of every pair is blocked by the next one)."""
     outcome = {}
     for sharing in ("distributed", "centralized"):
         env = make(
-            {"sharing": sharing}, scenario="circle", n=8, start_noise=noise,
+            {"sharing": sharing}, scenario="circle", n=n, start_noise=noise,
             control_period=1e-3, max_cycles=12000,
         )  # fmt: skip
         m = run_episode(env, seed=1)
