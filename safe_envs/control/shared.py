@@ -84,7 +84,8 @@ class SharedReport:
         trapped: ``(n,)`` agents trapped (Def. 5.6) with the final communities.
         trapped_before: ``(n,)`` agents trapped with the given communities (trap events).
         communities: ``(n,)`` the priority communities used (after Algorithm 2).
-        reassigned: ``(n,)`` agents whose community Algorithm 2 changed this step.
+        reassigned: ``(n,)`` agents whose community differs from the given one (Algorithm 2,
+            this step or held from an earlier one).
         emergency: ``(n,)`` emergency community label (Def. 5.8), -1 for none.
         priorities: ``(n,)`` c_j used for the weights (5.6).
         weight: ``(n,)`` mean weight w_ij over the agent's shared conditions (nan if none).

@@ -80,8 +80,11 @@ class SwarmParallelEnv(ParallelEnv):
         "is_parallelizable": True,
         "render_fps": 50,
     }
-    #: h above this counts as a violation in ``info[agent]["cost"]`` (the sphere's O(T^3)
-    #: sampled-time prediction error for pairs, round-off for walls)
+    #: h above this counts as a violation in ``info[agent]["cost"]``: round-off for walls;
+    #: for pairs and obstacles the O(T^3) error of the sampled-time prediction (h'' held over
+    #: the period while the distance curves). Measured with the shared filter: <= 8.6e-5 m at
+    #: T = 1 ms (antipodal swaps of 8 and 16); at the default 10 ms up to 7.6e-4 m (random
+    #: layouts of 20) and 3.4e-4 m (antipodal swap of 16 with start noise)
     violation_tolerance: ClassVar[dict[str, float]] = {
         "agents": 1e-3,
         "walls": 1e-9,
@@ -406,7 +409,7 @@ class SwarmParallelEnv(ParallelEnv):
             return abs(threshold) + w * w / (2.0 * deceleration) + 2.0 * w * T + 0.1 * self.radius
 
         if n <= _DENSE_AGENTS:  # all pairs at once is cheaper than a tree for few agents
-            pairs = self._pairs
+            candidates = self._pairs
         else:
             speed = np.sqrt(np.einsum("ij,ij->i", v, v))
             radii = 2.0 * self.radius + reach(2.0 * speed)
@@ -424,21 +427,17 @@ class SwarmParallelEnv(ParallelEnv):
                 )
                 found.append(np.column_stack((np.repeat(fast, counts), others)))
             both = np.concatenate(found).astype(np.int64)
-            lo, hi = both.min(axis=1), both.max(axis=1)
-            unique = np.unique((lo * n + hi)[lo != hi])  # a pair may be found twice
-            pairs = np.column_stack((unique // n, unique % n))
-        if pairs.shape[0] == 0:
-            return np.zeros((0, 2), dtype=np.int64), np.zeros(0, dtype=np.int64)
-        e = p[pairs[:, 0]] - p[pairs[:, 1]]
-        w = np.sqrt(
-            np.einsum("ij,ij->i", v[pairs[:, 0]] - v[pairs[:, 1]], v[pairs[:, 0]] - v[pairs[:, 1]])
-        )
-        limit = 2.0 * self.radius + reach(w)
-        near = np.einsum("ij,ij->i", e, e) <= limit * limit
-        pairs = pairs[near].astype(np.int64)
-        i, j = pairs[:, 0], pairs[:, 1]
-        keys = i * n - i * (i + 1) // 2 + (j - i - 1)  # pdist's order; sorted as pairs are
-        return pairs, keys
+            candidates = np.sort(both[both[:, 0] != both[:, 1]], axis=1)
+        e = p[candidates[:, 0]] - p[candidates[:, 1]]
+        dv = v[candidates[:, 0]] - v[candidates[:, 1]]
+        limit = 2.0 * self.radius + reach(np.sqrt(np.einsum("ij,ij->i", dv, dv)))
+        near = candidates[np.einsum("ij,ij->i", e, e) <= limit * limit]
+        i, j = near[:, 0], near[:, 1]
+        keys = i * n - i * (i + 1) // 2 + (j - i - 1)  # pdist's order
+        if n > _DENSE_AGENTS:
+            keys = np.unique(keys)  # sorted; a pair may have been found from both ends
+            near = self._pairs[keys]
+        return near.astype(np.int64), keys.astype(np.int64)
 
     def render(self):
         if self.render_mode == "rgb_array":
