@@ -65,7 +65,6 @@ from typing import Any, ClassVar
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
-from pettingzoo.utils import parallel_to_aec, wrappers
 
 from ..control import Box, Kinematics, Spheres
 from ..control.agent_rows import AgentRows, agent_inputs
@@ -74,6 +73,7 @@ from ..envs.base import check_render_mode, require_positive
 from ..envs.human import SimulatedHuman
 from ..envs.iiwa import REST_POSE, IiwaArm
 from ..envs.simulation import GOAL_RGBA, HUMAN_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
+from ._constructors import pettingzoo_constructors
 
 __all__ = ["DualArmParallelEnv", "env", "parallel_env", "raw_env", "thesis_references"]
 
@@ -623,16 +623,4 @@ class DualArmParallelEnv(ParallelEnv):
             sim.move(self._push_bodies[j], self.end_effector[j] - 0.01 * self.pushes[j])
 
 
-def parallel_env(**kwargs) -> DualArmParallelEnv:
-    """The two arms as a ParallelEnv."""
-    return DualArmParallelEnv(**kwargs)
-
-
-def raw_env(**kwargs):
-    """The AEC form without PettingZoo's checking wrappers."""
-    return parallel_to_aec(parallel_env(**kwargs))
-
-
-def env(**kwargs):
-    """The AEC form with PettingZoo's usual wrappers (order enforcing)."""
-    return wrappers.OrderEnforcingWrapper(raw_env(**kwargs))
+parallel_env, raw_env, env = pettingzoo_constructors(DualArmParallelEnv)

@@ -41,7 +41,6 @@ from typing import Any, ClassVar
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
-from pettingzoo.utils import parallel_to_aec, wrappers
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import pdist
 
@@ -49,6 +48,7 @@ from ..control.agent_rows import AgentRows
 from ..control.sharing import check_priorities
 from ..envs.base import check_render_mode, require_positive
 from ..envs.simulation import GOAL_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
+from ._constructors import pettingzoo_constructors
 from .scenarios import SCENARIOS, layout
 
 __all__ = ["env", "parallel_env", "raw_env"]
@@ -493,16 +493,4 @@ class SwarmParallelEnv(ParallelEnv):
             self.sim.move(body, (*p, 0.05))
 
 
-def parallel_env(**kwargs) -> SwarmParallelEnv:
-    """The swarm as a ParallelEnv."""
-    return SwarmParallelEnv(**kwargs)
-
-
-def raw_env(**kwargs):
-    """The AEC form without PettingZoo's checking wrappers."""
-    return parallel_to_aec(parallel_env(**kwargs))
-
-
-def env(**kwargs):
-    """The AEC form with PettingZoo's usual wrappers (order enforcing)."""
-    return wrappers.OrderEnforcingWrapper(raw_env(**kwargs))
+parallel_env, raw_env, env = pettingzoo_constructors(SwarmParallelEnv)
