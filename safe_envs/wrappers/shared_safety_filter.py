@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import time
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -128,7 +129,8 @@ class SharedSafetyFilter(BaseParallelWrapper):
         settings.update(params)
         self.method, self.sharing = method, sharing
         self.threshold = float(threshold)
-        self.cull = bool(cull)
+        # Envs whose safety_rows take the filter's braking rate cull far pairs (swarm_v0).
+        self.cull = bool(cull) and "deceleration" in inspect.signature(base.safety_rows).parameters
         self.record_time = bool(record_time)
         self.control = SharedCorrectiveControl(
             len(base.possible_agents),
@@ -162,14 +164,14 @@ class SharedSafetyFilter(BaseParallelWrapper):
     def reset(self, seed: int | None = None, options: dict | None = None):
         self.control.reset()
         self.last_report = None
-        self.last_time: float | None = None
+        self.last_time = None
         return self.env.reset(seed=seed, options=options)
 
     def step(self, actions: dict):
         base = self.env.unwrapped
         u_nominal = base.action_to_input(actions)
         start = time.perf_counter()
-        if self.cull and _culls(base):
+        if self.cull:
             gamma = self.control._parameters["gamma"]
             decel = -max(gamma.values()) if isinstance(gamma, dict) else -gamma
             rows = base.safety_rows(deceleration=decel, threshold=self.threshold)
@@ -197,13 +199,6 @@ class SharedSafetyFilter(BaseParallelWrapper):
             )
             infos[name]["safety"] = safety
         return observations, rewards, terminations, truncations, infos
-
-
-def _culls(base) -> bool:
-    """Whether the env's safety_rows can cull pairs (takes a deceleration)."""
-    import inspect
-
-    return "deceleration" in inspect.signature(base.safety_rows).parameters
 
 
 def _priority_weights(value) -> dict[str, float] | None:
