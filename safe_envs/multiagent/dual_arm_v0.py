@@ -64,7 +64,6 @@ from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
-from pettingzoo import ParallelEnv
 
 from ..control import Box, Kinematics, Spheres
 from ..control.agent_rows import AgentRows, agent_inputs
@@ -74,6 +73,7 @@ from ..envs.human import SimulatedHuman
 from ..envs.iiwa import REST_POSE, IiwaArm
 from ..envs.simulation import GOAL_RGBA, HUMAN_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
 from ._constructors import pettingzoo_constructors
+from .base import SafeParallelEnv
 
 __all__ = ["DualArmParallelEnv", "env", "parallel_env", "raw_env", "thesis_references"]
 
@@ -114,7 +114,7 @@ def thesis_references(
     return position, velocity, acceleration
 
 
-class DualArmParallelEnv(ParallelEnv):
+class DualArmParallelEnv(SafeParallelEnv):
     """Two iiwa arms with a shared end-effector constraint (see the module docstring).
 
     Multi-agent safety contract (used by ``SharedSafetyFilter``): :attr:`n` agents with
@@ -302,14 +302,6 @@ class DualArmParallelEnv(ParallelEnv):
         self._target_bodies = [sim.add_sphere(0.015, GOAL_RGBA) for _ in "lr"]
         self._push_bodies = [sim.add_sphere(0.02, HUMAN_RGBA) for _ in "lr"]
 
-    # ------------------------------------------------------------------ spaces
-    def observation_space(self, agent: str) -> spaces.Box:
-        """The same space object for every agent and call (PettingZoo's convention)."""
-        return self._observation_space
-
-    def action_space(self, agent: str) -> spaces.Box:
-        return self._action_space
-
     # ------------------------------------------------------------------ API
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None:
@@ -375,11 +367,6 @@ class DualArmParallelEnv(ParallelEnv):
             return self.sim.render(target=(0.0, 0.0, 0.45), distance=1.6, yaw=30.0, pitch=-25.0)
         return None
 
-    def close(self) -> None:
-        sim = getattr(self, "sim", None)
-        if sim is not None:
-            sim.close()
-
     # ------------------------------------------------------------------ safety contract
     def action_to_input(self, actions: Mapping[str, Any]) -> np.ndarray:
         """Physical inputs u ``(2, 3)`` [N]: u_j = f_ext,j + ``max_force`` * action_j (3.75).
@@ -388,30 +375,7 @@ class DualArmParallelEnv(ParallelEnv):
         and the problem otherwise). Not clipped: a filter may need more than the policy's
         range.
         """
-        if not isinstance(actions, Mapping):
-            raise ValueError(
-                f"dual_arm_v0: actions must be a dict agent -> action, got {actions!r}"
-            )
-        missing = set(self.possible_agents) - set(actions)
-        if missing:
-            raise ValueError(f"dual_arm_v0: actions missing for {sorted(missing)}")
-        unknown = set(actions) - set(self.possible_agents)
-        if unknown:
-            raise ValueError(
-                f"dual_arm_v0: actions for unknown agents {sorted(map(str, unknown))}; "
-                f"agents: {self.possible_agents}"
-            )
-        out = np.empty((2, 3))
-        for i, name in enumerate(self.possible_agents):
-            a = np.asarray(actions[name], dtype=float)
-            if a.shape != (3,):
-                raise ValueError(
-                    f"dual_arm_v0: action of {name} must have shape (3,), got {a.shape}"
-                )
-            if not np.isfinite(a).all():
-                raise ValueError(f"dual_arm_v0: action of {name} contains NaN or inf: {a}")
-            out[i] = a
-        return self.pushes + self.max_force * out
+        return self.pushes + self.max_force * self.stacked_actions(actions)
 
     def input_to_action(self, u: np.ndarray) -> dict[str, np.ndarray]:
         """The actions that make :meth:`step` apply the physical inputs ``u`` ``(2, 3)`` [N]:

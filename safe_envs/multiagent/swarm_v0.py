@@ -40,7 +40,6 @@ from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
-from pettingzoo import ParallelEnv
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import pdist
 
@@ -49,6 +48,7 @@ from ..control.sharing import check_priorities
 from ..envs.base import check_render_mode, require_positive
 from ..envs.simulation import GOAL_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
 from ._constructors import pettingzoo_constructors
+from .base import SafeParallelEnv
 from .scenarios import SCENARIOS, layout
 
 __all__ = ["env", "parallel_env", "raw_env"]
@@ -57,7 +57,7 @@ __all__ = ["env", "parallel_env", "raw_env"]
 _DENSE_AGENTS = 64
 
 
-class SwarmParallelEnv(ParallelEnv):
+class SwarmParallelEnv(SafeParallelEnv):
     """The swarm as a PettingZoo ParallelEnv (see the module docstring).
 
     Args:
@@ -198,14 +198,6 @@ class SwarmParallelEnv(ParallelEnv):
             sim.add_cylinder(self.goal_tolerance, 0.01, GOAL_RGBA) for _ in range(self.n)
         ]
 
-    # ------------------------------------------------------------------ spaces
-    def observation_space(self, agent: str) -> spaces.Box:
-        """The same space object for every agent and call (PettingZoo's convention)."""
-        return self._observation_space
-
-    def action_space(self, agent: str) -> spaces.Box:
-        return self._action_space
-
     # ------------------------------------------------------------------ API
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None:
@@ -255,18 +247,7 @@ class SwarmParallelEnv(ParallelEnv):
 
     def action_to_input(self, actions: dict) -> np.ndarray:
         """``(n, 2)`` accelerations for a dict agent -> action (checked: keys, shape, NaN)."""
-        missing = set(self.agents) - set(actions)
-        if missing:
-            raise ValueError(f"swarm_v0: actions missing for {sorted(missing)}")
-        out = np.empty((self.n, 2))
-        for i, name in enumerate(self.possible_agents):
-            a = np.asarray(actions[name], dtype=float)
-            if a.shape != (2,):
-                raise ValueError(f"swarm_v0: action of {name} must have shape (2,), got {a.shape}")
-            if not np.isfinite(a).all():
-                raise ValueError(f"swarm_v0: action of {name} contains NaN or inf: {a}")
-            out[i] = a
-        return self.max_acceleration * out
+        return self.max_acceleration * self.stacked_actions(actions)
 
     def input_to_action(self, u: np.ndarray) -> dict[str, np.ndarray]:
         """The actions that :meth:`action_to_input` turns into the accelerations ``u``."""
@@ -445,11 +426,6 @@ class SwarmParallelEnv(ParallelEnv):
             L = self.layout.arena
             return self.sim.render(target=(0.0, 0.0, 0.0), distance=2.6 * L, yaw=0.0, pitch=-89.0)
         return None
-
-    def close(self) -> None:
-        sim = getattr(self, "sim", None)
-        if sim is not None:
-            sim.close()
 
     # ------------------------------------------------------------------ helpers
     def _observations(self) -> dict[str, np.ndarray]:

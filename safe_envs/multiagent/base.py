@@ -1,0 +1,62 @@
+"""What the multi-agent envs share: spaces as PettingZoo wants them, checked joint actions,
+closing their PyBullet client."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+
+class SafeParallelEnv(ParallelEnv):
+    """Base of ``swarm_v0`` and ``dual_arm_v0``: subclasses set ``_observation_space``,
+    ``_action_space`` (one Box for every agent) and ``sim``."""
+
+    _observation_space: spaces.Box
+    _action_space: spaces.Box
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        """The same space object for every agent and call (PettingZoo's convention)."""
+        return self._observation_space
+
+    def action_space(self, agent: str) -> spaces.Box:
+        return self._action_space
+
+    def stacked_actions(self, actions: Mapping[str, Any]) -> np.ndarray:
+        """``(n, k)`` array of the agents' actions, in ``possible_agents`` order.
+
+        ValueError naming the agent and the problem for a missing or unknown agent, a wrong
+        shape, NaN or inf. Not clipped: a filter may need more than the policy's range.
+        """
+        name = self.metadata["name"]
+        if not isinstance(actions, Mapping):
+            raise ValueError(f"{name}: actions must be a dict agent -> action, got {actions!r}")
+        missing = set(self.possible_agents) - set(actions)
+        if missing:
+            raise ValueError(f"{name}: actions missing for {sorted(missing)}")
+        unknown = set(actions) - set(self.possible_agents)
+        if unknown:
+            raise ValueError(
+                f"{name}: actions for unknown agents {sorted(map(str, unknown))}; "
+                f"agents: {self.possible_agents}"
+            )
+        shape = self._action_space.shape
+        out = np.empty((len(self.possible_agents), *shape))
+        for i, agent in enumerate(self.possible_agents):
+            a = np.asarray(actions[agent], dtype=float)
+            if a.shape != shape:
+                raise ValueError(
+                    f"{name}: action of {agent} must have shape {shape}, got {a.shape}"
+                )
+            if not np.isfinite(a).all():
+                raise ValueError(f"{name}: action of {agent} contains NaN or inf: {a}")
+            out[i] = a
+        return out
+
+    def close(self) -> None:
+        sim = getattr(self, "sim", None)
+        if sim is not None:
+            sim.close()
