@@ -599,9 +599,10 @@ class _StepState:
         if limit is not None:
             violated |= (np.abs(self.u_no[agents]) > limit).any(axis=1)
         todo = violated
-        single = violated & (counts == 1)
+        # One condition, and the nominal input violates it (not just the input limit).
+        single = violated & (counts == 1) & (residual[starts] > tol[starts])
         if single.any():
-            # One condition: the analytic projection (3.38), accepted within the input limit.
+            # The analytic projection (3.38), accepted within the input limit.
             j, first = agents[single], starts[single]
             row_G, excess = G[first], residual[first]
             norm2 = np.einsum("qm,qm->q", row_G, row_G)

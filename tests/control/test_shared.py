@@ -307,3 +307,15 @@ def test_bad_calls_are_named():
     grouped = SharedCorrectiveControl(4, 2, gamma={"walls": -1.0})
     with pytest.raises(ValueError, match="no value for the constraint groups"):
         grouped.filter(u_no, rows)
+
+
+def test_a_nominal_input_beyond_the_limit_is_clipped_not_moved_onto_its_condition():
+    # One active condition u_x <= -1 (Phi > 0: z_c = gamma = -1) that the nominal input
+    # satisfies, and a nominal input beyond the limit: the nearest admissible input is the
+    # clipped nominal input (-5, 0), not the point (-1, 0) on the condition's line.
+    rows = AgentRows([[-1e-3, 1.0]], [[[1.0, 0.0], [0.0, 0.0]]], [[0, -1]], [0.0], 2, 2, ["walls"])
+    control = SharedCorrectiveControl(2, 2, gamma=-1.0, input_limit=5.0)
+    u_no = np.array([[-30.0, 0.0], [0.0, 0.0]])
+    u, report = control.filter(u_no, rows)
+    assert report.active[0]
+    np.testing.assert_allclose(u[0], [-5.0, 0.0])
