@@ -30,7 +30,7 @@ class AgentRows:
         relative_degree: ``(l,)`` r_i (the same for every agent, Assumption 5.1).
         groups: ``(l,)`` constraint group labels (e.g. ``"agents"``, ``"walls"``).
         keys: ``(l,)`` integer labels the env uses to name each row (e.g. the index of the
-            row in ``constraint_values()``), kept through :meth:`subset`.
+            row in ``constraint_values()``).
         n_agents: n.
     """
 
@@ -139,18 +139,6 @@ class AgentRows:
         """``(l,)`` sum_j alpha_ij^T u_j for the stacked inputs ``u`` of shape ``(n, m)``."""
         safe = np.where(self.agents >= 0, self.agents, 0)
         return np.einsum("lkm,lkm->l", self.a, u[safe])
-
-    def subset(self, mask) -> AgentRows:
-        return AgentRows.trusted(
-            self.derivatives[mask],
-            self.a[mask],
-            self.agents[mask],
-            self.b[mask],
-            self.relative_degree[mask],
-            self.n_agents,
-            self.groups[mask],
-            self.keys[mask],
-        )
 
     @staticmethod
     def stack(parts: Sequence[AgentRows]) -> AgentRows:

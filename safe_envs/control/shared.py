@@ -39,6 +39,7 @@ wall (measured: 1.2e5 m/s^2 in Fig. 5.8b's corners). With the limit such an agen
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -284,8 +285,7 @@ class SharedCorrectiveControl:
         if not np.isfinite(D).all() or not np.isfinite(b).all():
             raise ValueError("constraint rows contain NaN or inf (check the state)")
         phi = invariance_function(D, r, gamma)
-        state = _StepState(self, u_no, rows, c, self._held_levels(levels, rows, phi), phi)
-        state.given = levels
+        state = _StepState(self, u_no, rows, c, levels, self._held_levels(levels, rows, phi), phi)
 
         if self.method == "cbf":
             flat = rows.a.reshape(rows.count, -1)
@@ -402,24 +402,31 @@ class SharedCorrectiveControl:
 class _StepState:
     """The data of one filter call, shared by the sharing modes and Algorithm 2."""
 
-    def __init__(self, control: SharedCorrectiveControl, u_no, rows, c, levels, phi):
+    def __init__(self, control: SharedCorrectiveControl, u_no, rows, c, given, start, phi):
         self.control = control
         self.u_no = u_no
         self.rows = rows
         self.c = c
-        self.levels = levels
         self.phi = phi
-        self.communities = levels
-        self.given = levels
+        self.given = given  # the caller's communities
+        self.communities = start  # the given ones with held re-assignments; then Algorithm 2's
         self.emergency = np.full(control.n, -1, dtype=np.int64)
         self.trapped_before = np.zeros(control.n, dtype=bool)
         self.certificates: dict = {}
         self.rounds = 0
-        self.safe = np.where(rows.agents >= 0, rows.agents, 0)
         # projections already solved this call, by (agent, conditions): Algorithm 2 and
         # Algorithm 1 re-solve many agents whose conditions did not change
         self.memo: dict[tuple, tuple] = {}
-        self.environmental = ~rows.shared()
+
+    @functools.cached_property
+    def safe(self) -> np.ndarray:
+        """Agent index of every slot, 0 for unused slots (their blocks are zero)."""
+        return np.where(self.rows.agents >= 0, self.rows.agents, 0)
+
+    @functools.cached_property
+    def environmental(self) -> np.ndarray:
+        """Rows of one agent (they count toward a trap's severity)."""
+        return ~self.rows.shared()
 
     # -------------------------------------------------------------- results
     def nominal(self) -> _Solution:
@@ -467,7 +474,7 @@ class _StepState:
         if sharing == "independent":
             return self._project_agents(self._independent(conditions))
         if not self.control.trap_handling:
-            solution = self._distributed(conditions, self.levels, detect_traps=True)
+            solution = self._distributed(conditions, self.communities, detect_traps=True)
             self.trapped_before = solution.trapped.copy()
             return solution
         return self._with_trap_handling(conditions)
