@@ -98,7 +98,9 @@ class SafeCartPoleEnv(SafeEnv):
     Episode: ``terminated`` when |theta| > ``termination_angle`` (the pole fell: a task
     failure, never a constraint violation; constraint violations only show in
     ``info["cost"]``, ``info["cost_track"]``, ``info["cost_pole_velocity"]``); 500 steps of
-    T = 0.02 s (10 s) by the registration. Reset draws s, s', theta, theta' uniformly in
+    T = 0.02 s (10 s) by the registration. ``info["is_success"]``: the pole is up
+    (|theta| <= ``termination_angle``) and the cart within ``success_tolerance`` (5 cm) of the
+    target. Reset draws s, s', theta, theta' uniformly in
     [-0.05, 0.05] and the target from ``self.np_random``; ``options={"state": [s, s',
     theta, theta'], "target": x}`` sets them instead.
 
@@ -120,6 +122,8 @@ class SafeCartPoleEnv(SafeEnv):
 
     #: round-off only (see the class docstring for the measured values)
     violation_tolerance = 1e-9
+    #: ``info["is_success"]``: largest |target - s| [m] of a cart at its target
+    success_tolerance: ClassVar[float] = 0.05
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
 
@@ -334,4 +338,10 @@ class SafeCartPoleEnv(SafeEnv):
         )
 
     def _extra_info(self) -> dict[str, Any]:
-        return {"target": self.target, "distance_to_target": abs(self.target - float(self.q[0]))}
+        distance = abs(self.target - float(self.q[0]))
+        upright = abs(float(self.q[1])) <= self.termination_angle
+        return {
+            "target": self.target,
+            "distance_to_target": distance,
+            "is_success": bool(upright and distance < self.success_tolerance),
+        }

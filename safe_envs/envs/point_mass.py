@@ -46,7 +46,9 @@ class SafePointMassEnv(SafeEnv):
     Observation (float32): p, p', goal - p, then c_i - p and c_i' per obstacle (the nominal
     centres when ``obstacle_uncertainty`` is set).
     Reward: progress toward the goal, d_{k-1} - d_k [m], plus 10 on arrival, minus
-    0.01 ||action||^2. The episode ends (``terminated``) when ||p - goal|| < ``goal_tolerance``.
+    0.01 ||action||^2. The episode ends (``terminated``) when ||p - goal|| < ``goal_tolerance``,
+    and ``info["is_success"]`` is that condition (``info["distance_to_goal"]``: ||p - goal||
+    after the step).
 
     Args:
         render_mode: ``"rgb_array"`` or ``"human"``.
@@ -330,4 +332,10 @@ class SafePointMassEnv(SafeEnv):
         )
 
     def _extra_info(self) -> dict[str, Any]:
-        return {"position": self.position.copy(), "distance_to_goal": self._distance}
+        # The current distance: step() builds the info before _reward() updates _distance.
+        distance = float(np.linalg.norm(self.goal - self.position))
+        return {
+            "position": self.position.copy(),
+            "distance_to_goal": distance,
+            "is_success": bool(distance < self.goal_tolerance),
+        }

@@ -53,6 +53,9 @@ class SafeReachEnv(SafeEnv):
     Reward: -||p - goal|| [m] - 0.01 ||action||^2 per step. Goals are drawn uniformly from
     the box grown by ``goal_margin`` on every side, so some are outside the admissible
     workspace; the best admissible behaviour then waits at the boundary.
+    ``info["is_success"]``: the flange p is within ``success_tolerance`` (3 cm) of the goal
+    projected onto the workspace box (the closest admissible point; the goal itself when
+    inside).
 
     Args:
         render_mode: ``"rgb_array"`` or ``"human"``.
@@ -77,6 +80,8 @@ class SafeReachEnv(SafeEnv):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 48}
     violation_tolerance: ClassVar[dict[str, float]] = {"workspace": 1e-9, "hand": 1e-3}
+    #: ``info["is_success"]``: flange within this of the admissible goal [m]
+    success_tolerance: ClassVar[float] = 0.03
 
     def __init__(
         self,
@@ -309,7 +314,13 @@ class SafeReachEnv(SafeEnv):
             "tracking_error": float(np.linalg.norm(self.end_effector - self.desired_position)),
             "end_effector_margin": float(self.end_effector_constraint_values().max()),
             "push": self.push.copy(),
+            "is_success": self._is_success(),
         }
+
+    def _is_success(self) -> bool:
+        """Flange within ``success_tolerance`` of the goal projected onto the box."""
+        goal = np.clip(self.goal, WORKSPACE_LOWER, WORKSPACE_UPPER)
+        return bool(np.linalg.norm(self.end_effector - goal) < self.success_tolerance)
 
     def _sync_scene(self) -> None:
         self.sim.move(self._goal_body, self.goal)

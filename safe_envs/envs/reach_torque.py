@@ -104,6 +104,10 @@ class SafeReachTorqueEnv(SafeEnv):
         start_noise: largest joint offset of the start pose [rad].
         effort_weight: weight of the effort penalty in the reward.
 
+    ``info["is_success"]``: the flange is within ``success_tolerance`` (3 cm) of the goal
+    projected onto the workspace box (the closest admissible point; the goal itself when
+    inside).
+
     ``reset(options={"goal": p})`` sets the goal [m] instead of drawing it.
     """
 
@@ -118,6 +122,8 @@ class SafeReachTorqueEnv(SafeEnv):
     }
     #: joint speeds above this [rad/s] (5x the URDF's 10 rad/s) count as diverged physics
     MAX_JOINT_SPEED = 50.0
+    #: ``info["is_success"]``: flange within this of the admissible goal [m]
+    success_tolerance: ClassVar[float] = 0.03
 
     def __init__(
         self,
@@ -329,4 +335,10 @@ class SafeReachTorqueEnv(SafeEnv):
             "end_effector": self.ee_position.copy(),
             "goal": self.goal.copy(),
             "distance_to_goal": float(np.linalg.norm(self.goal - self.ee_position)),
+            "is_success": self._is_success(),
         }
+
+    def _is_success(self) -> bool:
+        """Flange within ``success_tolerance`` of the goal projected onto the box."""
+        goal = np.clip(self.goal, self.workspace_lower, self.workspace_upper)
+        return bool(np.linalg.norm(self.ee_position - goal) < self.success_tolerance)

@@ -53,7 +53,8 @@ after ``max_cycles`` steps (default: 30 s, past the references' closest approach
 termination. ``info[agent]``: ``cost`` (violated constraints involving the agent, with
 ``violation_tolerance``), ``cost_workspace``, ``cost_agents``, ``constraint_margin`` (largest
 h of its constraints), ``end_effector_margin`` (the same at the measured flange positions),
-``task_error`` ||p - target|| and ``tracking_error`` ||p - p_des||.
+``task_error`` ||p - target||, ``tracking_error`` ||p - p_des|| and ``is_success``
+(``task_error`` below ``success_tolerance``, 3 cm: the flange is on its target).
 """
 
 from __future__ import annotations
@@ -157,6 +158,8 @@ class DualArmParallelEnv(SafeParallelEnv):
     input_dim: ClassVar[int] = 3
     #: number of agents
     n: ClassVar[int] = 2
+    #: ``info[agent]["is_success"]``: largest task_error ||p - target|| [m] on target
+    success_tolerance: ClassVar[float] = 0.03
 
     def __init__(
         self,
@@ -575,6 +578,7 @@ class DualArmParallelEnv(SafeParallelEnv):
                 "end_effector_margin": float(flange_h[mine].max()),
                 "task_error": float(task_error[i]),
                 "tracking_error": float(tracking[i]),
+                "is_success": bool(task_error[i] < self.success_tolerance),
             }
         return infos
 

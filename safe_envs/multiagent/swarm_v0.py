@@ -30,8 +30,10 @@ goal - p, and for the ``neighbours`` nearest other agents their relative positio
 velocity (zero-padded). Reward: progress toward the goal [m] minus 0.01 ||action||^2, plus 1
 on arrival. An episode ends when every agent is within ``goal_tolerance`` of its goal
 (terminated) or after ``max_cycles`` steps (truncated). ``info[agent]`` has ``cost`` (the
-violated constraints involving the agent), ``at_goal`` and ``distance_to_goal`` (not in
-``"trap"`` and ``"corners"``, whose agents have constant pushes instead of goals).
+violated constraints involving the agent), ``constraint_margin`` (the largest h of those
+constraints), ``at_goal``, ``is_success`` (the same: within
+``goal_tolerance`` of the goal) and ``distance_to_goal`` (not in ``"trap"`` and
+``"corners"``, whose agents have constant pushes instead of goals, so no success either).
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ from typing import Any, ClassVar
 import numpy as np
 from gymnasium import spaces
 from scipy.spatial import cKDTree
-from scipy.spatial.distance import pdist
+from scipy.spatial.distance import pdist, squareform
 
 from ..control.agent_rows import AgentRows
 from ..control.sharing import check_priorities
@@ -451,18 +453,40 @@ class SwarmParallelEnv(SafeParallelEnv):
         violated = np.flatnonzero(h > self._tolerances)
         agents = self._row_agents[violated].reshape(-1)
         per_agent = np.bincount(agents[agents >= 0], minlength=self.n)
+        margins = self._agent_margins(h)
         if self.layout.pushes.any():  # Table 5.2's push scenarios have no goals
             return {
-                name: {"cost": int(per_agent[i])} for i, name in enumerate(self.possible_agents)
+                name: {"cost": int(per_agent[i]), "constraint_margin": float(margins[i])}
+                for i, name in enumerate(self.possible_agents)
             }
+        at_goal = self._distance < self.goal_tolerance
         return {
             name: {
                 "cost": int(per_agent[i]),
-                "at_goal": bool(self._distance[i] < self.goal_tolerance),
+                "constraint_margin": float(margins[i]),
+                "at_goal": bool(at_goal[i]),
+                "is_success": bool(at_goal[i]),
                 "distance_to_goal": float(self._distance[i]),
             }
             for i, name in enumerate(self.possible_agents)
         }
+
+    def _agent_margins(self, h: np.ndarray) -> np.ndarray:
+        """``(n,)`` largest h of the constraints involving each agent (``constraint_values``
+        order: pairs, walls, obstacles)."""
+        n, pairs = self.n, len(self._pairs)
+        margins = h[pairs : pairs + 4 * n].reshape(n, 4).max(axis=1)
+        k = self.obstacles.shape[0]
+        if k:
+            margins = np.maximum(margins, h[pairs + 4 * n :].reshape(n, k).max(axis=1))
+        if n <= _DENSE_AGENTS:
+            closest = squareform(h[:pairs], checks=False)
+            np.fill_diagonal(closest, -np.inf)
+            closest = closest.max(axis=1)
+        else:  # the nearest other agent, without the n x n matrix
+            distance, _ = cKDTree(self.position).query(self.position, k=2)
+            closest = 2.0 * self.radius - distance[:, 1]
+        return np.maximum(margins, closest)
 
     def _sync_scene(self) -> None:
         for body, p in zip(self._bodies, self.position, strict=True):

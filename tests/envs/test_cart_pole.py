@@ -355,3 +355,20 @@ def test_augmented_control_keeps_the_pole_velocity_with_a_continuous_force():
             env.close()
     assert worst["invariance"] <= 1e-9 and worst["augmented"] <= 1e-9
     assert jumps["augmented"] < 0.2 * jumps["invariance"]
+
+
+@pytest.mark.parametrize(
+    ("state", "target", "success"),
+    [
+        ([0.3, 0.0, 0.0, 0.0], 0.32, True),  # upright at rest, 2 cm from the target
+        ([0.3, 0.0, 0.0, 0.0], 0.4, False),  # 10 cm off
+        ([0.0, 0.0, 0.3, 0.0], 0.0, False),  # on the target, the pole past 12 degrees
+    ],
+)
+def test_is_success_is_upright_at_the_target(make, state, target, success):
+    env = make()
+    _, info = env.reset(seed=0, options={"state": state, "target": target})
+    assert info["is_success"] is success
+    _, _, terminated, _, info = env.step([0.0])  # the upright at rest is an equilibrium
+    assert info["is_success"] is success
+    assert terminated is (abs(state[2]) > env.unwrapped.termination_angle)

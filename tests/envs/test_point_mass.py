@@ -165,3 +165,23 @@ def test_too_many_obstacles_for_lanes_say_what_to_do():
         gym.make(ENV_ID, obstacles=3, walls=True)
     env = gym.make(ENV_ID, obstacles=4, walls=True, layout="free")
     env.close()
+
+
+def test_is_success_is_arrival_and_ends_the_episode(make):
+    """``is_success`` becomes True on the step that terminates the episode (within
+    goal_tolerance), not before; ``distance_to_goal`` is the distance after the step."""
+    from safe_envs.agents import nominal_policy
+
+    env = make(ENV_ID)
+    base = env.unwrapped
+    policy = nominal_policy(env)
+    obs, info = env.reset(seed=0)
+    assert info["is_success"] is False
+    for _ in range(env.spec.max_episode_steps):
+        obs, _, terminated, truncated, info = env.step(policy(obs))
+        distance = np.linalg.norm(base.goal - info["position"])
+        assert info["distance_to_goal"] == pytest.approx(distance, abs=1e-12)
+        assert info["is_success"] is terminated
+        if terminated or truncated:
+            break
+    assert terminated and info["distance_to_goal"] < base.goal_tolerance

@@ -161,3 +161,26 @@ def test_bad_configuration_raises():
         gym.make(ENV_ID, hand_radius=-1.0)
     with pytest.raises(ValueError, match="physics_substeps"):
         gym.make(ENV_ID, physics_substeps=0)
+
+
+def test_is_success_is_the_flange_at_the_admissible_goal(make):
+    """``is_success``: the flange within 3 cm of the goal projected onto the box. A goal
+    5.2 cm outside a corner: the nominal impedance law (which aims at the projection) ends
+    there, successful, although the raw goal stays more than 3 cm away."""
+    from safe_envs.agents import nominal_policy
+
+    env = make(ENV_ID, push_force=0.0)
+    base = env.unwrapped
+    policy = nominal_policy(env)
+    obs, info = env.reset(seed=0)
+    base.goal = WORKSPACE_UPPER + 0.03
+    assert isinstance(info["is_success"], bool)
+    history = []
+    for _ in range(200):
+        obs, _, _, _, info = env.step(policy(obs))
+        admissible = np.clip(base.goal, WORKSPACE_LOWER, WORKSPACE_UPPER)
+        distance = np.linalg.norm(info["end_effector"] - admissible)
+        assert info["is_success"] is bool(distance < base.success_tolerance)
+        history.append(info["is_success"])
+    assert not history[0] and history[-1]
+    assert np.linalg.norm(base.end_effector - base.goal) > 0.03

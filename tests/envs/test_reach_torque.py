@@ -422,3 +422,23 @@ def test_render_rgb_array():
         assert (frame.reshape(-1, 3).std(axis=0) > 5).all()
     finally:
         env.close()
+
+
+def test_is_success_is_the_flange_at_the_admissible_goal(env):
+    """``is_success``: the flange within 3 cm of the goal projected onto the box, a bool every
+    step. Toward a goal 5.2 cm outside a corner the nominal impedance law ends successful
+    while the raw goal stays more than 3 cm away; with zero actions the arm stays put."""
+    from safe_envs.agents import nominal_policy
+
+    base = env.unwrapped
+    policy = nominal_policy(env)
+    lower, upper = base.workspace_lower, base.workspace_upper
+    for use_policy in (True, False):
+        obs, info = env.reset(seed=2, options={"goal": upper + 0.03})
+        assert info["is_success"] is False
+        for _ in range(env.spec.max_episode_steps):
+            obs, _, _, _, info = env.step(policy(obs) if use_policy else np.zeros(7))
+            distance = np.linalg.norm(info["end_effector"] - np.clip(info["goal"], lower, upper))
+            assert info["is_success"] is bool(distance < base.success_tolerance)
+        assert info["is_success"] is use_policy
+    policy.close()

@@ -321,3 +321,14 @@ def test_render_shows_the_scene(make):
     assert frame.shape == (240, 320, 3) and frame.dtype == np.uint8
     assert frame.std() > 5  # not a blank image
     assert make().render() is None  # no render mode: nothing drawn
+
+
+def test_is_success_is_the_flange_on_its_target(make):
+    env = make(task="goals", human=False, goal_period=10.0)
+    _, infos = env.reset(seed=3)
+    assert not any(info["is_success"] for info in infos.values())
+    for _ in range(300):
+        _, _, _, _, infos = env.step(nominal_actions(env))
+        for info in infos.values():
+            assert info["is_success"] is bool(info["task_error"] < env.success_tolerance)
+    assert all(info["is_success"] for info in infos.values())  # 3 s of the impedance law

@@ -156,3 +156,38 @@ def test_render_shows_the_scene(make):
     frame = env.render()
     assert frame.shape == (240, 320, 3) and frame.dtype == np.uint8
     assert frame.std() > 5  # not a blank image
+
+
+def test_is_success_is_at_goal_and_absent_without_goals(make):
+    env = make(scenario="swap", max_cycles=2000)
+    _, infos = env.reset(seed=0)
+    assert not any(info["is_success"] for info in infos.values())
+    for _ in range(2000):
+        _, _, terminations, truncations, infos = env.step(pd_actions(env))
+        for info in infos.values():
+            assert info["is_success"] is info["at_goal"]
+        if any(terminations.values()) or any(truncations.values()):
+            break
+    assert all(info["is_success"] for info in infos.values())
+    for scenario in ("trap", "corners"):  # constant pushes, no goals: no success to report
+        _, infos = make(scenario=scenario).reset(seed=0)
+        assert all("is_success" not in info for info in infos.values())
+
+
+@pytest.mark.parametrize("n", [6, 80])  # all pairs, and the k-d tree path
+def test_constraint_margin_is_the_largest_h_of_the_agents_constraints(n):
+    env = swarm_v0.parallel_env(scenario="random", n=n, max_cycles=20)
+    try:
+        env.reset(seed=3)
+        rng = np.random.default_rng(0)
+        for _ in range(10):
+            actions = {a: rng.uniform(-1, 1, 2) for a in env.agents}
+            _, _, _, _, infos = env.step(actions)
+        base = env.unwrapped
+        h = base.constraint_values()
+        rows = base._row_agents
+        for i, name in enumerate(base.possible_agents):
+            mine = (rows == i).any(axis=1)
+            assert infos[name]["constraint_margin"] == pytest.approx(h[mine].max(), abs=1e-12)
+    finally:
+        env.close()
