@@ -1,5 +1,9 @@
-"""Reproductions of the thesis's numerical experiments, as importable runner functions.
+"""Reproductions of the thesis's numerical experiments, as importable modules.
 
-The scripts in ``scripts/`` parse arguments, spread cases over processes and print tables;
-the science lives here so that other front ends (a CLI, a distributed sweep) reuse it.
+Each reproduction (:data:`~safe_envs.experiments.catalog.REPRODUCTIONS`: ``chattering``,
+``pendulum``, ``examples``, ``uncertainty``, ``multiagent``) is a module with runner functions
+(the science, reused by the tests and by other front ends such as a distributed sweep) and a
+``main(argv) -> int`` that parses arguments, prints the tables and writes them, with the
+figures, under ``--out`` (:mod:`~safe_envs.experiments.reporting`). ``safe-envs reproduce NAME``
+and ``python scripts/reproduce_NAME.py`` call that ``main``. Nothing is imported here.
 """

@@ -29,13 +29,24 @@ Sections (:data:`SECTIONS`), each a set of closed-loop episodes (:class:`Run`):
     :func:`~safe_envs.multiagent.evaluation.summarize`, the mean distance to the goals after
     2 s, and the gaps of independent and centralized sharing to distributed sharing.
 
-:func:`run_one` is the runner function a sweep maps over runs (processes in
-``scripts/reproduce_multiagent.py``); :func:`summarize_results` turns results into the
-JSON-ready summary and :func:`format_tables` that summary into printed tables.
+:func:`run_one` is the runner function a sweep maps over runs (processes in :func:`run_all`);
+:func:`summarize_results` turns results into the JSON-ready summary and :func:`format_tables`
+that summary into printed tables. Every table has safe rate, success rate, deadlock rate,
+makespan, mean correction, trap events, priority re-assignments, infeasible agent-steps, worst
+h and the median filter time per agent (wall clock, measured while ``--workers`` processes
+share the machine).
+
+Usage: ``safe-envs reproduce multiagent`` or ``python scripts/reproduce_multiagent.py``
+(default: 5 seeds for circle and random layouts, about 10 minutes on 2 cores), ``--full`` (20
+seeds, corners at T_A = 0.1 ms), ``--quick`` (a smoke run of every section, about 10 s),
+``--sections swap trap``, ``--seeds N``, ``--workers N``. Written to ``--out DIR`` (default
+``results/multiagent``): ``table.md``, ``table.json`` (``--json PATH``: a copy there too) and
+``figure.png`` (``--figure PATH`` / ``--no-figure``).
 """
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import ctypes
 import os
@@ -43,14 +54,22 @@ import sys
 import time
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass
-from pathlib import Path
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
 from ..multiagent import swarm_v0
 from ..multiagent.evaluation import EpisodeMetrics, run_episode, summarize
 from ..wrappers import SharedSafetyFilter
+from .reporting import (
+    FIGURE_FILE,
+    add_out_argument,
+    markdown_table,
+    pyplot,
+    save_figure,
+    write_json,
+    write_tables,
+)
 
 SECTIONS = ("swap", "trap", "corners", "circle", "corridor", "random")
 #: T_A of Tables 5.1 and 5.2 (Fig. 5.8a) [s]
@@ -672,20 +691,6 @@ def _common(row: dict) -> list[str]:
     ]
 
 
-def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    """A markdown table with aligned columns (first column left, the others right)."""
-    cells = [list(header), *[list(r) for r in rows]]
-    widths = [max(len(row[k]) for row in cells) for k in range(len(header))]
-
-    def line(row: Sequence[str]) -> str:
-        rest = [c.rjust(w) for c, w in zip(row[1:], widths[1:], strict=True)]
-        parts = [row[0].ljust(widths[0]), *rest]
-        return "| " + " | ".join(parts) + " |"
-
-    rule = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
-    return "\n".join([line(cells[0]), rule, *[line(r) for r in cells[1:]]])
-
-
 def _split(pair: list[float] | None) -> str:
     return "n/a" if not pair else f"{pair[0]:.3f} : {pair[1]:.3f}"
 
@@ -870,15 +875,11 @@ def write_figure(results: Sequence[RunResult], path: str | os.PathLike) -> bool:
     and with trap handling) and Fig. 5.10 (corners, final configuration): dotted where an
     agent is free, dashed where it is trapped (Def. 5.6), discs at the end. False when
     matplotlib is missing or no run kept its path."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        from matplotlib.patches import Circle, Rectangle
-    except ImportError:
-        print("note: matplotlib is not installed (pip install safe-envs[plots]); no figure")
+    plt = pyplot()
+    if plt is None:
         return False
+    from matplotlib.patches import Circle, Rectangle
+
     panels = [r for r in results if r.path is not None]
     if not panels:
         return False
@@ -924,10 +925,65 @@ def write_figure(results: Sequence[RunResult], path: str | os.PathLike) -> bool:
         fontsize=9,
     )
     fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    save_figure(fig, path)
     return True
+
+
+# ---------------------------------------------------------------------- command line
+def main(argv: list[str] | None = None) -> int:
+    """Run the selected sections over ``--workers`` processes; print and write the six
+    tables (``OUT/table.md``, ``OUT/table.json``) and the figure (``OUT/figure.png``)."""
+    parser = argparse.ArgumentParser(
+        description="Shared constraint satisfaction on swarm_v0, thesis ch. 5 (sec. 5.3, "
+        "Tables 5.1, 5.2, Figs. 5.7-5.10) and the extra multi-agent scenarios."
+    )
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument("--quick", action="store_true", help="smoke run: short episodes, 1 seed")
+    mode.add_argument("--full", action="store_true", help="20 seeds, corners at T_A = 0.1 ms")
+    parser.add_argument("--sections", nargs="+", choices=SECTIONS, default=list(SECTIONS))
+    parser.add_argument("--seeds", type=int, default=None, help="seeds for circle and random")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    add_out_argument(parser, "multiagent")
+    parser.add_argument("--figure", default=None, help="figure path (default: OUT/figure.png)")
+    parser.add_argument("--no-figure", action="store_true")
+    parser.add_argument("--json", default=None, help="a copy of OUT/table.json at this path")
+    args = parser.parse_args(argv)
+    budget = Budget.quick() if args.quick else Budget.full() if args.full else Budget()
+    budget = replace(budget, sections=tuple(args.sections))
+    if args.seeds is not None:
+        if args.seeds < 1:
+            parser.error("--seeds must be at least 1")
+        budget = replace(budget, circle_seeds=args.seeds, random_seeds=args.seeds)
+
+    runs = build_runs(budget)
+    header = (
+        f"{'quick' if args.quick else 'full' if args.full else 'default'} mode: "
+        f"{len(runs)} episodes, {budget.circle_seeds} circle / {budget.random_seeds} random "
+        f"seed(s), corners T_A = {budget.corners_period * 1e3:g} ms, "
+        f"{args.workers} worker(s); sampled-time shared invariance control (sec. 3.2.2, ch. 5)"
+    )
+    print(header)
+    start = time.perf_counter()
+    results = run_all(runs, args.workers)
+    wall = time.perf_counter() - start
+    summary = summarize_results(results)
+    markdown = format_tables(summary)
+    print(markdown)
+    summary["budget"] = asdict(budget)
+    summary["wall_time_s"] = wall
+    busy = sum(r.wall_time for r in results)
+    print(
+        f"\nwall time: {wall:.1f} s for {len(runs)} episodes ({busy:.1f} s of episode time) "
+        f"on {args.workers} worker(s)"
+    )
+    title = "# Shared constraint satisfaction on swarm_v0 (thesis ch. 5, Tables 5.1, 5.2)"
+    write_tables(args.out, f"{title}\n\n{header}\n{markdown}", summary)
+    if args.json:
+        write_json(args.json, summary)
+        print(f"numbers written to {args.json}")
+    if not args.no_figure:
+        write_figure(results, args.figure or args.out / FIGURE_FILE)
+    return 0
 
 
 __all__ = [
@@ -938,9 +994,14 @@ __all__ = [
     "RunResult",
     "build_runs",
     "format_tables",
+    "main",
     "markdown_table",
     "run_all",
     "run_one",
     "summarize_results",
     "write_figure",
 ]
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,4 +1,4 @@
-"""Interleaved per-call timing for the benchmark scripts (``scripts/benchmark_*.py``)."""
+"""Interleaved per-call timing for the benchmarks (:mod:`safe_envs.benchmarks`)."""
 
 from __future__ import annotations
 

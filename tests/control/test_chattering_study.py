@@ -1,7 +1,7 @@
 """Chattering study of sec. 3.2.2 / Table 3.2 (Fig. 3.9), shortened to 10 s per run.
 
-The simulation lives in ``scripts/reproduce_chattering.py`` (not a package), loaded here from
-its file path. Over 10 s the circular reference (period 4 s) drives the mass into the upper
+The simulation lives in :mod:`safe_envs.experiments.chattering` (``safe-envs reproduce
+chattering``). Over 10 s the circular reference (period 4 s) drives the mass into the upper
 right corner three times (t ~ 0.5, 4.5, 8.5 s), which the test checks, and along all four
 bounds. Expected per Fig. 3.9 / Theorem 3.5: the sampled-time method shows no violation and
 (almost) no chattering; continuous invariance control run in sampled time chatters and
@@ -13,29 +13,12 @@ Measured at 10 s (plane 1 / 2 / 3): max h 8e-22 / 2e-21 / 2e-21 m (sampled) vs
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "reproduce_chattering.py"
+from safe_envs.experiments import chattering
+
 DURATION = 10.0
-
-
-def _load_script():
-    name = "reproduce_chattering"
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module  # dataclasses resolve their module through sys.modules
-    spec.loader.exec_module(module)
-    return module
-
-
-chattering = _load_script()
 
 
 @pytest.fixture(scope="module", params=[1, 2, 3], ids=["plane1", "plane2", "plane3"])

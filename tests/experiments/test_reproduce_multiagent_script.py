@@ -1,13 +1,11 @@
-"""scripts/reproduce_multiagent.py --quick end to end: worker processes, the six tables, JSON
-and figure, and the thesis's qualitative results that hold even in the short episodes."""
+"""``safe-envs reproduce multiagent --quick`` (safe_envs.experiments.multiagent.main) end to end:
+worker processes, the six tables, JSON and figure, and the thesis's qualitative results that
+hold even in the short episodes."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "reproduce_multiagent.py"
 METRICS = (
     "safe_rate",
     "success_rate",
@@ -20,24 +18,16 @@ METRICS = (
 )
 
 
-def _load():
-    spec = importlib.util.spec_from_file_location("reproduce_multiagent", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_quick_run_writes_tables_json_and_figure(tmp_path, capsys):
-    script = _load()
-    figure, table = tmp_path / "fig.png", tmp_path / "out.json"
-    summary = script.main(
-        ["--quick", "--workers", "2", "--figure", str(figure), "--json", str(table)]
-    )
-    out = capsys.readouterr().out
+def test_quick_run_writes_tables_json_and_figure(quick_reproduction):
+    run = quick_reproduction("multiagent")
+    assert run.status == 0
+    out = run.stdout
     for title in ("1. Swap", "2. Trap", "3. Corners", "4. Antipodal", "5. Corridor", "6. Random"):
         assert title in out
+        assert title in (run.out / "table.md").read_text()
     assert "wall time:" in out and "argv[0]" not in out
-    assert json.loads(table.read_text())["budget"]["circle_seeds"] == 1
+    summary = json.loads((run.out / "table.json").read_text())
+    assert summary["budget"]["circle_seeds"] == 1
 
     rows = [
         *summary["swap"].values(),
@@ -74,4 +64,4 @@ def test_quick_run_writes_tables_json_and_figure(tmp_path, capsys):
         "n = 12, independent - distributed",
         "n = 12, centralized - distributed",
     }
-    assert figure.stat().st_size > 10_000
+    assert (run.out / "figure.png").stat().st_size > 10_000

@@ -1,0 +1,101 @@
+"""Steps per second of every env, bare and under the SafetyFilter, measured in the same run.
+
+Usage::
+
+    safe-envs benchmark envs [--steps 1000] [--rounds 7] [--envs SafeReach-v0 ...]
+    safe-envs benchmark envs --quick    # smoke run: 100 steps, 2 rounds
+
+``python scripts/benchmark_envs.py`` takes the same options.
+
+Bare and filtered envs step through the same random actions in alternating blocks (this
+machine is noisy: alternation exposes both to the same load); the table prints the median
+time per step of each, their ratio (target <= 1.3 for SafeReach and SafePointMass) and the
+median time of the filter itself (linearization + filter, ``info["safety"]["solve_time"]``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+
+import gymnasium as gym
+import numpy as np
+
+import safe_envs  # noqa: F401  (registers the ids)
+from safe_envs._registration import ENVS
+from safe_envs.wrappers import SafetyFilter
+
+
+def _block(env, actions: np.ndarray, solve_times: list | None) -> float:
+    """Seconds per step over one block of actions (resets excluded from the timing)."""
+    total = 0.0
+    for action in actions:
+        start = time.perf_counter()
+        _, _, terminated, truncated, info = env.step(action)
+        total += time.perf_counter() - start
+        if solve_times is not None:
+            solve_times.append(info["safety"]["solve_time"])
+        if terminated or truncated:
+            env.reset()
+    return total / len(actions)
+
+
+def benchmark(env_id: str, steps: int, rounds: int, method: str = "invariance") -> dict:
+    """Median time per step of ``env_id`` bare and filtered, and of the filter itself."""
+    bare = gym.make(env_id)
+    filtered = SafetyFilter(gym.make(env_id), method=method)
+    rng = np.random.default_rng(0)
+    bare.reset(seed=0)
+    filtered.reset(seed=0)
+    bare_times, filtered_times, solve_times = [], [], []
+    for _ in range(rounds):
+        actions = rng.uniform(-1.0, 1.0, (steps, *bare.action_space.shape))
+        bare_times.append(_block(bare, actions, None))
+        filtered_times.append(_block(filtered, actions, solve_times))
+    bare.close()
+    filtered.close()
+    t_bare, t_filtered = float(np.median(bare_times)), float(np.median(filtered_times))
+    return {
+        "env": env_id,
+        "method": method,
+        "bare_us": 1e6 * t_bare,
+        "filtered_us": 1e6 * t_filtered,
+        "bare_sps": 1.0 / t_bare,
+        "filtered_sps": 1.0 / t_filtered,
+        "ratio": t_filtered / t_bare,
+        "filter_us": 1e6 * float(np.median(solve_times)),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Time every env (or ``--envs``) bare and filtered; print the table."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=1000, help="steps per block")
+    parser.add_argument("--rounds", type=int, default=7, help="alternating blocks per env")
+    parser.add_argument("--envs", nargs="*", default=None, help="env ids (default: all)")
+    parser.add_argument("--method", default="invariance", choices=["invariance", "cbf"])
+    parser.add_argument("--quick", action="store_true", help="smoke run: 100 steps, 2 rounds")
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.steps, args.rounds = 100, 2
+    if args.steps < 1 or args.rounds < 1:
+        parser.error("need steps >= 1 and rounds >= 1")
+    warnings.simplefilter("ignore")
+    env_ids = args.envs or list(ENVS)
+    env_ids = [e if e.startswith("safe_envs/") else f"safe_envs/{e}" for e in env_ids]
+    print(
+        f"{'env':<30} {'bare us':>9} {'filtered us':>12} {'bare sps':>9} {'filt. sps':>9} "
+        f"{'ratio':>6} {'filter us':>10}"
+    )
+    for env_id in env_ids:
+        r = benchmark(env_id, args.steps, args.rounds, args.method)
+        print(
+            f"{env_id:<30} {r['bare_us']:9.1f} {r['filtered_us']:12.1f} {r['bare_sps']:9.0f} "
+            f"{r['filtered_sps']:9.0f} {r['ratio']:6.2f} {r['filter_us']:10.1f}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
