@@ -1,0 +1,76 @@
+"""The SB3 callback that records every training episode's safety metrics as it ends."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecNormalize
+
+from .episodes import FIELDS, EpisodeRecord, EpisodeTally
+
+EPISODE_COLUMNS = ("episode", "timesteps", *FIELDS)
+
+
+class SafetyMetricsCallback(BaseCallback):
+    """Write one row per finished training episode to ``path`` (CSV, flushed per row, so
+    an interrupted run keeps every episode it finished) and log to TensorBoard:
+    ``safety/episode_cost``, ``safety/cumulative_cost``, ``safety/episode_worst_margin``,
+    ``safety/episode_interventions``.
+
+    In a multi-agent run (one vectorized slot per agent) every agent's episode is a row.
+    """
+
+    def __init__(self, path: str | Path):
+        super().__init__()
+        self.path = Path(path)
+        self.records: list[EpisodeRecord] = []
+        self.cumulative_cost = 0
+        self._tallies: list[EpisodeTally] = []
+        self._handle = None
+        self._writer = None
+
+    def _on_training_start(self) -> None:
+        self._tallies = [EpisodeTally() for _ in range(self.training_env.num_envs)]
+        new = not self.path.exists() or self.path.stat().st_size == 0
+        self._handle = self.path.open("a", newline="")
+        self._writer = csv.writer(self._handle)
+        if new:
+            self._writer.writerow(EPISODE_COLUMNS)
+            self._handle.flush()
+
+    def _on_step(self) -> bool:
+        env = self.training_env
+        # The env's own rewards, not VecNormalize's scaled ones.
+        raw = env.get_original_reward() if isinstance(env, VecNormalize) else self.locals["rewards"]
+        rewards = np.asarray(raw).reshape(-1)
+        dones = np.asarray(self.locals["dones"]).reshape(-1)
+        for i, info in enumerate(self.locals["infos"]):
+            tally = self._tallies[i]
+            tally.add(rewards[i], info)
+            if dones[i]:
+                self._write(tally.finish())
+        return True
+
+    def _write(self, record: EpisodeRecord) -> None:
+        self.records.append(record)
+        self.cumulative_cost += record.cost
+        row = record.as_dict()
+        self._writer.writerow(
+            [len(self.records), self.num_timesteps, *(row[field] for field in FIELDS)]
+        )
+        self._handle.flush()
+        self.logger.record("safety/episode_cost", record.cost)
+        self.logger.record("safety/cumulative_cost", self.cumulative_cost)
+        self.logger.record("safety/episode_worst_margin", record.worst_margin)
+        self.logger.record("safety/episode_interventions", record.interventions)
+
+    def _on_training_end(self) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._handle is not None:
+            self._handle.close()
+            self._handle = None

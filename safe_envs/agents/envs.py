@@ -1,0 +1,104 @@
+"""Every env the workflow knows, by one id, bare or behind a safety filter.
+
+Single-agent ids are the Gymnasium ids registered on ``import safe_envs``; the multi-agent
+PettingZoo envs get ids of the same shape (``safe_envs/swarm_v0``, ``safe_envs/dual_arm_v0``)
+so that the CLI, training and evaluation take one kind of name. ``filter`` is ``"none"``
+(the bare env), ``"invariance"`` (sampled-time invariance control, sec. 3.2.2) or ``"cbf"``
+(sec. 3.3); multi-agent envs get :class:`~safe_envs.wrappers.SharedSafetyFilter` with
+``sharing`` (distributed by default, Theorem 5.1).
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Mapping
+from typing import Any
+
+import gymnasium as gym
+
+from .._registration import ENVS
+
+#: id -> module with ``parallel_env(**kwargs)``
+MULTIAGENT_ENVS = {
+    "safe_envs/swarm_v0": "safe_envs.multiagent.swarm_v0",
+    "safe_envs/dual_arm_v0": "safe_envs.multiagent.dual_arm_v0",
+}
+FILTERS = ("none", "invariance", "cbf")
+SHARING = ("distributed", "centralized", "independent")
+
+
+def env_ids() -> tuple[str, ...]:
+    """Every id :func:`make_env` takes: the Gymnasium ids, then the multi-agent ones."""
+    return (*ENVS, *MULTIAGENT_ENVS)
+
+
+def check_env_id(env_id: str) -> str:
+    """The full id for ``env_id`` (the ``safe_envs/`` prefix may be left out), or a
+    ValueError listing the valid ids."""
+    name = str(env_id)
+    full = name if name.startswith("safe_envs/") else f"safe_envs/{name}"
+    if full not in env_ids():
+        raise ValueError(f"unknown env {env_id!r}; choose from {', '.join(env_ids())}")
+    return full
+
+
+def check_filter(name: str) -> str:
+    if name not in FILTERS:
+        raise ValueError(f"unknown filter {name!r}; choose from {', '.join(FILTERS)}")
+    return name
+
+
+def is_multiagent(env_id: str) -> bool:
+    return check_env_id(env_id) in MULTIAGENT_ENVS
+
+
+def make_env(
+    env_id: str,
+    filter_name: str = "none",
+    env_kwargs: Mapping[str, Any] | None = None,
+    filter_kwargs: Mapping[str, Any] | None = None,
+    render_mode: str | None = None,
+):
+    """The env ``env_id`` behind the filter ``filter_name``: a Gymnasium env (single-agent
+    ids, with their registered time limit) or a PettingZoo ParallelEnv (multi-agent ids).
+
+    ``filter_kwargs`` go to :class:`~safe_envs.wrappers.SafetyFilter` /
+    :class:`~safe_envs.wrappers.SharedSafetyFilter` (for the latter ``sharing`` among them);
+    wall-clock filter times are left out of the infos so that a seed fixes them exactly.
+    """
+    env_id = check_env_id(env_id)
+    check_filter(filter_name)
+    kwargs = dict(env_kwargs or {})
+    if render_mode is not None:
+        kwargs["render_mode"] = render_mode
+    options = dict(filter_kwargs or {})
+    if filter_name == "none" and options:
+        raise ValueError(f"filter options {sorted(options)} need a filter (invariance or cbf)")
+    options.setdefault("record_time", False)
+    if env_id in MULTIAGENT_ENVS:
+        from ..wrappers import SharedSafetyFilter
+
+        sharing = options.pop("sharing", "distributed")
+        if sharing not in SHARING:
+            raise ValueError(f"unknown sharing {sharing!r}; choose from {', '.join(SHARING)}")
+        module = importlib.import_module(MULTIAGENT_ENVS[env_id])
+        env = _construct(env_id, module.parallel_env, kwargs)
+        if filter_name == "none":
+            return env
+        return SharedSafetyFilter(env, method=filter_name, sharing=sharing, **options)
+    env = _construct(env_id, gym.make, kwargs, env_id)
+    if filter_name == "none":
+        return env
+    from ..wrappers import SafetyFilter
+
+    return SafetyFilter(env, method=filter_name, **options)
+
+
+def _construct(env_id: str, factory, kwargs: dict, *args):
+    """``factory(*args, **kwargs)``; an unknown keyword becomes a ValueError naming the env."""
+    try:
+        return factory(*args, **kwargs)
+    except TypeError as error:
+        if "argument" not in str(error):
+            raise
+        raise ValueError(f"{env_id}: {error} (env kwargs given: {sorted(kwargs)})") from None

@@ -1,0 +1,164 @@
+"""What can act in an env: a trained run, a saved SB3 model, or a named policy.
+
+``load_policy`` takes a run directory (``config.json`` + ``model.zip``, as written by
+:func:`~safe_envs.agents.training.train`), the path of an SB3 ``.zip`` (with its algorithm and
+env), or one of ``POLICY_NAMES``: ``"nominal"`` (the env's nominal controller,
+:mod:`safe_envs.agents.nominal`), ``"random"`` (uniform actions, seeded) or ``"zero"``.
+Every policy acts through SB3's ``predict(observation, deterministic=...)``; in a multi-agent
+env one policy acts for every agent (parameter sharing), on the agents' stacked observations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .envs import check_env_id, is_multiagent
+from .hyperparams import ALGORITHMS, check_algorithm
+from .training import (
+    CONFIG,
+    MODEL,
+    NORMALIZATION,
+    NormalizedPolicy,
+    TrainConfig,
+    algorithm_class,
+    load_config,
+)
+
+POLICY_NAMES = ("nominal", "random", "zero")
+
+
+class RandomPolicy:
+    """Uniform actions in the action space, from its own seeded generator."""
+
+    name = "random"
+
+    def __init__(self, action_space, seed: int | None = None):
+        self.low = np.asarray(action_space.low, dtype=float)
+        self.high = np.asarray(action_space.high, dtype=float)
+        self.rng = np.random.default_rng(seed)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        batch = np.asarray(observation).shape[:-1]
+        action = self.rng.uniform(self.low, self.high, size=(*batch, self.low.shape[0]))
+        return action.astype(np.float32), None
+
+
+class ZeroPolicy:
+    name = "zero"
+
+    def __init__(self, action_space):
+        self.dim = action_space.shape[0]
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        batch = np.asarray(observation).shape[:-1]
+        return np.zeros((*batch, self.dim), dtype=np.float32), None
+
+
+@dataclass
+class PolicySource:
+    """Where a policy comes from; :meth:`bind` gives the object that acts in a given env.
+
+    Attributes:
+        label: how tables name it (``"ppo"``, ``"nominal"``, ...).
+        env_id: the env it belongs to (a run's own env, or the one given).
+        trained_filter: the filter a run was trained with (None for named policies).
+        config: the run's :class:`TrainConfig` (None unless from a run directory).
+        model: the loaded SB3 model (None for named policies, built by :meth:`bind`).
+    """
+
+    label: str
+    env_id: str
+    trained_filter: str | None = None
+    config: TrainConfig | None = None
+    model: Any = None
+    run_dir: Path | None = None
+
+    def bind(self, env, seed: int | None = None):
+        """The object with ``predict`` that acts in ``env`` (a model, or a named policy
+        built for this env)."""
+        if self.model is not None:
+            return self.model
+        space = _action_space(env)
+        if self.label == "nominal":
+            from .nominal import nominal_policy
+
+            return nominal_policy(env)
+        if self.label == "random":
+            return RandomPolicy(space, seed)
+        return ZeroPolicy(space)
+
+
+def load_policy(spec: str | Path, env_id: str | None = None, algo: str | None = None):
+    """A :class:`PolicySource` for ``spec`` (run directory, SB3 ``.zip``, or a name of
+    ``POLICY_NAMES``); ValueError with the valid forms otherwise."""
+    text = str(spec)
+    if text in POLICY_NAMES:
+        if env_id is None:
+            raise ValueError(f"policy {text!r} needs an env (--env ENV)")
+        return PolicySource(label=text, env_id=check_env_id(env_id))
+    path = Path(text)
+    if path.is_dir() and (path / CONFIG).is_file():
+        config = load_config(path)
+        if env_id is not None and check_env_id(env_id) != config.env_id:
+            raise ValueError(
+                f"run {text!r} was trained on {config.env_id}, not {check_env_id(env_id)}"
+            )
+        if not (path / MODEL).is_file():
+            raise ValueError(f"run {text!r} has no {MODEL} (training did not get to save one)")
+        model = algorithm_class(config.algo).load(path / MODEL, device="cpu")
+        if (path / NORMALIZATION).is_file():
+            model = NormalizedPolicy(model, path / NORMALIZATION)
+        return PolicySource(config.algo, config.env_id, config.filter, config, model, path)
+    if path.is_file() and path.suffix == ".zip":
+        if env_id is None or algo is None:
+            raise ValueError(f"a model file {text!r} needs --env ENV and --algo {{ppo,sac,td3}}")
+        model = algorithm_class(check_algorithm(algo)).load(path, device="cpu")
+        return PolicySource(check_algorithm(algo), check_env_id(env_id), model=model)
+    raise ValueError(
+        f"{text!r} is neither a run directory (with {CONFIG}), an SB3 model .zip "
+        f"(with --algo from {', '.join(ALGORITHMS)}), nor a policy name "
+        f"({', '.join(POLICY_NAMES)})"
+    )
+
+
+def act(policy, observation, deterministic: bool = True) -> np.ndarray:
+    """One action of ``policy`` for one observation."""
+    action, _ = policy.predict(np.asarray(observation), deterministic=deterministic)
+    return np.asarray(action)
+
+
+def act_all(policy, observations: dict, deterministic: bool = True) -> dict:
+    """Every agent's action from one shared policy (parameter sharing), batched."""
+    names = list(observations)
+    if not names:
+        return {}
+    actions, _ = policy.predict(
+        np.stack([observations[a] for a in names]), deterministic=deterministic
+    )
+    return {a: np.asarray(actions[i]) for i, a in enumerate(names)}
+
+
+def _action_space(env):
+    if hasattr(env, "possible_agents"):
+        return env.action_space(env.possible_agents[0])
+    return env.action_space
+
+
+def is_multiagent_env(env) -> bool:
+    return hasattr(env, "possible_agents")
+
+
+__all__ = [
+    "POLICY_NAMES",
+    "PolicySource",
+    "RandomPolicy",
+    "ZeroPolicy",
+    "act",
+    "act_all",
+    "is_multiagent",
+    "load_policy",
+]

@@ -1,0 +1,190 @@
+"""``safe-envs sweep``: many seeds and configurations of train + evaluate (or of evaluate
+alone) as Ray tasks, aggregated into one table of means with 95 % confidence intervals.
+
+A local Ray instance is started by default (``num_cpus`` of it); ``address`` joins an
+existing cluster (``"auto"``, or ``ray://host:10001``), whose nodes need safe-envs installed
+with the same version. Each task trains into ``OUT/runs/<algo>-<filter>-s<seed>`` on the node
+that runs it, evaluates the policy behind the filter it learned with, and returns the
+summaries; the driver writes ``OUT/sweep.json`` and ``OUT/sweep.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .envs import check_env_id, check_filter
+from .extras import require
+from .hyperparams import check_algorithm, load_hyperparams
+from .tables import markdown_table
+
+#: metrics aggregated over seeds: (key in the task's result, column title)
+METRICS = (
+    ("return_mean", "return"),
+    ("success_rate", "success"),
+    ("violations", "violations (eval)"),
+    ("intervention_rate", "interventions"),
+    ("training_cost", "violations (training)"),
+)
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """The grid: every algorithm x filter x seed (``policy`` set: filter x seed, no training)."""
+
+    env_id: str
+    algos: tuple[str, ...] = ("ppo",)
+    filters: tuple[str, ...] = ("none", "invariance")
+    seeds: tuple[int, ...] = (0, 1, 2)
+    timesteps: int = 20_000
+    episodes: int = 10
+    policy: str | None = None
+    overrides: dict[str, Any] = field(default_factory=dict)
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+
+    def tasks(self) -> list[dict[str, Any]]:
+        env_id = check_env_id(self.env_id)
+        for f in self.filters:
+            check_filter(f)
+        algos = ("-",) if self.policy is not None else tuple(map(check_algorithm, self.algos))
+        return [
+            {"env_id": env_id, "algo": a, "filter": f, "seed": int(s)}
+            for a in algos
+            for f in self.filters
+            for s in self.seeds
+        ]
+
+
+def run_task(spec: SweepSpec, task: dict[str, Any], out: str) -> dict[str, Any]:
+    """One grid point: train (unless ``spec.policy``) and evaluate; a flat result dict."""
+    import torch
+
+    from .evaluation import evaluate
+    from .policies import load_policy
+    from .training import TrainConfig, train
+
+    torch.set_num_threads(1)
+    result = dict(task)
+    eval_seed = 10_000 + 1_000 * task["seed"]
+    if spec.policy is not None:
+        source = load_policy(spec.policy, env_id=task["env_id"])
+        result["training_cost"] = None
+    else:
+        config = TrainConfig(
+            task["env_id"],
+            task["algo"],
+            task["filter"],
+            spec.timesteps,
+            task["seed"],
+            env_kwargs=dict(spec.env_kwargs),
+            hyperparams=load_hyperparams(task["algo"], task["env_id"], overrides=spec.overrides),
+        )
+        run_dir = Path(out) / "runs" / f"{task['algo']}-{task['filter']}-s{task['seed']}"
+        trained = train(config, run_dir)
+        result["training_cost"] = trained.cost
+        result["run_dir"] = str(trained.run_dir)
+        source = load_policy(run_dir)
+    summary = evaluate(
+        source, task["filter"], spec.episodes, eval_seed, env_kwargs=dict(spec.env_kwargs)
+    ).summary()
+    result.update(
+        {
+            k: summary[k]
+            for k in (
+                "return_mean",
+                "success_rate",
+                "violations",
+                "intervention_rate",
+                "worst_margin",
+            )
+        }
+    )
+    return result
+
+
+def confidence_interval(values: Sequence[float], level: float = 0.95) -> tuple[float, float]:
+    """Mean and half-width of the Student-t interval (NaN half-width for one value)."""
+    from scipy import stats
+
+    x = np.asarray([v for v in values if v is not None], dtype=float)
+    if x.size == 0:
+        return math.nan, math.nan
+    mean = float(x.mean())
+    if x.size < 2:
+        return mean, math.nan
+    half = stats.t.ppf(0.5 + level / 2, x.size - 1) * x.std(ddof=1) / math.sqrt(x.size)
+    return mean, float(half)
+
+
+def aggregate(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per (algo, filter): seeds, and mean ± 95 % CI of every metric."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in results:
+        groups[(r["algo"], r["filter"])].append(r)
+    rows = []
+    for (algo, filter_name), members in groups.items():
+        row: dict[str, Any] = {"algo": algo, "filter": filter_name, "seeds": len(members)}
+        for key, _ in METRICS:
+            values = [m[key] for m in members if m.get(key) is not None]
+            mean, half = confidence_interval(values)
+            row[key] = mean if values else None
+            row[f"{key}_ci95"] = half if values else None
+            row[f"{key}_text"] = _mean_ci(mean, half) if values else "-"
+        rows.append(row)
+    return rows
+
+
+def _mean_ci(mean: float, half: float) -> str:
+    from .tables import format_value
+
+    if math.isnan(half):
+        return format_value(mean)
+    return f"{format_value(mean)} ± {format_value(half)}"
+
+
+def run_sweep(
+    spec: SweepSpec,
+    out_dir: str | Path,
+    address: str | None = None,
+    num_cpus: int | None = None,
+    log=print,
+) -> dict[str, Any]:
+    """Run every task of ``spec`` on Ray; write and return the per-task results and the
+    aggregate."""
+    ray = require("ray", "sweep")
+    tasks = spec.tasks()
+    out = Path(out_dir).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    started_here = not ray.is_initialized()
+    if started_here:
+        if address is not None:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = ray.remote(num_cpus=1)(run_task)
+        log(f"sweep: {len(tasks)} tasks on Ray ({ray.cluster_resources().get('CPU', 0):.0f} CPUs)")
+        results = ray.get([remote.remote(spec, t, str(out)) for t in tasks])
+    finally:
+        if started_here:
+            ray.shutdown()
+    rows = aggregate(results)
+    columns = [("algo", "algo"), ("filter", "filter"), ("seeds", "seeds")]
+    columns += [(f"{key}_text", title) for key, title in METRICS]
+    table = markdown_table(rows, columns)
+    data = {"spec": asdict(spec), "results": results, "aggregate": rows}
+    (out / "sweep.json").write_text(json.dumps(data, indent=2, default=str) + "\n")
+    (out / "sweep.md").write_text(
+        f"# Sweep of {spec.env_id}\n\nMean ± 95 % confidence half-width over seeds "
+        f"(Student t).\n\n{table}\n"
+    )
+    log(table)
+    log(f"written: {out / 'sweep.md'}, {out / 'sweep.json'}")
+    return data

@@ -1,0 +1,93 @@
+"""Videos of a policy acting in a (filtered) env, from the env's ``rgb_array`` frames.
+
+``.mp4`` is written with imageio's FFmpeg plugin (imageio-ffmpeg brings the encoder, in the
+``training`` extra), ``.gif`` with Pillow.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .envs import is_multiagent, make_env
+from .extras import require
+from .policies import PolicySource, act, act_all
+
+FORMATS = (".mp4", ".gif")
+
+
+def check_video_path(path: str | Path) -> Path:
+    out = Path(path)
+    if out.suffix.lower() not in FORMATS:
+        raise ValueError(f"video must end in one of {', '.join(FORMATS)}, got {str(out)!r}")
+    return out
+
+
+def record_video(
+    source: PolicySource,
+    path: str | Path,
+    filter_name: str | None = None,
+    episodes: int = 1,
+    seed: int = 0,
+    env_kwargs: dict | None = None,
+    filter_kwargs: dict | None = None,
+    max_steps: int | None = None,
+    deterministic: bool = True,
+) -> dict:
+    """Render ``episodes`` episodes of ``source`` into ``path``; returns frames, fps, path.
+
+    ``filter_name``, ``env_kwargs`` and ``filter_kwargs`` default as in
+    :func:`~safe_envs.agents.evaluation.evaluate`.
+    """
+    out = check_video_path(path)
+    config = source.config
+    if filter_name is None:
+        filter_name = source.trained_filter or "none"
+    if env_kwargs is None:
+        env_kwargs = dict(config.env_kwargs) if config is not None else {}
+    if filter_kwargs is None:
+        same = config is not None and config.filter == filter_name
+        filter_kwargs = dict(config.filter_kwargs) if same else {}
+    env = make_env(source.env_id, filter_name, env_kwargs, filter_kwargs, render_mode="rgb_array")
+    frames: list[np.ndarray] = []
+    try:
+        policy = source.bind(env, seed)
+        fps = int(env.metadata.get("render_fps", 30))
+        multi = is_multiagent(source.env_id)
+        for k in range(int(episodes)):
+            observation, _ = env.reset(seed=seed + k)
+            frames.append(np.asarray(env.render()))
+            steps = 0
+            while True:
+                if multi:
+                    observation, *_ = env.step(act_all(policy, observation, deterministic))
+                    done = not env.agents
+                else:
+                    action = act(policy, observation, deterministic)
+                    observation, _, terminated, truncated, _ = env.step(action)
+                    done = terminated or truncated
+                frames.append(np.asarray(env.render()))
+                steps += 1
+                if done or (max_steps is not None and steps >= max_steps):
+                    break
+    finally:
+        env.close()
+    write_video(frames, out, fps)
+    return {"path": str(out), "frames": len(frames), "fps": fps}
+
+
+def write_video(frames: list[np.ndarray], path: Path, fps: int) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frames = [np.ascontiguousarray(f[..., :3], dtype=np.uint8) for f in frames]
+    if path.suffix.lower() == ".gif":
+        from PIL import Image
+
+        images = [Image.fromarray(f) for f in frames]
+        images[0].save(path, save_all=True, append_images=images[1:], duration=1000 / fps, loop=0)
+        return
+    require("imageio", "writing .mp4 (or write a .gif)")
+    require("imageio_ffmpeg", "writing .mp4 (or write a .gif)")
+    import imageio.v2 as imageio
+
+    imageio.mimwrite(path, frames, fps=fps, macro_block_size=1)

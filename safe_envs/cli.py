@@ -1,0 +1,401 @@
+"""The ``safe-envs`` command: train, evaluate, compare, render, benchmark, reproduce, sweep.
+
+Every subcommand has ``--help``. Bad input (an unknown env, algorithm, filter or option)
+ends with one line naming the problem and the valid choices, and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+from collections.abc import Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from .agents.envs import FILTERS, check_env_id, env_ids
+from .agents.extras import MissingExtra
+from .agents.hyperparams import ALGORITHMS
+
+EPILOG = "envs: " + ", ".join(env_ids())
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (no usage block): ``safe-envs train: error: ...``."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _env_id(text: str) -> str:
+    try:
+        return check_env_id(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def _json_object(text: str) -> dict[str, Any]:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise argparse.ArgumentTypeError(f"not JSON ({error.msg}): {text!r}") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(
+            f"expected a JSON object like '{{\"n\": 8}}', got {text!r}"
+        )
+    return value
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def _add_env_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--env-kwargs",
+        type=_json_object,
+        default=None,
+        metavar="JSON",
+        help="""keyword arguments of the env, e.g. '{"hand": false}'""",
+    )
+    p.add_argument(
+        "--filter-kwargs",
+        type=_json_object,
+        default=None,
+        metavar="JSON",
+        help="""filter parameters, e.g. '{"gamma": -10}'; for multi-agent envs also
+        '{"sharing": "centralized"}'""",
+    )
+
+
+def _add_policy_source(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "policy",
+        metavar="RUN_OR_POLICY",
+        help="a run directory (from `safe-envs train`), an SB3 model .zip (with --env and "
+        "--algo), or nominal / random / zero (with --env)",
+    )
+    p.add_argument("--env", type=_env_id, default=None, help="the env (default: the run's)")
+    p.add_argument("--algo", choices=ALGORITHMS, default=None, help="algorithm of a model .zip")
+    p.add_argument(
+        "--filter",
+        choices=FILTERS,
+        default=None,
+        help="filter at deployment (default: the one the run was trained with; none for "
+        "named policies)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the first episode (then +1, ...)")
+    p.add_argument("--stochastic", action="store_true", help="sample actions, not the mean")
+    _add_env_options(p)
+
+
+def build_parser() -> Parser:
+    parser = Parser(
+        prog="safe-envs",
+        description="Safe RL workflow for the safe_envs environments and safety filters.",
+        epilog=EPILOG,
+    )
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
+
+    p = sub.add_parser("train", help="train an SB3 agent (filter in the loop)", epilog=EPILOG)
+    p.add_argument("env", type=_env_id, metavar="ENV", help="env id, e.g. safe_envs/SafeReach-v0")
+    p.add_argument("--algo", choices=ALGORITHMS, default="ppo")
+    p.add_argument("--filter", choices=FILTERS, default="invariance", help="filter while training")
+    p.add_argument("--timesteps", type=_positive, default=20_000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--run-dir", type=Path, default=None, help="default runs/<env>-<algo>-...")
+    p.add_argument(
+        "--hyperparams", type=Path, default=None, help="TOML file (default: the packaged one)"
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a hyperparameter, e.g. --set learning_rate=1e-3 --set n_envs=2",
+    )
+    p.add_argument("--checkpoint-every", type=int, default=0, metavar="STEPS")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_env_options(p)
+
+    p = sub.add_parser("evaluate", help="evaluate a run or policy", epilog=EPILOG)
+    _add_policy_source(p)
+    p.add_argument("--episodes", type=_positive, default=10)
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="JSON file (default RUN/evaluation_<filter>.json or ./evaluation.json)",
+    )
+
+    p = sub.add_parser("render", help="record a video of a run or policy", epilog=EPILOG)
+    _add_policy_source(p)
+    p.add_argument("--out", type=Path, default=Path("video.mp4"), help=".mp4 or .gif")
+    p.add_argument("--episodes", type=_positive, default=1)
+    p.add_argument("--max-steps", type=_positive, default=None)
+
+    p = sub.add_parser(
+        "compare", help="train and evaluate with each filter, write a report", epilog=EPILOG
+    )
+    p.add_argument("env", type=_env_id, metavar="ENV")
+    p.add_argument("--algo", choices=ALGORITHMS, default="ppo")
+    p.add_argument("--filters", nargs="+", choices=FILTERS, default=list(FILTERS))
+    p.add_argument("--timesteps", type=_positive, default=20_000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=_positive, default=10)
+    p.add_argument("--out", type=Path, default=None, help="default reports/<env>")
+    p.add_argument("--workers", type=_positive, default=None)
+    p.add_argument("--no-nominal", action="store_true", help="leave the nominal controller out")
+    p.add_argument("--no-video", action="store_true")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--env-kwargs", type=_json_object, default=None, metavar="JSON")
+
+    from .experiments.catalog import BENCHMARKS, REPRODUCTIONS
+
+    p = sub.add_parser("benchmark", help="run the benchmark scripts and print their tables")
+    p.add_argument(
+        "names", nargs="*", metavar="NAME", help="of " + ", ".join(BENCHMARKS) + " (default: all)"
+    )
+    p.add_argument("--quick", action="store_true", help="small budgets (a smoke run)")
+
+    p = sub.add_parser(
+        "reproduce",
+        help="a thesis reproduction (table and figure)",
+        description="\n".join(f"{k}: {v.summary}" for k, v in REPRODUCTIONS.items()),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "name",
+        choices=list(REPRODUCTIONS),
+        metavar="NAME",
+        help="one of " + ", ".join(REPRODUCTIONS),
+    )
+    p.add_argument("--quick", action="store_true", help="a short smoke run")
+    p.add_argument("args", nargs=argparse.REMAINDER, help="options of the reproduction (--help)")
+
+    p = sub.add_parser(
+        "sweep",
+        help="many seeds / configs of train+evaluate on Ray, aggregated",
+        epilog=EPILOG,
+    )
+    p.add_argument("env", type=_env_id, metavar="ENV")
+    p.add_argument(
+        "--policy",
+        default=None,
+        metavar="RUN_OR_POLICY",
+        help="evaluate this run or policy (nominal, random, zero) instead of training",
+    )
+    p.add_argument("--algo", choices=ALGORITHMS, nargs="+", default=["ppo"])
+    p.add_argument("--filters", nargs="+", choices=FILTERS, default=["none", "invariance"])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--timesteps", type=_positive, default=20_000)
+    p.add_argument("--episodes", type=_positive, default=10)
+    p.add_argument("--out", type=Path, default=None, help="default sweeps/<env>")
+    p.add_argument("--address", default=None, help="Ray cluster to join (default: a local one)")
+    p.add_argument("--num-cpus", type=_positive, default=None, help="CPUs of the local Ray")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--env-kwargs", type=_json_object, default=None, metavar="JSON")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    handler = COMMANDS[args.command]
+    try:
+        return int(handler(args) or 0)
+    except (ValueError, MissingExtra) as error:  # found past argparse (e.g. a run directory)
+        print(f"safe-envs {args.command}: error: {error}", file=sys.stderr)
+        return 2
+
+
+def _train(args) -> int:
+    from .agents.hyperparams import load_hyperparams, parse_assignments
+    from .agents.training import TrainConfig, train
+
+    hyperparams = load_hyperparams(
+        args.algo, args.env, args.hyperparams, parse_assignments(args.set)
+    )
+    config = TrainConfig(
+        args.env,
+        args.algo,
+        args.filter,
+        args.timesteps,
+        args.seed,
+        env_kwargs=args.env_kwargs or {},
+        filter_kwargs=args.filter_kwargs or {},
+        hyperparams=hyperparams,
+        checkpoint_every=args.checkpoint_every,
+    )
+    # `kill` (SIGTERM) stops like Ctrl-C: what was learned is saved.
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    result = train(config, args.run_dir, progress_bar=not args.no_progress)
+    print(
+        f"{result.status}: {result.timesteps} timesteps, {result.episodes} episodes, "
+        f"{result.cost} violations while training, {result.wall_time:.0f} s"
+    )
+    print(f"run directory: {result.run_dir}")
+    return 0 if result.status == "complete" else 130
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def _source(args):
+    from .agents.policies import load_policy
+
+    return load_policy(args.policy, env_id=args.env, algo=args.algo)
+
+
+def _evaluate(args) -> int:
+    from .agents.evaluation import evaluate
+    from .agents.tables import markdown_table
+
+    source = _source(args)
+    evaluation = evaluate(
+        source,
+        args.filter,
+        args.episodes,
+        args.seed,
+        env_kwargs=args.env_kwargs,
+        filter_kwargs=args.filter_kwargs,
+        deterministic=not args.stochastic,
+    )
+    out = args.out
+    if out is None:
+        name = f"evaluation_{evaluation.filter}.json"
+        out = source.run_dir / name if source.run_dir is not None else Path("evaluation.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(evaluation.as_dict(), indent=2) + "\n")
+    print(markdown_table([evaluation.summary()]))
+    print(f"written: {out}")
+    return 0
+
+
+def _render(args) -> int:
+    from .agents.video import check_video_path, record_video
+
+    check_video_path(args.out)
+    info = record_video(
+        _source(args),
+        args.out,
+        args.filter,
+        args.episodes,
+        args.seed,
+        env_kwargs=args.env_kwargs,
+        filter_kwargs=args.filter_kwargs,
+        max_steps=args.max_steps,
+        deterministic=not args.stochastic,
+    )
+    print(f"written: {info['path']} ({info['frames']} frames at {info['fps']} fps)")
+    return 0
+
+
+def _compare(args) -> int:
+    from .agents.compare import compare
+    from .agents.hyperparams import load_hyperparams, parse_assignments
+
+    out = args.out or Path("reports") / args.env.split("/")[-1]
+    hyperparams = load_hyperparams(args.algo, args.env, overrides=parse_assignments(args.set))
+    compare(
+        args.env,
+        out,
+        algo=args.algo,
+        filters=args.filters,
+        timesteps=args.timesteps,
+        seed=args.seed,
+        episodes=args.episodes,
+        nominal=not args.no_nominal,
+        video=not args.no_video,
+        workers=args.workers,
+        env_kwargs=args.env_kwargs,
+        hyperparams=hyperparams,
+    )
+    return 0
+
+
+def _benchmark(args) -> int:
+    from .experiments.catalog import BENCHMARKS, run
+
+    unknown = [n for n in args.names if n not in BENCHMARKS]
+    if unknown:
+        raise ValueError(f"unknown benchmark {unknown[0]!r}; choose from {', '.join(BENCHMARKS)}")
+    status = 0
+    for name in args.names or list(BENCHMARKS):
+        entry = BENCHMARKS[name]
+        print(f"## benchmark {name}: {entry.summary}\n", flush=True)
+        with _program_name(f"safe-envs benchmark {name}"):
+            status |= run(entry, list(entry.quick) if args.quick else [])
+        print(flush=True)
+    return status
+
+
+def _reproduce(args) -> int:
+    from .experiments.catalog import REPRODUCTIONS, run
+
+    entry = REPRODUCTIONS[args.name]
+    extra = list(args.args)
+    if extra[:1] == ["--"]:
+        extra = extra[1:]
+    quick = args.quick or "--quick" in extra  # also when given after NAME
+    if "--quick" in extra and "--quick" not in entry.quick:
+        extra.remove("--quick")
+    with _program_name(f"safe-envs reproduce {args.name}"):
+        return run(entry, [*(entry.quick if quick else ()), *extra])
+
+
+@contextmanager
+def _program_name(name: str):
+    """The name argparse shows in the usage line of a reproduction's or benchmark's own
+    options (it reads sys.argv[0])."""
+    saved = sys.argv[0] if sys.argv else ""
+    if sys.argv:
+        sys.argv[0] = name
+    try:
+        yield
+    finally:
+        if sys.argv:
+            sys.argv[0] = saved
+
+
+def _sweep(args) -> int:
+    from .agents.hyperparams import parse_assignments
+    from .agents.sweep import SweepSpec, run_sweep
+
+    spec = SweepSpec(
+        env_id=args.env,
+        algos=tuple(args.algo),
+        filters=tuple(args.filters),
+        seeds=tuple(args.seeds),
+        timesteps=args.timesteps,
+        episodes=args.episodes,
+        policy=args.policy,
+        overrides=parse_assignments(args.set),
+        env_kwargs=args.env_kwargs or {},
+    )
+    out = args.out or Path("sweeps") / args.env.split("/")[-1]
+    run_sweep(spec, out, address=args.address, num_cpus=args.num_cpus)
+    return 0
+
+
+COMMANDS = {
+    "train": _train,
+    "evaluate": _evaluate,
+    "render": _render,
+    "compare": _compare,
+    "benchmark": _benchmark,
+    "reproduce": _reproduce,
+    "sweep": _sweep,
+}
+
+if __name__ == "__main__":
+    raise SystemExit(main())

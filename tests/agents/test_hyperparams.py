@@ -1,0 +1,45 @@
+"""Hyperparameters come from the packaged TOML files: defaults, per-env tables, overrides."""
+
+from __future__ import annotations
+
+import pytest
+
+from safe_envs.agents.envs import env_ids
+from safe_envs.agents.hyperparams import ALGORITHMS, load_hyperparams, parse_assignments
+
+
+@pytest.mark.parametrize("algo", ALGORITHMS)
+def test_every_env_has_hyperparameters(algo):
+    for env_id in env_ids():
+        params = load_hyperparams(algo, env_id)
+        assert params["policy"] == "MlpPolicy" and params["n_envs"] >= 1
+
+
+def test_env_table_overrides_the_default_and_overrides_win():
+    default = load_hyperparams("ppo", "safe_envs/SafeCartPole-v0")
+    reach = load_hyperparams("ppo", "safe_envs/SafeReach-v0")
+    assert default["n_steps"] == 500 and reach["n_steps"] == 200
+    assert reach["gamma"] == 0.98 and default["gamma"] == 0.99
+    tuned = load_hyperparams("ppo", "safe_envs/SafeReach-v0", overrides={"n_steps": 64})
+    assert tuned["n_steps"] == 64 and tuned["gamma"] == 0.98
+
+
+def test_a_user_file_replaces_the_packaged_one(tmp_path):
+    file = tmp_path / "mine.toml"
+    file.write_text(
+        '[default]\npolicy = "MlpPolicy"\nn_envs = 2\n["safe_envs/SafeReach-v0"]\nn_steps = 32\n'
+    )
+    params = load_hyperparams("sac", "safe_envs/SafeReach-v0", path=file)
+    assert params == {"policy": "MlpPolicy", "n_envs": 2, "n_steps": 32}
+    with pytest.raises(ValueError, match="does not exist"):
+        load_hyperparams("ppo", "safe_envs/SafeReach-v0", path=tmp_path / "missing.toml")
+    (tmp_path / "bad.toml").write_text("[default\n")
+    with pytest.raises(ValueError, match="not valid TOML"):
+        load_hyperparams("ppo", "safe_envs/SafeReach-v0", path=tmp_path / "bad.toml")
+
+
+def test_command_line_assignments_are_toml_values():
+    parsed = parse_assignments(["lr=1e-3", "n=4", "flag=true", "arch=[32, 32]", "name=tanh"])
+    assert parsed == {"lr": 1e-3, "n": 4, "flag": True, "arch": [32, 32], "name": "tanh"}
+    with pytest.raises(ValueError, match="key=value"):
+        parse_assignments(["oops"])
