@@ -42,3 +42,16 @@ def test_uncertainty_guide_examples_run():
 def test_multiagent_guide_examples_run():
     """docs/multiagent.md's examples, the same way."""
     run_python_blocks(README.parent / "docs" / "multiagent.md", 2)
+
+
+def test_workflow_guide_example_runs(tmp_path, monkeypatch):
+    """docs/workflow.md's Python example with 400 timesteps, in a temporary directory."""
+    monkeypatch.chdir(tmp_path)
+    run_python_blocks(
+        README.parent / "docs" / "workflow.md",
+        1,
+        lambda code: code.replace("timesteps=100_000", "timesteps=400").replace(
+            "episodes=10", "episodes=1"
+        ),
+    )
+    assert (tmp_path / "runs" / "reach" / "model.zip").is_file()

@@ -82,7 +82,9 @@ def plot_trajectories(
     finally:
         env.close()
     fig.suptitle(
-        "Trajectories with the constraint geometry (dashed: admissible bounds)", fontsize=10
+        "Trajectories (o start, * goal) with the constraint geometry (dashed: admissible "
+        "bounds; dotted: moving obstacle or hand centres)",
+        fontsize=10,
     )
     return _save(fig, path)
 
