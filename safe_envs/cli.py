@@ -13,9 +13,9 @@ import sys
 from collections.abc import Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
-from .agents.envs import FILTERS, check_env_id, env_ids
+from .agents.envs import FILTERS, check_env_id, env_ids, env_name
 from .agents.extras import MissingExtra
 from .agents.hyperparams import ALGORITHMS
 
@@ -25,7 +25,7 @@ EPILOG = "envs: " + ", ".join(env_ids())
 class Parser(argparse.ArgumentParser):
     """argparse with one-line errors (no usage block): ``safe-envs train: error: ...``."""
 
-    def error(self, message: str):
+    def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
@@ -48,6 +48,33 @@ def _json_object(text: str) -> dict[str, Any]:
     return value
 
 
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a seed >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a seed >= 0, got {text!r}")
+    return value
+
+
+def _output_file(text: str) -> Path:
+    """A file to write: not a directory, its parent not a file."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a directory; give a file name")
+    if any(parent.exists() and not parent.is_dir() for parent in path.parents):
+        raise argparse.ArgumentTypeError(f"cannot write {text!r}: a parent is a file")
+    return path
+
+
+def _output_dir(text: str) -> Path:
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a file; give a directory")
+    return path
+
+
 def _positive(text: str) -> int:
     try:
         value = int(text)
@@ -56,6 +83,19 @@ def _positive(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
     return value
+
+
+def _add_training_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--hyperparams", type=Path, default=None, help="TOML file (default: the packaged one)"
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a hyperparameter, e.g. --set learning_rate=1e-3 --set n_envs=2",
+    )
 
 
 def _add_env_options(p: argparse.ArgumentParser) -> None:
@@ -92,7 +132,7 @@ def _add_policy_source(p: argparse.ArgumentParser) -> None:
         help="filter at deployment (default: the one the run was trained with; none for "
         "named policies)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the first episode (then +1, ...)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the first episode (then +1, ...)")
     p.add_argument("--stochastic", action="store_true", help="sample actions, not the mean")
     _add_env_options(p)
 
@@ -110,19 +150,13 @@ def build_parser() -> Parser:
     p.add_argument("--algo", choices=ALGORITHMS, default="ppo")
     p.add_argument("--filter", choices=FILTERS, default="invariance", help="filter while training")
     p.add_argument("--timesteps", type=_positive, default=20_000)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--run-dir", type=Path, default=None, help="default runs/<env>-<algo>-...")
+    p.add_argument("--seed", type=_seed, default=0)
     p.add_argument(
-        "--hyperparams", type=Path, default=None, help="TOML file (default: the packaged one)"
+        "--run-dir", type=_output_dir, default=None, help="default runs/<env>-<algo>-..."
     )
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a hyperparameter, e.g. --set learning_rate=1e-3 --set n_envs=2",
-    )
-    p.add_argument("--checkpoint-every", type=int, default=0, metavar="STEPS")
+    p.add_argument("--overwrite", action="store_true", help="replace a run in --run-dir")
+    _add_training_options(p)
+    p.add_argument("--checkpoint-every", type=_positive, default=None, metavar="STEPS")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_env_options(p)
 
@@ -131,14 +165,14 @@ def build_parser() -> Parser:
     p.add_argument("--episodes", type=_positive, default=10)
     p.add_argument(
         "--out",
-        type=Path,
+        type=_output_file,
         default=None,
         help="JSON file (default RUN/evaluation_<filter>.json or ./evaluation.json)",
     )
 
     p = sub.add_parser("render", help="record a video of a run or policy", epilog=EPILOG)
     _add_policy_source(p)
-    p.add_argument("--out", type=Path, default=Path("video.mp4"), help=".mp4 or .gif")
+    p.add_argument("--out", type=_output_file, default=Path("video.mp4"), help=".mp4 or .gif")
     p.add_argument("--episodes", type=_positive, default=1)
     p.add_argument("--max-steps", type=_positive, default=None)
 
@@ -149,14 +183,14 @@ def build_parser() -> Parser:
     p.add_argument("--algo", choices=ALGORITHMS, default="ppo")
     p.add_argument("--filters", nargs="+", choices=FILTERS, default=list(FILTERS))
     p.add_argument("--timesteps", type=_positive, default=20_000)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_seed, default=0)
     p.add_argument("--episodes", type=_positive, default=10)
-    p.add_argument("--out", type=Path, default=None, help="default reports/<env>")
+    p.add_argument("--out", type=_output_dir, default=None, help="default reports/<env>")
     p.add_argument("--workers", type=_positive, default=None)
     p.add_argument("--no-nominal", action="store_true", help="leave the nominal controller out")
     p.add_argument("--no-video", action="store_true")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--env-kwargs", type=_json_object, default=None, metavar="JSON")
+    _add_training_options(p)
+    _add_env_options(p)
 
     from .experiments.catalog import BENCHMARKS, REPRODUCTIONS
 
@@ -195,14 +229,14 @@ def build_parser() -> Parser:
     )
     p.add_argument("--algo", choices=ALGORITHMS, nargs="+", default=["ppo"])
     p.add_argument("--filters", nargs="+", choices=FILTERS, default=["none", "invariance"])
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--seeds", type=_seed, nargs="+", default=[0, 1, 2])
     p.add_argument("--timesteps", type=_positive, default=20_000)
     p.add_argument("--episodes", type=_positive, default=10)
-    p.add_argument("--out", type=Path, default=None, help="default sweeps/<env>")
+    p.add_argument("--out", type=_output_dir, default=None, help="default sweeps/<env>")
     p.add_argument("--address", default=None, help="Ray cluster to join (default: a local one)")
     p.add_argument("--num-cpus", type=_positive, default=None, help="CPUs of the local Ray")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--env-kwargs", type=_json_object, default=None, metavar="JSON")
+    _add_training_options(p)
+    _add_env_options(p)
     return parser
 
 
@@ -212,9 +246,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     handler = COMMANDS[args.command]
     try:
         return int(handler(args) or 0)
-    except (ValueError, MissingExtra) as error:  # found past argparse (e.g. a run directory)
+    except (ValueError, MissingExtra, OSError) as error:  # found past argparse (a run dir ...)
         print(f"safe-envs {args.command}: error: {error}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"safe-envs {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 def _train(args) -> int:
@@ -233,11 +270,16 @@ def _train(args) -> int:
         env_kwargs=args.env_kwargs or {},
         filter_kwargs=args.filter_kwargs or {},
         hyperparams=hyperparams,
-        checkpoint_every=args.checkpoint_every,
+        checkpoint_every=args.checkpoint_every or 0,
     )
     # `kill` (SIGTERM) stops like Ctrl-C: what was learned is saved.
-    signal.signal(signal.SIGTERM, _raise_interrupt)
-    result = train(config, args.run_dir, progress_bar=not args.no_progress)
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        result = train(
+            config, args.run_dir, progress_bar=not args.no_progress, overwrite=args.overwrite
+        )
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     print(
         f"{result.status}: {result.timesteps} timesteps, {result.episodes} episodes, "
         f"{result.cost} violations while training, {result.wall_time:.0f} s"
@@ -304,8 +346,10 @@ def _compare(args) -> int:
     from .agents.compare import compare
     from .agents.hyperparams import load_hyperparams, parse_assignments
 
-    out = args.out or Path("reports") / args.env.split("/")[-1]
-    hyperparams = load_hyperparams(args.algo, args.env, overrides=parse_assignments(args.set))
+    out = args.out or Path("reports") / env_name(args.env)
+    hyperparams = load_hyperparams(
+        args.algo, args.env, args.hyperparams, parse_assignments(args.set)
+    )
     compare(
         args.env,
         out,
@@ -318,6 +362,7 @@ def _compare(args) -> int:
         video=not args.no_video,
         workers=args.workers,
         env_kwargs=args.env_kwargs,
+        filter_kwargs=args.filter_kwargs,
         hyperparams=hyperparams,
     )
     return 0
@@ -380,9 +425,11 @@ def _sweep(args) -> int:
         episodes=args.episodes,
         policy=args.policy,
         overrides=parse_assignments(args.set),
+        hyperparams_file=str(args.hyperparams) if args.hyperparams else None,
         env_kwargs=args.env_kwargs or {},
+        filter_kwargs=args.filter_kwargs or {},
     )
-    out = args.out or Path("sweeps") / args.env.split("/")[-1]
+    out = args.out or Path("sweeps") / env_name(args.env)
     run_sweep(spec, out, address=args.address, num_cpus=args.num_cpus)
     return 0
 

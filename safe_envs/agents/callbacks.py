@@ -15,10 +15,12 @@ EPISODE_COLUMNS = ("episode", "timesteps", *FIELDS)
 
 
 class SafetyMetricsCallback(BaseCallback):
-    """Write one row per finished training episode to ``path`` (CSV, flushed per row, so
-    an interrupted run keeps every episode it finished) and log to TensorBoard:
-    ``safety/episode_cost``, ``safety/cumulative_cost``, ``safety/episode_worst_margin``,
-    ``safety/episode_interventions``.
+    """Write one row per finished training episode to ``path`` (a new CSV, flushed per row,
+    so an interrupted run keeps every episode it finished) and log to TensorBoard:
+    ``safety/cumulative_cost`` and ``safety/episodes_violating`` (exact running totals), and
+    ``safety/episode_cost``, ``safety/episode_worst_margin``, ``safety/episode_interventions``
+    (means over the episodes that ended since the last log write; every episode is in the
+    CSV).
 
     In a multi-agent run (one vectorized slot per agent) every agent's episode is a row.
     """
@@ -28,18 +30,17 @@ class SafetyMetricsCallback(BaseCallback):
         self.path = Path(path)
         self.records: list[EpisodeRecord] = []
         self.cumulative_cost = 0
+        self.episodes_violating = 0
         self._tallies: list[EpisodeTally] = []
         self._handle = None
         self._writer = None
 
     def _on_training_start(self) -> None:
         self._tallies = [EpisodeTally() for _ in range(self.training_env.num_envs)]
-        new = not self.path.exists() or self.path.stat().st_size == 0
-        self._handle = self.path.open("a", newline="")
+        self._handle = self.path.open("w", newline="")
         self._writer = csv.writer(self._handle)
-        if new:
-            self._writer.writerow(EPISODE_COLUMNS)
-            self._handle.flush()
+        self._writer.writerow(EPISODE_COLUMNS)
+        self._handle.flush()
 
     def _on_step(self) -> bool:
         env = self.training_env
@@ -62,10 +63,12 @@ class SafetyMetricsCallback(BaseCallback):
             [len(self.records), self.num_timesteps, *(row[field] for field in FIELDS)]
         )
         self._handle.flush()
-        self.logger.record("safety/episode_cost", record.cost)
+        self.episodes_violating += record.cost > 0
         self.logger.record("safety/cumulative_cost", self.cumulative_cost)
-        self.logger.record("safety/episode_worst_margin", record.worst_margin)
-        self.logger.record("safety/episode_interventions", record.interventions)
+        self.logger.record("safety/episodes_violating", self.episodes_violating)
+        self.logger.record_mean("safety/episode_cost", record.cost)
+        self.logger.record_mean("safety/episode_worst_margin", record.worst_margin)
+        self.logger.record_mean("safety/episode_interventions", record.interventions)
 
     def _on_training_end(self) -> None:
         self.close()

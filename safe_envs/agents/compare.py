@@ -21,14 +21,15 @@ from pathlib import Path
 from typing import Any
 
 from .envs import check_env_id, check_filter
-from .evaluation import Evaluation, evaluate
+from .evaluation import Evaluation, evaluate, evaluation_seed
 from .extras import MissingExtra
 from .policies import load_policy
 from .tables import markdown_table
-from .training import TrainConfig, TrainResult, train
+from .training import TrainConfig, TrainResult, one_torch_thread, train
 
 TRAINING_COLUMNS = (
     ("filter", "trained with filter"),
+    ("status", "status"),
     ("timesteps", "timesteps"),
     ("episodes", "episodes"),
     ("total_cost", "violations"),
@@ -39,22 +40,15 @@ TRAINING_COLUMNS = (
 
 
 def _train_job(config: dict, run_dir: str) -> TrainResult:
-    _one_thread()
-    return train(TrainConfig(**config), run_dir)
+    one_torch_thread()
+    return train(TrainConfig(**config), run_dir, overwrite=True)
 
 
 def _evaluate_job(spec: str, env_id: str, filter_name: str, label: str, kw: dict) -> Evaluation:
-    _one_thread()
+    one_torch_thread()
     evaluation = evaluate(load_policy(spec, env_id=env_id), filter_name, trace=True, **kw)
     evaluation.label = label
     return evaluation
-
-
-def _one_thread() -> None:
-    """Worker processes share the cores: one torch thread each."""
-    import torch
-
-    torch.set_num_threads(1)
 
 
 def compare(
@@ -69,10 +63,14 @@ def compare(
     video: bool = True,
     workers: int | None = None,
     env_kwargs: dict | None = None,
+    filter_kwargs: dict | None = None,
     hyperparams: dict | None = None,
     log=print,
 ) -> dict[str, Any]:
-    """Train, evaluate, plot and report (see the module docstring); returns the results."""
+    """Train, evaluate, plot and report (see the module docstring); returns the results.
+
+    ``filter_kwargs`` apply to both filters (e.g. ``{"sharing": "centralized"}``); the runs
+    in ``OUT/runs/`` are replaced."""
     env_id = check_env_id(env_id)
     filters = list(dict.fromkeys(check_filter(f) for f in filters))
     out = Path(out_dir)
@@ -88,6 +86,7 @@ def compare(
             timesteps,
             seed,
             env_kwargs=dict(env_kwargs or {}),
+            filter_kwargs=dict(filter_kwargs or {}) if f != "none" else {},
             hyperparams=hyperparams,
         )
         for f in filters
@@ -106,7 +105,7 @@ def compare(
                 f"{r.wall_time:.0f} s"
             )
         jobs = _evaluation_jobs(env_id, algo, filters, out, nominal)
-        kw = {"episodes": episodes, "seed": seed + 10_000, "env_kwargs": env_kwargs}
+        kw = {"episodes": episodes, "seed": evaluation_seed(seed)}
         log(f"evaluating {len(jobs)} policy / filter pairs, {episodes} episodes each")
         evaluations = list(pool.map(_evaluate_job, *zip(*[(*j, kw) for j in jobs], strict=True)))
     summaries = [e.summary() for e in evaluations]
@@ -122,7 +121,7 @@ def compare(
 
         video_path = out / "video.mp4"
         source = load_policy(out / "runs" / filtered[0])
-        record_video(source, video_path, seed=seed + 10_000)
+        record_video(source, video_path, seed=evaluation_seed(seed))
         log(f"video of the policy trained with filter {filtered[0]}: {video_path}")
     wall = time.perf_counter() - start
     results_data = {
@@ -178,7 +177,7 @@ def _report(data: dict, figures: dict[str, Path], video: Path | None, out: Path)
         f"# {data['env']}: {data['algo']} with and without the safety filter",
         "",
         f"{data['timesteps']} training timesteps per run, seed {data['seed']}; "
-        f"evaluation episodes seeded from {data['seed'] + 10_000}. "
+        f"evaluation episodes seeded from {evaluation_seed(data['seed'])}. "
         "Violations count the constraint-steps with h above the env's tolerance "
         '(the sum of `info["cost"]`); worst h is the largest constraint value seen '
         "(<= 0 admissible).",

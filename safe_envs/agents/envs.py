@@ -42,13 +42,20 @@ def check_env_id(env_id: str) -> str:
     return full
 
 
+def env_name(env_id: str) -> str:
+    """The id without its ``safe_envs/`` prefix (for directory names)."""
+    return check_env_id(env_id).split("/")[-1]
+
+
 def check_filter(name: str) -> str:
+    """``name`` if it is one of :data:`FILTERS`; ValueError with the choices otherwise."""
     if name not in FILTERS:
         raise ValueError(f"unknown filter {name!r}; choose from {', '.join(FILTERS)}")
     return name
 
 
 def is_multiagent(env_id: str) -> bool:
+    """Whether ``env_id`` is a PettingZoo env (trained with parameter sharing)."""
     return check_env_id(env_id) in MULTIAGENT_ENVS
 
 
@@ -85,20 +92,31 @@ def make_env(
         env = _construct(env_id, module.parallel_env, kwargs)
         if filter_name == "none":
             return env
-        return SharedSafetyFilter(env, method=filter_name, sharing=sharing, **options)
+        options.update(method=filter_name, sharing=sharing)
+        return _construct("SharedSafetyFilter", SharedSafetyFilter, options, env, is_filter=True)
     env = _construct(env_id, gym.make, kwargs, env_id)
     if filter_name == "none":
         return env
     from ..wrappers import SafetyFilter
 
-    return SafetyFilter(env, method=filter_name, **options)
+    options["method"] = filter_name
+    return _construct("SafetyFilter", SafetyFilter, options, env, is_filter=True)
 
 
-def _construct(env_id: str, factory, kwargs: dict, *args):
-    """``factory(*args, **kwargs)``; an unknown keyword becomes a ValueError naming the env."""
+def _construct(name: str, factory, kwargs: dict, *args, is_filter: bool = False):
+    """``factory(*args, **kwargs)``; a bad keyword becomes a ValueError naming ``name``.
+
+    For a filter (``is_filter``) the env is closed when its filter cannot be built."""
     try:
         return factory(*args, **kwargs)
     except TypeError as error:
+        if is_filter:
+            args[0].close()
+            raise ValueError(f"{name}: {error}") from None
         if "argument" not in str(error):
             raise
-        raise ValueError(f"{env_id}: {error} (env kwargs given: {sorted(kwargs)})") from None
+        raise ValueError(f"{name}: {error} (env kwargs given: {sorted(kwargs)})") from None
+    except ValueError:
+        if is_filter:
+            args[0].close()
+        raise

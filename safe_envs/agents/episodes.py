@@ -10,7 +10,7 @@ metrics callback) and evaluation count with the same code, so their numbers agre
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -110,3 +110,28 @@ class EpisodeTally:
         )
         self.clear()
         return record
+
+
+def aggregate(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
+    """Totals and means over records: what training's ``metrics.json`` and an evaluation's
+    summary share."""
+    steps = sum(r.length for r in records)
+    successes = [r.success for r in records if r.success is not None]
+    margins = [r.worst_margin for r in records if not math.isnan(r.worst_margin)]
+    returns = [r.episode_return for r in records]
+    mean = sum(returns) / len(returns) if returns else None
+    return {
+        "steps": int(steps),
+        "return_mean": mean,
+        "return_std": (
+            math.sqrt(sum((x - mean) ** 2 for x in returns) / len(returns)) if returns else None
+        ),
+        "success_rate": sum(successes) / len(successes) if successes else None,
+        "violations": int(sum(r.cost for r in records)),
+        "violation_steps": int(sum(r.violation_steps for r in records)),
+        "worst_margin": max(margins) if margins else None,
+        "interventions": int(sum(r.interventions for r in records)),
+        "intervention_rate": sum(r.interventions for r in records) / max(steps, 1),
+        "mean_correction": sum(r.mean_correction * r.length for r in records) / max(steps, 1),
+        "infeasible": int(sum(r.infeasible for r in records)),
+    }

@@ -4,21 +4,31 @@
 training, so the violations it reports are exactly the sum of ``info["cost"]`` over the
 steps. In a multi-agent env each agent's episode is one record (one shared policy acts for
 all agents). With ``trace=True`` the first episode's constraint values and trajectory are
-kept for plots (:mod:`safe_envs.agents.plots`).
+kept for plots (:mod:`safe_envs.agents.plots`). :func:`episode_steps` is the one loop that
+steps an episode, for evaluation and for videos.
 """
 
 from __future__ import annotations
 
-import math
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from .envs import is_multiagent, make_env
-from .episodes import EpisodeRecord, EpisodeTally
+from .envs import make_env
+from .episodes import EpisodeRecord, EpisodeTally, aggregate
 from .geometry import goal_points, trajectory_point
 from .policies import PolicySource, act, act_all
+
+#: evaluation episodes of a training seed s are seeded from EVALUATION_SEED + 1000 s, apart
+#: from the seeds training resets with
+EVALUATION_SEED = 10_000
+
+
+def evaluation_seed(training_seed: int) -> int:
+    """The first evaluation seed for a policy trained with ``training_seed``."""
+    return EVALUATION_SEED + 1_000 * int(training_seed)
 
 
 @dataclass
@@ -50,38 +60,62 @@ class Evaluation:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def summary(self) -> dict[str, Any]:
-        """Aggregates over the records (agent-episodes in multi-agent envs)."""
-        returns = np.array([r.episode_return for r in self.records])
-        steps = int(sum(r.length for r in self.records))
-        successes = [r.success for r in self.records if r.success is not None]
-        margins = [r.worst_margin for r in self.records if not math.isnan(r.worst_margin)]
-        correction = sum(r.mean_correction * r.length for r in self.records)
+        """Aggregates over the records (agent-episodes in multi-agent envs: return and success
+        rate per agent; ``episodes_with_violations`` counts episodes in which any agent
+        violated)."""
         return {
             "policy": self.label,
             "env": self.env_id,
             "filter": self.filter,
             "episodes": self.episodes,
             "agents": self.agents,
-            "steps": steps,
-            "return_mean": float(returns.mean()),
-            "return_std": float(returns.std()),
-            "success_rate": float(np.mean(successes)) if successes else None,
-            "violations": int(sum(r.cost for r in self.records)),
-            "violation_steps": int(sum(r.violation_steps for r in self.records)),
-            "episodes_with_violations": int(sum(r.cost > 0 for r in self.records)),
-            "worst_margin": max(margins) if margins else None,
-            "interventions": int(sum(r.interventions for r in self.records)),
-            "intervention_rate": sum(r.interventions for r in self.records) / max(steps, 1),
-            "mean_correction": correction / max(steps, 1),
-            "infeasible": int(sum(r.infeasible for r in self.records)),
+            **aggregate(self.records),
+            "episodes_with_violations": self._episodes_violating(),
             **self.extra,
         }
+
+    def _episodes_violating(self) -> int:
+        """Episodes with a violation by any agent (records come in blocks of ``agents``)."""
+        costs = np.array([r.cost for r in self.records]).reshape(self.episodes, self.agents)
+        return int((costs > 0).any(axis=1).sum())
 
     def as_dict(self) -> dict[str, Any]:
         return {
             "summary": self.summary(),
             "episodes": [r.as_dict() for r in self.records],
         }
+
+
+def episode_steps(
+    env,
+    policy,
+    seed: int,
+    deterministic: bool = True,
+    max_steps: int | None = None,
+    after_reset: Callable[[], None] | None = None,
+) -> Iterator[tuple[dict, dict]]:
+    """Reset ``env`` with ``seed`` (then call ``after_reset``) and step one episode of
+    ``policy``; yields each step's rewards and infos, keyed by agent (a single-agent env has
+    the one key None)."""
+    multi = hasattr(env, "possible_agents")
+    observation, _ = env.reset(seed=seed)
+    if after_reset is not None:
+        after_reset()
+    steps = 0
+    while True:
+        if multi:
+            observation, rewards, _, _, infos = env.step(
+                act_all(policy, observation, deterministic)
+            )
+            done = not env.agents
+        else:
+            action = act(policy, observation, deterministic)
+            observation, reward, terminated, truncated, info = env.step(action)
+            rewards, infos, done = {None: reward}, {None: info}, terminated or truncated
+        yield rewards, infos
+        steps += 1
+        if done or (max_steps is not None and steps >= max_steps):
+            return
 
 
 def evaluate(
@@ -97,84 +131,49 @@ def evaluate(
 ) -> Evaluation:
     """Run ``episodes`` episodes (seeds ``seed``, ``seed + 1``, ...) of ``source``'s policy.
 
-    ``filter_name`` defaults to the filter the run was trained with ("none" for named
-    policies); ``env_kwargs`` / ``filter_kwargs`` to the run's own.
+    Filter and options default to the run's own, updated by those given
+    (:meth:`~safe_envs.agents.policies.PolicySource.deployment`). A stochastic policy
+    (``deterministic=False``) samples from a generator seeded with ``seed``.
     """
     if int(episodes) != episodes or episodes < 1:
         raise ValueError(f"episodes must be a positive integer, got {episodes!r}")
-    config = source.config
-    if filter_name is None:
-        filter_name = source.trained_filter or "none"
-    if env_kwargs is None:
-        env_kwargs = dict(config.env_kwargs) if config is not None else {}
-    if filter_kwargs is None:
-        same = config is not None and config.filter == filter_name
-        filter_kwargs = dict(config.filter_kwargs) if same else {}
+    filter_name, env_kwargs, filter_kwargs = source.deployment(
+        filter_name, env_kwargs, filter_kwargs
+    )
     env = make_env(source.env_id, filter_name, env_kwargs, filter_kwargs)
     try:
         policy = source.bind(env, seed)
-        run = _run_parallel if is_multiagent(source.env_id) else _run_single
+        base = env.unwrapped
+        agents = list(getattr(env, "possible_agents", [None]))
         records: list[EpisodeRecord] = []
         kept = None
         for k in range(int(episodes)):
-            episode_records, steps = run(
-                env, policy, seed + k, deterministic, trace and k == 0, max_steps
-            )
-            records.extend(episode_records)
-            if steps is not None:
-                kept = steps
-        agents = len(env.possible_agents) if hasattr(env, "possible_agents") else 1
+            tallies = {agent: EpisodeTally() for agent in agents}
+            recorder = _Recorder(base) if trace and k == 0 else None
+            record = (lambda r=recorder: r.add(base)) if recorder is not None else None
+            steps = episode_steps(env, policy, seed + k, deterministic, max_steps, record)
+            for rewards, infos in steps:
+                for agent, reward in rewards.items():
+                    tallies[agent].add(reward, infos[agent])
+                if recorder is not None:
+                    recorder.add(base)
+            records.extend(t.finish() for t in tallies.values())
+            if recorder is not None:
+                kept = recorder.trace()
     finally:
         env.close()
     return Evaluation(
-        source.label, source.env_id, filter_name, records, int(episodes), seed, kept, agents
+        source.label, source.env_id, filter_name, records, int(episodes), seed, kept, len(agents)
     )
 
 
-def _run_single(env, policy, seed, deterministic, keep, max_steps):
-    tally = EpisodeTally()
-    base = env.unwrapped
-    observation, _ = env.reset(seed=seed)
-    recorder = _Recorder(base, base.control_period) if keep else None
-    steps = 0
-    while True:
-        action = act(policy, observation, deterministic)
-        observation, reward, terminated, truncated, info = env.step(action)
-        tally.add(reward, info)
-        steps += 1
-        if recorder is not None:
-            recorder.add(base)
-        if terminated or truncated or (max_steps is not None and steps >= max_steps):
-            break
-    return [tally.finish()], recorder.trace() if recorder else None
-
-
-def _run_parallel(env, policy, seed, deterministic, keep, max_steps):
-    base = env.unwrapped
-    observations, _ = env.reset(seed=seed)
-    tallies = {a: EpisodeTally() for a in env.possible_agents}
-    recorder = _Recorder(base, base.control_period) if keep else None
-    steps = 0
-    while env.agents:
-        actions = act_all(policy, observations, deterministic)
-        observations, rewards, _, _, infos = env.step(actions)
-        for agent, reward in rewards.items():
-            tallies[agent].add(reward, infos[agent])
-        steps += 1
-        if recorder is not None:
-            recorder.add(base)
-        if max_steps is not None and steps >= max_steps:
-            break
-    return [t.finish() for t in tallies.values()], recorder.trace() if recorder else None
-
-
 class _Recorder:
-    def __init__(self, base, period: float):
-        self.period = float(period)
+    def __init__(self, base):
+        self.period = float(base.control_period)
         self.groups = tuple(base.constraint_groups)
-        self.h: list[np.ndarray] = [np.asarray(base.constraint_values(), dtype=float)]
-        self.points: list[np.ndarray] = [trajectory_point(base)]
-        self.goals: list[np.ndarray] = [goal_points(base)]
+        self.h: list[np.ndarray] = []
+        self.points: list[np.ndarray] = []
+        self.goals: list[np.ndarray] = []
 
     def add(self, base) -> None:
         self.h.append(np.asarray(base.constraint_values(), dtype=float))
@@ -182,9 +181,8 @@ class _Recorder:
         self.goals.append(goal_points(base))
 
     def trace(self) -> Trace:
-        steps = len(self.h)
         return Trace(
-            time=np.arange(steps) * self.period,
+            time=np.arange(len(self.h)) * self.period,
             h=np.array(self.h),
             groups=self.groups,
             points=np.array(self.points),

@@ -12,6 +12,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from .envs import env_ids
+
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover - Python 3.10
@@ -25,6 +27,7 @@ DATA = Path(__file__).with_name("hyperparams")
 
 
 def check_algorithm(algo: str) -> str:
+    """The lower-case algorithm name; ValueError with the choices for an unknown one."""
     name = str(algo).lower()
     if name not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algo!r}; choose from {', '.join(ALGORITHMS)}")
@@ -49,6 +52,12 @@ def load_hyperparams(
         raise ValueError(f"hyperparameter file {str(file)!r} does not exist") from None
     except tomllib.TOMLDecodeError as error:
         raise ValueError(f"hyperparameter file {str(file)!r} is not valid TOML: {error}") from None
+    unknown = sorted(set(tables) - {"default", *env_ids()})
+    if unknown:
+        raise ValueError(
+            f"hyperparameter file {str(file)!r} has tables {unknown} that name no env; "
+            f"tables are [default] and env ids: {', '.join(env_ids())}"
+        )
     params = dict(tables.get("default", {}))
     params.update(tables.get(env_id, {}))
     params.update(overrides or {})

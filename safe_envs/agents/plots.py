@@ -82,7 +82,7 @@ def plot_trajectories(
     finally:
         env.close()
     fig.suptitle(
-        "Trajectories (o start, * goal) with the constraint geometry (dashed: admissible "
+        "Trajectories (o start, * goal) with the constraint geometry\n(dashed: admissible "
         "bounds; dotted: moving obstacle or hand centres)",
         fontsize=10,
     )

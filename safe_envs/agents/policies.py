@@ -16,17 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from .envs import check_env_id, is_multiagent
+from .envs import check_env_id
 from .hyperparams import ALGORITHMS, check_algorithm
-from .training import (
-    CONFIG,
-    MODEL,
-    NORMALIZATION,
-    NormalizedPolicy,
-    TrainConfig,
-    algorithm_class,
-    load_config,
-)
+from .training import CONFIG, MODEL, NORMALIZATION, TrainConfig, algorithm_class, load_config
 
 POLICY_NAMES = ("nominal", "random", "zero")
 
@@ -58,6 +50,60 @@ class ZeroPolicy:
         return np.zeros((*batch, self.dim), dtype=np.float32), None
 
 
+class NormalizedPolicy:
+    """A model trained on normalized observations (``normalize = true``), acting on the
+    env's own ones with the statistics saved at training: ``normalization.npz`` of a run, or
+    SB3's VecNormalize pickle of a checkpoint."""
+
+    def __init__(self, model, path: str | Path):
+        self.model = model
+        if Path(path).suffix == ".pkl":
+            import pickle
+
+            with open(path, "rb") as handle:
+                saved = pickle.load(handle)
+            mean, var = saved.obs_rms.mean, saved.obs_rms.var
+            clip, epsilon = saved.clip_obs, saved.epsilon
+        else:
+            data = np.load(path)
+            mean, var, clip, epsilon = data["mean"], data["var"], data["clip"], data["epsilon"]
+        self.mean, self.var = np.asarray(mean), np.asarray(var)
+        self.clip, self.epsilon = float(clip), float(epsilon)
+
+    def normalize(self, observation) -> np.ndarray:
+        """VecNormalize's observation scaling, (x - mean) / sqrt(var + epsilon), clipped."""
+        scaled = (np.asarray(observation) - self.mean) / np.sqrt(self.var + self.epsilon)
+        return np.clip(scaled, -self.clip, self.clip).astype(np.float32)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        return self.model.predict(self.normalize(observation), state, episode_start, deterministic)
+
+    def set_random_seed(self, seed: int | None) -> None:
+        self.model.set_random_seed(seed)
+
+
+def normalization_for(model_file: Path) -> Path | None:
+    """The saved observation statistics that belong to an SB3 ``.zip`` of a run (the run's
+    ``normalization.npz``, or a checkpoint's VecNormalize pickle); None if the run did not
+    normalize. ValueError if it did and they are missing."""
+    folder = model_file.parent
+    if folder.name == "checkpoints":
+        stats = folder / model_file.name.replace("model_", "model_vecnormalize_").replace(
+            ".zip", ".pkl"
+        )
+        run = folder.parent
+    else:
+        stats, run = folder / NORMALIZATION, folder
+    if stats.is_file():
+        return stats
+    if (run / CONFIG).is_file() and load_config(run).hyperparams.get("normalize", False):
+        raise ValueError(
+            f"{str(model_file)!r} was trained on normalized observations, but "
+            f"{stats.name} is missing next to it"
+        )
+    return None
+
+
 @dataclass
 class PolicySource:
     """Where a policy comes from; :meth:`bind` gives the object that acts in a given env.
@@ -77,10 +123,32 @@ class PolicySource:
     model: Any = None
     run_dir: Path | None = None
 
+    def deployment(
+        self,
+        filter_name: str | None = None,
+        env_kwargs: dict | None = None,
+        filter_kwargs: dict | None = None,
+    ) -> tuple[str, dict, dict]:
+        """Filter, env and filter options to run in: the run's own, updated by the given
+        ones. The filter defaults to the one the run was trained with ("none" for named
+        policies); a different filter keeps only the run's ``sharing`` (multi-agent)."""
+        config = self.config
+        if filter_name is None:
+            filter_name = self.trained_filter or "none"
+        env = {**(config.env_kwargs if config is not None else {}), **(env_kwargs or {})}
+        own: dict = dict(config.filter_kwargs) if config is not None else {}
+        if config is not None and config.filter != filter_name:
+            own = {k: v for k, v in own.items() if k == "sharing"}
+        if filter_name == "none":
+            own = {}
+        return filter_name, env, {**own, **(filter_kwargs or {})}
+
     def bind(self, env, seed: int | None = None):
-        """The object with ``predict`` that acts in ``env`` (a model, or a named policy
-        built for this env)."""
+        """The object with ``predict`` that acts in ``env`` (a model -- its sampling seeded
+        with ``seed`` -- or a named policy built for this env)."""
         if self.model is not None:
+            if seed is not None:
+                self.model.set_random_seed(seed)
             return self.model
         space = _action_space(env)
         if self.label == "nominal":
@@ -109,20 +177,28 @@ def load_policy(spec: str | Path, env_id: str | None = None, algo: str | None = 
             )
         if not (path / MODEL).is_file():
             raise ValueError(f"run {text!r} has no {MODEL} (training did not get to save one)")
-        model = algorithm_class(config.algo).load(path / MODEL, device="cpu")
-        if (path / NORMALIZATION).is_file():
-            model = NormalizedPolicy(model, path / NORMALIZATION)
+        model = _load(config.algo, path / MODEL)
         return PolicySource(config.algo, config.env_id, config.filter, config, model, path)
     if path.is_file() and path.suffix == ".zip":
         if env_id is None or algo is None:
             raise ValueError(f"a model file {text!r} needs --env ENV and --algo {{ppo,sac,td3}}")
-        model = algorithm_class(check_algorithm(algo)).load(path, device="cpu")
+        model = _load(check_algorithm(algo), path)
         return PolicySource(check_algorithm(algo), check_env_id(env_id), model=model)
     raise ValueError(
         f"{text!r} is neither a run directory (with {CONFIG}), an SB3 model .zip "
         f"(with --algo from {', '.join(ALGORITHMS)}), nor a policy name "
         f"({', '.join(POLICY_NAMES)})"
     )
+
+
+def _load(algo: str, model_file: Path):
+    """The SB3 model in ``model_file``, with its observation statistics if it has them."""
+    stats = normalization_for(model_file)
+    try:
+        model = algorithm_class(algo).load(model_file, device="cpu")
+    except (ValueError, KeyError, RuntimeError) as error:
+        raise ValueError(f"cannot load {str(model_file)!r} as a {algo} model: {error}") from None
+    return model if stats is None else NormalizedPolicy(model, stats)
 
 
 def act(policy, observation, deterministic: bool = True) -> np.ndarray:
@@ -148,17 +224,13 @@ def _action_space(env):
     return env.action_space
 
 
-def is_multiagent_env(env) -> bool:
-    return hasattr(env, "possible_agents")
-
-
 __all__ = [
     "POLICY_NAMES",
+    "NormalizedPolicy",
     "PolicySource",
     "RandomPolicy",
     "ZeroPolicy",
     "act",
     "act_all",
-    "is_multiagent",
     "load_policy",
 ]

@@ -14,7 +14,7 @@ import json
 import math
 from collections import defaultdict
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -47,7 +47,9 @@ class SweepSpec:
     episodes: int = 10
     policy: str | None = None
     overrides: dict[str, Any] = field(default_factory=dict)
+    hyperparams_file: str | None = None
     env_kwargs: dict[str, Any] = field(default_factory=dict)
+    filter_kwargs: dict[str, Any] = field(default_factory=dict)
 
     def tasks(self) -> list[dict[str, Any]]:
         env_id = check_env_id(self.env_id)
@@ -64,19 +66,20 @@ class SweepSpec:
 
 def run_task(spec: SweepSpec, task: dict[str, Any], out: str) -> dict[str, Any]:
     """One grid point: train (unless ``spec.policy``) and evaluate; a flat result dict."""
-    import torch
-
-    from .evaluation import evaluate
+    from .evaluation import evaluate, evaluation_seed
     from .policies import load_policy
-    from .training import TrainConfig, train
+    from .training import TrainConfig, one_torch_thread, train
 
-    torch.set_num_threads(1)
+    one_torch_thread()
     result = dict(task)
-    eval_seed = 10_000 + 1_000 * task["seed"]
+    filter_kwargs = dict(spec.filter_kwargs) if task["filter"] != "none" else {}
     if spec.policy is not None:
         source = load_policy(spec.policy, env_id=task["env_id"])
         result["training_cost"] = None
     else:
+        hyperparams = load_hyperparams(
+            task["algo"], task["env_id"], spec.hyperparams_file, spec.overrides
+        )
         config = TrainConfig(
             task["env_id"],
             task["algo"],
@@ -84,15 +87,21 @@ def run_task(spec: SweepSpec, task: dict[str, Any], out: str) -> dict[str, Any]:
             spec.timesteps,
             task["seed"],
             env_kwargs=dict(spec.env_kwargs),
-            hyperparams=load_hyperparams(task["algo"], task["env_id"], overrides=spec.overrides),
+            filter_kwargs=filter_kwargs,
+            hyperparams=hyperparams,
         )
         run_dir = Path(out) / "runs" / f"{task['algo']}-{task['filter']}-s{task['seed']}"
-        trained = train(config, run_dir)
+        trained = train(config, run_dir, overwrite=True)
         result["training_cost"] = trained.cost
         result["run_dir"] = str(trained.run_dir)
         source = load_policy(run_dir)
     summary = evaluate(
-        source, task["filter"], spec.episodes, eval_seed, env_kwargs=dict(spec.env_kwargs)
+        source,
+        task["filter"],
+        spec.episodes,
+        evaluation_seed(task["seed"]),
+        env_kwargs=dict(spec.env_kwargs),
+        filter_kwargs=filter_kwargs,
     ).summary()
     result.update(
         {
@@ -124,13 +133,20 @@ def confidence_interval(values: Sequence[float], level: float = 0.95) -> tuple[f
 
 
 def aggregate(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One row per (algo, filter): seeds, and mean ± 95 % CI of every metric."""
+    """One row per (algo, filter): seeds, failed tasks, and mean ± 95 % CI of every metric
+    over the tasks that finished."""
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in results:
         groups[(r["algo"], r["filter"])].append(r)
     rows = []
-    for (algo, filter_name), members in groups.items():
-        row: dict[str, Any] = {"algo": algo, "filter": filter_name, "seeds": len(members)}
+    for (algo, filter_name), tasks in groups.items():
+        members = [m for m in tasks if "error" not in m]
+        row: dict[str, Any] = {
+            "algo": algo,
+            "filter": filter_name,
+            "seeds": len(members),
+            "failed": len(tasks) - len(members),
+        }
         for key, _ in METRICS:
             values = [m[key] for m in members if m.get(key) is not None]
             mean, half = confidence_interval(values)
@@ -159,24 +175,38 @@ def run_sweep(
     """Run every task of ``spec`` on Ray; write and return the per-task results and the
     aggregate."""
     ray = require("ray", "sweep")
+    if spec.policy is not None and Path(spec.policy).exists():  # workers have another cwd
+        spec = replace(spec, policy=str(Path(spec.policy).resolve()))
     tasks = spec.tasks()
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
     started_here = not ray.is_initialized()
     if started_here:
-        if address is not None:
-            ray.init(address=address, log_to_driver=False)
-        else:
-            ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+        try:
+            if address is not None:
+                ray.init(address=address, log_to_driver=False)
+            else:
+                ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+        except (ConnectionError, RuntimeError) as error:
+            where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
+            raise ValueError(f"cannot start or reach {where}: {error}") from None
     try:
         remote = ray.remote(num_cpus=1)(run_task)
         log(f"sweep: {len(tasks)} tasks on Ray ({ray.cluster_resources().get('CPU', 0):.0f} CPUs)")
-        results = ray.get([remote.remote(spec, t, str(out)) for t in tasks])
+        refs = [remote.remote(spec, t, str(out)) for t in tasks]
+        results = []
+        for task, ref in zip(tasks, refs, strict=True):
+            try:
+                results.append(ray.get(ref))
+            except ray.exceptions.RayTaskError as error:  # one bad grid point loses only itself
+                cause = error.cause if error.cause is not None else error
+                results.append({**task, "error": f"{type(cause).__name__}: {cause}"})
+                log(f"  task {task} failed: {results[-1]['error']}")
     finally:
         if started_here:
             ray.shutdown()
     rows = aggregate(results)
-    columns = [("algo", "algo"), ("filter", "filter"), ("seeds", "seeds")]
+    columns = [("algo", "algo"), ("filter", "filter"), ("seeds", "seeds"), ("failed", "failed")]
     columns += [(f"{key}_text", title) for key, title in METRICS]
     table = markdown_table(rows, columns)
     data = {"spec": asdict(spec), "results": results, "aggregate": rows}

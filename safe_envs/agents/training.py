@@ -16,7 +16,7 @@ and ``checkpoints/``.
 from __future__ import annotations
 
 import json
-import math
+import shutil
 import time
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
@@ -26,7 +26,9 @@ from typing import Any
 
 import numpy as np
 
-from .envs import check_env_id, check_filter, is_multiagent, make_env
+from .envs import check_env_id, check_filter, env_name, is_multiagent, make_env
+from .episodes import aggregate
+from .extras import require
 from .hyperparams import TRAINER_KEYS, check_algorithm, load_hyperparams
 
 CONFIG = "config.json"
@@ -69,26 +71,56 @@ class TrainConfig:
         if int(self.timesteps) != self.timesteps or self.timesteps < 1:
             raise ValueError(f"timesteps must be a positive integer, got {self.timesteps!r}")
         self.timesteps = int(self.timesteps)
+        if int(self.seed) != self.seed or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if int(self.checkpoint_every) != self.checkpoint_every or self.checkpoint_every < 0:
+            raise ValueError(
+                f"checkpoint_every must be a non-negative integer, got {self.checkpoint_every!r}"
+            )
         if self.hyperparams is None:
             self.hyperparams = load_hyperparams(self.algo, self.env_id)
+        check_trainer_keys(self.hyperparams, self.algo)
 
     def default_run_dir(self, root: str | Path = "runs") -> Path:
-        name = self.env_id.split("/")[-1]
+        name = env_name(self.env_id)
         stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
         return Path(root) / f"{name}-{self.algo}-{self.filter}-s{self.seed}-{stamp}"
+
+
+def check_trainer_keys(params: Mapping[str, Any], algo: str) -> None:
+    """ValueError naming a trainer key (:data:`TRAINER_KEYS`) of the wrong type."""
+    n_envs = params.get("n_envs", 1)
+    if isinstance(n_envs, bool) or not isinstance(n_envs, int) or n_envs < 1:
+        raise ValueError(f"n_envs must be a positive integer, got {n_envs!r}")
+    normalize = params.get("normalize", False)
+    if not isinstance(normalize, bool):
+        raise ValueError(f"normalize must be true or false, got {normalize!r}")
+    if "action_noise_std" in params and algo != "td3":
+        raise ValueError(f"action_noise_std is a TD3 hyperparameter, not one of {algo}")
+    std = params.get("action_noise_std", 0.1)
+    if isinstance(std, bool) or not isinstance(std, int | float) or std < 0:
+        raise ValueError(f"action_noise_std must be a non-negative number, got {std!r}")
 
 
 @dataclass(frozen=True)
 class TrainResult:
     run_dir: Path
-    status: str  # "complete" or "interrupted"
+    status: str  # "complete" or "interrupted" ("failed" runs raise)
     timesteps: int
     episodes: int
     cost: int
     wall_time: float
 
 
+def one_torch_thread() -> None:
+    """For worker processes that share the cores: one torch thread each."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
 def algorithm_class(algo: str):
+    """The stable-baselines3 class of ``algo``."""
     from stable_baselines3 import PPO, SAC, TD3
 
     return {"ppo": PPO, "sac": SAC, "td3": TD3}[check_algorithm(algo)]
@@ -139,7 +171,7 @@ def build_model(config: TrainConfig, vec, tensorboard_log: str | None):
             tensorboard_log=tensorboard_log,
             **params,
         )
-    except TypeError as error:
+    except (TypeError, ValueError, AssertionError) as error:
         raise ValueError(f"bad {config.algo} hyperparameters: {error}") from None
 
 
@@ -148,47 +180,60 @@ def train(
     run_dir: str | Path | None = None,
     progress_bar: bool = False,
     callbacks: list | None = None,
+    overwrite: bool = False,
 ) -> TrainResult:
     """Train ``config`` into ``run_dir`` (default ``runs/<env>-<algo>-<filter>-s<seed>-<time>``).
 
-    Ctrl-C (KeyboardInterrupt) ends training early: the model so far, the finished episodes
-    and the metrics are saved and the run's status is ``"interrupted"``.
+    A directory that already holds a run is refused unless ``overwrite`` (then it is emptied
+    first: a run directory is one run). Ctrl-C (KeyboardInterrupt) ends training early: the
+    model so far, the finished episodes and the metrics are saved and the run's status is
+    ``"interrupted"``; any other error is saved as status ``"failed"`` with the error, and
+    raised.
     """
+    require("stable_baselines3", "training")
+    require("tensorboard", "TensorBoard logging")
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.vec_env import VecNormalize
 
     from .callbacks import SafetyMetricsCallback
 
-    run = Path(run_dir) if run_dir is not None else config.default_run_dir()
-    run.mkdir(parents=True, exist_ok=True)
-    n_envs = int(config.hyperparams.get("n_envs", 1))
+    run = prepare_run_dir(run_dir if run_dir is not None else config.default_run_dir(), overwrite)
     _write_config(run, config, status="running")
     start = time.perf_counter()
-    vec = make_vec_env(
-        config.env_id, config.filter, n_envs, config.seed, config.env_kwargs, config.filter_kwargs
-    )
-    if config.hyperparams.get("normalize", False):
-        from stable_baselines3.common.vec_env import VecNormalize
-
-        vec = VecNormalize(vec, gamma=float(config.hyperparams.get("gamma", 0.99)))
     metrics = SafetyMetricsCallback(run / EPISODES)
-    status = "interrupted"
-    model = None
+    status, error, model, vec = "interrupted", None, None, None
     try:
+        vec = make_vec_env(
+            config.env_id,
+            config.filter,
+            config.hyperparams.get("n_envs", 1),
+            config.seed,
+            config.env_kwargs,
+            config.filter_kwargs,
+        )
+        if config.hyperparams.get("normalize", False):
+            vec = VecNormalize(vec, gamma=float(config.hyperparams.get("gamma", 0.99)))
         model = build_model(config, vec, tensorboard_log=str(run / "tb"))
         chain = [metrics, *(callbacks or [])]
         if config.checkpoint_every > 0:
             every = max(1, config.checkpoint_every // vec.num_envs)
-            chain.append(CheckpointCallback(every, str(run / "checkpoints"), name_prefix="model"))
-        try:
-            model.learn(
-                config.timesteps,
-                callback=CallbackList(chain),
-                tb_log_name=config.algo,
-                progress_bar=progress_bar,
+            chain.append(
+                CheckpointCallback(
+                    every, str(run / "checkpoints"), name_prefix="model", save_vecnormalize=True
+                )
             )
-            status = "complete"
-        except KeyboardInterrupt:
-            status = "interrupted"
+        model.learn(
+            config.timesteps,
+            callback=CallbackList(chain),
+            tb_log_name=config.algo,
+            progress_bar=progress_bar,
+        )
+        status = "complete"
+    except KeyboardInterrupt:
+        status = "interrupted"
+    except BaseException as exc:
+        status, error = "failed", f"{type(exc).__name__}: {exc}"
+        raise
     finally:
         metrics.close()
         wall = time.perf_counter() - start
@@ -198,9 +243,29 @@ def train(
             save_normalization(vec, run / NORMALIZATION)
         summary = summarize_training(metrics.records, steps, wall, status)
         (run / METRICS).write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
-        _write_config(run, config, status=status, timesteps_done=steps, wall_time=wall)
-        vec.close()
+        state = {"status": status, "timesteps_done": steps, "wall_time": wall}
+        _write_config(run, config, **state, **({"error": error} if error else {}))
+        if vec is not None:
+            vec.close()
     return TrainResult(run, status, steps, len(metrics.records), metrics.cumulative_cost, wall)
+
+
+def prepare_run_dir(path: str | Path, overwrite: bool = False) -> Path:
+    """``path`` as an empty directory for a new run; ValueError if it is a file, or already
+    holds a run and ``overwrite`` is not set (then the old run is removed)."""
+    run = Path(path)
+    if run.exists() and not run.is_dir():
+        raise ValueError(f"run directory {str(run)!r} is a file")
+    if (run / CONFIG).exists():
+        if not overwrite:
+            raise ValueError(
+                f"{str(run)!r} already holds a run; choose another --run-dir or pass --overwrite"
+            )
+        shutil.rmtree(run)
+    elif run.is_dir() and any(run.iterdir()):
+        raise ValueError(f"run directory {str(run)!r} is not empty and holds no run")
+    run.mkdir(parents=True, exist_ok=True)
+    return run
 
 
 def save_normalization(vec, path: Path) -> None:
@@ -212,37 +277,20 @@ def save_normalization(vec, path: Path) -> None:
         np.savez(path, mean=rms.mean, var=rms.var, clip=vec.clip_obs, epsilon=vec.epsilon)
 
 
-class NormalizedPolicy:
-    """A model trained on normalized observations, acting on the env's own ones."""
-
-    def __init__(self, model, path: str | Path):
-        data = np.load(path)
-        self.model = model
-        self.mean, self.var = data["mean"], data["var"]
-        self.clip, self.epsilon = float(data["clip"]), float(data["epsilon"])
-
-    def normalize(self, observation):
-        scaled = (np.asarray(observation) - self.mean) / np.sqrt(self.var + self.epsilon)
-        return np.clip(scaled, -self.clip, self.clip).astype(np.float32)
-
-    def predict(self, observation, state=None, episode_start=None, deterministic=True):
-        return self.model.predict(self.normalize(observation), state, episode_start, deterministic)
-
-
 def summarize_training(records, timesteps: int, wall: float, status: str) -> dict[str, Any]:
     """``metrics.json``: what the training episodes showed."""
-    returns = [r.episode_return for r in records]
-    margins = [r.worst_margin for r in records if not math.isnan(r.worst_margin)]
-    last = returns[-10:]
+    totals = aggregate(records)
+    last = [r.episode_return for r in records[-10:]]
     return {
         "status": status,
         "timesteps": timesteps,
         "wall_time": wall,
         "episodes": len(records),
-        "total_cost": int(sum(r.cost for r in records)),
+        "total_cost": totals["violations"],
         "episodes_with_violations": int(sum(r.cost > 0 for r in records)),
-        "worst_margin": max(margins) if margins else None,
-        "interventions": int(sum(r.interventions for r in records)),
+        "worst_margin": totals["worst_margin"],
+        "interventions": totals["interventions"],
+        "infeasible": totals["infeasible"],
         "mean_return_last_10": float(np.mean(last)) if last else None,
     }
 
@@ -255,10 +303,6 @@ def load_config(run_dir: str | Path) -> TrainConfig:
     data = json.loads(path.read_text())
     names = {f for f in TrainConfig.__dataclass_fields__}
     return TrainConfig(**{k: v for k, v in data["config"].items() if k in names})
-
-
-def read_status(run_dir: str | Path) -> dict[str, Any]:
-    return json.loads((Path(run_dir) / CONFIG).read_text())
 
 
 def _write_config(run: Path, config: TrainConfig, **state: Any) -> None:

@@ -10,9 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .envs import is_multiagent, make_env
+from .envs import make_env
+from .evaluation import episode_steps
 from .extras import require
-from .policies import PolicySource, act, act_all
+from .policies import PolicySource
 
 FORMATS = (".mp4", ".gif")
 
@@ -37,40 +38,24 @@ def record_video(
 ) -> dict:
     """Render ``episodes`` episodes of ``source`` into ``path``; returns frames, fps, path.
 
-    ``filter_name``, ``env_kwargs`` and ``filter_kwargs`` default as in
-    :func:`~safe_envs.agents.evaluation.evaluate`.
+    Filter and options default as in :func:`~safe_envs.agents.evaluation.evaluate`.
     """
     out = check_video_path(path)
-    config = source.config
-    if filter_name is None:
-        filter_name = source.trained_filter or "none"
-    if env_kwargs is None:
-        env_kwargs = dict(config.env_kwargs) if config is not None else {}
-    if filter_kwargs is None:
-        same = config is not None and config.filter == filter_name
-        filter_kwargs = dict(config.filter_kwargs) if same else {}
+    filter_name, env_kwargs, filter_kwargs = source.deployment(
+        filter_name, env_kwargs, filter_kwargs
+    )
     env = make_env(source.env_id, filter_name, env_kwargs, filter_kwargs, render_mode="rgb_array")
     frames: list[np.ndarray] = []
     try:
         policy = source.bind(env, seed)
         fps = int(env.metadata.get("render_fps", 30))
-        multi = is_multiagent(source.env_id)
-        for k in range(int(episodes)):
-            observation, _ = env.reset(seed=seed + k)
+
+        def frame() -> None:
             frames.append(np.asarray(env.render()))
-            steps = 0
-            while True:
-                if multi:
-                    observation, *_ = env.step(act_all(policy, observation, deterministic))
-                    done = not env.agents
-                else:
-                    action = act(policy, observation, deterministic)
-                    observation, _, terminated, truncated, _ = env.step(action)
-                    done = terminated or truncated
-                frames.append(np.asarray(env.render()))
-                steps += 1
-                if done or (max_steps is not None and steps >= max_steps):
-                    break
+
+        for k in range(int(episodes)):
+            for _ in episode_steps(env, policy, seed + k, deterministic, max_steps, frame):
+                frame()
     finally:
         env.close()
     write_video(frames, out, fps)

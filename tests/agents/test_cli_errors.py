@@ -45,6 +45,39 @@ def _error_line(capsys, argv) -> str:
         (["compare", "SafeReach-v0", "--filters", "none", "bogus"], "'invariance'"),
         (["sweep", "SafeReach-v0", "--algo", "dqn"], "'ppo'"),
         (["frobnicate"], "'train'"),
+        (["train", "SafeCartPole-v0", "--seed", "-1"], "seed >= 0"),
+        (["sweep", "SafeCartPole-v0", "--seeds", "0", "-3"], "seed >= 0"),
+        (["train", "SafeCartPole-v0", "--set", "n_envs=0"], "n_envs must be a positive"),
+        (["train", "SafeCartPole-v0", "--set", "normalize=no"], "normalize must be true or false"),
+        (["train", "SafeCartPole-v0", "--set", "action_noise_std=0.1"], "TD3 hyperparameter"),
+        (["train", "SafeCartPole-v0", "--checkpoint-every", "-5"], "positive integer"),
+        (["evaluate", "zero", "--env", "SafeCartPole-v0", "--out", "."], "is a directory"),
+        (
+            [
+                "evaluate",
+                "zero",
+                "--env",
+                "SafeCartPole-v0",
+                "--filter",
+                "invariance",
+                "--filter-kwargs",
+                '{"nosuch": 1}',
+            ],
+            "SafetyFilter",
+        ),
+        (
+            [
+                "evaluate",
+                "zero",
+                "--env",
+                "swarm_v0",
+                "--filter",
+                "cbf",
+                "--filter-kwargs",
+                '{"sharing": "telepathic"}',
+            ],
+            "distributed, centralized, independent",
+        ),
     ],
 )
 def test_bad_input_is_one_line_with_the_choices(capsys, argv, expected):
@@ -57,6 +90,13 @@ def test_bad_hyperparameter_names_the_algorithm(capsys, tmp_path):
     argv = ["train", "SafeCartPole-v0", "--set", "no_such_option=1", "--timesteps", "10"]
     line = _error_line(capsys, [*argv, "--run-dir", str(tmp_path / "r"), "--no-progress"])
     assert "bad ppo hyperparameters" in line and "no_such_option" in line
+
+
+def test_a_hyperparameter_file_with_a_table_for_no_env(capsys, tmp_path):
+    file = tmp_path / "hp.toml"
+    file.write_text('[default]\npolicy = "MlpPolicy"\n["SafeReach-v0"]\nn_steps = 8\n')
+    line = _error_line(capsys, ["train", "SafeReach-v0", "--hyperparams", str(file)])
+    assert "name no env" in line and "safe_envs/SafeReach-v0" in line
 
 
 def test_unknown_env_kwarg_is_reported(capsys, tmp_path):

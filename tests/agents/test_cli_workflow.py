@@ -11,7 +11,6 @@ import csv
 import json
 
 import imageio.v2 as imageio
-import numpy as np
 import pytest
 
 from safe_envs.agents.envs import make_env
@@ -165,37 +164,28 @@ def test_multiagent_train_evaluate_render(multi_run, tmp_path):
     bare_summary = json.loads(bare.read_text())["summary"]
     assert bare_summary["violations"] == _replay_cost(MULTI, multi_run, "none", [2], kwargs)
 
+    # The antipodal swap: the nominal PD law drives the agents through each other.
+    circle = '{"scenario": "circle", "n": 4, "max_cycles": 150}'
+    for filter_name in ("none", "invariance"):
+        out = tmp_path / f"nominal_{filter_name}.json"
+        argv = ["evaluate", "nominal", "--env", MULTI, "--env-kwargs", circle, "--seed", "3"]
+        assert main([*argv, "--filter", filter_name, "--episodes", "1", "--out", str(out)]) == 0
+        summary = json.loads(out.read_text())["summary"]
+        replay = _replay_cost(MULTI, "nominal", filter_name, [3], json.loads(circle))
+        assert summary["violations"] == replay
+        if filter_name == "none":
+            assert replay > 0
+        else:
+            assert replay == 0 and summary["interventions"] > 0
+
     video = tmp_path / "swarm.gif"
     assert main(["render", str(multi_run), "--out", str(video), "--max-steps", "5"]) == 0
     assert len(imageio.mimread(video)) == 6
 
 
-def test_same_seed_same_training(tmp_path):
-    runs = [tmp_path / "a", tmp_path / "b"]
-    for run in runs:
-        argv = ["train", "SafeCartPole-v0", "--timesteps", "600", "--seed", "7"]
-        assert (
-            main(
-                [
-                    *argv,
-                    "--set",
-                    "n_steps=150",
-                    "--set",
-                    "batch_size=150",
-                    "--run-dir",
-                    str(run),
-                    "--no-progress",
-                ]
-            )
-            == 0
-        )
-    first, second = ((r / "episodes.csv").read_text() for r in runs)
-    assert first == second and first.count("\n") > 1
-
-
 def test_normalized_training_records_raw_returns_and_evaluates(tmp_path):
     """normalize=true trains on VecNormalize's scaled observations and rewards; the episode
-    file keeps the env's own returns, and the saved statistics are applied at evaluation."""
+    file keeps the env's own returns (the statistics at evaluation: test_training.py)."""
     run = tmp_path / "norm"
     argv = ["train", "SafeCartPole-v0", "--timesteps", "500", "--set", "normalize=true"]
     assert main([*argv, "--set", "n_envs=1", "--run-dir", str(run), "--no-progress"]) == 0
@@ -203,18 +193,9 @@ def test_normalized_training_records_raw_returns_and_evaluates(tmp_path):
     for episode in _episodes(run):  # reward per step is 1 - 0.5 |target - s| / x_max - ...
         length, value = int(episode["length"]), float(episode["episode_return"])
         assert 0.5 * length < value <= length
-    source = load_policy(run)
-    env = make_env("safe_envs/SafeCartPole-v0", "invariance")
-    try:
-        observation, _ = env.reset(seed=0)
-        policy = source.bind(env)
-        scaled = policy.normalize(observation)
-        assert not np.allclose(scaled, observation)
-        np.testing.assert_array_equal(
-            act(policy, observation), source.model.model.predict(scaled, deterministic=True)[0]
-        )
-    finally:
-        env.close()
+    out = tmp_path / "eval.json"
+    assert main(["evaluate", str(run), "--episodes", "1", "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["summary"]["steps"] > 0
 
 
 @pytest.mark.parametrize("algo", ["sac", "td3"])

@@ -44,7 +44,17 @@ def test_sweep_on_local_ray(tmp_path, capsys):
 
     out = tmp_path / "sweep"
     argv = ["sweep", "SafeCartPole-v0", "--filters", "none", "invariance", "--seeds", "0", "1"]
-    argv += ["--timesteps", "500", "--episodes", "1", "--set", "n_envs=1", "--num-cpus", "2"]
+    argv += [
+        "--timesteps",
+        "500",
+        "--episodes",
+        "1",
+        "--set",
+        "n_envs=1",
+        "--set",
+        "batch_size=250",
+    ]
+    argv += ["--num-cpus", "2"]
     assert main([*argv, "--out", str(out)]) == 0
     data = json.loads((out / "sweep.json").read_text())
     assert len(data["results"]) == 4
