@@ -216,6 +216,13 @@ def build_parser() -> Parser:
     p.add_argument("args", nargs=argparse.REMAINDER, help="options of the reproduction (--help)")
 
     p = sub.add_parser(
+        "soak",
+        help="adversarial soak of every env x filter x hostile policy (--help for options)",
+        add_help=False,
+    )
+    p.add_argument("args", nargs=argparse.REMAINDER, help="options of the soak")
+
+    p = sub.add_parser(
         "sweep",
         help="many seeds / configs of train+evaluate on Ray, aggregated",
         epilog=EPILOG,
@@ -241,6 +248,9 @@ def build_parser() -> Parser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["soak"]:  # its options are the soak's own (argparse.REMAINDER cannot
+        return _soak(argparse.Namespace(args=argv[1:]))  # take a leading option)
     parser = build_parser()
     args = parser.parse_args(argv)
     handler = COMMANDS[args.command]
@@ -434,7 +444,15 @@ def _sweep(args) -> int:
     return 0
 
 
+def _soak(args) -> int:
+    from .reliability.soak import main as soak_main
+
+    with _program_name("safe-envs soak"):
+        return soak_main(list(args.args))
+
+
 COMMANDS = {
+    "soak": _soak,
     "train": _train,
     "evaluate": _evaluate,
     "render": _render,
