@@ -10,13 +10,29 @@ conditions (or every backend fails) the documented fallbacks apply, in this orde
 
 1. ``"slack"``: input bounds stay hard, the conditions are softened with non-negative slacks
    s weighted by ``slack_weight`` (min ||W^-1(u - u_nominal)||^2 + slack_weight ||s||^2,
-   G u - s <= g). This is the input that violates the conditions least (in the weighted sense).
-2. ``"least_squares"``: if the slack QP fails too, the correction d = u - u_nominal that
-   solves the violated rows G_v d = g_v - G_v u_nominal in the least-squares sense within the
-   (shifted) input bounds (scipy's lsq_linear), starting from the clipped nominal input.
+   G u - s <= g, rows scaled to unit norm so that s_i is the distance in input space by which
+   u misses condition i). This is the input that violates the conditions least (in the
+   weighted sense).
+   Its point is checked as well: it must be finite, within the bounds, and satisfy the
+   first-order optimality conditions of the slack QP (the projected gradient of
+   ||W^-1(u - u_nominal)||^2 + slack_weight ||max(G u - g, 0)||^2 vanishes), so a backend
+   that returns a wrong point here (the nominal input, say) is caught too.
+2. ``"least_squares"``: otherwise (the slack QP raised, returned nothing or a rejected point),
+   the correction d = u - u_nominal that solves the violated rows
+   G_v d = g_v - G_v u_nominal in the least-squares sense within the (shifted) input bounds
+   (scipy's lsq_linear), starting from the clipped nominal input. No QP backend is involved.
+   Should lsq_linear fail as well, the minimum-norm least-squares correction (numpy's SVD
+   lstsq), and failing that the mean of the violated rows' own projections (a Cimmino step,
+   plain arithmetic), is taken and clipped to the bounds: the last resort is always a
+   finite input within the bounds that moves against every violated condition it can.
 
 Either way the result is finite and within the input bounds; ``feasible`` says whether it
-satisfies every condition, and ``violated`` lists the conditions it does not.
+satisfies every condition, and ``violated`` lists the conditions it does not. A backend that
+raises (any ``Exception``), returns nothing (DAQP's infeasible / cycling / iteration or time
+limit exit flags, qpsolvers' None), a point of the wrong shape, NaN or inf, or a point that
+violates a condition or bound is a failed solve: ``solver_status`` says what happened
+(``"backend error: RuntimeError: ..."``, ``"iteration limit"``, ``"...; rejected: ..."``), and
+the nominal input is never passed through because a backend failed.
 
 Robust and probabilistic conditions (4.17), (4.18), (4.24), (4.25) add a term C |u| with
 C >= 0 (``abs_gain``): G u + C |u| <= g, a convex set (Corollary 4.2.1). For a sign vector
@@ -284,7 +300,7 @@ class Projector:
             # (e.g. CBF rows with a tiny input gain) far better.
             norms = np.sqrt(np.einsum("ij,ij->i", G, G))
             scale = 1.0 / np.where(norms > 0, norms, 1.0)
-            u, status = solve_dense_qp(
+            x, status = solve_dense_qp(
                 self.hessian,
                 -self.hessian @ u_nominal,
                 G * scale[:, None],
@@ -293,12 +309,14 @@ class Projector:
                 self.upper,
                 self.solver,
             )
+            u = None if x is None else _point(x, self.m)
         except Exception as err:  # a failing backend must not end the control loop
-            u, status = None, f"error: {type(err).__name__}: {err}"
-        if u is not None and self.admissible(G, g, u):
-            return Projection(u, "qp", True, self.solver, status, nominal_violated=violated)
+            u, status = None, _backend_error(err)
         if u is not None:
-            status = f"{status}; rejected: the returned point violates the conditions"
+            reason = self._rejection(G, g, u)
+            if reason is None:
+                return Projection(u, "qp", True, self.solver, status, nominal_violated=violated)
+            status = f"{status}; rejected: {reason}"
         result = self._fallback(u_nominal, G, g, status)
         result.nominal_violated = violated
         return result
@@ -342,19 +360,67 @@ class Projector:
         u = u_nominal - wgt.T @ multipliers
         return u if self.admissible(G, g, u) else None
 
+    def _rejection(self, G: np.ndarray, g: np.ndarray, u: np.ndarray) -> str | None:
+        """Why a backend's point is not a solution (None: it satisfies everything)."""
+        if not np.isfinite(u).all():
+            return "the returned point is not finite"
+        if not self.within_bounds(u):
+            return "the returned point is outside the input bounds"
+        if (G @ u - g > self._tolerances(G, g, u)).any():
+            return "the returned point violates the conditions"
+        return None
+
     def _fallback(self, u_nominal, G, g, status: str) -> Projection:
+        """The slack QP, its point checked (KKT); the least-squares input otherwise.
+
+        Both work on the rows scaled to unit norm, so a slack is the distance in input
+        space by which u misses a condition's half-space, whatever the row's scale (a CBF
+        row with a tiny input gain is not cheaper to violate than any other).
+        """
+        norms = np.sqrt(np.einsum("ij,ij->i", G, G))
+        scale = 1.0 / np.where(norms > 0, norms, 1.0)
+        Gs, gs = G * scale[:, None], g * scale
         try:
-            u = self._slack_qp(u_nominal, G, g)
+            u, slack_status = self._slack_qp(u_nominal, Gs, gs)
+            if u is None:
+                status = f"{status}; slack QP: {slack_status}"
         except Exception as err:  # the fallback must not raise either
-            u, status = None, f"{status}; slack QP error: {type(err).__name__}"
-        if u is not None and np.isfinite(u).all() and self.within_bounds(u):
+            u, status = None, f"{status}; slack QP: {_backend_error(err)}"
+        if u is not None:
+            if not (np.isfinite(u).all() and self.within_bounds(u)):
+                status = f"{status}; slack QP rejected: not finite or outside the input bounds"
+                u = None
+            elif not self._slack_optimal(u_nominal, Gs, gs, u):
+                status = f"{status}; slack QP rejected: its point is not the minimizer (KKT)"
+                u = None
+        if u is not None:
             violated = self.violations(G, g, u)
             return Projection(u, "slack", violated.size == 0, self.solver, status, violated)
-        u = self._least_squares(u_nominal, G, g)
-        violated = self.violations(G, g, u)
-        return Projection(u, "least_squares", violated.size == 0, self.solver, status, violated)
+        u_lsq, note = self._least_squares(u_nominal, Gs, gs)
+        if note:
+            status = f"{status}; {note}"
+        violated = self.violations(G, g, u_lsq)
+        return Projection(u_lsq, "least_squares", violated.size == 0, self.solver, status, violated)
 
-    def _slack_qp(self, u_nominal, G, g) -> np.ndarray | None:
+    def _slack_optimal(self, u_nominal, G, g, u: np.ndarray) -> bool:
+        """First-order optimality of ``u`` for the slack QP with the slacks eliminated:
+        J(u) = 1/2 (u - u_no)^T H (u - u_no) + slack_weight / 2 ||max(G u - g, 0)||^2 is
+        convex and continuously differentiable, so u (within the bounds) is its minimizer
+        exactly when the projected gradient vanishes. The tolerance (1e-3 relative) is far
+        above a backend's round-off and far below the gradient at a wrong point (e.g. the
+        nominal input, where it is slack_weight times the violation)."""
+        pull = self.hessian @ (u - u_nominal)
+        push = self.slack_weight * (G.T @ np.maximum(G @ u - g, 0.0))
+        gradient = pull + push
+        if self.bounded:
+            at_lower = u <= self.lower + self.tolerance * (1.0 + np.abs(self.lower))
+            at_upper = u >= self.upper - self.tolerance * (1.0 + np.abs(self.upper))
+            gradient = np.where(at_lower, np.minimum(gradient, 0.0), gradient)
+            gradient = np.where(at_upper, np.maximum(gradient, 0.0), gradient)
+        size = 1.0 + float(np.linalg.norm(pull)) + float(np.linalg.norm(push))
+        return float(np.linalg.norm(gradient)) <= 1e-3 * size
+
+    def _slack_qp(self, u_nominal, G, g) -> tuple[np.ndarray | None, str]:
         n = G.shape[0]
         m = self.m
         hessian = np.zeros((m + n, m + n))
@@ -368,37 +434,84 @@ class Projector:
         upper = np.concatenate(
             (np.full(m, np.inf) if self.upper is None else self.upper, np.full(n, np.inf))
         )
-        x, _ = solve_dense_qp(hessian, linear, A, g, lower, upper, self.solver)
-        return None if x is None else x[:m]
+        x, status = solve_dense_qp(hessian, linear, A, g, lower, upper, self.solver)
+        return (None if x is None else _point(x, m + n)[:m]), status
 
-    def _least_squares(self, u_nominal, G, g) -> np.ndarray:
+    def _least_squares(self, u_nominal, G, g) -> tuple[np.ndarray, str]:
         """Bounded least squares on the violated rows, for the correction d = u - u_nominal.
 
-        min ||G_v d - (g_v - G_v u_nominal)|| within the shifted bounds (scipy's lsq_linear);
-        fixed inputs (lower == upper) are taken out first.
+        min ||G_v d - (g_v - G_v u_nominal)|| within the shifted bounds (scipy's lsq_linear),
+        starting from the clipped nominal input; rows the correction makes violated join G_v
+        and it is solved again (at most once per row). Fixed inputs (lower == upper) are
+        taken out first. Last resorts, should lsq_linear fail: numpy's minimum-norm lstsq,
+        then the mean of the rows' own projections (Cimmino), each clipped to the bounds.
+        Returns the input and a note ("" normally).
         """
         lower = np.full(self.m, -np.inf) if self.lower is None else self.lower
         upper = np.full(self.m, np.inf) if self.upper is None else self.upper
         start = np.clip(u_nominal, lower, upper)
-        violated = G @ start - g > 0
-        if not violated.any():
-            return start
+        working = G @ start - g > 0
         free = lower < upper
-        u = start.copy()
-        if free.any():
-            rows = G[violated]
-            target = g[violated] - rows @ start
+        if not working.any() or not free.any():
+            return start, ""
+        low, high = lower[free] - start[free], upper[free] - start[free]
+        u, notes = start, []
+        for _ in range(G.shape[0]):
+            rows = G[working][:, free]
+            target = g[working] - G[working] @ start
+            d = None
             try:
-                result = scipy.optimize.lsq_linear(
-                    rows[:, free],
-                    target,
-                    bounds=(lower[free] - start[free], upper[free] - start[free]),
-                )
+                result = scipy.optimize.lsq_linear(rows, target, bounds=(low, high))
                 if np.isfinite(result.x).all():
-                    u[free] = start[free] + result.x
-            except Exception:  # keep the clipped start: finite and within bounds
-                pass
-        return np.clip(u, lower, upper)
+                    d = result.x
+                else:
+                    notes.append("lsq_linear returned non-finite values")
+            except Exception as err:
+                notes.append(f"lsq_linear: {_backend_error(err)}")
+            if d is None:
+                d, last = _last_resort(rows, target)
+                notes.append(last)
+            u = start.copy()
+            u[free] += d
+            u = np.clip(u, lower, upper)
+            new = (G @ u - g > self._tolerances(G, g, u)) & ~working
+            if not new.any():
+                break
+            working |= new
+        return u, "; ".join(dict.fromkeys(notes))
+
+
+def _last_resort(rows: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, str]:
+    """Correction d toward rows d = target when lsq_linear failed: minimum-norm lstsq, or the
+    mean of the projections onto each row (plain arithmetic, finite for finite rows)."""
+    try:
+        d = np.linalg.lstsq(rows, target, rcond=None)[0]
+        if np.isfinite(d).all():
+            return d, "minimum-norm least-squares correction"
+    except Exception:  # the Cimmino step below needs no solver
+        pass
+    norms = np.einsum("ij,ij->i", rows, rows)
+    usable = norms > 0
+    if not usable.any():
+        return np.zeros(rows.shape[1]), "no input moves the violated conditions"
+    steps = rows[usable] * (target[usable] / norms[usable])[:, None]
+    return steps.mean(axis=0), "averaged row projections (Cimmino step)"
+
+
+def _point(x, size: int) -> np.ndarray:
+    """A backend's answer as a float vector of ``size`` entries (ValueError otherwise)."""
+    u = np.asarray(x, dtype=float)
+    if u.shape != (size,):
+        raise ValueError(f"the backend returned a point of shape {u.shape}, expected ({size},)")
+    return u
+
+
+def _backend_error(err: BaseException) -> str:
+    """``"backend error: Type: message"`` (the message cut at 200 characters)."""
+    message = str(err)
+    if len(message) > 200:
+        message = message[:197] + "..."
+    return f"backend error: {type(err).__name__}: {message}"
 
 
 def _check_solver(solver: str) -> str:

@@ -2,8 +2,10 @@
 
     minimize 0.5 x^T H x + f^T x   s.t.   A x <= b,  lower <= x <= upper
 
-Returns ``(x, status)`` with ``x = None`` when the backend reports no solution. The caller
-checks every returned ``x`` against the conditions: no backend's word is trusted alone.
+Returns ``(x, status)`` with ``x = None`` when the backend reports no solution (DAQP: any exit
+flag but 1, e.g. -4 "iteration limit" or -7 "time limit"; qpsolvers: None). The caller
+(:mod:`.projection`) checks every returned ``x`` against the conditions and turns anything a
+backend raises into a failed solve: no backend's word is trusted alone.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ _DAQP_STATUS = {
     -4: "iteration limit",
     -5: "non-convex",
     -6: "initial active set overdetermined",
+    -7: "time limit",
 }
 
 # Tight tolerances: analytic and QP answers are compared at 1e-8 and points are verified.

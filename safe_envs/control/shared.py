@@ -92,6 +92,9 @@ class SharedReport:
         weight: ``(n,)`` mean weight w_ij over the agent's shared conditions (nan if none).
         conditions: ``(n,)`` number of conditions on each agent's input.
         fallback: ``(n,)`` fallback used per agent (None when solved exactly).
+        solver_status: ``(n,)`` the QP backend's answer for the projection that gave each
+            agent's input (``"not called"`` for the nominal, analytic and planar solutions; a
+            failed backend reads as in :class:`~.projection.Projection`).
         certificates: Farkas certificates of the agents trapped before re-assignment.
         rounds: Algorithm 2 rounds; iterations: projections of Algorithm 1.
     """
@@ -110,6 +113,7 @@ class SharedReport:
     weight: np.ndarray
     conditions: np.ndarray
     fallback: list
+    solver_status: list = field(default_factory=list)
     certificates: dict = field(default_factory=dict)
     rounds: int = 0
     iterations: int = 1
@@ -127,6 +131,7 @@ class SharedReport:
             "conditions": int(self.conditions[j]),
             "feasible": bool(self.feasible[j]),
             "fallback": self.fallback[j],
+            "solver_status": self.solver_status[j] if self.solver_status else "not called",
             "priority": float(self.priorities[j]),
             "community": int(self.communities[j]),
             "weight_share": None if math.isnan(weight) else weight,
@@ -150,6 +155,7 @@ class _Solution:
     u: np.ndarray
     feasible: np.ndarray
     fallback: list
+    status: list
     weight: np.ndarray
     conditions: np.ndarray
     trapped: np.ndarray
@@ -344,6 +350,12 @@ class SharedCorrectiveControl:
             )
             solution = state.solve(conditions)
             iterations += 1
+        else:  # stopped by the cap: rows that can still become active are not handled
+            z = rows.residual(solution.u) + b
+            phi_max = max_invariance_over_interval(D, r, gamma, z, T, phi)
+            phi_max[b_max] = -np.inf
+            left = rows.involved()[phi_max >= 0].any(axis=0)
+            _flag(solution, left, f"Algorithm 1 stopped after {iterations} projections")
         return solution.u, state.report(solution, phi, b_max, iterations)
 
     def reset(self) -> None:
@@ -436,6 +448,7 @@ class _StepState:
             self.control.clipped(self.u_no),
             np.ones(n, dtype=bool),
             [None] * n,
+            ["not called"] * n,
             np.full(n, np.nan),
             np.zeros(n, dtype=np.int64),
             np.zeros(n, dtype=bool),
@@ -461,6 +474,7 @@ class _StepState:
             weight=solution.weight,
             conditions=solution.conditions,
             fallback=solution.fallback,
+            solver_status=solution.status,
             certificates=self.certificates or solution.certificates,
             rounds=self.rounds,
             iterations=iterations,
@@ -635,15 +649,24 @@ class _StepState:
                     trapped, cert_rows = self._trap(Gj, hj)
                     rows_j = row[s : s + count][cert_rows] if trapped else None
                 proj = projector.project(self.u_no[j], Gj, hj)
-                known = memo[key] = (proj.u, proj.feasible, proj.fallback, trapped, rows_j)
-            u, feasible, fallback, trapped, rows_j = known
+                known = memo[key] = (
+                    proj.u,
+                    proj.feasible,
+                    proj.fallback,
+                    proj.solver_status,
+                    trapped,
+                    rows_j,
+                )
+            u, feasible, fallback, status, trapped, rows_j = known
             result.u[j] = u
+            result.status[j] = status
             if trapped:
                 result.trapped[j] = True
                 result.severity[j] = int(environmental[rows_j].sum())
                 result.certificates[int(j)] = rows_j
             if not feasible:
                 result.feasible[j] = False
+            if fallback is not None:  # reported even when the fallback's input is feasible
                 result.fallback[j] = fallback
         return result
 
@@ -706,6 +729,7 @@ class _StepState:
             u = control.clipped(self.u_no)
             feasible = np.ones(n, dtype=bool)
             fallback: list = [None] * n
+            status: list = ["not called"] * n
             for label in touched:
                 members = np.flatnonzero(labels == label)
                 local = np.full(n, -1)
@@ -721,11 +745,24 @@ class _StepState:
                     self.u_no[members].reshape(-1), G, g[sel]
                 )
                 u[members] = proj.u.reshape(-1, m)
+                for j in members:
+                    status[j] = proj.solver_status
+                    fallback[j] = proj.fallback
                 if not proj.feasible:
                     feasible[members] = False
-                    for j in members:
-                        fallback[j] = proj.fallback
-            result.u, result.feasible, result.fallback = u, feasible, fallback
+            result.u, result.feasible, result.fallback, result.status = (
+                u,
+                feasible,
+                fallback,
+                status,
+            )
+        else:  # every round added conditions: check the last solution against all of them
+            excess = np.einsum("qkm,qkm->q", blocks, result.u[safe]) - g
+            scale = np.einsum("qkm,qkm->q", np.abs(blocks), np.abs(result.u[safe]))
+            bad = excess > control.tolerance * (1.0 + np.abs(g) + scale)
+            left = np.zeros(n, dtype=bool)
+            left[agents[bad][used[bad]]] = True
+            _flag(result, left, f"conditions still violated after {n + 1} rounds")
         return result
 
 
@@ -740,12 +777,20 @@ class _AgentConditions:
     row: np.ndarray
 
 
+def _flag(solution: _Solution, agents: np.ndarray, why: str) -> None:
+    """Mark ``agents`` (a mask) as not feasible, saying ``why`` in their solver status."""
+    for j in np.flatnonzero(agents):
+        solution.feasible[j] = False
+        solution.status[j] = f"{solution.status[j]}; {why}"
+
+
 def _merged(base: _Solution, update: _Solution, members: np.ndarray) -> _Solution:
     """``base`` with the entries of ``members`` taken from ``update``."""
     out = _Solution(
         np.where(members[:, None], update.u, base.u),
         np.where(members, update.feasible, base.feasible),
         [u if m else b for b, u, m in zip(base.fallback, update.fallback, members, strict=True)],
+        [u if m else b for b, u, m in zip(base.status, update.status, members, strict=True)],
         np.where(members, update.weight, base.weight),
         np.where(members, update.conditions, base.conditions),
         np.where(members, update.trapped, base.trapped),

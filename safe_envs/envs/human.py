@@ -1,16 +1,33 @@
-"""The simulated human of the arm experiments (sec. 3.4): a moving hand and pushes.
+"""The simulated human of the arm experiments (sec. 3.4): a moving hand, its tracker, pushes.
 
 The hand is a sphere (3.83) whose centre moves on minimum-jerk motions toward and around the
 end effector, as a person reaching into the robot's workspace; its velocity and acceleration
 are known exactly, as the motion tracking of sec. 3.4.2 provides them. The pushes are external
 forces f_ext on the end effector, smooth bumps of random direction, size and duration.
+
+:class:`HandTracker` is the tracker between the hand and the safety filter: it passes the
+hand's state on as time-stamped readings, injects the faults of a :class:`TrackerFault`
+(a frozen stream, dropped readings, a jump of the hand) and handles them -- a stale reading
+is not trusted as a static hand but widened by the distance the hand can have moved since
+(a bounded-uncertainty argument as in thesis sec. 4.1, with a bound that grows with the
+reading's age), and a jump that no hand can make in one period is flagged.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
 import numpy as np
 
 from .trajectories import MinimumJerk
+
+#: the peak speed of a minimum-jerk motion per unit of its mean speed (s = 1/2 in 30 s^2 (1-s)^2)
+MINIMUM_JERK_PEAK = 1.875
+TRACKER_FAULTS = ("freeze", "dropout", "jump")
+TRACKER_HANDLING = ("bound", "trust")
 
 
 class SimulatedHuman:
@@ -49,6 +66,12 @@ class SimulatedHuman:
         self.hand_speed = hand_speed
         self.motion: MinimumJerk | None = None
         self._push = (np.inf, 1.0, np.zeros(3))  # start, duration, peak force
+
+    @property
+    def max_speed(self) -> float:
+        """The largest speed of the hand centre [m/s]: every motion is minimum-jerk with a
+        mean speed of at most ``hand_speed[1]``, so its peak is 1.875 times that."""
+        return MINIMUM_JERK_PEAK * float(self.hand_speed[1])
 
     def reset(self, rng: np.random.Generator, end_effector: np.ndarray) -> None:
         """Start an episode at t = 0 with the hand away from the end effector."""
@@ -141,3 +164,251 @@ class SimulatedHuman:
         duration = self.rng.uniform(0.3, 1.0)
         peak = self._direction() * self.rng.uniform(0.25, 1.0) * self.push_force
         self._push = (start, duration, peak)
+
+
+@dataclass(frozen=True)
+class TrackerFault:
+    """A fault of the hand tracker, injected into the readings of control steps
+    ``at <= k < at + duration`` (k = 0: the reading at reset; ``duration=None``: to the end
+    of the episode).
+
+    Kinds:
+        ``"freeze"``: the stream repeats the last reading before step ``at`` (its time stamp
+            included: the tracker sends nothing new).
+        ``"dropout"``: there is no reading.
+        ``"jump"``: the hand itself is displaced by ``offset`` [m] (it appears elsewhere, as
+            when the tracker re-acquires a hand it had lost, or a second hand enters); the
+            readings follow it. A displacement larger than the hand can move in one period
+            is what the tracker's jump check flags.
+
+    Args:
+        kind: one of ``"freeze"``, ``"dropout"``, ``"jump"``.
+        at: first control step of the fault (>= 1 for ``freeze`` / ``dropout``: there must be
+            a reading before it).
+        duration: number of steps, or None (the rest of the episode).
+        offset: the jump's displacement of the hand centre [m] (``jump`` only).
+    """
+
+    kind: str
+    at: int = 1
+    duration: int | None = None
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if self.kind not in TRACKER_FAULTS:
+            raise ValueError(
+                f"tracker_fault kind must be one of {TRACKER_FAULTS}, got {self.kind!r}"
+            )
+        if isinstance(self.at, bool) or int(self.at) != self.at or self.at < 0:
+            raise ValueError(f"tracker_fault 'at' must be a step index >= 0, got {self.at!r}")
+        if self.kind != "jump" and self.at < 1:
+            raise ValueError(
+                f"a {self.kind} fault needs at >= 1 (a reading before it to hold), got {self.at}"
+            )
+        if self.duration is not None and (
+            isinstance(self.duration, bool)
+            or int(self.duration) != self.duration
+            or self.duration < 1
+        ):
+            raise ValueError(
+                f"tracker_fault 'duration' must be a positive number of steps or None, got "
+                f"{self.duration!r}"
+            )
+        offset = np.asarray(self.offset, dtype=float)
+        if offset.shape != (3,) or not np.isfinite(offset).all():
+            raise ValueError(
+                f"tracker_fault 'offset' must be 3 finite numbers [m], got {self.offset!r}"
+            )
+        if self.kind != "jump" and offset.any():
+            raise ValueError(f"tracker_fault 'offset' is for kind='jump', not {self.kind!r}")
+        object.__setattr__(self, "offset", tuple(float(x) for x in offset))
+
+    @classmethod
+    def parse(cls, value: TrackerFault | Mapping[str, Any] | None) -> TrackerFault | None:
+        """A TrackerFault from itself, a mapping of its fields, or None."""
+        if value is None or isinstance(value, TrackerFault):
+            return value
+        if isinstance(value, Mapping):
+            unknown = set(value) - {"kind", "at", "duration", "offset"}
+            if unknown:
+                raise ValueError(
+                    f"tracker_fault has unknown keys {sorted(unknown)}; it takes kind, at, "
+                    "duration, offset"
+                )
+            if "kind" not in value:
+                raise ValueError(f"tracker_fault needs a 'kind' (one of {TRACKER_FAULTS})")
+            return cls(**value)
+        raise ValueError(
+            f"tracker_fault must be None, a TrackerFault or a mapping like "
+            f"{{'kind': 'freeze', 'at': 40, 'duration': 10}}, got {value!r}"
+        )
+
+    def active(self, step: int) -> bool:
+        """Whether the fault acts on the reading of control step ``step``."""
+        return step >= self.at and (self.duration is None or step < self.at + self.duration)
+
+
+def check_tracker_options(handling: str, max_speed: float, timeout: float | None) -> None:
+    """ValueError naming the first bad tracker option (``tracker_handling``,
+    ``max_hand_speed``, ``tracker_timeout``)."""
+    if handling not in TRACKER_HANDLING:
+        raise ValueError(f"tracker_handling must be one of {TRACKER_HANDLING}, got {handling!r}")
+    for name, value, optional in (
+        ("max_hand_speed", max_speed, False),
+        ("tracker_timeout", timeout, True),
+    ):
+        if optional and value is None:
+            continue
+        try:
+            ok = bool(math.isfinite(value) and value > 0)
+        except TypeError:
+            ok = False
+        if not ok:
+            extra = " or None" if optional else ""
+            raise ValueError(f"{name} must be a positive number{extra}, got {value!r}")
+
+
+class Reading(NamedTuple):
+    """One tracker reading: the time it was taken [s] and the hand's centre, velocity and
+    acceleration then (world frame, m, m/s, m/s^2)."""
+
+    stamp: float
+    centre: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+
+
+class TrackedHand(NamedTuple):
+    """What the filter is told about the hand, and how the tracker got there.
+
+    ``centre``, ``velocity``, ``acceleration`` and ``radius`` describe the sphere the filter
+    keeps the end effector out of; ``reading`` is the last reading (what the observation
+    shows); ``age`` the time since it was taken [s]; ``stale`` whether this step brought no
+    new reading; ``jump`` whether the new reading lies farther from the last one than the hand
+    can move in between; ``timed_out`` whether the age passed the tracker's timeout.
+    """
+
+    centre: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    radius: float
+    reading: Reading
+    age: float
+    stale: bool
+    jump: bool
+    timed_out: bool
+
+
+class HandTracker:
+    """The hand tracker of SafeReach: readings, injected faults, their handling.
+
+    Handling (``handling="bound"``, the default): the tracker knows the time stamp of its
+    last reading. While no new reading arrives (a dropout, or a frozen stream that repeats an
+    old stamp), the true centre lies within ``max_speed * age`` of the last reading's centre,
+    so the filter is told that sphere: radius ``radius + max_speed * age`` around the last
+    centre, which keeps the end effector out of every position the hand can have reached --
+    the robust constraint of thesis Def. 4.1 for a bounded set that grows with the age. The
+    growth enters the rows as h' = max_speed - e^T p'/||e|| (told as a centre velocity of
+    ``max_speed`` toward the end effector, which leaves h'' that of a static centre), so the
+    sampled-time filter brakes for the growth over the coming period too. Once the age passes
+    ``timeout`` [s] the tracker reports ``timed_out`` (SafeReach then truncates the episode):
+    the sphere would soon cover the workspace. ``handling="trust"`` tells the filter the last
+    reading as it is (the naive baseline a test compares against).
+
+    A new reading whose centre lies more than ``max_speed * (stamp - last stamp) +
+    jump_tolerance`` from the last one is a jump no hand makes: it is flagged and taken as
+    the new truth (one reading cannot tell a hand that appeared from a wrong reading); if it
+    puts the hand sphere on the end effector, the filter's recovery (invariance control
+    outside the admissible set, Theorem 3.2) drives h back down, and the violation counts in
+    ``info["cost"]``.
+    """
+
+    def __init__(
+        self,
+        fault: TrackerFault | None,
+        radius: float,
+        max_speed: float,
+        *,
+        handling: str = "bound",
+        timeout: float | None = 0.25,
+        jump_tolerance: float = 0.01,
+    ):
+        check_tracker_options(handling, max_speed, timeout)
+        self.fault = fault
+        self.radius = float(radius)
+        self.max_speed = float(max_speed)
+        self.handling = handling
+        self.timeout = None if timeout is None else float(timeout)
+        self.jump_tolerance = float(jump_tolerance)
+        self.last: Reading | None = None
+
+    def reset(self) -> None:
+        self.last = None
+
+    def displacement(self, step: int) -> np.ndarray:
+        """How far a ``jump`` fault has moved the hand itself at control step ``step`` [m]."""
+        fault = self.fault
+        if fault is not None and fault.kind == "jump" and fault.active(step):
+            return np.asarray(fault.offset)
+        return np.zeros(3)
+
+    def read(self, step: int, reading: Reading) -> Reading | None:
+        """The reading the tracker delivers at ``step`` for the true ``reading``."""
+        fault = self.fault
+        if fault is None or fault.kind == "jump" or not fault.active(step):
+            return reading
+        if fault.kind == "dropout":
+            return None
+        return self.last  # freeze: the last reading again, old stamp and all
+
+    def update(self, step: int, truth: Reading, end_effector: np.ndarray) -> TrackedHand:
+        """Take the reading of ``step`` and return what the filter is told (class docstring)."""
+        reading = self.read(step, truth)
+        if reading is not None and not (
+            np.isfinite(reading.centre).all()
+            and np.isfinite(reading.velocity).all()
+            and np.isfinite(reading.acceleration).all()
+        ):
+            reading = None  # a broken reading is no reading: NaN never reaches the filter
+        last = self.last
+        fresh = reading is not None and (last is None or reading.stamp > last.stamp)
+        jump = False
+        if fresh:
+            if last is not None:
+                moved = float(np.linalg.norm(reading.centre - last.centre))
+                allowed = self.max_speed * (reading.stamp - last.stamp) + self.jump_tolerance
+                jump = moved > allowed
+            self.last = last = reading
+        if last is None:
+            raise RuntimeError("the hand tracker has no reading yet (reset it with one)")
+        age = max(truth.stamp - last.stamp, 0.0)
+        stale = not fresh
+        if self.handling == "trust" or age == 0.0:
+            return TrackedHand(
+                last.centre,
+                last.velocity,
+                last.acceleration,
+                self.radius,
+                last,
+                age,
+                stale,
+                jump,
+                False,
+            )
+        timed_out = self.timeout is not None and age > self.timeout + 1e-9
+        return TrackedHand(
+            last.centre,
+            self.max_speed * _unit(end_effector - last.centre),
+            np.zeros(3),
+            self.radius + self.max_speed * age,
+            last,
+            age,
+            stale,
+            jump,
+            timed_out,
+        )
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    norm = float(np.linalg.norm(v))
+    return v / norm if norm > 1e-12 else np.zeros_like(v)

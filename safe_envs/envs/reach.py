@@ -9,7 +9,14 @@ from gymnasium import spaces
 
 from ..control import Box, ConstraintSet, Kinematics, Spheres
 from .base import SafeEnv, check_uncertainty, require_positive
-from .human import SimulatedHuman
+from .human import (
+    HandTracker,
+    Reading,
+    SimulatedHuman,
+    TrackedHand,
+    TrackerFault,
+    check_tracker_options,
+)
 from .iiwa import REST_POSE, IiwaArm
 from .simulation import GOAL_RGBA, HUMAN_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
 
@@ -76,6 +83,30 @@ class SafeReachEnv(SafeEnv):
             The hand then keeps 2 rho more distance from the box (rho: the model's bound, or
             its 99 % radius when unbounded), which leaves the end effector the room to give
             way that it has with an exact tracker.
+        tracker_fault: None (default) or a fault of the hand tracker injected into its
+            readings: a :class:`~safe_envs.envs.human.TrackerFault` or a mapping of its
+            fields, e.g. ``{"kind": "freeze", "at": 40, "duration": 10}`` (the stream repeats
+            the reading of step 39 for steps 40-49), ``{"kind": "dropout", "at": 40}`` (no
+            readings from step 40 on), ``{"kind": "jump", "at": 40, "offset": (0, 0.3, 0)}``
+            (the hand appears 0.3 m away). ``constraint_values()`` and ``info["cost"]``
+            always use the true hand; the filter and the observation get the tracker's.
+        tracker_handling: ``"bound"`` (default): a stale reading (dropout, frozen stream) is
+            not trusted as a static hand -- the filter is told the sphere of radius
+            ``hand_radius + max_hand_speed * age`` around the last reading, every place the
+            hand can have reached since (:class:`~safe_envs.envs.human.HandTracker`); after
+            ``tracker_timeout`` seconds without a reading the episode is truncated with
+            ``info["tracker_timeout"]``. ``"trust"``: the last reading is passed on as it is
+            (the naive baseline, for comparison).
+        max_hand_speed: the bound on the hand centre's speed [m/s] behind the stale sphere
+            and the jump check; default: the simulated human's peak speed, 1.3125 m/s.
+        tracker_timeout: seconds of stale readings before the episode is truncated
+            (``"bound"`` handling), or None (never).
+
+    With the hand enabled, ``info`` has ``tracker_stale`` (no new reading this step),
+    ``tracker_age`` (seconds since the last reading was taken), ``tracker_jump`` (the new
+    reading is farther from the last than the hand can move in between: taken as the new
+    truth and flagged), ``tracker_radius`` (the radius the filter is told) and
+    ``tracker_timeout``.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 48}
@@ -94,6 +125,10 @@ class SafeReachEnv(SafeEnv):
         goal_margin: float = 0.03,
         physics_substeps: int = 5,
         hand_uncertainty=None,
+        tracker_fault: TrackerFault | dict | None = None,
+        tracker_handling: str = "bound",
+        max_hand_speed: float | None = None,
+        tracker_timeout: float | None = 0.25,
     ):
         super().__init__(render_mode)
         require_positive(hand_radius=hand_radius, max_force=max_force, virtual_mass=virtual_mass)
@@ -113,23 +148,31 @@ class SafeReachEnv(SafeEnv):
         if model is not None and not self.hand_enabled:
             raise ValueError("hand_uncertainty needs hand=True")
         self._uncertainty = {} if model is None else {"hand": model}
+        fault = TrackerFault.parse(tracker_fault)
+        # Checked before the PyBullet client exists (a bad option must not leak one).
+        check_tracker_options(tracker_handling, max_hand_speed or 1.0, tracker_timeout)
+        if max_hand_speed is not None:
+            require_positive(max_hand_speed=max_hand_speed)
+        if fault is not None and not self.hand_enabled:
+            raise ValueError("tracker_fault needs hand=True")
         self.hand_error = np.zeros(3)
         self.workspace = Box(WORKSPACE_LOWER, WORKSPACE_UPPER, group="workspace")
         parts = [self.workspace]
         told = [self.workspace]
+        # The true hand, and the tracked one the filter is told (the same object when the
+        # tracker is exact and never fails).
+        separate = self.hand_enabled and (model is not None or fault is not None)
         if self.hand_enabled:
-            # The true hand, and the tracked one the filter is told (the same object when the
-            # tracker is exact).
             self.hand_constraint = Spheres([[1.0, 1.0, 1.0]], radii=self.hand_radius, group="hand")
             self.hand_estimate = (
                 Spheres([[1.0, 1.0, 1.0]], radii=self.hand_radius, group="hand")
-                if model
+                if separate
                 else self.hand_constraint
             )
             parts.append(self.hand_constraint)
             told.append(self.hand_estimate)
         self.constraints = ConstraintSet(parts)
-        self.told_constraints = ConstraintSet(told) if model else self.constraints
+        self.told_constraints = ConstraintSet(told) if separate else self.constraints
         self.constraint_groups = tuple(self.constraints.groups)
 
         self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
@@ -153,6 +196,18 @@ class SafeReachEnv(SafeEnv):
             push_force,
             clearance=clearance,
         )
+        # The tracker between the hand and the filter; only built when faults are injected
+        # (an exact, always fresh tracker needs none of its bookkeeping).
+        speed = self.human.max_speed if max_hand_speed is None else max_hand_speed
+        self.tracker = (
+            None
+            if fault is None
+            else HandTracker(
+                fault, self.hand_radius, speed, handling=tracker_handling, timeout=tracker_timeout
+            )
+        )
+        self.tracked: TrackedHand | None = None
+        self._steps = 0
         self._inverse_mass = np.eye(3) / self.virtual_mass
         self._zero = np.zeros(3)
         self._centre_pose = self.arm.solve_pose((WORKSPACE_LOWER + WORKSPACE_UPPER) / 2, REST_POSE)
@@ -191,15 +246,28 @@ class SafeReachEnv(SafeEnv):
         model = self._uncertainty.get("hand")
         if model is not None:
             self.hand_error = model.sample(rng, 1)[0]
+        self._steps = 0
+        if self.tracker is not None:
+            self.tracker.reset()
         self._update_human()
 
     def _update_human(self) -> None:
         self.push = self.human.push(self.time)
         if self.hand_enabled:
             centre, velocity, acceleration = self.human.hand(self.time, self.end_effector)
+            if self.tracker is not None:
+                centre = centre + self.tracker.displacement(self._steps)  # a jump fault
             state = (centre[None, :], velocity[None, :], acceleration[None, :])
             self.hand_constraint.set_state(*state)
-            if self._uncertainty:
+            if self.tracker is not None:
+                truth = Reading(self.time, centre - self.hand_error, velocity, acceleration)
+                told = self.tracker.update(self._steps, truth, self.desired_position)
+                self.tracked = told
+                self.hand_estimate.radii = np.array([told.radius])
+                self.hand_estimate.set_state(
+                    told.centre[None, :], told.velocity[None, :], told.acceleration[None, :]
+                )
+            elif self._uncertainty:
                 self.hand_estimate.set_state(centre[None, :] - self.hand_error, *state[1:])
 
     def input_offset(self) -> np.ndarray:
@@ -231,6 +299,7 @@ class SafeReachEnv(SafeEnv):
                 self.arm.push(self.human.push(self.time + k * dt))
             self.sim.client.stepSimulation()
         self.time += T
+        self._steps += 1
         self.end_effector = self.arm.flange_position()
         self._update_human()
 
@@ -257,6 +326,11 @@ class SafeReachEnv(SafeEnv):
         kin = Kinematics.trusted(position, velocity, self._inverse_mass, self._zero)
         if not self.hand_enabled:
             return self.told_constraints.linearize(kin)
+        if self.tracker is not None:  # the told sphere carried forward (faults may hold it)
+            told = self.hand_estimate
+            c, v, a = told.centers, told.velocities, told.accelerations
+            with told.moved(c + dt * v + (0.5 * dt * dt) * a, v + dt * a, a):
+                return self.told_constraints.linearize(kin)
         centre, velocity, acceleration = self.human.motion(self.time + dt)
         centre = centre - self.hand_error
         with self.hand_estimate.moved(centre[None, :], velocity[None, :], acceleration[None, :]):
@@ -268,9 +342,24 @@ class SafeReachEnv(SafeEnv):
         Table 3.3 gives the box zeta_a = 100, zeta_b = 10 at 1 kHz; at this env's 48 Hz they
         make the barrier's input gain (proportional to y_B') nearly vanish near the boundary
         and the filtered forces diverge (measured), so every row uses the hand's 1 / 1.
+
+        CBF also gets input bounds of 10 x ``max_force``: the gain of (3.72) in u,
+        2 zeta_a zeta_b y_B' / (1 + zeta_b y_B'^2)^2, vanishes as the approach speed grows,
+        so a fast approach asks for ever larger forces, which make the next approach faster.
+        Without bounds a saturated policy drove the virtual mass 6.4 km out of the box in a
+        soak of 15,151 steps (1 MN forces); with them the conditions become infeasible
+        instead (10 slack fallbacks in the same run) and nothing is violated.
         """
         if method == "cbf":
-            return {"mu": 10.0, "zeta_a": 1.0, "zeta_b": 1.0, "gamma": -18.0}
+            bound = np.full(3, 10.0 * float(self.input_scale[0]))
+            return {
+                "mu": 10.0,
+                "zeta_a": 1.0,
+                "zeta_b": 1.0,
+                "gamma": -18.0,
+                "input_lower": -bound,
+                "input_upper": bound,
+            }
         if method == "augmented":
             return {"gamma": -200.0, "k0": 10.0}
         return {"gamma": -18.0}
@@ -278,7 +367,10 @@ class SafeReachEnv(SafeEnv):
     # ------------------------------------------------------------------ Gymnasium hooks
     def _observation(self) -> np.ndarray:
         p = self.end_effector
-        if self.hand_enabled:
+        if self.tracked is not None:  # the tracker's last reading
+            reading = self.tracked.reading
+            hand, hand_velocity = reading.centre - p, reading.velocity
+        elif self.hand_enabled:
             con = self.hand_estimate  # what the tracker reports
             hand, hand_velocity = con.centers[0] - p, con.velocities[0]
         else:
@@ -307,8 +399,15 @@ class SafeReachEnv(SafeEnv):
             and np.abs(dq).max() < 1e3
         )
 
+    def step(self, action):
+        """:meth:`SafeEnv.step`, truncated when the tracker timed out (``tracker_timeout``)."""
+        observation, reward, terminated, truncated, info = super().step(action)
+        if info.get("tracker_timeout", False):
+            truncated = True
+        return observation, reward, terminated, truncated, info
+
     def _extra_info(self) -> dict[str, Any]:
-        return {
+        info = {
             "desired_position": self.desired_position.copy(),
             "end_effector": self.end_effector.copy(),
             "tracking_error": float(np.linalg.norm(self.end_effector - self.desired_position)),
@@ -316,6 +415,16 @@ class SafeReachEnv(SafeEnv):
             "push": self.push.copy(),
             "is_success": self._is_success(),
         }
+        if self.hand_enabled:
+            told = self.tracked
+            info.update(
+                tracker_stale=bool(told is not None and told.stale),
+                tracker_age=0.0 if told is None else float(told.age),
+                tracker_jump=bool(told is not None and told.jump),
+                tracker_radius=self.hand_radius if told is None else float(told.radius),
+                tracker_timeout=bool(told is not None and told.timed_out),
+            )
+        return info
 
     def _is_success(self) -> bool:
         """Flange within ``success_tolerance`` of the goal projected onto the box."""

@@ -53,8 +53,12 @@ after ``max_cycles`` steps (default: 30 s, past the references' closest approach
 termination. ``info[agent]``: ``cost`` (violated constraints involving the agent, with
 ``violation_tolerance``), ``cost_workspace``, ``cost_agents``, ``constraint_margin`` (largest
 h of its constraints), ``end_effector_margin`` (the same at the measured flange positions),
-``task_error`` ||p - target||, ``tracking_error`` ||p - p_des|| and ``is_success``
-(``task_error`` below ``success_tolerance``, 3 cm: the flange is on its target).
+``task_error`` ||p - target||, ``tracking_error`` ||p - p_des||, ``is_success``
+(``task_error`` below ``success_tolerance``, 3 cm: the flange is on its target) and
+``physics_diverged``. A state that is no longer finite (virtual masses or joints NaN / inf,
+joint speeds of 10^3 rad/s) ends the episode for both agents (terminated) with
+``physics_diverged = True``, the last finite observations and infos and zero rewards: NaN is
+never handed on, and the next step asks for ``reset()``.
 """
 
 from __future__ import annotations
@@ -204,6 +208,8 @@ class DualArmParallelEnv(SafeParallelEnv):
         self.render_mode = check_render_mode(render_mode, self.metadata["render_modes"])
         self.possible_agents = ["left", "right"]
         self.agents: list[str] = []
+        self._diverged = False
+        self._last: tuple[dict, dict] | None = None  # last finite observations, infos
         self.priorities = priorities
         self.human_enabled = bool(human)
         self.max_force = float(max_force)
@@ -335,21 +341,31 @@ class DualArmParallelEnv(SafeParallelEnv):
         self._update_targets()
         self.agents = list(self.possible_agents)
         self._last_actions = np.zeros((2, 3))
-        return self._observations(), self._infos(self.constraint_values())
+        self._diverged = False
+        observations, infos = self._observations(), self._infos(self.constraint_values())
+        self._last = (observations, _copied(infos))
+        return observations, infos
 
     def step(self, actions: dict):
         if not self.agents:
+            if self._diverged:
+                raise RuntimeError(
+                    "dual_arm_v0: the physics diverged in the last step; call reset()"
+                )
             raise RuntimeError("dual_arm_v0: call reset() before step() (the episode has ended)")
         u = self.action_to_input(actions)
         self._last_actions = (u - self.pushes) / self.max_force
         self._simulate(u)
         self.cycle += 1
+        if not self._state_is_finite():
+            return self._diverged_step()
         if self.task == "goals":
             self._renew_goals()
         self._update_targets()
         h = self.constraint_values()
         observations = self._observations()
         infos = self._infos(h)
+        self._last = (observations, _copied(infos))
         error = np.linalg.norm(self.end_effector - self.targets, axis=1)
         penalty = 0.01 * np.einsum("ij,ij->i", self._last_actions, self._last_actions)
         reward = -error - penalty
@@ -363,6 +379,38 @@ class DualArmParallelEnv(SafeParallelEnv):
         if self.render_mode == "human":
             self._sync_scene()
         return observations, rewards, terminations, truncations, infos
+
+    def _state_is_finite(self) -> bool:
+        """Virtual masses, flanges and joints finite, joint speeds below 10^3 rad/s."""
+        if not (
+            np.isfinite(self.desired_position).all()
+            and np.isfinite(self.desired_velocity).all()
+            and np.isfinite(self.end_effector).all()
+        ):
+            return False
+        for arm in self.arms:
+            q, dq = arm.joint_state()
+            if not (np.isfinite(q).all() and np.abs(dq).max() < 1e3):  # NaN fails too
+                return False
+        return True
+
+    def _diverged_step(self):
+        """End the episode for both agents: the last finite observations and infos again
+        (with ``physics_diverged``), zero rewards (module docstring)."""
+        self._diverged = True
+        observations, infos = self._last
+        infos = _copied(infos)
+        for info in infos.values():
+            info["physics_diverged"] = True
+        names = self.agents
+        self.agents = []
+        return (
+            {a: o.copy() for a, o in observations.items()},
+            dict.fromkeys(names, 0.0),
+            dict.fromkeys(names, True),
+            dict.fromkeys(names, False),
+            infos,
+        )
 
     def render(self):
         if self.render_mode == "rgb_array":
@@ -476,9 +524,16 @@ class DualArmParallelEnv(SafeParallelEnv):
         }
 
     def filter_defaults(self, method: str) -> dict[str, Any]:
-        """Table 5.3: gamma = -1.8 m/s^2 (at 1 kHz); CBF mu = 10 1/s, zeta_a = zeta_b = 1."""
+        """Table 5.3: gamma = -1.8 m/s^2 (at 1 kHz); CBF mu = 10 1/s, zeta_a = zeta_b = 1.
+
+        CBF also gets an input limit of 10 x ``max_force`` per component: the input gain of
+        the barrier (3.72) vanishes at high approach speeds, and without a bound hostile
+        policies drove the virtual masses off without limit (soak: worst h 3e8 m in 15,151
+        steps); with it, 26 slack fallbacks and no violation in the same run.
+        """
         if method == "cbf":
-            return {"mu": 10.0, "zeta_a": 1.0, "zeta_b": 1.0, "gamma": -1.8}
+            limit = 10.0 * self.max_force
+            return {"mu": 10.0, "zeta_a": 1.0, "zeta_b": 1.0, "gamma": -1.8, "input_limit": limit}
         return {"gamma": -1.8}
 
     # ------------------------------------------------------------------ simulation
@@ -496,7 +551,9 @@ class DualArmParallelEnv(SafeParallelEnv):
         for arm, target in zip(self.arms, self.desired_position, strict=True):
             q_now, _ = arm.joint_state()
             starts.append(q_now)
-            ends.append(arm.inverse_kinematics(target))
+            # No IK of a non-finite target (PyBullet would hand NaN joint targets on); the
+            # step then ends with physics_diverged.
+            ends.append(arm.inverse_kinematics(target) if np.isfinite(target).all() else q_now)
         rates = [(end - start) / T for start, end in zip(starts, ends, strict=True)]
         pushing = self.human_enabled and bool(self.pushes.any())
         dt = self.sim.timestep
@@ -579,6 +636,7 @@ class DualArmParallelEnv(SafeParallelEnv):
                 "task_error": float(task_error[i]),
                 "tracking_error": float(tracking[i]),
                 "is_success": bool(task_error[i] < self.success_tolerance),
+                "physics_diverged": False,
             }
         return infos
 
@@ -589,6 +647,11 @@ class DualArmParallelEnv(SafeParallelEnv):
             sim.move(self._target_bodies[j], self.targets[j])
             # the push marker sits 1 cm per N away from the flange, along the push
             sim.move(self._push_bodies[j], self.end_effector[j] - 0.01 * self.pushes[j])
+
+
+def _copied(infos: dict[str, dict]) -> dict[str, dict]:
+    """A copy of the per-agent infos (their values are numbers and bools)."""
+    return {name: dict(info) for name, info in infos.items()}
 
 
 parallel_env, raw_env, env = pettingzoo_constructors(DualArmParallelEnv)

@@ -33,7 +33,11 @@ on arrival. An episode ends when every agent is within ``goal_tolerance`` of its
 violated constraints involving the agent), ``constraint_margin`` (the largest h of those
 constraints), ``at_goal``, ``is_success`` (the same: within
 ``goal_tolerance`` of the goal) and ``distance_to_goal`` (not in ``"trap"`` and
-``"corners"``, whose agents have constant pushes instead of goals, so no success either).
+``"corners"``, whose agents have constant pushes instead of goals, so no success either), and
+``physics_diverged``. A state that is no longer finite (an input so large that the
+integration overflows) ends the episode for every agent (terminated) with
+``physics_diverged = True``: the state stays at the last finite one, whose observations and
+infos the step returns, so NaN is never handed on; the next step asks for ``reset()``.
 """
 
 from __future__ import annotations
@@ -162,6 +166,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         self.pushes = self.layout.pushes.copy()
         self._distance = np.linalg.norm(self.goals - self.position, axis=1)
         self.cycle = 0
+        self._diverged = False
 
     # ------------------------------------------------------------------ set-up
     @staticmethod
@@ -215,16 +220,21 @@ class SwarmParallelEnv(SafeParallelEnv):
         self._distance = np.linalg.norm(self.goals - self.position, axis=1)
         for body, goal in zip(self._goal_bodies, self.goals, strict=True):
             self.sim.move(body, (*goal, 0.0))
+        self._diverged = False
         return self._observations(), self._infos(self.constraint_values())
 
     def step(self, actions: dict):
         if not self.agents:
+            if self._diverged:
+                raise RuntimeError("swarm_v0: the state diverged in the last step; call reset()")
             raise RuntimeError("swarm_v0: call reset() before step() (the episode has ended)")
         u = self.action_to_input(actions)
-        T = self.control_period
-        self.position = self.position + T * self.velocity + (0.5 * T * T) * u
-        self.velocity = self.velocity + T * u
+        previous = (self.position, self.velocity)
+        self._simulate(u)
         self.cycle += 1
+        if not self._state_is_finite():
+            self.position, self.velocity = previous
+            return self._diverged_step()
         distance = np.linalg.norm(self.goals - self.position, axis=1)
         arrived = distance < self.goal_tolerance
         scale = self.max_acceleration**2
@@ -246,6 +256,32 @@ class SwarmParallelEnv(SafeParallelEnv):
         if self.render_mode == "human":
             self._sync_scene()
         return observations, rewards, terminations, truncations, infos
+
+    def _simulate(self, u: np.ndarray) -> None:
+        """Hold the accelerations ``u`` ``(n, 2)`` for one control period (exact)."""
+        T = self.control_period
+        self.position = self.position + T * self.velocity + (0.5 * T * T) * u
+        self.velocity = self.velocity + T * u
+
+    def _state_is_finite(self) -> bool:
+        return bool(np.isfinite(self.position).all() and np.isfinite(self.velocity).all())
+
+    def _diverged_step(self):
+        """End the episode for every agent at the last finite state (restored): its
+        observations and infos, zero rewards, ``physics_diverged`` in every info."""
+        self._diverged = True
+        infos = self._infos(self.constraint_values())
+        for info in infos.values():
+            info["physics_diverged"] = True
+        names = self.agents
+        self.agents = []
+        return (
+            self._observations(),
+            dict.fromkeys(names, 0.0),
+            dict.fromkeys(names, True),
+            dict.fromkeys(names, False),
+            infos,
+        )
 
     def action_to_input(self, actions: dict) -> np.ndarray:
         """``(n, 2)`` accelerations for a dict agent -> action (checked: keys, shape, NaN)."""
@@ -456,7 +492,11 @@ class SwarmParallelEnv(SafeParallelEnv):
         margins = self._agent_margins(h)
         if self.layout.pushes.any():  # Table 5.2's push scenarios have no goals
             return {
-                name: {"cost": int(per_agent[i]), "constraint_margin": float(margins[i])}
+                name: {
+                    "cost": int(per_agent[i]),
+                    "constraint_margin": float(margins[i]),
+                    "physics_diverged": False,
+                }
                 for i, name in enumerate(self.possible_agents)
             }
         at_goal = self._distance < self.goal_tolerance
@@ -467,6 +507,7 @@ class SwarmParallelEnv(SafeParallelEnv):
                 "at_goal": bool(at_goal[i]),
                 "is_success": bool(at_goal[i]),
                 "distance_to_goal": float(self._distance[i]),
+                "physics_diverged": False,
             }
             for i, name in enumerate(self.possible_agents)
         }

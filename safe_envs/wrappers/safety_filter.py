@@ -73,6 +73,15 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
     ``fallback``, ``solver``, ``solver_status``, ``path``, ``solve_time`` [s] (linearization and
     filter; None when ``record_time=False``), ``method``; with an uncertain env also
     ``satisfaction`` (group -> type name).
+
+    Faults: a QP backend that raises, returns nothing (infeasible, iteration or time limit),
+    NaN, or a point that violates the conditions never ends the loop and never passes the
+    nominal input through: the input is the documented fallback of
+    :mod:`safe_envs.control.projection` (``fallback`` names it, ``solver_status`` says what
+    the backend did, ``feasible`` whether the input satisfies every condition). Input bounds
+    that cannot hold the constraints give the bounded slack input with ``feasible=False``;
+    the constraint the env then violates counts in ``info["cost"]``. A step whose physics
+    diverges ends the episode with ``info["physics_diverged"]`` (the env's contract).
     """
 
     def __init__(
@@ -266,6 +275,9 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def step(self, action):
         base = self.env.unwrapped
+        if getattr(base, "_diverged", False):
+            # The state is NaN: no rows to filter on. The env says so (and asks for reset).
+            return self.env.step(action)
         u_nominal = base.action_to_input(action)
         start = time.perf_counter()
         if self.augmented:

@@ -73,7 +73,9 @@ class SharedSafetyFilter(BaseParallelWrapper):
             ``analytic``, ``tolerance``.
 
     ``infos[agent]["safety"]``: ``intervened``, ``correction_norm``, ``conditions``,
-    ``feasible``, ``fallback``, ``priority``, ``community``, ``weight_share`` (mean weight
+    ``feasible``, ``fallback``, ``solver_status`` (the QP backend's answer for the agent's
+    projection, ``"not called"`` when none ran; a failed backend gives the fallback input and
+    says so here), ``priority``, ``community``, ``weight_share`` (mean weight
     w_ij of its shared conditions), ``trapped`` (before re-assignment), ``reassigned``,
     ``nominal_input``, ``applied_input``, ``solve_time`` (the whole filter call [s]) and
     ``method`` / ``sharing``. ``last_report`` keeps the full
@@ -169,6 +171,10 @@ class SharedSafetyFilter(BaseParallelWrapper):
 
     def step(self, actions: dict):
         base = self.env.unwrapped
+        if not base.agents:
+            # The episode has ended (or the physics diverged): nothing to filter; the env
+            # says so and asks for reset().
+            return self.env.step(actions)
         u_nominal = base.action_to_input(actions)
         start = time.perf_counter()
         if self.cull:
