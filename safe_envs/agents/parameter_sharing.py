@@ -3,8 +3,8 @@
 SuperSuit does the conversion: ``MarkovVectorEnv`` (one vector slot per agent, automatic
 reset when the episode ends) and ``ConcatVecEnv`` (several copies of the team). Around it:
 
-* every copy is built by the factory (SuperSuit's ``concat_vec_envs_v1`` would copy one env
-  by pickling it, which a live PyBullet client does not survive);
+* every copy is built by the factory (SuperSuit's ``concat_vec_envs_v1`` copies one env by
+  pickling it, which for these envs means rebuilding and replaying it; building is direct);
 * the reset that ends an episode does not overwrite that episode's last infos (SuperSuit
   merges the reset's infos over them; the safe_envs envs return full infos at reset, so the
   last step's ``cost``, ``constraint_margin`` and ``is_success`` would be lost);

@@ -14,11 +14,19 @@ An env exposes, next to the Gymnasium API, what a safety filter needs (DESIGN.md
 
 Actions are applied as given, *not* clipped to the action space: the space is the policy's
 range, and a safety filter may need a larger input than the policy can ask for (e.g. to brake).
+
+Every env (single- and multi-agent) pickles through :class:`ReplayPickling`: a PyBullet client
+cannot travel, so a pickle holds the constructor arguments, the last ``reset`` call and the
+actions stepped since, and unpickling builds the env anew (with its own client) and replays
+them (docs/envs.md, "Processes, pickling, resources").
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import copy
+import functools
+import warnings
+from collections.abc import Callable, Mapping
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -64,7 +72,264 @@ def require_positive(allow_zero: bool = False, **values: float) -> None:
             raise ValueError(f"{name} must be a {kind} number, got {value!r}")
 
 
-class SafeEnv(gym.Env[np.ndarray, np.ndarray]):
+class _ActionLog:
+    """The actions stepped since the last reset, in the order they were applied.
+
+    Float actions of one shape (the single-agent envs) go into one growing float64 array (8
+    bytes per number, whatever the policy's dtype: the envs convert to float64 on entry, so
+    the replayed action is the applied one); anything else (the multi-agent envs' dicts) is
+    kept as a copy per step.
+    """
+
+    def __init__(self) -> None:
+        self._rows: np.ndarray | None = None
+        self._shape: tuple[int, ...] = ()
+        self._objects: list[Any] | None = None
+        self._count = 0
+
+    def __len__(self) -> int:
+        return self._count
+
+    def append(self, action: Any) -> None:
+        if self._objects is None and not isinstance(action, Mapping):
+            arr = np.asarray(action)
+            if arr.dtype.kind in "fiub" and (self._count == 0 or arr.shape == self._shape):
+                self._append_row(arr)
+                return
+            if self._count:  # a different kind of action: keep every action as an object
+                self._objects = list(self)
+        if self._objects is None:
+            self._objects = []
+        self._objects.append(_copy_action(action))
+        self._count += 1
+
+    def _append_row(self, arr: np.ndarray) -> None:
+        if self._rows is None or self._count == self._rows.shape[0]:
+            grown = np.empty((max(16, 2 * self._count), arr.size))
+            if self._rows is not None:
+                grown[: self._count] = self._rows[: self._count]
+            self._rows = grown
+            self._shape = arr.shape
+        self._rows[self._count] = arr.reshape(-1)
+        self._count += 1
+
+    def __iter__(self):
+        if self._objects is not None:
+            yield from self._objects
+        elif self._rows is not None:
+            for k in range(self._count):
+                yield self._rows[k].reshape(self._shape).copy()
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        if self._rows is not None:
+            state["_rows"] = self._rows[: self._count].copy()  # no unused capacity
+        return state
+
+
+def _copy_action(action: Any) -> Any:
+    """A copy the policy cannot change afterwards (it may reuse its arrays)."""
+    if isinstance(action, Mapping):
+        return {
+            k: v.copy() if type(v) is np.ndarray else _copy_action(v) for k, v in action.items()
+        }
+    if isinstance(action, np.ndarray):
+        return action.copy()
+    return copy.deepcopy(action)
+
+
+class _History:
+    """What an env was asked since it was built: the last reset and the actions since."""
+
+    def __init__(self) -> None:
+        self.reset: tuple[Any, Any, dict[str, Any]] | None = None  # seed, options, RNG states
+        self.actions = _ActionLog()
+        self.busy = False  # inside a recorded call (super() chains record once)
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"reset": self.reset, "actions": self.actions}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state, busy=False)
+
+
+def _generators(env: Any) -> dict[str, np.random.Generator]:
+    """The env's own numpy Generators (attributes holding one; gym's ``_np_random`` among them)."""
+    return {k: v for k, v in vars(env).items() if isinstance(v, np.random.Generator)}
+
+
+def _generator_states(env: Any) -> dict[str, dict[str, Any]]:
+    return {k: copy.deepcopy(g.bit_generator.state) for k, g in _generators(env).items()}
+
+
+def _set_generator_states(env: Any, states: Mapping[str, dict[str, Any]]) -> None:
+    """Put each Generator into its saved state, in place where the env has one of the same
+    kind (other objects, such as a simulated human, may hold the same Generator)."""
+    own = _generators(env)
+    for name, state in states.items():
+        generator = own.get(name)
+        if generator is None or type(generator.bit_generator).__name__ != state["bit_generator"]:
+            bit_generator = getattr(np.random, state["bit_generator"])()
+            generator = np.random.Generator(bit_generator)
+            setattr(env, name, generator)
+        generator.bit_generator.state = copy.deepcopy(state)
+
+
+def _recorded(method: Callable, kind: str) -> Callable:
+    """``reset`` / ``step`` that note the call in the env's history (see ReplayPickling)."""
+
+    @functools.wraps(method)
+    def recorded(self, *args, **kwargs):
+        history = self.__dict__.get("_history")
+        if history is None or history.busy:
+            return method(self, *args, **kwargs)
+        if kind == "reset":
+            seed = kwargs.get("seed", args[0] if args else None)
+            options = copy.deepcopy(kwargs.get("options", args[1] if len(args) > 1 else None))
+            # gym.Env makes its Generator on first use; make it now, as reset would, so that
+            # its state is part of the record.
+            getattr(self, "np_random", None)
+            states = _generator_states(self)
+        history.busy = True
+        try:
+            result = method(self, *args, **kwargs)
+        finally:
+            history.busy = False
+        if kind == "reset":
+            history.reset = (seed, options, states)
+            history.actions = _ActionLog()
+        else:
+            history.actions.append(args[0] if args else next(iter(kwargs.values())))
+        return result
+
+    recorded.__wrapped_for_replay__ = True
+    return recorded
+
+
+def _equal(a: Any, b: Any) -> bool:
+    """Same type, shape and values (NaN equal to NaN)."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        if a.dtype != b.dtype or a.shape != b.shape:
+            return False
+        return bool(np.array_equal(a, b, equal_nan=a.dtype.kind in "fc"))
+    return type(a) is type(b) and (a == b or (a != a and b != b))
+
+
+class ReplayPickling:
+    """Pickling (and ``copy.deepcopy``) for envs that own a PyBullet client.
+
+    A client cannot be pickled, and its physics state cannot be read back exactly through
+    PyBullet's API (motor and solver state are not part of it). So a pickle holds how the env
+    came to be where it is, which is exact and small:
+
+    * the constructor arguments (captured in ``__new__``, so no subclass has to pass them on);
+    * the last ``reset`` call (seed, options and the state of the env's numpy Generators just
+      before it) and every action stepped since (8 bytes per number for the single-agent
+      envs), recorded by ``reset`` / ``step`` of every subclass;
+    * the current state of the Generators, the gymnasium Spaces held by the env (their
+      sampling RNG), and the attributes in :attr:`_carried_attributes` (``spec``, set by
+      ``gym.make``).
+
+    Unpickling builds the env with the same arguments (a new client, which the copy's
+    ``close()`` releases), restores the Generators, repeats the reset and the actions, and
+    then checks the result: the constraint values, every number and array the env holds
+    directly and the Generator states must equal those at pickling time, or a RuntimeWarning
+    says that the env was changed outside reset / step. Because PyBullet is
+    deterministic, the copy then continues exactly as the original would. The cost of an
+    unpickle is one construction plus the steps since the last reset. A closed env unpickles
+    as a closed env.
+    """
+
+    #: instance attributes copied as they are (besides Generators and Spaces)
+    _carried_attributes: ClassVar[tuple[str, ...]] = ("spec", "_np_random_seed")
+
+    def __new__(cls, *args: Any, **kwargs: Any):
+        self = super().__new__(cls)
+        self.__dict__["_construction"] = (args, kwargs)
+        self.__dict__["_history"] = _History()
+        return self
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        for kind in ("reset", "step"):
+            method = cls.__dict__.get(kind)
+            if callable(method) and not getattr(method, "__wrapped_for_replay__", False):
+                setattr(cls, kind, _recorded(method, kind))
+
+    def _is_closed(self) -> bool:
+        sim = self.__dict__.get("sim")
+        return sim is None or bool(getattr(sim, "closed", False))
+
+    def _fingerprint(self) -> dict[str, Any]:
+        """What a replay must reproduce: the constraint values and every number or array held
+        directly by the env (positions, velocities, time, step counters, ...)."""
+        out: dict[str, Any] = {
+            k: np.array(v) if isinstance(v, np.ndarray) else v
+            for k, v in vars(self).items()
+            if isinstance(v, np.ndarray | np.generic | float | int) and k != "_np_random_seed"
+        }
+        out["constraint_values()"] = np.asarray(self.constraint_values(), dtype=float).copy()
+        return out
+
+    def __getstate__(self) -> dict[str, Any]:
+        history = self.__dict__["_history"]
+        if history.busy:
+            raise RuntimeError(f"{type(self).__name__} cannot be pickled inside reset() or step()")
+        closed = self._is_closed()
+        if not closed:
+            # Make gym.Env's Generator now (as the first unseeded reset would), so that the
+            # copy draws the same numbers.
+            getattr(self, "np_random", None)
+        values = vars(self)
+        return {
+            "construction": self.__dict__["_construction"],
+            "closed": closed,
+            "history": history,
+            "generators": _generator_states(self),
+            "spaces": {k: v for k, v in values.items() if isinstance(v, gym.spaces.Space)},
+            "carried": {k: values[k] for k in self._carried_attributes if k in values},
+            "fingerprint": (None if closed or history.reset is None else self._fingerprint()),
+        }
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        args, kwargs = state["construction"]
+        self.__dict__["_construction"] = (args, kwargs)
+        self.__dict__["_history"] = _History()
+        self.__init__(*args, **kwargs)
+        self.__dict__.update(state["carried"])
+        if state["closed"]:
+            self.close()
+            return
+        history = state["history"]
+        if history.reset is not None:
+            seed, options, before = history.reset
+            _set_generator_states(self, before)
+            self.reset(seed=seed, options=copy.deepcopy(options))
+            for action in history.actions:
+                self.step(action)
+        replayed = _generator_states(self)
+        _set_generator_states(self, state["generators"])
+        self.__dict__.update(state["spaces"])
+        expected = state["fingerprint"]
+        if expected is None:
+            return
+        found = self._fingerprint()
+        same = replayed == state["generators"] and all(
+            _equal(found[k], v) for k, v in expected.items() if k in found
+        )
+        if not same:
+            warnings.warn(
+                f"{type(self).__name__}: replaying the last reset and the "
+                f"{len(history.actions)} actions since did not reproduce the pickled state "
+                "(was the env changed outside reset() and step()?); the copy has the pickled "
+                "configuration and RNG state but not the same physical state",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+
+
+class SafeEnv(ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
     """Base of the single-agent envs; subclasses implement the hooks at the bottom.
 
     Subclasses set in ``__init__``: :attr:`action_space`, :attr:`observation_space`,

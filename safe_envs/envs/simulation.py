@@ -147,6 +147,11 @@ class Simulation:
         )
         return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3].copy()
 
+    @property
+    def closed(self) -> bool:
+        """Whether :meth:`close` has disconnected the client."""
+        return self._closed
+
     def close(self) -> None:
         """Disconnect the client (idempotent)."""
         if not self._closed:
@@ -155,6 +160,20 @@ class Simulation:
                 self.client.disconnect()
             except pybullet.error:
                 pass
+
+
+#: PyBullet's MAX_PHYSICS_CLIENTS: client ids are the slots 0 .. 1023, the lowest free one first
+MAX_CLIENTS = 1024
+
+
+def connected_clients() -> list[int]:
+    """Ids of the PyBullet clients connected in this process (any owner, not only envs).
+
+    PyBullet hands out the lowest free of its ``MAX_CLIENTS`` slots, so scanning them all
+    (about 0.3 ms) counts every client, including those whose Python object is gone but
+    that were never disconnected.
+    """
+    return [i for i in range(MAX_CLIENTS) if pybullet.isConnected(physicsClientId=i)]
 
 
 def _display_available() -> bool:

@@ -1,5 +1,5 @@
 """What the multi-agent envs share: spaces as PettingZoo wants them, checked joint actions,
-closing their PyBullet client."""
+closing their PyBullet client, pickling (:class:`~safe_envs.envs.base.ReplayPickling`)."""
 
 from __future__ import annotations
 
@@ -10,10 +10,18 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from ..envs.base import ReplayPickling
 
-class SafeParallelEnv(ParallelEnv):
+
+class SafeParallelEnv(ReplayPickling, ParallelEnv):
     """Base of ``swarm_v0`` and ``dual_arm_v0``: subclasses set ``_observation_space``,
-    ``_action_space`` (one Box for every agent) and ``sim``."""
+    ``_action_space`` (one Box for every agent) and ``sim``.
+
+    Pickling (and ``copy.deepcopy``) rebuild the env from its constructor arguments and
+    replay the last ``reset`` and the joint actions since (see
+    :class:`~safe_envs.envs.base.ReplayPickling`); subclasses' ``reset`` and ``step`` are
+    recorded for that without doing anything themselves.
+    """
 
     _observation_space: spaces.Box
     _action_space: spaces.Box

@@ -78,15 +78,26 @@ def test_benchmark_quick_run_prints_a_table(name, capfd):
     assert sum(any(c.isdigit() for c in line) for line in lines) >= 3
 
 
+#: scripts that are shims over a package module outside the catalog
+OTHER_SHIMS = {"soak": "safe_envs.reliability.soak"}
+
+
 def test_scripts_are_shims_over_catalog_modules():
-    """Each scripts/*.py imports ``main`` from a catalog module and does nothing else."""
+    """Each scripts/*.py imports ``main`` from a catalog module (or the soak's) and does
+    nothing else."""
     modules = {e.module for e in ENTRIES.values()}
     scripts = sorted((ROOT / "scripts").glob("*.py"))
     assert {s.stem for s in scripts} == {
         *(f"reproduce_{n}" for n in REPRODUCTIONS),
         *(f"benchmark_{n}" for n in BENCHMARKS),
+        *OTHER_SHIMS,
     }
     for script in scripts:
+        if script.stem in OTHER_SHIMS:
+            tree = ast.parse(script.read_text())
+            imports = [n for n in tree.body if isinstance(n, ast.ImportFrom)]
+            assert [i.module for i in imports] == [OTHER_SHIMS[script.stem]], script.name
+            continue
         tree = ast.parse(script.read_text())
         imports = [n for n in tree.body if isinstance(n, ast.ImportFrom)]
         assert len(imports) == 1, script.name
