@@ -5,8 +5,10 @@
 The analytic solution (3.38) on a maximal linearly independent subset (3.37) of the violated
 conditions is tried first and accepted only when its KKT conditions hold; otherwise a dense QP
 backend solves it. Every returned point is checked against the conditions: a backend that says
-"found" with a point that violates them counts as a failure. When no input satisfies all
-conditions (or every backend fails) the documented fallbacks apply, in this order:
+"found" with a point that violates them counts as a failure, and a second backend is asked
+(quadprog after DAQP when it is installed, DAQP after any other), since active-set methods
+fail on different problems. When no input satisfies all conditions (or every backend fails)
+the documented fallbacks apply, in this order:
 
 1. ``"slack"``: input bounds stay hard, the conditions are softened with non-negative slacks
    s weighted by ``slack_weight`` (min ||W^-1(u - u_nominal)||^2 + slack_weight ||s||^2,
@@ -74,7 +76,7 @@ class Projection:
         path: ``"nominal"`` (nominal already admissible), ``"analytic"`` (3.38), ``"qp"``,
             or a fallback name: ``"slack"`` or ``"least_squares"``.
         feasible: whether ``u`` satisfies every condition and bound within tolerance.
-        solver: the QP backend used, if any.
+        solver: the QP backend whose point was taken (or the first one asked), if any.
         solver_status: the backend's answer in words.
         violated: indices of conditions ``u`` violates (empty when feasible).
         nominal_violated: mask of the conditions the nominal input violated.
@@ -138,8 +140,15 @@ class Projector:
         self.lower, self.upper = _bounds(lower, upper, self.m)
         self.bounded = self.lower is not None
         self.solver = _check_solver(solver)
+        self.second_opinion = _second_opinion(self.solver)
         self.analytic = analytic
         self.tolerance = float(tolerance)
+        if self.bounded:  # where a bound counts as active (an infinite one never does)
+            lo, hi = np.isfinite(self.lower), np.isfinite(self.upper)
+            margin = self.tolerance * (1.0 + np.abs(np.where(lo, self.lower, 0.0)))
+            self._lower_active = np.where(lo, self.lower + margin, -np.inf)
+            margin = self.tolerance * (1.0 + np.abs(np.where(hi, self.upper, 0.0)))
+            self._upper_active = np.where(hi, self.upper - margin, np.inf)
         self.slack_weight = float(slack_weight)
         self._lifted: dict[tuple[int, ...], Projector] = {}  # by the columns |u| enters
 
@@ -294,32 +303,47 @@ class Projector:
             u = self._analytic(u_nominal, G, g, residual, violated)
             if u is not None:
                 return Projection(u, "analytic", True, nominal_violated=violated)
-        status = "not called"
+        # Rows scaled to unit norm: the same set, and backends cope with badly scaled rows
+        # (e.g. CBF rows with a tiny input gain) far better.
+        norms = np.sqrt(np.einsum("ij,ij->i", G, G))
+        scale = 1.0 / np.where(norms > 0, norms, 1.0)
+        Gs, gs = G * scale[:, None], g * scale
+        notes = []
+        for solver in (self.solver, self.second_opinion):
+            if solver is None:
+                break
+            u, status = self._qp(u_nominal, Gs, gs, solver)
+            if u is not None:
+                reason = self._rejection(G, g, u)
+                if reason is None:
+                    status = "; ".join((*notes, status))
+                    return Projection(u, "qp", True, solver, status, nominal_violated=violated)
+                status = f"{status}; rejected: {reason}"
+            notes.append(status if solver == self.solver else f"{solver}: {status}")
+        result = self._fallback(u_nominal, G, g, "; ".join(notes))
+        result.nominal_violated = violated
+        return result
+
+    def _qp(self, u_nominal, Gs, gs, solver: str) -> tuple[np.ndarray | None, str]:
+        """One backend's point for the projection (None: it gave none), snapped to the bounds.
+
+        A point within rounding of a bound (``tolerance`` relative to the bound) is clipped
+        onto it: backends land there by round-off on problems with huge linear terms (a
+        nominal input of 1e8 leaves quadprog 3e-9 past a bound of 957). The conditions are
+        checked on the clipped point.
+        """
         try:
-            # Rows scaled to unit norm: the same set, and backends cope with badly scaled rows
-            # (e.g. CBF rows with a tiny input gain) far better.
-            norms = np.sqrt(np.einsum("ij,ij->i", G, G))
-            scale = 1.0 / np.where(norms > 0, norms, 1.0)
             x, status = solve_dense_qp(
-                self.hessian,
-                -self.hessian @ u_nominal,
-                G * scale[:, None],
-                g * scale,
-                self.lower,
-                self.upper,
-                self.solver,
+                self.hessian, -self.hessian @ u_nominal, Gs, gs, self.lower, self.upper, solver
             )
             u = None if x is None else _point(x, self.m)
         except Exception as err:  # a failing backend must not end the control loop
-            u, status = None, _backend_error(err)
-        if u is not None:
-            reason = self._rejection(G, g, u)
-            if reason is None:
-                return Projection(u, "qp", True, self.solver, status, nominal_violated=violated)
-            status = f"{status}; rejected: {reason}"
-        result = self._fallback(u_nominal, G, g, status)
-        result.nominal_violated = violated
-        return result
+            return None, _backend_error(err)
+        if u is not None and self.bounded and not self.within_bounds(u) and np.isfinite(u).all():
+            slack = self.tolerance * (1.0 + np.abs(u))
+            if ((u >= self.lower - slack) & (u <= self.upper + slack)).all():
+                u = np.clip(u, self.lower, self.upper)
+        return u, status
 
     def _analytic(self, u_nominal, G, g, residual, violated) -> np.ndarray | None:
         """(3.38) on a maximal independent subset (3.37) of the violated rows, KKT-checked.
@@ -413,8 +437,8 @@ class Projector:
         push = self.slack_weight * (G.T @ np.maximum(G @ u - g, 0.0))
         gradient = pull + push
         if self.bounded:
-            at_lower = u <= self.lower + self.tolerance * (1.0 + np.abs(self.lower))
-            at_upper = u >= self.upper - self.tolerance * (1.0 + np.abs(self.upper))
+            at_lower = u <= self._lower_active
+            at_upper = u >= self._upper_active
             gradient = np.where(at_lower, np.minimum(gradient, 0.0), gradient)
             gradient = np.where(at_upper, np.maximum(gradient, 0.0), gradient)
         size = 1.0 + float(np.linalg.norm(pull)) + float(np.linalg.norm(push))
@@ -526,6 +550,21 @@ def _check_solver(solver: str) -> str:
             "e.g. `pip install safe-envs[quadprog]` for quadprog."
         )
     return solver
+
+
+def _second_opinion(solver: str) -> str | None:
+    """The backend asked when ``solver`` fails: quadprog for DAQP (if installed), else DAQP.
+
+    Active-set methods fail on different problems: DAQP can report "infeasible" on nearly
+    parallel rows that admit inputs, quadprog can miss a tiny right-hand side by rounding
+    where DAQP does not (tests/fuzz/test_fuzz_regressions.py). Asked only after a failure, it
+    costs nothing on the usual path.
+    """
+    if solver != "daqp":
+        return "daqp"
+    import qpsolvers
+
+    return "quadprog" if "quadprog" in qpsolvers.available_solvers else None
 
 
 def _bounds(lower, upper, m: int):

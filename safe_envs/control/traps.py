@@ -14,7 +14,8 @@ smallest distance by which every half-space would have to be moved outwards for 
 meet them all, in the units of u. The agent is trapped iff that distance exceeds
 ``tolerance``. DAQP solves the dual (m + 1 unknowns, k rows) with its proximal LP mode; its
 primal point proves "free" and its multipliers are the certificate z, and both are checked
-before they are believed (on a failed check, or any DAQP failure, HiGHS solves the LP above).
+before they are believed (on a failed check, or any DAQP failure, HiGHS solves the LP above;
+if HiGHS fails as well the agent counts as free and its projection reports the outcome).
 
 Measured per call of :func:`trap_certificate` (median over random problems, the CPU machine of
 this repo, Python 3.11, DAQP 0.11; ``python scripts/benchmark_traps.py`` measures again):
@@ -259,19 +260,30 @@ def _farkas_daqp(M, bn, tolerance):
 
 
 def _farkas_highs(An, bn):
+    """(minimum, z) from HiGHS on the LP of the module docstring.
+
+    z = 0 is feasible and the set is bounded, so the LP has a minimum; HiGHS still gives up
+    (status 15, "unknown") on objectives of about 1e20, which arise where a CBF row's input
+    gain all but vanishes and the row is divided by its tiny norm. The minimizers do not
+    change when the objective is divided by max |beta_n|, so that is the second try; should
+    it fail too, the agent counts as free (no certificate): the projection that follows then
+    reports its conditions' infeasibility and fallback, and the filter does not raise.
+    """
     k, m = An.shape
-    result = linprog(
-        bn,
-        A_ub=np.ones((1, k)),
-        b_ub=[1.0],
-        A_eq=An.T,
-        b_eq=np.zeros(m),
-        bounds=(0.0, None),
-        method="highs",
-    )
-    if result.status != 0:  # z = 0 is feasible and the set is bounded: cannot happen
-        raise RuntimeError(f"the Farkas LP failed unexpectedly: {result.message}")
-    return min(float(result.fun), 0.0), np.asarray(result.x)
+    scale = float(np.abs(bn).max())
+    for factor in (1.0, 1.0 / scale if scale > 0 else 1.0):
+        result = linprog(
+            bn * factor,
+            A_ub=np.ones((1, k)),
+            b_ub=[1.0],
+            A_eq=An.T,
+            b_eq=np.zeros(m),
+            bounds=(0.0, None),
+            method="highs",
+        )
+        if result.status == 0 and result.x is not None and np.isfinite(result.fun):
+            return min(float(result.fun) / factor, 0.0), np.asarray(result.x)
+    return 0.0, None
 
 
 # ---------------------------------------------------------------------------------------------

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.optimize
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -23,7 +24,19 @@ def brute_force_phi(chain, gamma):
     # p falls for dt beyond the roots' bound; 1 + max|coef|/|gamma| * r! bounds all of them.
     horizon = 2.0 + 10.0 * max(abs(c) for c in chain) / abs(gamma) * math.factorial(r)
     grid = np.linspace(0.0, horizon, 400_001)
-    return prediction_polynomial(np.array(chain), gamma, grid).max()
+    values = prediction_polynomial(np.array(chain), gamma, grid)
+    peak = int(values.argmax())
+    # A grid of a long horizon is coarse near an early peak (chain (0, 1, -4), gamma -0.125:
+    # peak at dt = 0.249, grid step 0.0048, 1.4e-6 below the maximum): refine between the
+    # grid points next to it.
+    lo, hi = grid[max(peak - 1, 0)], grid[min(peak + 1, grid.size - 1)]
+    refined = scipy.optimize.minimize_scalar(
+        lambda dt: -prediction_polynomial(np.array(chain), gamma, np.array([dt]))[0],
+        bounds=(lo, hi),
+        method="bounded",
+        options={"xatol": 1e-12 * (1.0 + hi)},
+    )
+    return max(values[peak], -refined.fun)
 
 
 @pytest.mark.parametrize("r", [1, 2, 3])
@@ -34,8 +47,8 @@ def test_invariance_function_equals_brute_force_maximum(r, data):
     gamma = data.draw(negative)
     phi = invariance_function(np.array([chain]), np.array([r]), np.array([gamma]))[0]
     expected = brute_force_phi(chain, gamma)
-    # The grid maximum can only lie below the true one, by a second-order amount in the grid
-    # step (p' = 0 at the peak): the closed form must be a hair above it, never below.
+    # The refined grid maximum can only lie below the true one, by a second-order amount in
+    # the optimizer's step (p' = 0 at the peak): the closed form must be a hair above it.
     assert phi >= expected - 1e-9
     assert phi <= expected + 1e-6 * (1 + abs(expected))
 

@@ -140,11 +140,38 @@ def test_wrong_point_from_backend_is_rejected(monkeypatch):
 
     monkeypatch.setattr(projection, "solve_dense_qp", lying_solver)
     proj = Projector(2, analytic=False)
+    proj.second_opinion = None
     result = proj.project(np.array([2.0, 2.0]), np.array([[1.0, 0.0]]), np.array([1.0]))
     assert "rejected" in result.solver_status
     assert result.fallback == "slack" and not result.feasible
     # The slack QP (a correct solve here) still returns the right point.
     np.testing.assert_allclose(result.u, [1.0, 2.0], atol=1e-6)
+
+
+def test_a_rejected_point_gets_a_second_opinion(monkeypatch):
+    import safe_envs.control.projection as projection
+
+    solvers = []
+
+    def lying_daqp(H, f, A, b, lower=None, upper=None, solver="daqp"):
+        solvers.append(solver)
+        if solver == "daqp":
+            return np.array([100.0, 100.0]), "optimal"
+        return solve_dense_qp(H, f, A, b, lower, upper, solver)
+
+    monkeypatch.setattr(projection, "solve_dense_qp", lying_daqp)
+    result = Projector(2, analytic=False).project(
+        np.array([2.0, 2.0]), np.array([[1.0, 0.0]]), np.array([1.0])
+    )
+    assert solvers == ["daqp", "quadprog"]
+    assert result.path == "qp" and result.feasible and result.solver == "quadprog"
+    assert result.solver_status.startswith("optimal; rejected: ")
+    np.testing.assert_allclose(result.u, [1.0, 2.0], atol=1e-9)
+
+
+def test_second_opinions():
+    assert Projector(2).second_opinion == "quadprog"  # the dev extra installs quadprog
+    assert Projector(2, solver="quadprog").second_opinion == "daqp"
 
 
 def test_raising_backend_falls_back_to_least_squares(monkeypatch):

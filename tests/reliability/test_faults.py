@@ -130,7 +130,8 @@ def test_every_backend_fault_gets_a_verified_fallback(backend, fault, bounds):
     ("exitflag", "name"),
     [(-1, "infeasible"), (-2, "cycling"), (-4, "iteration limit"), (-7, "time limit")],
 )
-def test_daqp_exit_flags_are_failed_solves(monkeypatch, exitflag, name):
+@pytest.mark.parametrize("second_opinion", ["quadprog", None])
+def test_daqp_exit_flags_are_failed_solves(monkeypatch, exitflag, name, second_opinion):
     import daqp
 
     def flagged(H, f, A, bupper, blower, sense, **settings):
@@ -138,10 +139,16 @@ def test_daqp_exit_flags_are_failed_solves(monkeypatch, exitflag, name):
 
     monkeypatch.setattr(daqp, "solve", flagged)
     u_nominal = np.array([2.0, 2.0])
-    result = Projector(2, analytic=False).project(
-        u_nominal, np.array([[1.0, 0.0], [1.0, 1.0]]), np.array([1.0, 1.5])
-    )
-    assert result.solver_status.startswith(name) and result.fallback in FALLBACKS
+    projector = Projector(2, analytic=False)
+    assert projector.second_opinion == "quadprog"  # installed with the dev extra
+    projector.second_opinion = second_opinion
+    result = projector.project(u_nominal, np.array([[1.0, 0.0], [1.0, 1.0]]), np.array([1.0, 1.5]))
+    assert result.solver_status.startswith(name)
+    if second_opinion is None:
+        assert result.fallback in FALLBACKS
+    else:  # quadprog is asked next and solves it; the report keeps DAQP's answer
+        assert result.path == "qp" and result.solver == "quadprog"
+        np.testing.assert_allclose(result.u, [0.75, 0.75], atol=1e-9)
     assert result.feasible and not np.allclose(result.u, u_nominal)
 
 

@@ -1,0 +1,291 @@
+"""Failures the fuzz tests found, kept as explicit cases (see tests/fuzz/README.md)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from safe_envs.control.agent_rows import AgentRows
+from safe_envs.control.shared import SharedCorrectiveControl
+from safe_envs.control.traps import trap_certificate
+
+# Normalized rows and right-hand sides one agent's CBF conditions gave in the example below:
+# rows whose input gain kappa a is ~1e-11 get beta / ||A_i|| up to -1e20. DAQP's answer fails
+# its check there, and HiGHS gave up (status 15) on the unscaled objective, which made
+# trap_certificate raise RuntimeError out of the filter.
+HUGE_ROWS = np.array(
+    [
+        [0.24612359231138156, -0.35630008402799085, -0.9013730789353472],
+        [0.384544482161724, 0.6372075861590281, 0.6679012152858806],
+        [-0.7846946676165094, 0.595443866215437, 0.17233943483900768],
+        [-0.7236298191918482, 0.3108281502791214, -0.6162351383769291],
+        [-0.5832500967148817, -0.3212725010497633, -0.7460585129541186],
+        [-0.9958037848263628, 0.08023645680612009, -0.044010602412267376],
+    ]
+)
+HUGE_BETA = np.array(
+    [
+        -993659107.1688321,
+        36129730144.89397,
+        -1434970919845.067,
+        -1.0936138788287057e20,
+        454659429486.26794,
+        119493077552.94518,
+    ]
+)
+
+
+def test_trap_test_of_conditions_with_huge_right_hand_sides_does_not_raise():
+    certificate = trap_certificate(HUGE_ROWS, HUGE_BETA)
+    # The set is not empty: this u meets every row (HiGHS on the problem scaled by 1e-20).
+    u = 1.0936138788287057e20 * np.array([0.0, -1.1126639052156744, 1.061531054821717])
+    slack = 1e-12 * (np.abs(HUGE_BETA) + np.abs(HUGE_ROWS) @ np.abs(u))
+    assert (HUGE_ROWS @ u - HUGE_BETA <= slack).all()
+    assert not certificate.trapped
+    assert np.isfinite(certificate.value)
+
+
+def test_distributed_cbf_filter_with_fast_agents_returns_finite_inputs():
+    """The shared filter call the fuzz test found (4 agents at 300 m/s, zeta_b = 972): it
+    raised RuntimeError from the trap test before; now every agent gets a finite input."""
+    derivatives = [
+        [-1.2933578323504484, -71.42895313920525],
+        [-1.7902377977245765, 187.2337030889342],
+        [-2.6941799446103345, 52.10218829044128],
+        [-2.296104870845905, 73.71769455394305],
+        [-2.0785844951534806, -110.13610433001337],
+        [-3.6832164917238033, 303.45618386009755],
+        [-9.381232908093606, -162.18306563892045],
+        [-1.4520817132430612, -55.91307395160246],
+        [-1.237274877664011, -140.21169471276764],
+        [-5.222171411304391e-07, 369.99120585443313],
+        [-1.9142331256805838, -169.14032541885956],
+        [-4.448420171682757, -69.98192405406772],
+        [-9.503012382742869, -225.808736408528],
+    ]
+    pair_normals = [
+        [-0.8575410616036676, -0.34519166264958917, 0.38140010972844135],
+        [0.06948753719716794, 0.7720729840157317, 0.6317236654798645],
+        [-0.24612359231138156, 0.35630008402799085, 0.9013730789353471],
+        [0.5372170408287797, 0.7964142240868968, 0.2777089028375495],
+        [0.384544482161724, 0.6372075861590281, 0.6679012152858806],
+    ]
+    wall_normals = [
+        [-0.7846946676165094, 0.595443866215437, 0.1723394348390077],
+        [-0.19493455899923123, -0.9807893619546122, 0.007262587998770039],
+        [-0.5678191337875859, -0.7282279798315635, 0.3837517956898122],
+        [-0.9262195200717627, 0.3121903049629926, -0.21131638394868335],
+        [-0.7236298191918483, 0.3108281502791215, -0.6162351383769292],
+        [0.5832500967148818, 0.32127250104976335, 0.7460585129541187],
+        [-0.04538567039021891, 0.9022190480973702, 0.42888335264207417],
+        [0.9958037848263627, -0.08023645680612009, 0.04401060241226737],
+    ]
+    a = [[n, [-x for x in n]] for n in pair_normals] + [[n, [0.0] * 3] for n in wall_normals]
+    agents = [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3]]
+    agents += [[3, -1], [0, -1], [1, -1], [0, -1], [3, -1], [3, -1], [2, -1], [3, -1]]
+    b = [-32499.09980153831, -31394.056389281217, -64606.59829633035, -19464.101473777388]
+    b += [-75257.13441655415] + [0.0] * 8
+    rows = AgentRows(
+        np.array(derivatives),
+        np.array(a),
+        np.array(agents),
+        np.array(b),
+        np.full(13, 2),
+        4,
+        groups=["agents"] * 5 + ["walls"] * 8,
+    )
+    control = SharedCorrectiveControl(
+        4,
+        3,
+        method="cbf",
+        sharing="distributed",
+        gamma=-0.32081154119011407,
+        mu=0.29657266592690273,
+        zeta_a=0.1594061874268883,
+        zeta_b=971.5942145908679,
+        trap_handling=False,
+        analytic=False,
+    )
+    u, report = control.filter(np.zeros((4, 3)), rows)
+    assert np.isfinite(u).all()
+    for j in range(4):
+        assert report.feasible[j] or report.fallback[j] is not None
+
+
+# ---------------------------------------------------------------------------------------------
+# Found by the fuzzer in safe_envs/control/projection.py / qp.py. Fixed there: a failed backend
+# gets a second opinion (quadprog after DAQP, DAQP after quadprog), and a point within rounding
+# of an input bound is clipped onto it before it is checked.
+
+# An arm with a nearly singular mass matrix (M^-1 nearly rank one): the upper velocity limits
+# of joints 1 and 3 (h = 0 and h = 6.2e-8, r = 1) get nearly opposite rows a. The conditions
+# a u + b <= z_c still admit inputs of moderate size (u = (-2.52, -1.14, -2.68), found by
+# quadprog; a ball of radius 0.003 fits within |u| <= 1000, HiGHS).
+PARALLEL_W = np.array(
+    [
+        [-0.11168538393027584, 2.4678454715045812, -0.3316187325559739],
+        [-0.22536249490210244, -0.38046375366740287, 2.1652200084737854],
+        [0.22833962130902524, 0.8315683766607522, 1.974788322204313],
+    ]
+)
+PARALLEL_A = np.array(
+    [
+        [-102719.3091770348, 21591.468030404558, 108953.00620638748],
+        [-32437.99148374878, 6817.945175813096, 34406.70327779745],
+        [361690.7164478924, -76025.91662756063, -383637.32431786193],
+    ]
+)
+PARALLEL_B = np.array([58229.31964328605, 18388.648550196915, -205031.50059440828])
+PARALLEL_GAMMA = np.array([-96.66950965866036, -70.27988218939149, -2.399581018859058])
+
+
+def _parallel_rows():
+    from safe_envs.control import ConstraintRows
+
+    chain = np.array([[0.0], [0.0], [6.246532382226511e-08]])
+    return ConstraintRows(chain, PARALLEL_A, PARALLEL_B, np.ones(3, dtype=np.int64))
+
+
+def test_nearly_parallel_rows_are_feasible():
+    """The reference point: the conditions hold at a moderate input."""
+    u = np.array([-2.5196782557400272, -1.1422581817912711, -2.683607782649289])
+    rows = _parallel_rows()
+    z_c = np.array([0.0, 0.0, PARALLEL_GAMMA[2]])  # h = 0 (no drift): 0; h > 0: gamma
+    z = rows.a @ u + rows.b
+    assert (z <= z_c + 1e-9 * (1 + np.abs(rows.a) @ np.abs(u) + np.abs(rows.b))).all()
+
+
+def test_default_backend_solves_nearly_parallel_feasible_rows():
+    """DAQP answers 'infeasible' (exit flag -1 for any of its tolerances) on these nearly
+    parallel rows (normalized singular values 1.7, 8.6e-6, 3.0e-6); quadprog, the second
+    opinion, solves them. Before the fix the filter reported infeasible and its slack input
+    violated two conditions by 0.39 and 4.35."""
+    from safe_envs.control import CorrectiveControl
+
+    control = CorrectiveControl(3, gamma=PARALLEL_GAMMA, weights=PARALLEL_W)
+    u, report = control.filter(np.zeros(3), _parallel_rows())
+    assert report.feasible, report.solver_status
+    assert report.path == "qp" and "infeasible" in report.solver_status
+    rows = _parallel_rows()
+    z_c = np.array([0.0, 0.0, PARALLEL_GAMMA[2]])
+    z = rows.a @ u + rows.b
+    assert (z <= z_c + 1e-9 * (1 + np.abs(rows.a) @ np.abs(u) + np.abs(rows.b))).all()
+
+
+# A point mass at a wall (h = 0 exactly, CBF r = 1: the condition a u <= mu / (B s) ~ 3e-12) and
+# another wall, with a nominal input of 2e8: quadprog's answer violates the condition by
+# rounding (relative ~1e-16 of the 2e8-sized linear term), is rejected, the slack QP misses
+# too, and the filter reports infeasible. DAQP and the analytic solution give u = (17.56, 1.21).
+HUGE_NOMINAL = np.array([47720828.99648477, 187681360.86992678])
+
+
+def _wall_rows():
+    from safe_envs.control import ConstraintRows
+
+    return ConstraintRows(
+        np.array([[0.0], [-1.2954482334285653]]),
+        np.array(
+            [
+                [-0.06890289994465688, 0.9976233710069229],
+                [0.9090757466025642, 0.4166308761229665],
+            ]
+        ),
+        np.zeros(2),
+        [1, 1],
+    )
+
+
+def _wall_control(solver: str, analytic: bool):
+    from safe_envs.control import CorrectiveControl
+
+    return CorrectiveControl(
+        2,
+        method="cbf",
+        gamma=-5.014668026993249,
+        mu=3.1681041959480036,
+        zeta_a=2.6837719456832922,
+        zeta_b=372.3769362896732,
+        solver=solver,
+        analytic=analytic,
+    )
+
+
+def test_huge_nominal_at_a_wall_is_solved_by_daqp():
+    u, report = _wall_control("daqp", analytic=False).filter(HUGE_NOMINAL, _wall_rows())
+    assert report.feasible
+    np.testing.assert_allclose(u, [17.559124790132046, 1.2127568423748016], rtol=1e-6)
+
+
+def test_huge_nominal_at_a_wall_is_solved_by_quadprog():
+    """quadprog's point violates a condition whose right-hand side is ~3e-12 by rounding of
+    the 2e8-sized linear term; DAQP, the second opinion, gives the optimum."""
+    u, report = _wall_control("quadprog", analytic=False).filter(HUGE_NOMINAL, _wall_rows())
+    assert report.feasible, report.solver_status
+    np.testing.assert_allclose(u, [17.559124790132046, 1.2127568423748016], rtol=1e-6)
+
+
+# A point mass (probabilistic spheres and a half-space) with symmetric input bounds +-957 and a
+# nominal input of 2e8: quadprog's optimum lies on the upper bound but 3.4e-9 beyond it
+# (rounding of a problem whose linear term is ~1e8), the absolute 1e-9 bound check rejects it
+# and the slack QP's point likewise; the least-squares input then violates two conditions and
+# the report says infeasible. DAQP returns the optimum (957.07, -946.17) on the same problem.
+BOUNDED_G = np.array(
+    [
+        [0.4656237242959629, 0.47680759798906935],
+        [-0.0, -0.0],
+        [-0.0, -0.0],
+        [-0.02181129892567772, 0.0646158692382753],
+        [-0.02181129892567772, 0.0646158692382753],
+        [0.11030352251695562, 0.23674594471350235],
+        [0.5057487157800199, 0.5178963565951157],
+    ]
+)
+BOUNDED_C = np.zeros((7, 2))
+BOUNDED_C[6] = [0.001127341311147331, 0.0011009554535914617]
+BOUNDED_RHS = np.array(
+    [
+        -5.503145027251599,
+        19.973579455421092,
+        19.973579455421092,
+        61.79794110392029,
+        61.79794110392029,
+        -3.1772039114618376,
+        -0.8371424641380434,
+    ]
+)
+BOUNDED_W = np.array(
+    [[-0.17579986786365398, 0.5721271542497669], [1.9611807725496428, 0.05128536824657834]]
+)
+BOUNDED_LIMIT = 957.074535992357
+BOUNDED_NOMINAL = np.array([195277984.4702087, 183530557.7508382])
+
+
+def _bounded_projection(solver: str, second_opinion: str | None = "daqp"):
+    from safe_envs.control import Projector
+
+    projector = Projector(
+        2,
+        weights=BOUNDED_W,
+        lower=np.full(2, -BOUNDED_LIMIT),
+        upper=np.full(2, BOUNDED_LIMIT),
+        solver=solver,
+        analytic=False,
+    )
+    projector.second_opinion = second_opinion
+    return projector.project(BOUNDED_NOMINAL, BOUNDED_G, BOUNDED_RHS, BOUNDED_C)
+
+
+def test_huge_nominal_with_input_bounds_is_solved_by_daqp():
+    result = _bounded_projection("daqp")
+    assert result.feasible
+    np.testing.assert_allclose(result.u, [957.07453599, -946.16729433], rtol=1e-8)
+
+
+@pytest.mark.parametrize("second_opinion", ["daqp", None])
+def test_huge_nominal_with_input_bounds_is_solved_by_quadprog(second_opinion):
+    """quadprog's optimum lies 3.4e-9 beyond the bound 957 (rounding); it is clipped onto
+    the bound, so quadprog alone (no second opinion) solves it."""
+    result = _bounded_projection("quadprog", second_opinion)
+    assert result.feasible, result.solver_status
+    assert result.solver == "quadprog"
+    np.testing.assert_allclose(result.u, [957.07453599, -946.16729433], rtol=1e-8)
