@@ -30,6 +30,21 @@ TRACKER_FAULTS = ("freeze", "dropout", "jump")
 TRACKER_HANDLING = ("bound", "trust")
 
 
+def check_hand_motion(hand_speed, lunge_share: float) -> tuple[float, float]:
+    """``hand_speed`` as ``(low, high)`` (ValueError naming the option if it is not one)."""
+    try:
+        low, high = (float(v) for v in hand_speed)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"hand_speed must be a pair (low, high) in m/s, got {hand_speed!r}"
+        ) from None
+    if not (0.0 < low <= high < np.inf):
+        raise ValueError(f"hand_speed must be (low, high) with 0 < low <= high, got {hand_speed!r}")
+    if not 0.0 <= float(lunge_share) <= 1.0:
+        raise ValueError(f"lunge_share must lie in [0, 1], got {lunge_share!r}")
+    return low, high
+
+
 class SimulatedHuman:
     """Hand motion and pushes, drawn from the env's random generator.
 
@@ -43,6 +58,9 @@ class SimulatedHuman:
         push_interval: mean time between pushes [s].
         hand_speed: range of the hand's mean speed per motion [m/s].
         clearance: see ``box_lower``.
+        lunge_share: the share of motions that lunge at the end effector (a goal 0.3-0.9
+            radii from it, so the end effector must give way); of the rest, five in seven
+            come close around it (1.1-1.8 radii) and two withdraw (3-5 radii).
     """
 
     def __init__(
@@ -55,7 +73,10 @@ class SimulatedHuman:
         push_interval: float = 2.0,
         hand_speed: tuple[float, float] = (0.3, 0.7),
         clearance: float | None = None,
+        lunge_share: float = 0.3,
     ):
+        low, high = check_hand_motion(hand_speed, lunge_share)
+        self.lunge_share = float(lunge_share)
         self.rng = rng
         self.radius = float(hand_radius)
         clearance = 0.3 * self.radius if clearance is None else float(clearance)
@@ -63,7 +84,7 @@ class SimulatedHuman:
         self.keep_out_upper = np.asarray(box_upper, float) + clearance
         self.push_force = float(push_force)
         self.push_interval = float(push_interval)
-        self.hand_speed = hand_speed
+        self.hand_speed = (low, high)
         self.motion: MinimumJerk | None = None
         self._push = (np.inf, 1.0, np.zeros(3))  # start, duration, peak force
 
@@ -94,9 +115,9 @@ class SimulatedHuman:
         start, _, _ = self.motion(t)
         for _ in range(20):  # straight motions that stay outside the grown box
             kind = self.rng.uniform()
-            if kind < 0.3:  # lunge at the end effector
+            if kind < self.lunge_share:  # lunge at the end effector
                 distance = self.rng.uniform(0.3, 0.9)
-            elif kind < 0.8:  # come close, around it
+            elif kind < self.lunge_share + (1.0 - self.lunge_share) * 5.0 / 7.0:  # close by
                 distance = self.rng.uniform(1.1, 1.8)
             else:  # withdraw
                 distance = self.rng.uniform(3.0, 5.0)

@@ -15,6 +15,7 @@ from .human import (
     SimulatedHuman,
     TrackedHand,
     TrackerFault,
+    check_hand_motion,
     check_tracker_options,
 )
 from .iiwa import REST_POSE, IiwaArm
@@ -98,7 +99,12 @@ class SafeReachEnv(SafeEnv):
             ``info["tracker_timeout"]``. ``"trust"``: the last reading is passed on as it is
             (the naive baseline, for comparison).
         max_hand_speed: the bound on the hand centre's speed [m/s] behind the stale sphere
-            and the jump check; default: the simulated human's peak speed, 1.3125 m/s.
+            and the jump check; default: the simulated human's peak speed, 1.875 times
+            ``hand_speed[1]`` (1.3125 m/s by default).
+        hand_speed: range of the hand's mean speed per motion [m/s] (each motion is
+            minimum-jerk, its peak 1.875 times the mean).
+        lunge_share: the share of hand motions that lunge at the end effector (the rest
+            come close around it or withdraw, see :class:`~safe_envs.envs.human.SimulatedHuman`).
         tracker_timeout: seconds of stale readings before the episode is truncated
             (``"bound"`` handling), or None (never).
 
@@ -129,6 +135,8 @@ class SafeReachEnv(SafeEnv):
         tracker_handling: str = "bound",
         max_hand_speed: float | None = None,
         tracker_timeout: float | None = 0.25,
+        hand_speed: tuple[float, float] = (0.3, 0.7),
+        lunge_share: float = 0.3,
     ):
         super().__init__(render_mode)
         require_positive(hand_radius=hand_radius, max_force=max_force, virtual_mass=virtual_mass)
@@ -151,6 +159,7 @@ class SafeReachEnv(SafeEnv):
         fault = TrackerFault.parse(tracker_fault)
         # Checked before the PyBullet client exists (a bad option must not leak one).
         check_tracker_options(tracker_handling, max_hand_speed or 1.0, tracker_timeout)
+        check_hand_motion(hand_speed, lunge_share)
         if max_hand_speed is not None:
             require_positive(max_hand_speed=max_hand_speed)
         if fault is not None and not self.hand_enabled:
@@ -194,7 +203,9 @@ class SafeReachEnv(SafeEnv):
             WORKSPACE_LOWER,
             WORKSPACE_UPPER,
             push_force,
+            hand_speed=hand_speed,
             clearance=clearance,
+            lunge_share=lunge_share,
         )
         # The tracker between the hand and the filter; only built when faults are injected
         # (an exact, always fresh tracker needs none of its bookkeeping).

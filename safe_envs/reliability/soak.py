@@ -36,7 +36,12 @@ FILTERS = ("none", "invariance", "cbf")
 #: env -> variant -> env kwargs; every variant runs with the random policy only, the
 #: default variant with every policy
 VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
-    "safe_envs/SafeReach-v0": {"default": {}, "pushes": {"push_force": 80.0}},
+    "safe_envs/SafeReach-v0": {
+        "default": {},
+        "pushes": {"push_force": 80.0},
+        # fast lunges at the end effector: peak hand speeds up to 2.8 m/s (default 1.3)
+        "lunge": {"hand_speed": (0.8, 1.5), "lunge_share": 0.8},
+    },
     "safe_envs/SafeReachTorque-v0": {"default": {}},
     "safe_envs/SafeCartPole-v0": {"default": {}},
     "safe_envs/SafePointMass-v0": {"default": {}},

@@ -184,3 +184,54 @@ def test_is_success_is_the_flange_at_the_admissible_goal(make):
         history.append(info["is_success"])
     assert not history[0] and history[-1]
     assert np.linalg.norm(base.end_effector - base.goal) > 0.03
+
+
+LUNGE = {"hand_speed": (0.8, 1.5), "lunge_share": 0.8}
+
+
+def test_fast_lunges_reach_their_speed_and_the_end_effector(make):
+    """The lunge option: the hand's peak speed is 1.875 times its mean (minimum jerk), and
+    most motions end within a radius of the end effector."""
+    env = make(ENV_ID, **LUNGE)
+    base = env.unwrapped
+    env.reset(seed=5)
+    speeds, gaps = [], []
+    for _ in range(600):
+        env.step(np.zeros(3))
+        speeds.append(np.linalg.norm(base.hand_constraint.velocities[0]))
+        gaps.append(np.linalg.norm(base.hand_constraint.centers[0] - base.end_effector))
+    assert 1.6 < max(speeds) <= 1.875 * 1.5 + 1e-9
+    assert base.human.max_speed == pytest.approx(1.875 * 1.5)
+    default = make(ENV_ID).unwrapped
+    assert default.human.max_speed == pytest.approx(1.3125)
+    assert min(gaps) < base.hand_radius  # the end effector stands still: the hand reaches it
+
+
+def test_lunges_violate_without_the_filter_and_not_with_it(make, closed_loop, random_policy):
+    bare = closed_loop(make(ENV_ID, **LUNGE), random_policy, 1_500, seed=2)
+    safe = closed_loop(make(ENV_ID, filtered=True, **LUNGE), random_policy, 1_500, seed=2)
+    tolerance = make(ENV_ID).unwrapped.violation_tolerance
+    assert bare["worst"]["hand"] > 0.02 and bare["cost"] > 0
+    assert safe["worst"]["hand"] <= tolerance["hand"]
+    assert safe["worst"]["workspace"] <= tolerance["workspace"]
+    assert safe["cost"] == 0
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"hand_speed": (1.0, 0.5)}, "hand_speed must be"),
+        ({"hand_speed": (0.0, 0.5)}, "hand_speed must be"),
+        ({"hand_speed": 0.5}, "hand_speed must be a pair"),
+        ({"hand_speed": (0.3, float("inf"))}, "hand_speed must be"),
+        ({"lunge_share": 1.5}, "lunge_share must lie in"),
+    ],
+)
+def test_bad_hand_motion_options_are_named(kwargs, message):
+    from safe_envs.envs.reach import SafeReachEnv
+    from safe_envs.envs.simulation import connected_clients
+
+    before = connected_clients()
+    with pytest.raises(ValueError, match=message):
+        SafeReachEnv(**kwargs)
+    assert connected_clients() == before

@@ -32,6 +32,7 @@ def test_the_grid_covers_every_env_filter_and_policy():
         "collide",
     }
     assert Combination("safe_envs/SafeReach-v0", "cbf", "random", "pushes") in grid
+    assert Combination("safe_envs/SafeReach-v0", "invariance", "random", "lunge") in grid
 
 
 def test_filtered_runs_keep_every_constraint_with_finite_inputs(rows):
