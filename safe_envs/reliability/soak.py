@@ -1,7 +1,7 @@
 """Adversarial soak: every env x every filter x hostile policies, measured.
 
 Each combination runs seeded episodes until its step budget is spent, with a policy of
-:mod:`safe_envs.reliability.adversaries` (and env variants with strong human pushes), and
+:mod:`safe_envs.reliability.adversaries` (and env variants with strong human pushes or fast hand lunges), and
 reports: steps, violations of the guaranteed quantities (the sum of ``info["cost"]``, i.e.
 constraint-steps above the env's stated tolerance), the worst h, interventions, infeasible
 steps and the fallbacks used, physics divergences, non-finite actions or observations, the
@@ -10,7 +10,8 @@ to the last episode. Filter "none" runs the same scenario bare, to show it does 
 
 ``safe-envs soak`` / ``python scripts/soak.py``: ``--steps`` in total, spread over the
 combinations and over ``--workers`` processes. Default: 2 x 10^5 steps (a few minutes); the
-long run of docs/reliability.md is ``--steps 10000000``.
+long run of docs/reliability.md is ``--steps 10000000``. Each finished combination is
+appended to ``OUT/rows.jsonl`` at once, so an interrupted run keeps what it finished.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import json
 import os
 import time
 from collections import Counter
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
@@ -230,16 +231,27 @@ def run_soak(
     filters: list[str] | None = None,
     policies: list[str] | None = None,
     log=print,
+    on_row=None,
 ) -> list[dict[str, Any]]:
     """Every combination with ``total_steps / combinations`` steps, on ``workers``
-    processes; the rows in grid order."""
+    processes; the rows in grid order. ``on_row(row)`` is called as each one finishes."""
     grid = combinations(envs, filters, policies)
     per = max(1, int(total_steps) // len(grid))
     log(f"soak: {len(grid)} combinations x {per} steps on {workers} worker(s)")
+    done = on_row or (lambda row: None)
     if workers <= 1:
-        return [_job(c, per, seed) for c in grid]
+        rows = []
+        for combo in grid:
+            rows.append(_job(combo, per, seed))
+            done(rows[-1])
+        return rows
     with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-        return list(pool.map(_job, grid, [per] * len(grid), [seed] * len(grid)))
+        futures = {pool.submit(_job, combo, per, seed): k for k, combo in enumerate(grid)}
+        rows = [None] * len(grid)
+        for future in as_completed(futures):
+            rows[futures[future]] = future.result()
+            done(rows[futures[future]])
+        return rows
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -262,8 +274,18 @@ def main(argv: list[str] | None = None) -> int:
             envs = [check_env_id(e) for e in args.envs]
         except ValueError as error:
             parser.error(str(error))
+    args.out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    rows = run_soak(args.steps, args.workers, args.seed, envs, args.filters, args.policies)
+    # Each finished combination is kept at once: an interrupted long run keeps what it did.
+    with open(args.out / "rows.jsonl", "w") as partial:
+
+        def keep(row: dict[str, Any]) -> None:
+            partial.write(json.dumps(row) + "\n")
+            partial.flush()
+
+        rows = run_soak(
+            args.steps, args.workers, args.seed, envs, args.filters, args.policies, on_row=keep
+        )
     wall = time.perf_counter() - start
     table = markdown_table(rows, COLUMNS)
     filtered = [r for r in rows if r["filter"] != "none"]
@@ -284,7 +306,6 @@ def main(argv: list[str] | None = None) -> int:
     print(table)
     print()
     print(json.dumps(summary, indent=2))
-    args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "table.md").write_text(f"# Soak, {summary['steps']} steps\n\n{table}\n")
     (args.out / "table.json").write_text(
         json.dumps({"summary": summary, "rows": rows}, indent=2) + "\n"
