@@ -7,6 +7,14 @@ blocks: ``a[i, k]`` is alpha_ij^T for the agent ``j = agents[i, k]`` in slot k, 
 ``agents[i, k] = -1`` (and a zero block) for unused slots. Everything that does not depend on
 the input -- invariance functions, barrier values, pseudo inputs -- works on these rows exactly
 as on single-agent :class:`~.rows.ConstraintRows`.
+
+Sampled time (sec. 3.2.2): Theorem 3.5 needs the conditions for every alpha_ij, b_i the
+interval [t_k, t_k + T] passes through (Lemma 3.7's S_a, S_b, (3.57)), not only the values at
+t_k (Assumption 3.6). Rows may carry ``rate_a``, ``rate_b``: the pseudo input's rate with
+the inputs held, z_i' = sum_j rate_a,ij^T u_j + rate_b,i at t_k (b_i depends on velocities,
+so part of b_i' acts through the input). To first order in T, z_i moves along
+z_i + t z_i' over the interval, so the conditions at t_k and at t_k + T bound it over the
+whole interval (:class:`~.shared.SharedCorrectiveControl` enforces both).
 """
 
 from __future__ import annotations
@@ -32,9 +40,23 @@ class AgentRows:
         keys: ``(l,)`` integer labels the env uses to name each row (e.g. the index of the
             row in ``constraint_values()``).
         n_agents: n.
+        rate_a, rate_b: ``(l, K, m)`` and ``(l,)`` rate of the pseudo input with the inputs
+            held, z_i' = sum_j rate_a,ij^T u_j + rate_b,i (see the module docstring), or
+            None (both) where a and b are taken as constant over a sampling interval.
     """
 
-    __slots__ = ("a", "agents", "b", "derivatives", "groups", "keys", "n_agents", "relative_degree")
+    __slots__ = (
+        "a",
+        "agents",
+        "b",
+        "derivatives",
+        "groups",
+        "keys",
+        "n_agents",
+        "rate_a",
+        "rate_b",
+        "relative_degree",
+    )
 
     def __init__(
         self,
@@ -46,6 +68,8 @@ class AgentRows:
         n_agents: int,
         groups: Sequence[str] | np.ndarray | None = None,
         keys=None,
+        rate_a=None,
+        rate_b=None,
     ) -> None:
         a = np.asarray(a, dtype=float)
         if a.ndim != 3:
@@ -68,6 +92,20 @@ class AgentRows:
         keys = np.asarray(keys)
         if keys.shape != (count,) or not np.issubdtype(keys.dtype, np.integer):
             raise ValueError(f"keys must be {count} integers")
+        if (rate_a is None) != (rate_b is None):
+            raise ValueError("rate_a and rate_b must be given together")
+        if rate_a is not None:
+            rate_a = np.asarray(rate_a, dtype=float)
+            rate_b = np.asarray(rate_b, dtype=float)
+            if rate_a.shape != a.shape or rate_b.shape != (count,):
+                raise ValueError(
+                    f"rate_a must have a's shape {a.shape} and rate_b ({count},), got "
+                    f"{rate_a.shape} and {rate_b.shape}"
+                )
+            if not (np.isfinite(rate_a).all() and np.isfinite(rate_b).all()):
+                raise ValueError("rate_a or rate_b contains NaN or inf")
+            if (np.abs(rate_a[agents < 0]) > 0).any():
+                raise ValueError("unused slots (agent -1) must have zero rate_a blocks")
         self._set(
             base.derivatives,
             a,
@@ -77,9 +115,13 @@ class AgentRows:
             int(n_agents),
             base.groups,
             keys.astype(np.int64),
+            rate_a,
+            rate_b,
         )
 
-    def _set(self, derivatives, a, agents, b, degree, n_agents, groups, keys) -> None:
+    def _set(
+        self, derivatives, a, agents, b, degree, n_agents, groups, keys, rate_a, rate_b
+    ) -> None:
         self.derivatives = derivatives
         self.a = a
         self.agents = agents
@@ -88,14 +130,28 @@ class AgentRows:
         self.n_agents = n_agents
         self.groups = groups
         self.keys = keys
+        self.rate_a = rate_a
+        self.rate_b = rate_b
 
     @classmethod
     def trusted(
-        cls, derivatives, a, agents, b, relative_degree, n_agents, groups, keys
+        cls,
+        derivatives,
+        a,
+        agents,
+        b,
+        relative_degree,
+        n_agents,
+        groups,
+        keys,
+        rate_a=None,
+        rate_b=None,
     ) -> AgentRows:
         """Rows from arrays already known to be consistent (the per-step fast path)."""
         rows = cls.__new__(cls)
-        rows._set(derivatives, a, agents, b, relative_degree, n_agents, groups, keys)
+        rows._set(
+            derivatives, a, agents, b, relative_degree, n_agents, groups, keys, rate_a, rate_b
+        )
         return rows
 
     @property
@@ -140,6 +196,13 @@ class AgentRows:
         safe = np.where(self.agents >= 0, self.agents, 0)
         return np.einsum("lkm,lkm->l", self.a, u[safe])
 
+    def rate(self, u: np.ndarray) -> np.ndarray:
+        """``(l,)`` z_i' = sum_j rate_a,ij^T u_j + rate_b,i (zeros for rows without rates)."""
+        if self.rate_a is None:
+            return np.zeros(self.count)
+        safe = np.where(self.agents >= 0, self.agents, 0)
+        return np.einsum("lkm,lkm->l", self.rate_a, u[safe]) + self.rate_b
+
     @staticmethod
     def stack(parts: Sequence[AgentRows]) -> AgentRows:
         """Concatenate rows of the same agents (slots and chain widths padded)."""
@@ -151,13 +214,20 @@ class AgentRows:
         slots = max(p.agents.shape[1] for p in parts)
         width = max(p.derivatives.shape[1] for p in parts)
 
+        rated = any(p.rate_a is not None for p in parts)
+
         def pad(p: AgentRows):
             extra = slots - p.agents.shape[1]
             a = np.concatenate((p.a, np.zeros((p.count, extra, m))), axis=1)
             agents = np.concatenate((p.agents, np.full((p.count, extra), -1)), axis=1)
             d = np.zeros((p.count, width))
             d[:, : p.derivatives.shape[1]] = p.derivatives
-            return d, a, agents
+            if not rated:
+                return d, a, agents, None, None
+            if p.rate_a is None:  # constant over the interval
+                return d, a, agents, np.zeros_like(a), np.zeros(p.count)
+            rate_a = np.concatenate((p.rate_a, np.zeros((p.count, extra, m))), axis=1)
+            return d, a, agents, rate_a, p.rate_b
 
         padded = [pad(p) for p in parts]
         return AgentRows.trusted(
@@ -169,6 +239,8 @@ class AgentRows:
             n,
             np.concatenate([p.groups for p in parts]),
             np.concatenate([p.keys for p in parts]),
+            np.concatenate([x[3] for x in padded]) if rated else None,
+            np.concatenate([x[4] for x in padded]) if rated else None,
         )
 
     def __repr__(self) -> str:

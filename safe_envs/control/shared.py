@@ -325,15 +325,30 @@ class SharedCorrectiveControl:
 
     # ------------------------------------------------------------------ internals
     def _sampled(self, state: _StepState, phi: np.ndarray, gamma: np.ndarray):
-        """Algorithm 1 on the stacked input: grow B_max until no row can become active."""
+        """Algorithm 1 on the stacked input: grow B_max until no row can become active.
+
+        Rows with rates (:class:`~.agent_rows.AgentRows`) hold their condition at both ends
+        of the interval, z_i <= z_c,i at t_k and z_i + T z_i' <= z_c,i at t_k + T, and their
+        Phi_i^max is taken with the larger of the two: to first order in T, z_i is linear
+        over the interval, so that is (3.57) over Lemma 3.7's S_a, S_b. With the value at
+        t_k alone (Assumption 3.6) a pair approaching at speed gains Phi_i ~ h' z' T^2/(2
+        |gamma|) per step while z_c,i = gamma holds it, and the gains add up over the
+        braking (swarm_v0 at T = 10 ms under saturated actions: pairs overlapped by up to
+        2.2 cm with every step feasible; with the rates, none did).
+        """
         rows, T = state.rows, self.sampling_time
         D, r, b = rows.derivatives, rows.relative_degree, rows.b
         solution = state.nominal()
         b_max = np.zeros(rows.count, dtype=bool)
         z_c = np.empty(rows.count)
+        moving = (
+            np.zeros(rows.count, dtype=bool)
+            if rows.rate_a is None
+            else (rows.rate_a != 0).any(axis=(1, 2)) | (rows.rate_b != 0)
+        )
         iterations = 0
         while iterations < _MAX_SAMPLED_ITERATIONS:
-            z = rows.residual(solution.u) + b
+            z = _interval_pseudo_input(rows, solution.u, T)
             phi_max = max_invariance_over_interval(D, r, gamma, z, T, phi)
             phi_max[b_max] = -np.inf
             top = phi_max.max() if phi_max.shape[0] else -np.inf
@@ -348,10 +363,18 @@ class SharedCorrectiveControl:
             conditions = _Conditions(
                 rows.a[b_max], rows.agents[b_max], z_c[b_max] - b[b_max], index
             )
+            end = b_max & moving
+            if end.any():  # the same conditions at t_k + T
+                conditions = _Conditions(
+                    np.concatenate((conditions.blocks, rows.a[end] + T * rows.rate_a[end])),
+                    np.concatenate((conditions.agents, rows.agents[end])),
+                    np.concatenate((conditions.g, z_c[end] - b[end] - T * rows.rate_b[end])),
+                    np.concatenate((index, np.flatnonzero(end))),
+                )
             solution = state.solve(conditions)
             iterations += 1
         else:  # stopped by the cap: rows that can still become active are not handled
-            z = rows.residual(solution.u) + b
+            z = _interval_pseudo_input(rows, solution.u, T)
             phi_max = max_invariance_over_interval(D, r, gamma, z, T, phi)
             phi_max[b_max] = -np.inf
             left = rows.involved()[phi_max >= 0].any(axis=0)
@@ -799,6 +822,15 @@ def _merged(base: _Solution, update: _Solution, members: np.ndarray) -> _Solutio
     )
     out.certificates.update({j: c for j, c in update.certificates.items() if members[j]})
     return out
+
+
+def _interval_pseudo_input(rows: AgentRows, u: np.ndarray, T: float) -> np.ndarray:
+    """``(l,)`` the largest pseudo input z_i over [t_k, t_k + T] under the inputs ``u`` held:
+    z_i at t_k, or z_i + T z_i' at t_k + T where the rows have rates (first order in T)."""
+    z = rows.residual(u) + rows.b
+    if rows.rate_a is None:
+        return z
+    return np.maximum(z, z + T * rows.rate(u))
 
 
 def _agent_pairs(agents: np.ndarray) -> np.ndarray:

@@ -336,6 +336,12 @@ class SwarmParallelEnv(SafeParallelEnv):
         Obstacles: the sphere formula around the rectangle's closest point, whose velocity
         is the agent's along the faces it slides on.
 
+        Pairs and obstacles carry the pseudo input's rate under the held input (``rate_a``,
+        ``rate_b``, :func:`_sphere_rates`; walls have none): at T = 10 ms and metres per
+        second of approach, h'' changes by up to ~1 m/s^2 within a step, and the sampled-time
+        filter holds each condition at both ends of the step (see
+        :meth:`~safe_envs.control.shared.SharedCorrectiveControl._sampled`).
+
         With ``deceleration`` given (the filter's |gamma|), only the pairs that can come
         within ``threshold`` of touching while braking at that rate after one control period
         at the largest relative speed are built (the invariance function's own prediction,
@@ -353,9 +359,19 @@ class SwarmParallelEnv(SafeParallelEnv):
             a = np.stack((-normal, normal), axis=1)
             b = -np.einsum("ij,ij->i", de, de) / d + ede**2 / d**3
             D = np.column_stack((2.0 * r - d, -ede / d))
+            rate_a, rate_b = _sphere_rates(normal, de, d, ede)
             parts.append(
                 AgentRows.trusted(
-                    D, a, pairs, b, np.full(len(b), 2), n, np.full(len(b), "agents"), keys
+                    D,
+                    a,
+                    pairs,
+                    b,
+                    np.full(len(b), 2),
+                    n,
+                    np.full(len(b), "agents"),
+                    keys,
+                    np.stack((rate_a, -rate_a), axis=1),
+                    rate_b,
                 )
             )
         offset = len(self._pairs)
@@ -394,6 +410,7 @@ class SwarmParallelEnv(SafeParallelEnv):
             b = -np.einsum("ij,ij->i", de, de) / d + ede**2 / d**3
             D = np.column_stack((r - d, -ede / d))
             agents = np.column_stack((np.repeat(np.arange(n), k), np.full(n * k, -1)))
+            rate_a, rate_b = _sphere_rates(normal, de, d, ede)
             parts.append(
                 AgentRows.trusted(
                     D,
@@ -404,6 +421,8 @@ class SwarmParallelEnv(SafeParallelEnv):
                     n,
                     np.full(n * k, "obstacles"),
                     offset + 4 * n + np.arange(n * k),
+                    np.stack((rate_a, np.zeros_like(rate_a)), axis=1),
+                    rate_b,
                 )
             )
         return AgentRows.stack(parts)
@@ -532,6 +551,20 @@ class SwarmParallelEnv(SafeParallelEnv):
     def _sync_scene(self) -> None:
         for body, p in zip(self._bodies, self.position, strict=True):
             self.sim.move(body, (*p, 0.05))
+
+
+def _sphere_rates(normal, de, d, ede) -> tuple[np.ndarray, np.ndarray]:
+    """Rate of the pseudo input of h = rho - d, d = ||e||, while the relative acceleration
+    e'' = u_e is held (zero-order hold): ``rate_a`` ``(l, 2)`` (acting on u_e) and ``rate_b``.
+
+    From h'' = -n^T u_e - ||w||^2/d, n = e/d, w = e' - n n^T e' (the tangential relative
+    velocity), n' = w/d and w' = (I - n n^T) u_e - (n^T e') w/d - n ||w||^2/d:
+    h^(3) = -3 w^T u_e/d + 3 (e^T e') ||w||^2/d^3.
+    """
+    w = de - normal * (ede / d)[:, None]
+    rate_a = -3.0 * w / d[:, None]
+    rate_b = 3.0 * ede * np.einsum("ij,ij->i", w, w) / d**3
+    return rate_a, rate_b
 
 
 parallel_env, raw_env, env = pettingzoo_constructors(SwarmParallelEnv)
