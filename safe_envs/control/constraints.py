@@ -5,6 +5,13 @@ A constrained coordinate vector p (a Cartesian point, or the joint vector) is de
 input, p'' = A u + c (order 2, e.g. a virtual mass (3.82) or joints under torque (2.5)) or
 p' = A u + c (order 1). Each primitive turns that into :class:`ConstraintRows` in one
 vectorized pass: h and its derivatives up to r - 1, a and b with h^(r) = a u + b (3.1), and r.
+
+Kinematics with ``constant_map=True`` (A and c constant while the input is held: a virtual
+mass, a point mass) also give the rows the pseudo input's rate under the held input
+(``rate_a``, ``rate_b`` of :class:`~.rows.ConstraintRows`), which the sampled-time filter needs
+for Theorem 3.5 over the whole interval (Lemma 3.7's S_a, S_b, (3.57)). Spheres supply it
+(their b changes with the relative velocity and the curvature of ||p - eta||); half-spaces,
+boxes and velocity limits have constant a and b and get zero rates.
 """
 
 from __future__ import annotations
@@ -17,7 +24,7 @@ from numpy.typing import ArrayLike
 
 from ._validation import as_matrix, as_vector
 from .bounds import half_space_bounds, sphere_bounds
-from .rows import ConstraintRows, stack_bounds
+from .rows import ConstraintRows, stack_bounds, stack_rates
 from .satisfaction import Bounded, Scenarios
 
 
@@ -30,9 +37,17 @@ class Kinematics:
         input_map: A, shape ``(d, m)``, with p^(order) = A u + c.
         drift: c, shape ``(d,)``; zero when omitted.
         order: 2 (p'' is affine in u, position constraints get r = 2) or 1 (p' is affine in u).
+        constant_map: A and c stay constant over a sampling interval while u is held (a
+            virtual mass (3.82), a double integrator), so p^(3) = 0 under the zero-order
+            hold: order-2 sphere rows then carry the pseudo input's rate (``rate_a``,
+            ``rate_b``) for the sampled-time conditions. Leave it False where A or c change
+            with the state (an arm: J M^-1, J' q' and the bias move with q and q'): the rate
+            would miss those terms, so no rates are given and the filter takes a and b as
+            constant over the interval (Assumption 3.6). Order-1 kinematics get no rates
+            either (the rate of a sphere's h' is quadratic in u there, not affine).
     """
 
-    __slots__ = ("drift", "input_map", "order", "position", "velocity")
+    __slots__ = ("constant_map", "drift", "input_map", "order", "position", "velocity")
 
     def __init__(
         self,
@@ -41,6 +56,7 @@ class Kinematics:
         input_map: ArrayLike | None = None,
         drift: ArrayLike | None = None,
         order: int = 2,
+        constant_map: bool = False,
     ):
         if order not in (1, 2):
             raise ValueError(f"order must be 1 or 2, got {order}")
@@ -57,9 +73,12 @@ class Kinematics:
         else:
             self.velocity = None if velocity is None else as_vector(velocity, "velocity", d)
         self.order = order
+        self.constant_map = bool(constant_map)
 
     @classmethod
-    def trusted(cls, position, velocity, input_map, drift, order: int = 2) -> Kinematics:
+    def trusted(
+        cls, position, velocity, input_map, drift, order: int = 2, constant_map: bool = False
+    ) -> Kinematics:
         """Skip validation for arrays produced by the library itself (per-step fast path)."""
         kin = cls.__new__(cls)
         kin.position, kin.velocity, kin.input_map, kin.drift, kin.order = (
@@ -69,7 +88,13 @@ class Kinematics:
             drift,
             order,
         )
+        kin.constant_map = constant_map
         return kin
+
+    @property
+    def rated(self) -> bool:
+        """Whether rows along these kinematics carry the pseudo input's rate."""
+        return self.order == 2 and getattr(self, "constant_map", False)
 
     @classmethod
     def from_joint_dynamics(
@@ -131,19 +156,35 @@ class Constraint:
     count: int
 
     def linearize(self, kin: Kinematics) -> ConstraintRows:
-        """Rows of this group: h and its derivatives, a, b and r along ``kin``."""
-        derivatives, a, b, degree = self._parts(kin)
+        """Rows of this group: h and its derivatives, a, b and r along ``kin`` (with the
+        pseudo input's rate along :attr:`Kinematics.rated` kinematics, zeros where a and b
+        are constant)."""
+        rates = None
+        if kin.rated:
+            (derivatives, a, b, degree), rates = self._rated_parts(kin)
+            if rates is None:
+                rates = (np.zeros_like(a), np.zeros(a.shape[0]))
+        else:
+            derivatives, a, b, degree = self._parts(kin)
         return ConstraintRows.trusted(
             derivatives,
             a,
             b,
             np.full(a.shape[0], degree, dtype=np.int64),
             np.full(a.shape[0], self.group, dtype=object),
+            None,
+            *(rates or (None, None)),
         )
 
     def _parts(self, kin: Kinematics) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
         """``(derivatives, a, b, relative_degree)`` of the rows: the per-step work."""
         raise NotImplementedError
+
+    def _rated_parts(self, kin: Kinematics):
+        """``(parts, rates)`` for :attr:`Kinematics.rated` kinematics: :meth:`_parts` and
+        ``(rate_a, rate_b)`` of the rows, or None where a and b are constant while the input
+        is held (the default)."""
+        return self._parts(kin), None
 
     def values(self, position: ArrayLike, velocity: ArrayLike | None = None) -> np.ndarray:
         """The constraint functions h (<= 0 admissible) at a position (and velocity)."""
@@ -365,6 +406,14 @@ class Spheres(Constraint):
             kin, self.centers, self.velocities, self.accelerations, self.radii, self.sign
         )[:4]
 
+    def _rated_parts(self, kin: Kinematics):
+        """The rows and h^(3) of the spheres under the held input, :func:`_sphere_rates`."""
+        _check_dim(self, kin, self.dim)
+        *parts, _, rates = _sphere_parts(
+            kin, self.centers, self.velocities, self.accelerations, self.radii, self.sign, True
+        )
+        return tuple(parts), rates
+
     def _bounded_parts(self, kin: Kinematics, radius: np.ndarray):
         """(4.36)-(4.40): the centres lie within ``radius`` of the nominal ones, see
         :mod:`.bounds`."""
@@ -393,8 +442,11 @@ class Spheres(Constraint):
         )[:4]
 
 
-def _sphere_parts(kin: Kinematics, centers, velocities, accelerations, radii, sign: float):
-    """Rows of spheres h = sign (r - ||p - eta||), plus the stacked (e, e', c - eta'') rows."""
+def _sphere_parts(
+    kin: Kinematics, centers, velocities, accelerations, radii, sign: float, rates: bool = False
+):
+    """Rows of spheres h = sign (r - ||p - eta||), plus the stacked (e, e', c - eta'') rows;
+    with ``rates`` (order 2) also ``(rate_a, rate_b)`` of :func:`_sphere_rates`."""
     k, dim = centers.shape
     # Rows e, e' and c - eta'' per sphere; one batched Gram product gives every dot
     # product the rows need (e.e, e.e', e.(c - eta''), e'.e').
@@ -429,7 +481,34 @@ def _sphere_parts(kin: Kinematics, centers, velocities, accelerations, radii, si
     derivatives = np.empty((k, 2))
     derivatives[:, 0] = h
     derivatives[:, 1] = -radial
+    if rates:
+        return (
+            *_signed(sign, derivatives, a, b, 2),
+            X,
+            _sphere_rates(X, gram, inv, radial, kin.input_map, sign),
+        )
     return (*_signed(sign, derivatives, a, b, 2), X)
+
+
+def _sphere_rates(X, gram, inv, radial, input_map, sign: float):
+    """Rate of the pseudo input of h = sign (r - ||e||) with e'' = A u + c - eta'' held:
+    ``(rate_a (k, m), rate_b (k,))`` from the stacked (e, e', c - eta'') rows ``X``, their
+    Gram products, 1/d and d' of :func:`_sphere_parts` (order 2).
+
+    From h'' = -n^T e'' - ||w||^2/d, n = e/d, w = e' - n n^T e' (the tangential relative
+    velocity), n' = w/d and w' = (I - n n^T) e'' - (n^T e') w/d - n ||w||^2/d, with
+    e^(3) = 0 (A and c constant under the held input, ``constant_map``; the centre's jerk
+    is not known and taken as zero): h^(3) = -3 w^T e''/d + 3 (e^T e') ||w||^2/d^3, so
+    rate_a = -3 w^T A/d and rate_b = -3 w^T (c - eta'')/d + 3 (e^T e') ||w||^2/d^3.
+    """
+    along = radial * inv  # (e.e')/d^2
+    w = X[:, 1] - X[:, 0] * along[:, None]  # tangential relative velocity
+    ww = np.maximum(gram[:, 1, 1] - radial * radial, 0.0)  # ||e'||^2 - (e.e')^2/d^2
+    scale = (-3.0 * sign) * inv
+    rate_a = (w * scale[:, None]) @ input_map
+    # w.(c - eta'') = e'.(c - eta'') - (e.e')(e.(c - eta''))/d^2
+    rate_b = scale * (gram[:, 1, 2] - along * gram[:, 0, 2] - along * ww)
+    return rate_a, rate_b
 
 
 def _signed(sign: float, derivatives, a, b, degree: int):
@@ -481,13 +560,32 @@ class ConstraintSet:
                 (robust) / 4.2 (probabilistic) for a ball of the given radius -- or
                 :class:`~.satisfaction.Scenarios` -- one row per scenario (sec. 4.3).
                 Groups not named are exactly known.
+
+        Rows along :attr:`Kinematics.rated` kinematics carry the pseudo input's rate
+        (``rate_a``, ``rate_b``; zeros for primitives whose a and b are constant). Uncertain
+        rows do not (the bounds of Lemma 4.1 / 4.2 say nothing about the rate): with
+        ``uncertain`` given, every row is taken as constant over the interval.
         """
         if isinstance(kinematics, Kinematics):
             kinematics = {"default": kinematics}
         if uncertain:
             return self._linearize_uncertain(kinematics, uncertain)
+        rate_a = rate_b = None
         try:
-            parts = [con._parts(kinematics[key]) for con, key in self.items]
+            if any(kin.rated for kin in kinematics.values()):
+                pairs = [
+                    con._rated_parts(kin) if kin.rated else (con._parts(kin), None)
+                    for con, kin in ((con, kinematics[key]) for con, key in self.items)
+                ]
+                parts = [part for part, _ in pairs]
+                rate_a, rate_b = stack_rates(
+                    [None if r is None else r[0] for _, r in pairs],
+                    [None if r is None else r[1] for _, r in pairs],
+                    [part[1].shape[0] for part in parts],
+                    parts[0][1].shape[1],
+                )
+            else:
+                parts = [con._parts(kinematics[key]) for con, key in self.items]
         except KeyError as err:
             raise ValueError(
                 f"no kinematics named {err.args[0]!r}; got {sorted(kinematics)}"
@@ -503,7 +601,7 @@ class ConstraintSet:
                 ]
             )
             self._degrees[key] = degree
-        return ConstraintRows.trusted(derivatives, a, b, degree, self.groups)
+        return ConstraintRows.trusted(derivatives, a, b, degree, self.groups, None, rate_a, rate_b)
 
     def _linearize_uncertain(self, kinematics, uncertain) -> ConstraintRows:
         unknown = set(uncertain) - self._group_names

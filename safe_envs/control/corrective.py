@@ -5,7 +5,9 @@ chosen method for every constraint row and projects the nominal input onto them:
 
 * invariance control (sec. 3.1): rows in the active set (3.29) get a_i u + b_i <= z_c,i with the
   corrective pseudo input (3.16); with ``sampling_time`` set, the sampled-time variant of
-  sec. 3.2.2 (extended active set (3.52), adapted gamma (3.53)-(3.55), Algorithm 1);
+  sec. 3.2.2 (extended active set (3.52), adapted gamma (3.53)-(3.55), Algorithm 1), with
+  each condition held at both ends of the interval for rows that carry the pseudo input's
+  rate (Theorem 3.5 over Lemma 3.7's S_a, S_b, (3.57); see :meth:`CorrectiveControl._sampled`);
 * CBF-based control (sec. 3.3): every row gets a_B,i u + b_B,i <= mu_i / B_i (3.74);
 * both at once, chosen per row (Remark 3.15), plus the optional boundedness condition of
   Theorem 3.3 and optional input bounds.
@@ -182,7 +184,7 @@ class CorrectiveControl:
             D = D + U.derivative_max
             b = b + U.b_max
             C = U.a_abs_max
-            rows = ConstraintRows.trusted(D, a, b, r, rows.groups)
+            rows = ConstraintRows.trusted(D, a, b, r, rows.groups, None, rows.rate_a, rows.rate_b)
 
         # Conditions that hold regardless of the invariance active set: CBF rows (3.74) and
         # the boundedness condition (3.39).
@@ -297,9 +299,28 @@ class CorrectiveControl:
         With uncertainty bounds the chain is the worst instance and z its worst pseudo input
         a u + |Delta_a|^max^T |u| + b + Delta_b^max; Phi^max is monotone in both, so the
         interval bound of every instance is below the one computed here.
+
+        Rows with rates (``rows.rate_a``, ``rows.rate_b``, see :mod:`.rows`) hold their
+        condition at both ends of the interval, z_i <= z_c,i at t_k and
+        z_i + T z_i' <= z_c,i at t_k + T, and their Phi_i^max is taken with the larger of the
+        two: to first order in T, z_i is linear over the interval, so that is (3.57) over
+        Lemma 3.7's S_a, S_b, which Theorem 3.5 needs, instead of the values at t_k alone
+        (Assumption 3.6). Phi^max grows with z, so the larger end bounds the chain of the
+        moving z. Without the rates a point sliding around a moving sphere gains
+        Phi_i ~ h' z' T^2/(2 |gamma|) per step while z_c,i holds it, and the gains add up
+        (SafeReach-v0 under a saturated policy: the hand sphere entered by 1.44 mm, above its
+        1 mm tolerance, with every step feasible). Rows without rates (or with zero rates)
+        get exactly the conditions they had before.
         """
         fixed_G, fixed_g, fixed_C = fixed
         D, r, a, b = rows.derivatives, rows.relative_degree, rows.a, rows.b
+        T = self.sampling_time
+        rate_a, rate_b = rows.rate_a, rows.rate_b
+        moving = None
+        if rate_a is not None:
+            moving = (rate_a != 0).any(axis=1) | (rate_b != 0)
+            if not moving.any():
+                moving = None
         m = self.input_dim
         if fixed_G or not self.projector.within_bounds(u_no):
             G, g, G_abs = _stack(fixed_G, fixed_g, m, fixed_C)
@@ -311,10 +332,13 @@ class CorrectiveControl:
         grown = False
         b_max = np.zeros(rows.a.shape[0], dtype=bool)
         z_c = np.empty(rows.a.shape[0])
+        owner = None  # condition -> row of the invariance conditions, when not one each
         while True:
             z = a @ proj.u + b
             if C is not None:
                 z = z + C @ np.abs(proj.u)
+            if moving is not None:  # the larger of z at t_k and at t_k + T
+                z = np.maximum(z, z + T * (rate_a @ proj.u + rate_b))
             phi_max = max_invariance_over_interval(D, r, p.gamma, z, self.sampling_time, phi)
             if p.any_barrier:
                 phi_max[p.barrier] = -np.inf
@@ -331,16 +355,27 @@ class CorrectiveControl:
             z_c[new] = _sampled_pseudo_input(
                 phi[new], D[new], r[new], p.gamma[new], self.sampling_time
             )
+            G_rows, g_rows = [a[b_max]], [z_c[b_max] - b[b_max]]
+            C_rows = None if C is None else [C[b_max]]
+            end = None if moving is None else b_max & moving
+            if end is not None and end.any():  # the same conditions at t_k + T
+                G_rows.append(a[end] + T * rate_a[end])
+                g_rows.append(z_c[end] - b[end] - T * rate_b[end])
+                if C_rows is not None:
+                    C_rows.append(C[end])
+                owner = np.concatenate((np.flatnonzero(b_max), np.flatnonzero(end)))
+            else:
+                owner = None
             G, g, G_abs = _stack(
-                [a[b_max], *fixed_G],
-                [z_c[b_max] - b[b_max], *fixed_g],
+                [*G_rows, *fixed_G],
+                [*g_rows, *fixed_g],
                 m,
-                None if C is None else [C[b_max], *fixed_C],
+                None if C_rows is None else [*C_rows, *fixed_C],
             )
             proj = self.projector.project(u_no, G, g, G_abs)
             iterations += 1
         return proj.u, self._report(
-            u_no, proj, b_max, values, rows, outside, iterations, p, barrier_owner
+            u_no, proj, b_max, values, rows, outside, iterations, p, barrier_owner, owner
         )
 
     def _report(
@@ -354,9 +389,14 @@ class CorrectiveControl:
         iterations,
         p: _RowParameters,
         barrier_owner: np.ndarray | None = None,
+        invariance_owner: np.ndarray | None = None,
     ) -> FilterReport:
+        """The report; ``invariance_owner`` names the row of each invariance condition where
+        rows have more than one (the sampled-time conditions at both ends of the interval),
+        None when each row in ``active`` has one, in order."""
         u = proj.u
-        invariance_active = active
+        if invariance_owner is None:
+            invariance_owner = np.flatnonzero(active)
         if proj.path == "nominal":
             correction = 0.0
         else:
@@ -366,7 +406,7 @@ class CorrectiveControl:
             # A CBF row counts as active when the nominal input violated its condition (so it
             # shaped the correction) or it is outside and carries the recovery condition. Its
             # conditions follow the invariance rows' conditions in the projection.
-            offset = int(active.sum())
+            offset = int(invariance_owner.shape[0])
             if barrier_owner is None:
                 shaped = proj.nominal_violated[offset : offset + p.barrier_count]
             else:  # several conditions per CBF row (uncertain r = 2 rows): any of them
@@ -379,7 +419,7 @@ class CorrectiveControl:
         violated = proj.violated
         if violated.size:
             # Positions in the stacked conditions -> constraint indices (-1: boundedness row).
-            owners = [np.flatnonzero(invariance_active)]
+            owners = [invariance_owner]
             if p.any_barrier:
                 barrier_rows = np.flatnonzero(p.barrier)
                 owners.append(

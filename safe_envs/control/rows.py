@@ -4,6 +4,14 @@ One row per constraint i holds the state of its integrator chain h_i, h_i', ...,
 (3.6)-(3.8), the I/O-linearization h_i^(r_i) = a_i u + b_i (3.1) and the relative degree r_i.
 All arrays are stacked over constraints so that methods vectorize instead of looping.
 
+Sampled time (sec. 3.2.2): Theorem 3.5 needs the conditions for every a_i, b_i the interval
+[t_k, t_k + T] passes through (Lemma 3.7's S_a, S_b, (3.57)), not only the values at t_k
+(Assumption 3.6). Rows may carry ``rate_a``, ``rate_b``: the pseudo input's rate with the input
+held, z_i' = rate_a,i u + rate_b,i at t_k (b_i depends on velocities, so part of b_i' acts
+through the input). To first order in T, z_i moves along z_i + t z_i' over the interval, so the
+conditions at t_k and at t_k + T bound it over the whole interval
+(:class:`~.corrective.CorrectiveControl` with ``sampling_time`` enforces both).
+
 Rows of constraints with uncertain parameters (ch. 4) also carry :class:`UncertaintyBounds`:
 the bounds (4.13) of Lemma 4.1 (robust) or Lemma 4.2 (probabilistic) on how far the true h^(k),
 a_i and b_i can lie from the nominal values in the rows. Scenario rows (sec. 4.3) need no
@@ -98,9 +106,22 @@ class ConstraintRows:
         groups: ``(l,)`` labels naming the constraint group of each row (e.g. "workspace").
         uncertainty: :class:`UncertaintyBounds` of the rows, or None when every parameter
             is exactly known (or each scenario is a row of its own).
+        rate_a, rate_b: ``(l, m)`` and ``(l,)`` rate of the pseudo input with the input held,
+            z_i' = rate_a,i u + rate_b,i (see the module docstring), or None (both) where a
+            and b are taken as constant over a sampling interval. Rows of a rated set that
+            are constant have zero rates.
     """
 
-    __slots__ = ("a", "b", "derivatives", "groups", "relative_degree", "uncertainty")
+    __slots__ = (
+        "a",
+        "b",
+        "derivatives",
+        "groups",
+        "rate_a",
+        "rate_b",
+        "relative_degree",
+        "uncertainty",
+    )
 
     def __init__(
         self,
@@ -110,6 +131,8 @@ class ConstraintRows:
         relative_degree,
         groups: Sequence[str] | np.ndarray | None = None,
         uncertainty: UncertaintyBounds | None = None,
+        rate_a=None,
+        rate_b=None,
     ) -> None:
         a = np.asarray(a, dtype=float)
         if a.ndim != 2:
@@ -149,23 +172,49 @@ class ConstraintRows:
                 unused = degree <= k
                 uncertainty.derivative_min[unused, k] = 0.0
                 uncertainty.derivative_max[unused, k] = 0.0
-        self._set(derivatives, a, b, degree.astype(np.int64), _groups(groups, count), uncertainty)
+        if (rate_a is None) != (rate_b is None):
+            raise ValueError("rate_a and rate_b must be given together")
+        if rate_a is not None:
+            rate_a = as_matrix(rate_a, "rate_a", a.shape)
+            rate_b = as_vector(rate_b, "rate_b", count) if count else np.zeros(0)
+        self._set(
+            derivatives,
+            a,
+            b,
+            degree.astype(np.int64),
+            _groups(groups, count),
+            uncertainty,
+            rate_a,
+            rate_b,
+        )
 
-    def _set(self, derivatives, a, b, degree, groups, uncertainty=None) -> None:
+    def _set(
+        self, derivatives, a, b, degree, groups, uncertainty=None, rate_a=None, rate_b=None
+    ) -> None:
         self.derivatives = derivatives
         self.a = a
         self.b = b
         self.relative_degree = degree
         self.groups = groups
         self.uncertainty = uncertainty
+        self.rate_a = rate_a
+        self.rate_b = rate_b
 
     @classmethod
     def trusted(
-        cls, derivatives, a, b, relative_degree, groups, uncertainty=None
+        cls,
+        derivatives,
+        a,
+        b,
+        relative_degree,
+        groups,
+        uncertainty=None,
+        rate_a=None,
+        rate_b=None,
     ) -> ConstraintRows:
         """Build rows from arrays already known to be consistent (the per-step fast path)."""
         rows = cls.__new__(cls)
-        rows._set(derivatives, a, b, relative_degree, groups, uncertainty)
+        rows._set(derivatives, a, b, relative_degree, groups, uncertainty, rate_a, rate_b)
         return rows
 
     @property
@@ -184,8 +233,15 @@ class ConstraintRows:
     def __len__(self) -> int:
         return self.a.shape[0]
 
+    def rate(self, u: np.ndarray) -> np.ndarray:
+        """``(l,)`` z_i' = rate_a,i u + rate_b,i (zeros for rows without rates)."""
+        if self.rate_a is None:
+            return np.zeros(self.count)
+        return self.rate_a @ u + self.rate_b
+
     def with_input_error(self, input_error: np.ndarray) -> ConstraintRows:
-        """Rows for a known input error e_u (2.19): b_i + a_i e_u, (3.1)."""
+        """Rows for a known input error e_u (2.19): b_i + a_i e_u, (3.1) (and the rate's
+        rate_b,i + rate_a,i e_u: the plant holds u + e_u)."""
         e_u = as_vector(input_error, "input_error", self.input_dim)
         return ConstraintRows.trusted(
             self.derivatives,
@@ -194,6 +250,8 @@ class ConstraintRows:
             self.relative_degree,
             self.groups,
             self.uncertainty,
+            self.rate_a,
+            None if self.rate_a is None else self.rate_b + self.rate_a @ e_u,
         )
 
     def subset(self, mask: np.ndarray) -> ConstraintRows:
@@ -204,6 +262,8 @@ class ConstraintRows:
             self.relative_degree[mask],
             self.groups[mask],
             None if self.uncertainty is None else self.uncertainty.subset(mask),
+            None if self.rate_a is None else self.rate_a[mask],
+            None if self.rate_a is None else self.rate_b[mask],
         )
 
     @staticmethod
@@ -221,6 +281,9 @@ class ConstraintRows:
             )
         width = max(p.derivatives.shape[1] for p in parts)
         derivatives = np.concatenate([_pad_columns(p.derivatives, width) for p in parts])
+        rate_a, rate_b = stack_rates(
+            [p.rate_a for p in parts], [p.rate_b for p in parts], [p.count for p in parts], m
+        )
         return ConstraintRows.trusted(
             derivatives,
             np.concatenate([p.a for p in parts]),
@@ -228,6 +291,8 @@ class ConstraintRows:
             np.concatenate([p.relative_degree for p in parts]),
             np.concatenate([p.groups for p in parts]),
             stack_bounds([p.uncertainty for p in parts], [p.count for p in parts], width, m),
+            rate_a,
+            rate_b,
         )
 
     def __repr__(self) -> str:
@@ -256,6 +321,27 @@ def stack_bounds(
         np.concatenate([f.b_min for f in filled]),
         np.concatenate([f.b_max for f in filled]),
     )
+
+
+def stack_rates(
+    rate_a: Sequence[np.ndarray | None],
+    rate_b: Sequence[np.ndarray | None],
+    counts: Sequence[int],
+    m: int,
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Concatenate the rates of stacked rows (zeros for parts without: constant over the
+    interval); ``(None, None)`` if no part has rates."""
+    if all(item is None for item in rate_a):
+        return None, None
+    total = sum(counts)
+    out_a, out_b = np.zeros((total, m)), np.zeros(total)
+    offset = 0
+    for ra, rb, n in zip(rate_a, rate_b, counts, strict=True):
+        if ra is not None:
+            out_a[offset : offset + n] = ra
+            out_b[offset : offset + n] = rb
+        offset += n
+    return out_a, out_b
 
 
 def _pad_columns(values: np.ndarray, width: int) -> np.ndarray:

@@ -8,6 +8,11 @@ of length T, so the integrator chain moves exactly by (3.58)-(3.59). From that f
 * the adapted parameter gamma_hat_i with Phi_i^max(gamma_hat_i) <= 0 (3.55), used for
   constraints that are not yet active but would become active during the interval (3.54).
 
+Where z_i is not constant (a sphere with a moving centre: Theorem 3.5 needs the conditions for
+every a_i, b_i of the interval, Lemma 3.7's S_a, S_b, (3.57)), rows carry its rate under the
+held input; the filters then evaluate Phi_i^max with the larger of z_i at t_k and at t_k + T
+(Phi^max increases with z) and hold the condition at both ends.
+
 For r = 2 gamma_hat follows the refined rule stated before Table 3.2, which names two cases:
 (1) gamma_hat with Phi_i[k] = 0 when evaluated with gamma_hat, i.e. the braking parabola that
 just touches y = 0, gamma_hat = y'^2 / (2 y); it exists only while y' > 0; (2) gamma_hat that

@@ -47,13 +47,22 @@ class SafeReachEnv(SafeEnv):
 
     The virtual mass is integrated exactly (zero-order hold), so these are the guaranteed
     quantities. Sampled-time invariance control keeps the box rows at h <= 0 up to
-    round-off (linear in p_des, the prediction (3.6)-(3.9) is exact). The sphere's h'' changes
-    within a control period (the hand's jerk, the curvature of ||p_des - eta_m||), an
-    O(T^3) prediction error: ``violation_tolerance`` allows 1 mm there (measured over 16 x
-    10^4 filtered steps with random and constraint-seeking policies: below 7e-4 m). The
+    round-off (linear in p_des, the prediction (3.6)-(3.9) is exact). The sphere's pseudo
+    input h'' = a u + b changes within a control period (the relative velocity turns along
+    the curvature of ||p_des - eta_m||, the hand accelerates), so the conditions at t_k
+    alone (Assumption 3.6) do not give Theorem 3.5, which needs them for every a, b the
+    interval passes through (Lemma 3.7's S_a, S_b, (3.57)). The hand rows therefore carry
+    h^(3) under the held input (the virtual mass has a constant input map, so the rate is
+    exact but for the hand's unknown jerk: ``rate_a``, ``rate_b`` of the rows), and the
+    filter holds each condition at both ends of the step. What is left is O(T^3) in h (z is
+    linear over the step only to first order, and the jerk): ``violation_tolerance`` allows
+    1 mm there. Measured with a saturated policy over 4 x 10^4 steps: at most 4.8e-5 m
+    (with the conditions at t_k alone: 1.44 mm); with random actions and fast lunges
+    (``hand_speed=(0.8, 1.5)``, ``lunge_share=0.8``): 1.0e-4 m (before: 3.5e-4 m). The
     measured flange follows p_des within the tracking error of the joint control
-    (``info["end_effector_margin"]`` evaluates the constraints there; measured <= 5.5 mm over
-    12 x 10^4 steps, while the tracking error itself reaches 2.5 cm in fast motions).
+    (``info["end_effector_margin"]`` evaluates the constraints there; measured up to 9 mm
+    under constraint-seeking policies, which the tests bound by 1 cm, while the tracking
+    error itself reaches 2.5 cm in fast motions).
 
     Action: Cartesian force / ``max_force``, in [-1, 1]^3.
     Observation (float32, 21): p_des, p_des', flange position p, goal - p, eta_m - p, eta_m',
@@ -323,8 +332,14 @@ class SafeReachEnv(SafeEnv):
         return self.constraints.values((self.end_effector, None))
 
     def safety_rows(self, uncertain=None):
+        # The virtual mass has a constant input map and no drift: the hand rows carry the
+        # pseudo input's rate under the held input (Kinematics constant_map).
         kin = Kinematics.trusted(
-            self.desired_position, self.desired_velocity, self._inverse_mass, self._zero
+            self.desired_position,
+            self.desired_velocity,
+            self._inverse_mass,
+            self._zero,
+            constant_map=True,
         )
         return self.told_constraints.linearize(kin, uncertain)
 

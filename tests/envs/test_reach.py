@@ -8,11 +8,12 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
+from safe_envs.control import Kinematics
 from safe_envs.envs.reach import WORKSPACE_LOWER, WORKSPACE_UPPER
 
 ENV_ID = "safe_envs/SafeReach-v0"
 #: the measured flange follows p_des through IK and joint control: it may leave the
-#: constraints by the tracking error, stated here (measured: <= 5.5 mm)
+#: constraints by the tracking error, stated here (measured: up to 9 mm in hostile runs)
 END_EFFECTOR_TOLERANCE = 0.01
 
 
@@ -235,3 +236,75 @@ def test_bad_hand_motion_options_are_named(kwargs, message):
     with pytest.raises(ValueError, match=message):
         SafeReachEnv(**kwargs)
     assert connected_clients() == before
+
+
+#: Episode 62 of the soak's saturated SafeReach-v0 run (``safe_envs.reliability.soak``, seed
+#: 0): the virtual mass slides around the approaching hand sphere at speed. With the
+#: sampled-time conditions at t_k alone (Assumption 3.6) it entered the sphere by 1.44 mm at
+#: step 35, above the 1 mm tolerance, every step feasible.
+SLIDING_EPISODE = 62
+
+
+def soak_saturated_actions(first: int, steps: int) -> list[np.ndarray]:
+    """Actions ``first`` .. ``first + steps`` of the soak's ``saturated`` adversary (a random
+    corner of the action box held for 10 to 60 steps, its generator seeded [0, 7])."""
+    rng = np.random.default_rng([0, 7])
+    out: list[np.ndarray] = []
+    while len(out) < first + steps:
+        corner = rng.choice([-1.0, 1.0], size=(1, 3))[0]
+        out += [corner] * int(rng.integers(10, 61))
+    return out[first : first + steps]
+
+
+def sliding_run(make, filtered: bool, steps: int = 60) -> tuple[dict[str, float], bool]:
+    """Worst h per group and whether every filter call was feasible over the sliding
+    episode."""
+    env = make(ENV_ID, filtered=filtered, filter_kwargs={"record_time": False})
+    base = env.unwrapped
+    groups = np.asarray(base.constraint_groups, dtype=object)
+    env.reset(seed=SLIDING_EPISODE)
+    worst, feasible = {"hand": -np.inf, "workspace": -np.inf}, True
+    for action in soak_saturated_actions(200 * SLIDING_EPISODE, steps):  # 200-step episodes
+        _, _, terminated, truncated, info = env.step(action)
+        h = base.constraint_values()
+        for name in worst:
+            worst[name] = max(worst[name], float(h[groups == name].max()))
+        if filtered:
+            feasible &= info["safety"]["feasible"]
+        assert not (terminated or truncated)
+    return worst, feasible
+
+
+def test_hand_rows_carry_the_pseudo_input_rate(make):
+    base = make(ENV_ID).unwrapped
+    base.reset(seed=SLIDING_EPISODE)
+    rows = base.safety_rows()
+    hand = rows.groups == "hand"
+    assert rows.rate_a is not None
+    assert not rows.rate_a[~hand].any() and not rows.rate_b[~hand].any()
+
+
+def test_sliding_around_the_hand_keeps_the_sphere_within_tolerance(make):
+    """The conditions at both ends of every step (Theorem 3.5 over Lemma 3.7's S_a, S_b,
+    (3.57)): measured 0 (h <= -1e-5 m) where the conditions at t_k alone gave 1.44 mm."""
+    worst, feasible = sliding_run(make, filtered=True)
+    tolerance = make(ENV_ID).unwrapped.violation_tolerance
+    assert feasible
+    assert worst["hand"] <= tolerance["hand"]
+    assert worst["workspace"] <= tolerance["workspace"]
+
+
+def test_sliding_around_the_hand_violates_with_conditions_at_t_k_alone(make, monkeypatch):
+    """The same run with the rates stripped (a, b constant over each step, Assumption 3.6)
+    enters the sphere beyond its tolerance, every step feasible (the old filter)."""
+    monkeypatch.setattr(Kinematics, "rated", property(lambda self: False))
+    assert make(ENV_ID).unwrapped.safety_rows().rate_a is None
+    worst, feasible = sliding_run(make, filtered=True)
+    assert feasible
+    assert worst["hand"] > make(ENV_ID).unwrapped.violation_tolerance["hand"]
+
+
+def test_sliding_actions_violate_without_the_filter(make):
+    """Unfiltered, the same actions drive the virtual mass metres out of the workspace."""
+    worst, _ = sliding_run(make, filtered=False)
+    assert worst["workspace"] > 1.0
