@@ -477,19 +477,30 @@ class DualArmParallelEnv(SafeParallelEnv):
         :meth:`constraint_values`. Box rows (3.78)-(3.81): h' = N p_des', a = N M_p^-1, b = 0.
         Pair row on e = p_des,l - p_des,r, d = ||e||: h' = -e^T e'/d,
         a_l = -e^T/(M_p d) = -a_r, b = -||e'||^2/d + (e^T e')^2/d^3 (the sphere of (3.85)
-        with a centre at rest).
+        with a centre at rest), with its rate under the held inputs (``rate_a``, ``rate_b``).
         """
         p, v, A = self.desired_position, self.desired_velocity, self._inverse_mass
         boxes = [
             box.linearize(Kinematics.trusted(p[j], v[j], A, self._zero))
             for j, box in enumerate(self.workspaces)
         ]
-        relative = Kinematics.trusted(p[0] - p[1], v[0] - v[1], self._relative_map, self._zero)
+        # The virtual masses have constant input maps: the pair row carries the pseudo
+        # input's rate under the held inputs (sampled time, Theorem 3.5; the boxes' a, b
+        # are constant).
+        relative = Kinematics.trusted(
+            p[0] - p[1], v[0] - v[1], self._relative_map, self._zero, constant_map=True
+        )
         pair = self.pair.linearize(relative)
         a = np.zeros((13, 2, 3))
         a[:6, 0] = boxes[0].a
         a[6:12, 0] = boxes[1].a
         a[12] = pair.a.reshape(2, 3)
+        rate_a = rate_b = None
+        if pair.rate_a is not None:
+            rate_a = np.zeros((13, 2, 3))
+            rate_a[12] = pair.rate_a.reshape(2, 3)
+            rate_b = np.zeros(13)
+            rate_b[12] = pair.rate_b[0]
         return AgentRows.trusted(
             np.concatenate((boxes[0].derivatives, boxes[1].derivatives, pair.derivatives)),
             a,
@@ -499,6 +510,8 @@ class DualArmParallelEnv(SafeParallelEnv):
             2,
             self._row_groups,
             self._row_keys,
+            rate_a,
+            rate_b,
         )
 
     def priority_criteria(self) -> dict[str, np.ndarray]:

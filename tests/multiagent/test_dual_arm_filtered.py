@@ -192,7 +192,9 @@ def test_filter_keeps_the_crossing_safe_that_nominal_control_violates(
 
 
 # ---------------------------------------------------------------------- the 1/3 : 2/3 split
-def test_static_priorities_split_the_pair_condition_one_third_two_thirds(make, nominal_run):
+def test_static_priorities_split_the_pair_condition_one_third_two_thirds(
+    make, nominal_run, monkeypatch
+):
     """Table 5.3's static priorities (2, 1) in one community (``communities="shared"``):
     the weights (5.6) are w_l = 1/3, w_r = 2/3.
 
@@ -215,7 +217,12 @@ def test_static_priorities_split_the_pair_condition_one_third_two_thirds(make, n
     is printed, not asserted.
     The thesis's relative position deviation (5.13) against the nominal-only twin run is
     printed too, with only its trend asserted: the higher-priority left arm deviates less.
+    The pair row's rate is switched off here (its condition at t_k + T would be a second
+    condition per agent, split the same way): one condition per agent, as in Table 5.3.
     """
+    from safe_envs.control import Kinematics
+
+    monkeypatch.setattr(Kinematics, "rated", property(lambda self: False))
     env = make({"communities": "shared"}, priorities=STATIC, **CROSSING)
     base = env.unwrapped
     run = run_crossing(env)
@@ -269,13 +276,17 @@ def test_static_priorities_split_the_pair_condition_one_third_two_thirds(make, n
     assert relative.mean() < 0.5  # the loose trend: left (priority 2) deviates less
 
 
-def test_separate_communities_leave_the_pair_to_the_lower_priority(make):
+def test_separate_communities_leave_the_pair_to_the_lower_priority(make, monkeypatch):
     """``communities=None``: priorities (2, 1) are two communities, the right arm (the lowest)
     is the pair row's only active agent (Def. 5.4). At every step where the pair row is the
     only active row the left arm has no condition and keeps its nominal input exactly (its
     correction along alpha is 0), and the right arm carries the whole condition:
     alpha_r^T u_safe,r = g - alpha_l^T u_nominal,l (g from an independent centralized solve),
-    with weight share 1."""
+    with weight share 1. The pair row's rate is switched off (one condition per agent, see
+    the test above)."""
+    from safe_envs.control import Kinematics
+
+    monkeypatch.setattr(Kinematics, "rated", property(lambda self: False))
     env = make({}, priorities=STATIC, **CROSSING)
     run = run_crossing(env)
     assert_safe(run, env.unwrapped)
@@ -349,7 +360,8 @@ def test_dynamic_priorities_follow_the_criteria_and_keep_the_constraints(make, w
     assert (priority[:, 0] < priority[:, 1]).sum() >= 10
     shared = 0
     for report, infos, c in zip(run.reports, run.infos, priority, strict=True):
-        if pair_only(report) and report.conditions.tolist() == [1, 1]:
+        # one condition per agent, or two: the pair row at t_k and at t_k + T (its rate)
+        if pair_only(report) and report.conditions.tolist() in ([1, 1], [2, 2]):
             shared += 1
             expected = (1.0 / c) / (1.0 / c).sum()
             shares = [infos[a]["safety"]["weight_share"] for a in AGENTS]
