@@ -23,6 +23,10 @@ and shares it between the agents in one of three ways:
   handling (sec. 5.2.2) every agent whose nominal input violates its conditions is checked
   for a trap by Farkas' lemma (Theorem 5.2, :mod:`.traps`), and Algorithm 2 re-assigns the
   priority communities of the emergency communities (Def. 5.8) until no agent is trapped.
+  Should an agent still be trapped when Algorithm 2 ends (its round bound), its emergency
+  community is solved jointly (beyond the thesis): one projection (5.1) over the members'
+  stacked inputs, as centralized sharing does; where that is feasible the members get its
+  inputs and ``joint`` in the report, otherwise the distributed fallback stays.
 * ``"independent"``: every involved agent enforces every condition alone, taking the others'
   nominal inputs as known -- the conservative baseline the thesis argues against (sec. 5.1).
 
@@ -97,6 +101,9 @@ class SharedReport:
             failed backend reads as in :class:`~.projection.Projection`).
         certificates: Farkas certificates of the agents trapped before re-assignment.
         rounds: Algorithm 2 rounds; iterations: projections of Algorithm 1.
+        joint: ``(n,)`` agents whose inputs come from the joint projection of their
+            emergency community after Algorithm 2 left one of them trapped (then ``trapped``
+            is False for them and ``trapped_before`` True).
     """
 
     values: np.ndarray
@@ -117,6 +124,7 @@ class SharedReport:
     certificates: dict = field(default_factory=dict)
     rounds: int = 0
     iterations: int = 1
+    joint: np.ndarray | None = None
 
     @property
     def intervened(self) -> np.ndarray:
@@ -137,6 +145,7 @@ class SharedReport:
             "weight_share": None if math.isnan(weight) else weight,
             "trapped": bool(self.trapped_before[j]),
             "reassigned": bool(self.reassigned[j]),
+            "joint": self.joint is not None and bool(self.joint[j]),
         }
 
 
@@ -184,6 +193,8 @@ class SharedCorrectiveControl:
             starts from the given communities, the trap recurs at once, and in Fig. 5.8b's
             corners the agents keep trading places instead of coming to rest (measured).
             :meth:`reset` forgets held communities.
+        joint_fallback: solve an emergency community jointly when Algorithm 2 ends with an
+            agent still trapped (see the module docstring; beyond the thesis).
         threshold: Phi_th of Def. 5.7 (nearly active constraints) [units of h].
         input_limit: bound on |u_j,k| (see the module docstring), or None.
         solver, analytic, tolerance: as for :class:`~.projection.Projector`.
@@ -207,6 +218,7 @@ class SharedCorrectiveControl:
         solver: str = "daqp",
         analytic: bool = True,
         tolerance: float = 1e-9,
+        joint_fallback: bool = True,
     ):
         for name, value in (("n_agents", n_agents), ("input_dim", input_dim)):
             if isinstance(value, bool) or int(value) != value or value < 1:
@@ -237,6 +249,7 @@ class SharedCorrectiveControl:
         self.sampling_time = None if sampling_time is None else float(sampling_time)
         self.trap_handling = bool(trap_handling) and sharing == "distributed"
         self.hold = bool(hold_communities)
+        self.joint_fallback = bool(joint_fallback)
         self._held: tuple[np.ndarray, np.ndarray] | None = None  # (levels, members)
         self.threshold = float(threshold)
         self.tolerance = float(tolerance)
@@ -449,6 +462,7 @@ class _StepState:
         self.trapped_before = np.zeros(control.n, dtype=bool)
         self.certificates: dict = {}
         self.rounds = 0
+        self.joint = np.zeros(control.n, dtype=bool)
         # projections already solved this call, by (agent, conditions): Algorithm 2 and
         # Algorithm 1 re-solve many agents whose conditions did not change
         self.memo: dict[tuple, tuple] = {}
@@ -501,6 +515,7 @@ class _StepState:
             certificates=self.certificates or solution.certificates,
             rounds=self.rounds,
             iterations=iterations,
+            joint=self.joint.copy(),
         )
 
     # -------------------------------------------------------------- solving
@@ -566,7 +581,14 @@ class _StepState:
         self.rounds = assignment.rounds
         if self.control.hold and (assignment.emergency >= 0).any():
             self.control._held = (assignment.communities.copy(), assignment.emergency >= 0)
-        return last["solution"]
+        solution = last["solution"]
+        if self.control.joint_fallback and (solution.trapped & members).any():
+            # Algorithm 2 ended with an agent trapped: one projection over the members.
+            joint = self._centralized(sub)
+            if joint.feasible[members].all():
+                solution = _merged(solution, joint, members)
+                self.joint = self.joint | members
+        return solution
 
     def _distributed(self, conditions: _Conditions, levels, detect_traps: bool = False):
         """The conditions (5.4) per agent, solved from the highest community down."""

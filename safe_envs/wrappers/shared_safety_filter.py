@@ -62,6 +62,8 @@ class SharedSafetyFilter(BaseParallelWrapper):
             detected by Farkas' lemma, Theorem 5.2, and reported either way).
         hold_communities: keep re-assigned communities while the emergency community stays
             nearly active (see :class:`~safe_envs.control.shared.SharedCorrectiveControl`).
+        joint_fallback: solve an emergency community jointly when Algorithm 2 ends with an
+            agent still trapped (``info[agent]["safety"]["joint"]``; beyond the thesis).
         threshold: |Phi_th| of the nearly active constraints (Def. 5.7), Table 5.2: 0.05 m.
         cull: build inter-agent rows only for pairs that can come close this step.
         record_time: put the wall-clock filter time into the infos (off where infos must
@@ -92,6 +94,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
         priority_weights: PriorityWeights | Mapping[str, float] | None = None,
         trap_handling: bool = True,
         hold_communities: bool = True,
+        joint_fallback: bool = True,
         threshold: float = 0.05,
         cull: bool = True,
         record_time: bool = True,
@@ -141,6 +144,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
             sharing=sharing,
             trap_handling=trap_handling,
             hold_communities=hold_communities,
+            joint_fallback=joint_fallback,
             threshold=threshold,
             **settings,
         )

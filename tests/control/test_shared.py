@@ -173,6 +173,35 @@ def test_the_inner_agent_of_fig_5_3_is_trapped_and_algorithm_2_frees_it():
     assert (G @ u.reshape(-1) <= g + 1e-9 * (1 + np.abs(g))).all()  # the trap is resolved
 
 
+def test_an_emergency_community_algorithm_2_leaves_trapped_is_solved_jointly(monkeypatch):
+    """Algorithm 2 stopped before its first round (as at its round bound) leaves the inner
+    agent of Fig. 5.3 trapped; the joint projection over its emergency community satisfies
+    every condition, as centralized sharing does, and says so."""
+    import functools
+
+    import safe_envs.control.shared as shared
+    from safe_envs.control.traps import assign_communities
+
+    rows, u_no = fig_5_3_rows()
+    communities = np.array([0, 1, 2, 3])
+    cut = functools.partial(assign_communities, max_rounds=0)
+    monkeypatch.setattr(shared, "assign_communities", cut)
+    options = {"gamma": -20.0, "hold_communities": False}
+    without = SharedCorrectiveControl(4, 2, joint_fallback=False, **options)
+    _, report = without.filter(u_no, rows, communities=communities)
+    assert report.trapped[0] and not report.feasible[0] and not report.joint.any()
+    u, report = SharedCorrectiveControl(4, 2, **options).filter(u_no, rows, communities=communities)
+    assert report.feasible.all() and not report.trapped.any() and report.trapped_before[0]
+    assert report.joint.all()  # the whole emergency community, every agent of Fig. 5.3
+    assert report.agent(0)["joint"] and report.fallback == [None] * 4
+    G, g = active_conditions(rows, -20.0)
+    assert (G @ u.reshape(-1) <= g + 1e-9 * (1 + np.abs(g))).all()
+    central, _ = SharedCorrectiveControl(4, 2, sharing="centralized", gamma=-20.0).filter(
+        u_no, rows
+    )
+    np.testing.assert_allclose(u, central, atol=1e-9)
+
+
 def test_held_communities_last_while_the_emergency_stays_nearly_active():
     rows, u_no = fig_5_3_rows()
     control = SharedCorrectiveControl(4, 2, gamma=-20.0)
