@@ -1,12 +1,13 @@
 """Adversarial soak: every env x every filter x hostile policies, measured.
 
 Each combination runs seeded episodes until its step budget is spent, with a policy of
-:mod:`safe_envs.reliability.adversaries` (and env variants with strong human pushes or fast hand lunges), and
-reports: steps, violations of the guaranteed quantities (the sum of ``info["cost"]``, i.e.
-constraint-steps above the env's stated tolerance), the worst h, interventions, infeasible
-steps and the fallbacks used, physics divergences, non-finite actions or observations, the
-median and worst filter time, and the growth of the process's resident memory from the first
-to the last episode. Filter "none" runs the same scenario bare, to show it does violate.
+:mod:`safe_envs.reliability.adversaries` (and env variants with strong human pushes or
+fast hand lunges), and reports: steps, violations of the guaranteed quantities (the sum
+of ``info["cost"]``, i.e. constraint-steps above the env's stated tolerance), the worst h,
+interventions, infeasible steps and the fallbacks used, physics divergences, non-finite
+actions or observations, the median and worst filter time, and the growth of the process's
+resident memory from the first to the last episode. Filter "none" runs the same scenario
+bare, to show it does violate.
 
 ``safe-envs soak`` / ``python scripts/soak.py``: ``--steps`` in total, spread over the
 combinations and over ``--workers`` processes. Default: 2 x 10^5 steps (a few minutes); the
