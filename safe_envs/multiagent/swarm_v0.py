@@ -328,7 +328,12 @@ class SwarmParallelEnv(SafeParallelEnv):
         lower, upper = self.obstacles[:, 0], self.obstacles[:, 1]
         return np.clip(p[:, None, :], lower[None], upper[None])
 
-    def safety_rows(self, deceleration: float | None = None, threshold: float = 0.0) -> AgentRows:
+    def safety_rows(
+        self,
+        deceleration: float | None = None,
+        threshold: float = 0.0,
+        acceleration: float | None = None,
+    ) -> AgentRows:
         """The I/O-linearization of the constraints at the current state (relative degree 2).
 
         Pairs i < j: h = 2 r_ag - d, d = ||e||, e = p_i - p_j, h' = -e^T e'/d and
@@ -342,13 +347,15 @@ class SwarmParallelEnv(SafeParallelEnv):
         filter holds each condition at both ends of the step (see
         :meth:`~safe_envs.control.shared.SharedCorrectiveControl._sampled`).
 
-        With ``deceleration`` given (the filter's |gamma|), only the pairs that can come
-        within ``threshold`` of touching while braking at that rate after one control period
-        at the largest relative speed are built (the invariance function's own prediction,
-        (3.13)); the others cannot constrain this step. ``keys`` index constraint_values().
+        With ``deceleration`` given (the filter's |gamma|) and ``acceleration`` (a bound on
+        every agent's ||u_j||, e.g. from the filter's input limit), only the pairs that can
+        come within ``threshold`` of touching while braking at that rate after one control
+        period are built (the invariance function's own prediction, (3.13)), at the largest
+        relative speed the period can end with; the others cannot constrain this step.
+        Without ``acceleration`` every pair is built. ``keys`` index constraint_values().
         """
         p, v, n, r = self.position, self.velocity, self.n, self.radius
-        pairs, keys = self._near_pairs(deceleration, threshold)
+        pairs, keys = self._near_pairs(deceleration, threshold, acceleration)
         parts = []
         if pairs.shape[0]:
             e = p[pairs[:, 0]] - p[pairs[:, 1]]
@@ -427,23 +434,33 @@ class SwarmParallelEnv(SafeParallelEnv):
             )
         return AgentRows.stack(parts)
 
-    def _near_pairs(self, deceleration, threshold) -> tuple[np.ndarray, np.ndarray]:
+    def _near_pairs(
+        self, deceleration, threshold, acceleration=None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Pairs (i < j) to build rows for, and their index in constraint_values().
 
         A pair is kept when d - 2 r_ag <= reach(||v_i - v_j||), reach(w) = |threshold| +
-        w^2 / (2 deceleration) + 2 w T + 0.1 r_ag: w bounds |h'|, so Phi = h + h'^2/(2 |gamma|)
-        cannot come within the threshold of zero during the step otherwise. Candidates come
-        from each agent's own radius reach(2 ||v_i||) (one of the two agents of a kept pair
-        has the larger one), so a few fast agents do not widen every agent's search.
+        W^2 / (2 deceleration) + 2 W T + 0.1 r_ag with W = w + 2 ``acceleration`` T, the
+        largest relative speed at the end of the step (each agent's ||u_j|| <= acceleration):
+        W bounds |h'| over the step, so Phi = h + h'^2/(2 |gamma|) cannot come within the
+        threshold of zero during it otherwise. (With w alone, a culled pair that the other
+        constraints' corrective inputs accelerated at 77 m/s^2 came in too late to be
+        stopped: the soak's swarm violations at 10 ms.) Candidates come from each agent's
+        own radius reach(2 ||v_i||) (one of the two agents of a kept pair has the larger
+        one), so a few fast agents do not widen every agent's search.
         """
         n = self.n
-        if deceleration is None:
+        if deceleration is None or acceleration is None:
             return self._pairs, np.arange(len(self._pairs))
         if not deceleration > 0:
             raise ValueError(f"deceleration must be positive, got {deceleration!r}")
+        if not acceleration >= 0:
+            raise ValueError(f"acceleration must be non-negative, got {acceleration!r}")
         p, v, T = self.position, self.velocity, self.control_period
+        gain = 2.0 * float(acceleration) * T  # the relative speed the step can add
 
         def reach(w):
+            w = w + gain
             return abs(threshold) + w * w / (2.0 * deceleration) + 2.0 * w * T + 0.1 * self.radius
 
         if n <= _DENSE_AGENTS:  # all pairs at once is cheaper than a tree for few agents

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import inspect
+import math
 import time
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -184,7 +185,12 @@ class SharedSafetyFilter(BaseParallelWrapper):
         if self.cull:
             gamma = self.control._parameters["gamma"]
             decel = -max(gamma.values()) if isinstance(gamma, dict) else -gamma
-            rows = base.safety_rows(deceleration=decel, threshold=self.threshold)
+            limit = self.control.input_limit  # |u_j,k| <= limit: ||u_j|| <= limit sqrt(m)
+            rows = base.safety_rows(
+                deceleration=decel,
+                threshold=self.threshold,
+                acceleration=None if limit is None else limit * math.sqrt(base.input_dim),
+            )
         else:
             rows = base.safety_rows()
         priorities = self._priorities(base, rows)

@@ -90,3 +90,29 @@ def test_pseudo_input_rates_match_the_motion_under_a_held_input():
             assert not rows.rate_a[walls].any() and not rows.rate_b[walls].any()
     finally:
         env.close()
+
+
+def test_culling_keeps_a_pair_the_step_can_accelerate_into_reach():
+    """As in the soak's traced case: a pair 0.9 m apart closing at 3 m/s is out of reach at
+    its current speed (braking at |gamma| = 20 m/s^2 takes 0.23 m), but inputs of up to the
+    input limit (other constraints' corrections) can add 2 * 141 m/s^2 * T = 2.8 m/s within
+    the step, after which braking takes 0.85 m: the pair must get its row. Without an input
+    bound nothing is culled."""
+    env = swarm_v0.parallel_env(scenario="random", n=AGENTS)
+    base = env.unwrapped
+    try:
+        env.reset(seed=0)
+        base.position = np.array([[3.0 * i, 0.0] for i in range(AGENTS)])
+        base.velocity = np.zeros((AGENTS, 2))
+        base.position[1] = base.position[0] + [2 * base.radius + 0.9, 0.0]
+        base.velocity[0] = [3.0, 0.0]
+        key = 0  # pair (0, 1) in constraint_values() order
+        limit = 100.0 * np.sqrt(2.0)  # the default input limit per component, in norm
+        bounded = base.safety_rows(deceleration=20.0, threshold=0.05, acceleration=limit)
+        assert key in bounded.keys.tolist()
+        at_rest = base.safety_rows(deceleration=20.0, threshold=0.05, acceleration=0.0)
+        assert key not in at_rest.keys.tolist()  # the speed at t_k alone would cull it
+        everything = base.safety_rows(deceleration=20.0, threshold=0.05)
+        assert everything.count >= len(base._pairs)
+    finally:
+        env.close()
