@@ -490,24 +490,33 @@ def _sphere_parts(
     return (*_signed(sign, derivatives, a, b, 2), X)
 
 
+def sphere_rate_terms(w, inv, ede, ww) -> tuple[np.ndarray, np.ndarray]:
+    """h^(3) = gain^T e'' + drift of h = r - ||e||, d = ||e||, while e'' is held (Lemma 3.7's
+    rate of the pseudo input under a zero-order hold): ``gain`` ``(k, p)`` and ``drift``
+    ``(k,)`` from the tangential relative velocity w = e' - n n^T e' (n = e/d), 1/d, e^T e'
+    and ||w||^2.
+
+    From h'' = -n^T e'' - ||w||^2/d, n' = w/d and w' = (I - n n^T) e'' - (n^T e') w/d -
+    n ||w||^2/d, with e^(3) = 0: h^(3) = -3 w^T e''/d + 3 (e^T e') ||w||^2/d^3.
+    """
+    gain = w * (-3.0 * inv)[:, None]
+    drift = 3.0 * ede * ww * inv**3
+    return gain, drift
+
+
 def _sphere_rates(X, gram, inv, radial, input_map, sign: float):
     """Rate of the pseudo input of h = sign (r - ||e||) with e'' = A u + c - eta'' held:
     ``(rate_a (k, m), rate_b (k,))`` from the stacked (e, e', c - eta'') rows ``X``, their
-    Gram products, 1/d and d' of :func:`_sphere_parts` (order 2).
-
-    From h'' = -n^T e'' - ||w||^2/d, n = e/d, w = e' - n n^T e' (the tangential relative
-    velocity), n' = w/d and w' = (I - n n^T) e'' - (n^T e') w/d - n ||w||^2/d, with
-    e^(3) = 0 (A and c constant under the held input, ``constant_map``; the centre's jerk
-    is not known and taken as zero): h^(3) = -3 w^T e''/d + 3 (e^T e') ||w||^2/d^3, so
-    rate_a = -3 w^T A/d and rate_b = -3 w^T (c - eta'')/d + 3 (e^T e') ||w||^2/d^3.
+    Gram products, 1/d and d' of :func:`_sphere_parts` (order 2), by :func:`sphere_rate_terms`
+    with A and c constant under the held input (``constant_map``; the centre's jerk is not
+    known and taken as zero): rate_a = sign gain^T A, rate_b = sign (gain^T (c - eta'') +
+    drift).
     """
-    along = radial * inv  # (e.e')/d^2
-    w = X[:, 1] - X[:, 0] * along[:, None]  # tangential relative velocity
+    w = X[:, 1] - X[:, 0] * (radial * inv)[:, None]  # tangential relative velocity
     ww = np.maximum(gram[:, 1, 1] - radial * radial, 0.0)  # ||e'||^2 - (e.e')^2/d^2
-    scale = (-3.0 * sign) * inv
-    rate_a = (w * scale[:, None]) @ input_map
-    # w.(c - eta'') = e'.(c - eta'') - (e.e')(e.(c - eta''))/d^2
-    rate_b = scale * (gram[:, 1, 2] - along * gram[:, 0, 2] - along * ww)
+    gain, drift = sphere_rate_terms(w, inv, gram[:, 0, 1], ww)
+    rate_a = sign * (gain @ input_map)
+    rate_b = sign * (np.einsum("ij,ij->i", gain, X[:, 2]) + drift)
     return rate_a, rate_b
 
 

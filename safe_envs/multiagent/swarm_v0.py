@@ -50,6 +50,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.distance import pdist, squareform
 
 from ..control.agent_rows import AgentRows
+from ..control.constraints import sphere_rate_terms
 from ..control.sharing import check_priorities
 from ..envs.base import check_render_mode, require_positive
 from ..envs.simulation import GOAL_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
@@ -572,16 +573,10 @@ class SwarmParallelEnv(SafeParallelEnv):
 
 def _sphere_rates(normal, de, d, ede) -> tuple[np.ndarray, np.ndarray]:
     """Rate of the pseudo input of h = rho - d, d = ||e||, while the relative acceleration
-    e'' = u_e is held (zero-order hold): ``rate_a`` ``(l, 2)`` (acting on u_e) and ``rate_b``.
-
-    From h'' = -n^T u_e - ||w||^2/d, n = e/d, w = e' - n n^T e' (the tangential relative
-    velocity), n' = w/d and w' = (I - n n^T) u_e - (n^T e') w/d - n ||w||^2/d:
-    h^(3) = -3 w^T u_e/d + 3 (e^T e') ||w||^2/d^3.
-    """
-    w = de - normal * (ede / d)[:, None]
-    rate_a = -3.0 * w / d[:, None]
-    rate_b = 3.0 * ede * np.einsum("ij,ij->i", w, w) / d**3
-    return rate_a, rate_b
+    e'' = u_e is held (zero-order hold): ``rate_a`` ``(l, 2)`` (acting on u_e) and ``rate_b``,
+    :func:`~safe_envs.control.constraints.sphere_rate_terms`."""
+    w = de - normal * (ede / d)[:, None]  # tangential relative velocity
+    return sphere_rate_terms(w, 1.0 / d, ede, np.einsum("ij,ij->i", w, w))
 
 
 parallel_env, raw_env, env = pettingzoo_constructors(SwarmParallelEnv)
