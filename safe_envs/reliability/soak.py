@@ -3,7 +3,9 @@
 Each combination runs seeded episodes until its step budget is spent, with a policy of
 :mod:`safe_envs.reliability.adversaries` (and env variants with strong human pushes or
 fast hand lunges), and reports: steps, violations of the guaranteed quantities (the sum
-of ``info["cost"]``, i.e. constraint-steps above the env's stated tolerance), the worst h,
+of ``info["cost"]``, i.e. constraint-steps above the env's stated tolerance), those of them
+not announced by an infeasible safety QP in their step or the ``ANNOUNCE_WINDOW`` steps
+before (a filter whose QP was feasible throughout let them through), the worst h,
 interventions, infeasible steps and the fallbacks used, physics divergences, non-finite
 actions or observations, the median and worst filter time, and the growth of the process's
 resident memory from the first to the last episode. Filter "none" runs the same scenario
@@ -35,6 +37,9 @@ from ..agents.tables import markdown_table
 from .adversaries import MULTI_POLICIES, SINGLE_POLICIES, Adversary
 
 FILTERS = ("none", "invariance", "cbf")
+#: a violation counts as announced when its step or one of the steps this many before it
+#: (same episode) reported an infeasible safety QP (a fallback was used)
+ANNOUNCE_WINDOW = 100
 #: env -> variant -> env kwargs; every variant runs with the random policy only, the
 #: default variant with every policy
 VARIANTS: dict[str, dict[str, dict[str, Any]]] = {
@@ -57,6 +62,7 @@ COLUMNS = (
     ("filter", "filter"),
     ("steps", "steps"),
     ("violations", "violations"),
+    ("unannounced", "unannounced"),
     ("worst_margin", "worst h"),
     ("intervention_rate", "interventions"),
     ("infeasible", "infeasible"),
@@ -124,12 +130,19 @@ class _Counts:
     infeasible: int = 0
     diverged: int = 0
     non_finite: int = 0
+    unannounced: int = 0
     fallbacks: Counter = field(default_factory=Counter)
     times: list = field(default_factory=list)
+    last_infeasible: float = -np.inf  # the step of the episode's last infeasible report
+
+    def new_episode(self) -> None:
+        self.episodes += 1
+        self.last_infeasible = -np.inf
 
     def add(self, infos: list[dict]) -> None:
         self.steps += 1
-        self.violations += sum(int(i.get("cost", 0)) for i in infos)
+        violations = sum(int(i.get("cost", 0)) for i in infos)
+        self.violations += violations
         margins = [i["constraint_margin"] for i in infos if "constraint_margin" in i]
         if margins:
             self.worst_margin = max(self.worst_margin, max(margins))
@@ -137,7 +150,9 @@ class _Counts:
         safety = [i["safety"] for i in infos if "safety" in i]
         if safety:
             self.interventions += any(s["intervened"] for s in safety)
-            self.infeasible += not all(s["feasible"] for s in safety)
+            if not all(s["feasible"] for s in safety):
+                self.infeasible += 1
+                self.last_infeasible = self.steps
             for s in safety:
                 if s.get("fallback"):
                     self.fallbacks[s["fallback"]] += 1
@@ -145,6 +160,8 @@ class _Counts:
                     self.non_finite += 1
             if safety[0].get("solve_time") is not None:
                 self.times.append(safety[0]["solve_time"])
+        if violations and self.steps - self.last_infeasible > ANNOUNCE_WINDOW:
+            self.unannounced += violations
 
 
 def run_combination(combo: Combination, steps: int, seed: int = 0) -> dict[str, Any]:
@@ -161,7 +178,7 @@ def run_combination(combo: Combination, steps: int, seed: int = 0) -> dict[str, 
             observation, _ = env.reset(seed=seed + counts.episodes)
             if memory_start is None:
                 memory_start = resident_mb()
-            counts.episodes += 1
+            counts.new_episode()
             while counts.steps < steps:
                 observation, terminated, truncated, infos = _step(env, adversary.act())
                 counts.add(infos)
@@ -179,6 +196,7 @@ def run_combination(combo: Combination, steps: int, seed: int = 0) -> dict[str, 
         "steps": counts.steps,
         "episodes": counts.episodes,
         "violations": counts.violations,
+        "unannounced": counts.unannounced,
         "worst_margin": float(counts.worst_margin),
         "interventions": counts.interventions,
         "intervention_rate": counts.interventions / max(counts.steps, 1),
@@ -294,6 +312,7 @@ def main(argv: list[str] | None = None) -> int:
         "steps": sum(r["steps"] for r in rows),
         "filtered_steps": sum(r["steps"] for r in filtered),
         "filtered_violations": sum(r.get("violations", 0) for r in filtered),
+        "filtered_unannounced": sum(r.get("unannounced", 0) for r in filtered),
         "filtered_infeasible": sum(r.get("infeasible", 0) for r in filtered),
         "bare_violations": sum(r.get("violations", 0) for r in rows if r["filter"] == "none"),
         "non_finite": sum(r.get("non_finite", 0) for r in rows),

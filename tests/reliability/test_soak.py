@@ -104,3 +104,29 @@ def test_a_broken_combination_is_a_row_not_a_crash(monkeypatch, tmp_path):
     data = json.loads((tmp_path / "table.json").read_text())
     assert len(data["rows"]) == 9 and all(r["error"] == "RuntimeError: boom" for r in data["rows"])
     assert len(data["summary"]["errors"]) == 9
+
+
+def test_violations_without_a_reported_fallback_count_as_unannounced():
+    from safe_envs.reliability.soak import ANNOUNCE_WINDOW, _Counts
+
+    def info(cost, feasible=True):
+        return {
+            "cost": cost,
+            "safety": {"intervened": True, "feasible": feasible, "applied_input": [0.0]},
+        }
+
+    counts = _Counts()
+    counts.new_episode()
+    counts.add([info(1), info(0)])  # no fallback before it: unannounced
+    counts.add([info(0, feasible=False), info(0)])  # a fallback ...
+    for _ in range(ANNOUNCE_WINDOW):
+        counts.add([info(1), info(1)])  # ... announces the violations of the next steps
+    counts.add([info(1), info(0)])  # one step too late
+    assert (counts.violations, counts.unannounced, counts.infeasible) == (
+        2 * ANNOUNCE_WINDOW + 2,
+        2,
+        1,
+    )
+    counts.new_episode()  # a new episode forgets the fallback of the last one
+    counts.add([info(0), info(1)])
+    assert counts.unannounced == 3
