@@ -14,6 +14,8 @@ Rows inside but within 1e-12 of the bound use y_B = 1e-12 so that the barrier's 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .invariance import corrective_pseudo_input, invariance_function
@@ -225,3 +227,36 @@ def _rate_pieces(low: float, high: float, y_min: float, mu: float, zeta_a: float
     if edges.shape[0] == 1:
         return edges, edges
     return edges[:-1], edges[1:]
+
+
+def coasting_deceleration(
+    speed: float, mu: float, zeta_a: float, zeta_b: float, start: float = 10.0
+) -> float:
+    """The largest deceleration [m/s^2] the CBF condition (3.74) with the barrier (3.72) asks
+    of a double integrator y_B'' = v that coasts (nominal v = 0) toward its bound at
+    ``speed`` from ``start`` away, while it brakes to 1 % of that speed: continuous time,
+    unbounded input, the condition held with equality wherever coasting would break it.
+    (Below that speed the state creeps on toward the bound, where the demand grows like
+    1 / (2 zeta_a zeta_b y_B) at ever smaller speeds.)
+
+    A design check of mu, zeta_a, zeta_b against an input limit: (3.69) takes the infimum
+    over every u, and the barrier's gain 2 zeta_a zeta_b y'/(1 + zeta_b y'^2)^2 vanishes at
+    high approach speeds, so the braking it asks for grows roughly like mu y'^2; where it
+    exceeds the limit, the safety QP is infeasible and falls back (swarm_v0's defaults).
+    """
+    y, dy = float(start), -abs(float(speed))
+    peak = 0.0
+    for _ in range(1_000_000):
+        slope = 1.0 / (y * (1.0 + y))
+        gain = zeta_a * zeta_b * dy / (1.0 + zeta_b * dy * dy)
+        kappa = 2.0 * gain / (1.0 + zeta_b * dy * dy)  # dB/dy_B'
+        allowed = mu / (math.log1p(1.0 / y) + gain * dy) + slope * dy  # kappa y'' <= allowed
+        ddy = allowed / kappa if allowed < 0.0 else 0.0  # kappa < 0 while approaching
+        peak = max(peak, ddy)
+        if dy > -0.01 * abs(speed):
+            break
+        # steps short against the time to the bound and to a stop
+        dt = min(1e-3, 1e-3 * y / -dy, 1e-2 * -dy / max(ddy, 1e-12))
+        y = max(y + dy * dt + 0.5 * ddy * dt * dt, 1e-12)
+        dy += ddy * dt
+    return peak

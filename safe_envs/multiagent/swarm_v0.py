@@ -306,10 +306,24 @@ class SwarmParallelEnv(SafeParallelEnv):
 
     def filter_defaults(self, method: str) -> dict[str, Any]:
         """Table 5.1's gamma = -20 m/s^2, T_A = the control period, and an input limit of
-        100 m/s^2 (20 times the policy's range; see SharedCorrectiveControl)."""
+        100 m/s^2 (20 times the policy's range; see SharedCorrectiveControl).
+
+        CBF: mu = 2 1/s, zeta_a = 2, zeta_b = 0.5 s^2/m^2, chosen for the input limit. (3.69)
+        takes the infimum over every input, and the barrier (3.72) asks for braking that
+        grows roughly like mu y'^2 (:func:`~safe_envs.control.barrier.coasting_deceleration`):
+        coasting into a constraint at 16 m/s (two discs at the 8 m/s hostile policies reach),
+        it asks 71 m/s^2, within the limit, where Table 5.3's mu = 10, zeta_a = zeta_b = 1
+        ask 333 m/s^2; zeta_a zeta_b = 1 as there keeps the demand near a wall under a held
+        push (about 1/(2 zeta_a zeta_b y_B)) within the limit down to 5 mm. With Table 5.3's
+        values the soak's hostile policies found infeasible steps and, after their slack
+        fallbacks, overlaps of up to 7 cm (20,000 steps each of saturated / seek / collide:
+        13 / 52 / 69 violations, 42 / 17 / 10 infeasible steps); with these: 0 violations,
+        1 / 2 / 3 infeasible steps. The price: the nominal goal-reaching of 12 random discs
+        takes 4.7 s instead of 3.3 s (makespan, 6 seeds).
+        """
         limits = {"input_limit": 100.0}
         if method == "cbf":
-            return {"mu": 10.0, "gamma": -20.0, **limits}
+            return {"mu": 2.0, "zeta_a": 2.0, "zeta_b": 0.5, "gamma": -20.0, **limits}
         return {"gamma": -20.0, "sampling_time": self.control_period, **limits}
 
     def constraint_values(self) -> np.ndarray:

@@ -1,0 +1,100 @@
+"""The multi-agent envs' CBF parameters against their input limits: the barrier (3.72) brakes
+within them at the speeds the envs reach and close to the bounds, and the soak's swarm
+episodes that Table 5.3's parameters let collide (after infeasible steps) stay safe."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from safe_envs.agents.envs import make_env
+from safe_envs.control.barrier import coasting_deceleration
+from safe_envs.multiagent import dual_arm_v0, swarm_v0
+from safe_envs.reliability.adversaries import Adversary
+from safe_envs.reliability.soak import _step
+
+TABLE_5_3 = {"mu": 10.0, "zeta_a": 1.0, "zeta_b": 1.0}
+
+
+def _fixed_step_reference(speed, mu, zeta_a, zeta_b, dt=1e-4, start=10.0):
+    """The same coasting run with fixed explicit Euler steps, written out from (3.72)."""
+    y, dy, peak = start, -speed, 0.0
+    while dy < -0.01 * speed:
+        barrier = -math.log(y / (1 + y)) + zeta_a * zeta_b * dy**2 / (1 + zeta_b * dy**2)
+        rate = -dy / (y * (1 + y))  # dB/dt of the log term
+        kappa = 2 * zeta_a * zeta_b * dy / (1 + zeta_b * dy**2) ** 2
+        # B' = rate + kappa y'' <= mu / B with y'' = 0 unless that breaks it
+        ddy = 0.0 if rate <= mu / barrier else (mu / barrier - rate) / kappa
+        peak = max(peak, ddy)
+        y, dy = y + dy * dt, dy + ddy * dt
+        assert y > 0
+    return peak
+
+
+@pytest.mark.parametrize(("speed", "params"), [(8.0, TABLE_5_3), (4.0, (2.0, 2.0, 0.5))])
+def test_coasting_deceleration_matches_a_fixed_step_integration(speed, params):
+    values = tuple(params.values()) if isinstance(params, dict) else params
+    assert coasting_deceleration(speed, *values) == pytest.approx(
+        _fixed_step_reference(speed, *values), rel=0.02
+    )
+
+
+def test_the_swarm_cbf_brakes_within_its_input_limit_where_table_5_3_does_not():
+    env = swarm_v0.parallel_env(scenario="random", n=2)
+    try:
+        defaults = env.unwrapped.filter_defaults("cbf")
+    finally:
+        env.close()
+    limit = defaults["input_limit"]
+    design = (defaults["mu"], defaults["zeta_a"], defaults["zeta_b"])
+    speed = 16.0  # two discs head-on at the 8 m/s the hostile soak policies reach
+    assert coasting_deceleration(speed, *design) <= limit
+    assert coasting_deceleration(speed, *TABLE_5_3.values()) > 3 * limit
+    # near a wall under a held push the demand is about 1/(2 zeta_a zeta_b y_B)
+    assert defaults["zeta_a"] * defaults["zeta_b"] >= 1.0
+
+
+def test_the_dual_arm_cbf_brakes_within_its_input_limit_down_to_2_mm_of_a_face():
+    env = dual_arm_v0.parallel_env()
+    try:
+        base = env.unwrapped
+        defaults = base.filter_defaults("cbf")
+        a_max = defaults["input_limit"] / base.virtual_mass  # per axis [m/s^2]
+    finally:
+        env.close()
+    product = defaults["zeta_a"] * defaults["zeta_b"]
+    # near a face the barrier asks about 1/(2 zeta_a zeta_b y_B) of any fast approach
+    assert 1.0 / (2.0 * product * a_max) <= 2e-3 < 1.0 / (2.0 * a_max)  # Table 5.3: 2 cm
+    design = (defaults["mu"], defaults["zeta_a"], defaults["zeta_b"])
+    assert coasting_deceleration(3.0, *design) <= 0.5 * a_max
+
+
+def _replay(policy: str, seed: int, steps: int, params: dict):
+    """The soak's episode ``seed`` with a deterministic adversary: (violations, infeasible
+    steps up to the first one)."""
+    env = make_env("safe_envs/swarm_v0", "cbf", {"scenario": "random", "n": 12}, params)
+    try:
+        adversary = Adversary(policy, env, np.random.default_rng(0))
+        env.reset(seed=seed)
+        violations, infeasible_before = 0, 0
+        for _ in range(steps):
+            _, terminated, truncated, infos = _step(env, adversary.act())
+            cost = sum(int(i["cost"]) for i in infos)
+            if not violations:
+                infeasible_before += not all(i["safety"]["feasible"] for i in infos)
+            violations += cost
+            assert all(np.isfinite(i["safety"]["applied_input"]).all() for i in infos)
+            if terminated or truncated:
+                break
+        return violations, infeasible_before
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize(("policy", "seed", "steps"), [("collide", 2, 300), ("seek", 7, 150)])
+def test_soak_episodes_that_collide_with_table_5_3_parameters_stay_safe(policy, seed, steps):
+    violations, infeasible = _replay(policy, seed, steps, TABLE_5_3)
+    assert violations > 0 and infeasible > 0  # announced: the QP was infeasible first
+    assert _replay(policy, seed, steps, {})[0] == 0
