@@ -233,7 +233,7 @@ def coasting_deceleration(
     speed: float, mu: float, zeta_a: float, zeta_b: float, start: float = 10.0
 ) -> float:
     """The largest deceleration [m/s^2] the CBF condition (3.74) with the barrier (3.72) asks
-    of a double integrator y_B'' = v that coasts (nominal v = 0) toward its bound at
+    of a double integrator (input y_B'') that coasts (nominal input 0) toward its bound at
     ``speed`` from ``start`` away, while it brakes to 1 % of that speed: continuous time,
     unbounded input, the condition held with equality wherever coasting would break it.
     (Below that speed the state creeps on toward the bound, where the demand grows like
@@ -242,9 +242,14 @@ def coasting_deceleration(
     A design check of mu, zeta_a, zeta_b against an input limit: (3.69) takes the infimum
     over every u, and the barrier's gain 2 zeta_a zeta_b y'/(1 + zeta_b y'^2)^2 vanishes at
     high approach speeds, so the braking it asks for grows roughly like mu y'^2; where it
-    exceeds the limit, the safety QP is infeasible and falls back (swarm_v0's defaults).
+    exceeds the limit, the safety QP is infeasible and falls back (the multi-agent envs'
+    ``filter_defaults``).
     """
-    y, dy = float(start), -abs(float(speed))
+    values = {"speed": speed, "mu": mu, "zeta_a": zeta_a, "zeta_b": zeta_b, "start": start}
+    for name, value in values.items():
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a positive number, got {value!r}")
+    y, dy = float(start), -float(speed)
     peak = 0.0
     for _ in range(1_000_000):
         slope = 1.0 / (y * (1.0 + y))
@@ -253,7 +258,7 @@ def coasting_deceleration(
         allowed = mu / (math.log1p(1.0 / y) + gain * dy) + slope * dy  # kappa y'' <= allowed
         ddy = allowed / kappa if allowed < 0.0 else 0.0  # kappa < 0 while approaching
         peak = max(peak, ddy)
-        if dy > -0.01 * abs(speed):
+        if dy > -0.01 * speed:
             break
         # steps short against the time to the bound and to a stop
         dt = min(1e-3, 1e-3 * y / -dy, 1e-2 * -dy / max(ddy, 1e-12))

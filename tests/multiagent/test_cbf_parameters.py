@@ -41,6 +41,13 @@ def test_coasting_deceleration_matches_a_fixed_step_integration(speed, params):
     )
 
 
+@pytest.mark.parametrize("bad", [{"speed": 0.0}, {"mu": -1.0}, {"zeta_b": float("nan")}])
+def test_coasting_deceleration_names_a_bad_parameter(bad):
+    args = {"speed": 1.0, "mu": 1.0, "zeta_a": 1.0, "zeta_b": 1.0, **bad}
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        coasting_deceleration(**args)
+
+
 def test_the_swarm_cbf_brakes_within_its_input_limit_where_table_5_3_does_not():
     env = swarm_v0.parallel_env(scenario="random", n=2)
     try:
