@@ -14,6 +14,7 @@ from safe_envs.control.barrier import coasting_deceleration
 from safe_envs.multiagent import dual_arm_v0, swarm_v0
 from safe_envs.reliability.adversaries import Adversary
 from safe_envs.reliability.soak import _step
+from safe_envs.wrappers import SharedSafetyFilter
 
 TABLE_5_3 = {"mu": 10.0, "zeta_a": 1.0, "zeta_b": 1.0}
 
@@ -105,3 +106,32 @@ def test_soak_episodes_that_collide_with_table_5_3_parameters_stay_safe(policy, 
     violations, infeasible = _replay(policy, seed, steps, TABLE_5_3)
     assert violations > 0 and infeasible > 0  # announced: the QP was infeasible first
     assert _replay(policy, seed, steps, {})[0] == 0
+
+
+def _first_step_into_the_wall(method: str) -> float:
+    """swarm_v0's random layout of seed 91 starts disc 11 at rest 26 um below the upper wall;
+    every disc is pushed up at full action for one step. h of that wall after it."""
+    env = SharedSafetyFilter(swarm_v0.parallel_env(scenario="random", n=12), method=method)
+    try:
+        env.reset(seed=91)
+        wall = env.unwrapped.constraint_values()[113]
+        assert -3e-5 < wall < 0  # the start the soak found
+        _, _, _, _, infos = env.step({a: np.array([0.0, 1.0]) for a in env.possible_agents})
+        assert all(i["safety"]["feasible"] for i in infos.values())
+        return env.unwrapped.constraint_values()[113]
+    finally:
+        env.close()
+
+
+def test_invariance_keeps_a_disc_at_rest_next_to_a_wall_inside():
+    assert _first_step_into_the_wall("invariance") <= 1e-9  # the walls' tolerance
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="open: (3.72)'s input gain vanishes at y_B' = 0, so the CBF condition at t_k leaves "
+    "the input free for a disc at rest and the held push crosses the wall by 2.2e-4 m "
+    "(docs/reliability.md, finding 4)",
+)
+def test_cbf_keeps_a_disc_at_rest_next_to_a_wall_inside():
+    assert _first_step_into_the_wall("cbf") <= 1e-9
