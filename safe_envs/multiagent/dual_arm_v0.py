@@ -537,28 +537,25 @@ class DualArmParallelEnv(SafeParallelEnv):
         }
 
     def filter_defaults(self, method: str) -> dict[str, Any]:
-        """Table 5.3: gamma = -1.8 m/s^2; CBF mu = 10 1/s, with zeta_a = zeta_b = sqrt(10)
-        (Table 5.3: 1) for the input limit below.
+        """Table 5.3: gamma = -1.8 m/s^2 (at 1 kHz); CBF mu = 10 1/s, zeta_a = zeta_b = 1.
 
-        CBF also gets an input limit of 10 x ``max_force`` per component: the input gain of
-        the barrier (3.72) vanishes at high approach speeds, and without a bound hostile
-        policies drove the virtual masses off without limit (soak: worst h 3e8 m in 15,151
-        steps); with it, 26 slack fallbacks and no violation in the same run. Near a bound
-        the barrier asks for about 1 / (2 zeta_a zeta_b y_B) of braking from any approach
-        faster than about mu y_B / B (:func:`~safe_envs.control.barrier.coasting_deceleration`
-        for the braking from speed), so with Table 5.3's zeta_a zeta_b = 1 and 300 N on 12 kg
-        an approach within 2 cm of a box face faster than about mu y_B / B (2 cm/s at 1 cm)
-        asked for more than the limit (the thesis ran at 1 kHz without one): the nominal
-        crossing with the human's pushes needed a slack fallback 8.5 mm from the left arm's
-        lower z face, approaching at 4.8 cm/s (433 N asked). zeta_a zeta_b = 10 moves that
-        to 2 mm; the braking from speed stays below 10 m/s^2 up to 3 m/s. 20,000 steps,
-        saturated / collide, before -> after: 79 / 10 -> 25 / 0 infeasible steps, no
-        violation either way.
+        CBF also gets an input limit of 20 x ``max_force`` per component (600 N). Without a
+        bound hostile policies drove the virtual masses off without limit (soak: worst h 3e8
+        m in 15,151 steps): the input gain of the barrier (3.72) vanishes at high approach
+        speeds. The bound's size: near a bound (3.72) asks for about 1 / (2 zeta_a zeta_b
+        y_B) of braking from any approach faster than about mu y_B / B
+        (:func:`~safe_envs.control.barrier.coasting_deceleration` for the braking from
+        speed), so with 10 x ``max_force`` (25 m/s^2 on 12 kg) every such approach within
+        2 cm of a box face was infeasible (the thesis ran at 1 kHz without a bound): the
+        nominal crossing with the human's pushes needed a slack fallback 8.5 mm from the
+        left arm's lower z face, approaching at 4.8 cm/s (433 N asked). 600 N moves that to
+        1 cm. Raising zeta_a zeta_b instead (sqrt(10) each) kept the crossing feasible too,
+        but the soak's saturated policy then found 116 violations (worst 1.5 cm, after slack
+        fallbacks) in 144,927 steps, where Table 5.3's values had none.
         """
         if method == "cbf":
-            limit = 10.0 * self.max_force
-            zeta = math.sqrt(10.0)
-            return {"mu": 10.0, "zeta_a": zeta, "zeta_b": zeta, "gamma": -1.8, "input_limit": limit}
+            limit = 20.0 * self.max_force
+            return {"mu": 10.0, "zeta_a": 1.0, "zeta_b": 1.0, "gamma": -1.8, "input_limit": limit}
         return {"gamma": -1.8}
 
     # ------------------------------------------------------------------ simulation
