@@ -537,25 +537,26 @@ class DualArmParallelEnv(SafeParallelEnv):
         }
 
     def filter_defaults(self, method: str) -> dict[str, Any]:
-        """Table 5.3: gamma = -1.8 m/s^2 (at 1 kHz); CBF mu = 10 1/s, zeta_a = zeta_b = 1.
+        """Table 5.3: gamma = -1.8 m/s^2 (at 1 kHz); CBF zeta_a = zeta_b = 1, with mu = 5 1/s
+        (Table 5.3: 10) for the input limit below.
 
-        CBF also gets an input limit of 20 x ``max_force`` per component (600 N). Without a
-        bound hostile policies drove the virtual masses off without limit (soak: worst h 3e8
-        m in 15,151 steps): the input gain of the barrier (3.72) vanishes at high approach
-        speeds. The bound's size: near a bound (3.72) asks for about 1 / (2 zeta_a zeta_b
-        y_B) of braking from any approach faster than about mu y_B / B
-        (:func:`~safe_envs.control.barrier.coasting_deceleration` for the braking from
-        speed), so with 10 x ``max_force`` (25 m/s^2 on 12 kg) every such approach within
-        2 cm of a box face was infeasible (the thesis ran at 1 kHz without a bound): the
-        nominal crossing with the human's pushes needed a slack fallback 8.5 mm from the
-        left arm's lower z face, approaching at 4.8 cm/s (433 N asked). 600 N moves that to
-        1 cm. Raising zeta_a zeta_b instead (sqrt(10) each) kept the crossing feasible too,
-        but the soak's saturated policy then found 116 violations (worst 1.5 cm, after slack
-        fallbacks) in 144,927 steps, where Table 5.3's values had none.
+        CBF also gets an input limit of 10 x ``max_force`` per component: the input gain of
+        the barrier (3.72) vanishes at high approach speeds, and without a bound hostile
+        policies drove the virtual masses off without limit (soak: worst h 3e8 m in 15,151
+        steps); with it, 26 slack fallbacks and no violation in the same run. Near a bound
+        (3.72) asks for about 1 / (2 zeta_a zeta_b y_B) of braking from any approach faster
+        than about mu y_B / B, and under a held push the barrier lets the state creep toward
+        its bound (B^2 grows like 2 mu t at most, (3.69)): with mu = 10 the thesis's crossing,
+        whose left reference dips 4 cm below the box, crept to 8.5 mm of the lower z face
+        with the human's pushes and asked 433 N there (300 N allowed: a slack fallback). With
+        mu = 5 it stays 1.2 cm from every face and every step is feasible. Tried and
+        rejected (soak, 144,927 steps): zeta_a = zeta_b = sqrt(10), 116 violations under the
+        saturated policy; an input limit of 20 x ``max_force``, 43 violations (worst 2.3 cm)
+        under 80 N pushes, both after slack fallbacks, where Table 5.3's values had none.
         """
         if method == "cbf":
-            limit = 20.0 * self.max_force
-            return {"mu": 10.0, "zeta_a": 1.0, "zeta_b": 1.0, "gamma": -1.8, "input_limit": limit}
+            limit = 10.0 * self.max_force
+            return {"mu": 5.0, "zeta_a": 1.0, "zeta_b": 1.0, "gamma": -1.8, "input_limit": limit}
         return {"gamma": -1.8}
 
     # ------------------------------------------------------------------ simulation

@@ -64,20 +64,18 @@ def test_the_swarm_cbf_brakes_within_its_input_limit_where_table_5_3_does_not():
     assert defaults["zeta_a"] * defaults["zeta_b"] >= 1.0
 
 
-def test_the_dual_arm_cbf_input_limit_leaves_1_cm_of_a_face_where_its_demand_exceeds_it():
+def test_the_dual_arm_cbf_brakes_within_its_input_limit():
     env = dual_arm_v0.parallel_env()
     try:
         base = env.unwrapped
         defaults = base.filter_defaults("cbf")
         a_max = defaults["input_limit"] / base.virtual_mass  # per axis [m/s^2]
-        before = 10.0 * base.max_force / base.virtual_mass
     finally:
         env.close()
-    product = defaults["zeta_a"] * defaults["zeta_b"]
-    # near a face the barrier asks about 1/(2 zeta_a zeta_b y_B) of any fast approach
-    assert 1.0 / (2.0 * product * a_max) <= 0.01 < 1.0 / (2.0 * product * before)
     design = (defaults["mu"], defaults["zeta_a"], defaults["zeta_b"])
     assert coasting_deceleration(3.0, *design) <= 0.5 * a_max
+    # Table 5.3's mu = 10 asks twice as much from speed (and creeps twice as fast)
+    assert coasting_deceleration(3.0, *TABLE_5_3.values()) > coasting_deceleration(3.0, *design)
 
 
 def _replay(policy: str, seed: int, steps: int, params: dict):
