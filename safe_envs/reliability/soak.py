@@ -22,9 +22,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
+import sys
 import time
 from collections import Counter
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
@@ -264,13 +265,25 @@ def run_soak(
             rows.append(_job(combo, per, seed))
             done(rows[-1])
         return rows
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-        futures = {pool.submit(_job, combo, per, seed): k for k, combo in enumerate(grid)}
+    # multiprocessing's Pool, not ProcessPoolExecutor: leaving the block (done, Ctrl-C, or
+    # SIGTERM through main) terminates the workers, where an executor's workers would run
+    # their combination (up to an hour in the long run) to its end after the parent died.
+    with get_context("spawn").Pool(workers) as pool:
         rows = [None] * len(grid)
-        for future in as_completed(futures):
-            rows[futures[future]] = future.result()
-            done(rows[futures[future]])
+        jobs = [(k, combo, per, seed) for k, combo in enumerate(grid)]
+        for k, row in pool.imap_unordered(_indexed_job, jobs):
+            rows[k] = row
+            done(row)
         return rows
+
+
+def _indexed_job(job: tuple[int, Combination, int, int]) -> tuple[int, dict[str, Any]]:
+    k, combo, steps, seed = job
+    return k, _job(combo, steps, seed)
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -302,9 +315,17 @@ def main(argv: list[str] | None = None) -> int:
             partial.write(json.dumps(row) + "\n")
             partial.flush()
 
-        rows = run_soak(
-            args.steps, args.workers, args.seed, envs, args.filters, args.policies, on_row=keep
-        )
+        # `kill` (SIGTERM) stops like Ctrl-C: the workers end, the finished rows stay.
+        previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+        try:
+            rows = run_soak(
+                args.steps, args.workers, args.seed, envs, args.filters, args.policies, on_row=keep
+            )
+        except KeyboardInterrupt:
+            print(f"soak: interrupted; finished rows in {args.out / 'rows.jsonl'}", file=sys.stderr)
+            return 130
+        finally:
+            signal.signal(signal.SIGTERM, previous)
     wall = time.perf_counter() - start
     table = markdown_table(rows, COLUMNS)
     filtered = [r for r in rows if r["filter"] != "none"]

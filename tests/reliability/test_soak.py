@@ -5,6 +5,11 @@ the same scenarios bare do violate."""
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 
@@ -130,3 +135,48 @@ def test_violations_without_a_reported_fallback_count_as_unannounced():
     counts.new_episode()  # a new episode forgets the fallback of the last one
     counts.add([info(0), info(1)])
     assert counts.unannounced == 3
+
+
+def _descendants(pid: int) -> set[int]:
+    """Every process below ``pid`` (Linux /proc)."""
+    found, todo = set(), [pid]
+    while todo:
+        parent = todo.pop()
+        for task in Path(f"/proc/{parent}/task").glob("*"):
+            try:
+                children = (task / "children").read_text().split()
+            except OSError:
+                continue
+            for child in map(int, children):
+                if child not in found:
+                    found.add(child)
+                    todo.append(child)
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
+def test_sigterm_ends_the_soak_and_its_workers(tmp_path):
+    """`kill` of a long multi-worker soak ends its workers too (they used to run their
+    combination to its end), keeps the finished rows and exits with 130."""
+    command = [sys.executable, "-m", "safe_envs.reliability.soak", "--steps", "10000000"]
+    command += ["--envs", "SafeCartPole-v0", "--workers", "2", "--out", str(tmp_path)]
+    soak = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while len(workers := _descendants(soak.pid)) < 2 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert len(workers) >= 2, "the soak started no workers"
+        time.sleep(2.0)  # inside their combinations
+        soak.send_signal(signal.SIGTERM)
+        _, stderr = soak.communicate(timeout=60)
+    finally:
+        if soak.poll() is None:
+            soak.kill()
+    assert soak.returncode == 130 and "interrupted" in stderr
+    deadline = time.monotonic() + 30
+    while (alive := {p for p in workers if Path(f"/proc/{p}").exists()}) and (
+        time.monotonic() < deadline
+    ):
+        time.sleep(0.2)
+    assert not alive, f"workers {sorted(alive)} outlived the soak"
+    assert (tmp_path / "rows.jsonl").exists()
