@@ -2,9 +2,10 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from scipy.optimize import linprog
 
 from safe_envs.control import Projector
 from safe_envs.control.qp import solve_dense_qp
@@ -26,6 +27,22 @@ def problems(draw, max_m=5, max_rows=8):
     return G, g, u_no
 
 
+def knife_edge(G, g, u_no) -> bool:
+    """Whether the feasible set is too thin for any solver to resolve: no ball of radius
+    1e-6 (relative to the box searched) fits inside it within a box around the data. Such
+    sets come from nearly opposite rows (e.g. u_1 <= 0 and -u_1 + 1.5e-9 u_2 <= -1.5e-9, a
+    wedge 1.5e-9 |u_2| wide); a solver may call them infeasible, and the projector's slack
+    fallback (reported) is then the documented answer."""
+    R = 1e3 * (1.0 + np.abs(g).max() + np.abs(u_no).max())
+    m = G.shape[1]
+    cost = np.zeros(m + 1)
+    cost[-1] = -1.0  # maximize the radius t of a ball inside G u <= g
+    A = np.hstack((G, np.linalg.norm(G, axis=1, keepdims=True)))
+    bounds = [(-R, R)] * m + [(0, R)]
+    result = linprog(cost, A_ub=A, b_ub=g, bounds=bounds, method="highs")
+    return result.status == 0 and -result.fun <= 1e-6 * (1.0 + R)
+
+
 def reference_solution(G, g, u_no):
     """Independent KKT-checked reference from quadprog through qpsolvers."""
     u, _ = solve_dense_qp(np.eye(len(u_no)), -u_no, G, g, solver="quadprog")
@@ -37,8 +54,10 @@ def reference_solution(G, g, u_no):
 def test_output_satisfies_every_condition_when_feasible(problem):
     G, g, u_no = problem
     result = Projector(len(u_no)).project(u_no, G, g)
-    assert result.feasible
     assert np.isfinite(result.u).all()
+    if not result.feasible:
+        assert knife_edge(G, g, u_no), "a feasible set with room inside reported infeasible"
+        return
     assert (G @ result.u - g <= 1e-9 * (1 + np.abs(g) + np.abs(G) @ np.abs(result.u))).all()
 
 
@@ -52,13 +71,23 @@ def test_admissible_nominal_passes_unchanged(problem):
     assert np.array_equal(result.u, u_no)
 
 
+KNIFE_EDGE = (
+    np.array([[1.0, 0.0], [1.0, 1.0], [-1.0, 1.51261916e-09], [1.0, 0.0]]),
+    np.array([0.0, 0.0, -1.51261916e-09, 0.0]),
+    np.zeros(2),
+)  # found by hypothesis: DAQP and quadprog call it infeasible
+
+
 @settings(max_examples=200, deadline=None)
 @given(problems())
+@example(KNIFE_EDGE)
 def test_analytic_and_qp_answers_agree(problem):
     G, g, u_no = problem
     analytic = Projector(len(u_no), analytic=True).project(u_no, G, g)
     qp = Projector(len(u_no), analytic=False).project(u_no, G, g)
-    assert analytic.feasible and qp.feasible
+    if not (analytic.feasible and qp.feasible):
+        assert knife_edge(G, g, u_no), "a feasible set with room inside reported infeasible"
+        return
     scale = 1.0 + np.abs(u_no).max()
     np.testing.assert_allclose(analytic.u, qp.u, atol=1e-8 * scale)
     # quadprog (the independent reference) can cycle on degenerate data with denormal-sized
