@@ -39,6 +39,7 @@ from .projection import Projection, Projector
 from .report import FilterReport
 from .rows import ConstraintRows
 from .sampled import adapted_gamma, max_invariance_over_interval
+from .sampled_barrier import HeldBarrierRows
 
 METHODS = ("invariance", "cbf")
 _EMPTY_INT = np.zeros(0, dtype=np.int64)
@@ -269,10 +270,18 @@ class CorrectiveControl:
                         0,
                     )
 
-        if self.sampling_time is not None and phi is not None:
-            return self._sampled(
-                u_no, rows, C, phi, p, (fixed_G, fixed_g, fixed_C), values, outside, barrier_owner
+        ends = None
+        if self.sampling_time is not None and p.any_barrier:
+            # Exact CBF rows hold (3.74) at t_k + T too; robust / probabilistic ones keep
+            # (4.18) / (4.25) at t_k (their worst instances are not one chain to propagate).
+            sel = slice(None) if p.all_barrier else p.barrier
+            skip = None if U is None else U.uncertain()[sel]
+            ends = HeldBarrierRows(
+                D[sel], r[sel], p.mu[sel], p.zeta_a[sel], p.zeta_b[sel], self.sampling_time, skip
             )
+        fixed = (fixed_G, fixed_g, fixed_C)
+        if self.sampling_time is not None and phi is not None:
+            return self._sampled(u_no, rows, C, phi, p, fixed, values, outside, barrier_owner, ends)
 
         if phi is None:
             active = p.none
@@ -282,18 +291,65 @@ class CorrectiveControl:
                 active &= ~p.barrier
         if active.any():
             z_c = corrective_pseudo_input(phi[active], D[active], r[active], p.gamma[active])
-            G, g, G_abs = _stack(
-                [a[active], *fixed_G],
-                [z_c - b[active], *fixed_g],
-                self.input_dim,
-                None if C is None else [C[active], *fixed_C],
-            )
+            own = ([a[active]], [z_c - b[active]], None if C is None else [C[active]])
         else:
-            G, g, G_abs = _stack(fixed_G, fixed_g, self.input_dim, fixed_C)
-        proj = self.projector.project(u_no, G, g, G_abs)
-        return proj.u, self._report(u_no, proj, active, values, rows, outside, 1, p, barrier_owner)
+            own = ([], [], None if C is None else [])
+        proj, barrier_owner, count = self._project(u_no, own, fixed, rows, p, barrier_owner, ends)
+        report = self._report(u_no, proj, active, values, rows, outside, count, p, barrier_owner)
+        return proj.u, _with_limits(report, p, ends)
 
-    def _sampled(self, u_no, rows, C, phi, p, fixed, values, outside, barrier_owner=None):
+    def _project(self, u_no, own, fixed, rows, p, barrier_owner, ends):
+        """Project onto the invariance conditions ``own`` and the ``fixed`` ones.
+
+        With ``ends`` (:class:`~.sampled_barrier.HeldBarrierRows`, CBF rows in sampled time)
+        the projection is repeated while the held input of a CBF row breaks (3.74) at
+        t_k + T, each time with the new limits z_i <= z^*_i after that row's own
+        conditions. Returns ``(projection, barrier_owner, projections)``.
+        """
+        fixed_G, fixed_g, fixed_C = fixed
+        G_own, g_own, C_own = own
+        count = 0
+        while True:
+            if ends is not None and ends.limited.any():
+                extra_G, extra_g, extra_owner = self._limit_conditions(rows, p, ends)
+                G_parts = [*G_own, fixed_G[0], extra_G, *fixed_G[1:]]
+                g_parts = [*g_own, fixed_g[0], extra_g, *fixed_g[1:]]
+                C_parts = None if C_own is None else [*C_own, fixed_C[0], None, *fixed_C[1:]]
+                base = np.arange(p.barrier_count) if barrier_owner is None else barrier_owner
+                owner = np.concatenate((base, extra_owner))
+            else:
+                G_parts, g_parts = [*G_own, *fixed_G], [*g_own, *fixed_g]
+                C_parts = None if C_own is None else [*C_own, *fixed_C]
+                owner = barrier_owner
+            G, g, G_abs = _stack(G_parts, g_parts, self.input_dim, C_parts)
+            proj = self.projector.project(u_no, G, g, G_abs)
+            count += 1
+            if ends is None or not ends.grow(self._held_pseudo_input(rows, p, proj.u)):
+                return proj, owner, count
+
+    def _held_pseudo_input(self, rows, p, u) -> np.ndarray:
+        """z of the CBF rows under u, the larger of t_k and t_k + T for rows with rates."""
+        sel = slice(None) if p.all_barrier else p.barrier
+        z = rows.a[sel] @ u + rows.b[sel]
+        if rows.rate_a is not None:
+            z = np.maximum(z, z + self.sampling_time * (rows.rate_a[sel] @ u + rows.rate_b[sel]))
+        return z
+
+    def _limit_conditions(self, rows, p, ends):
+        """z_i <= z^*_i for the limited CBF rows, at t_k and (rows with rates) t_k + T."""
+        sel = slice(None) if p.all_barrier else p.barrier
+        index = np.flatnonzero(ends.limited)
+        a, b, limit = rows.a[sel][index], rows.b[sel][index], ends.limit[index]
+        if rows.rate_a is None:
+            return a, limit - b, index
+        T = self.sampling_time
+        rate_a, rate_b = rows.rate_a[sel][index], rows.rate_b[sel][index]
+        moving = (rate_a != 0).any(axis=1) | (rate_b != 0)
+        G = np.concatenate((a, a[moving] + T * rate_a[moving]))
+        g = np.concatenate((limit - b, limit[moving] - b[moving] - T * rate_b[moving]))
+        return G, g, np.concatenate((index, index[moving]))
+
+    def _sampled(self, u_no, rows, C, phi, p, fixed, values, outside, barrier_owner, ends):
         """Algorithm 1: grow B_max until the extended active set (3.52) stops changing.
 
         With uncertainty bounds the chain is the worst instance and z its worst pseudo input
@@ -311,8 +367,11 @@ class CorrectiveControl:
         (SafeReach-v0 under a saturated policy: the hand sphere entered by 1.44 mm, above its
         1 mm tolerance, with every step feasible). Rows without rates (or with zero rates)
         get exactly the conditions they had before.
+
+        CBF rows among them (Remark 3.15) keep their limits of :mod:`.sampled_barrier`
+        (``ends``) through every projection.
         """
-        fixed_G, fixed_g, fixed_C = fixed
+        fixed_G = fixed[0]
         D, r, a, b = rows.derivatives, rows.relative_degree, rows.a, rows.b
         T = self.sampling_time
         rate_a, rate_b = rows.rate_a, rows.rate_b
@@ -321,14 +380,14 @@ class CorrectiveControl:
             moving = (rate_a != 0).any(axis=1) | (rate_b != 0)
             if not moving.any():
                 moving = None
-        m = self.input_dim
         if fixed_G or not self.projector.within_bounds(u_no):
-            G, g, G_abs = _stack(fixed_G, fixed_g, m, fixed_C)
-            proj = self.projector.project(u_no, G, g, G_abs)
-            iterations = 1
+            none = ([], [], None if C is None else [])
+            proj, conditions_owner, iterations = self._project(
+                u_no, none, fixed, rows, p, barrier_owner, ends
+            )
         else:
             proj = Projection(u_no.copy(), "nominal", True)
-            iterations = 0
+            iterations, conditions_owner = 0, barrier_owner
         grown = False
         b_max = np.zeros(rows.a.shape[0], dtype=bool)
         z_c = np.empty(rows.a.shape[0])
@@ -366,17 +425,14 @@ class CorrectiveControl:
                 owner = np.concatenate((np.flatnonzero(b_max), np.flatnonzero(end)))
             else:
                 owner = None
-            G, g, G_abs = _stack(
-                [*G_rows, *fixed_G],
-                [*g_rows, *fixed_g],
-                m,
-                None if C_rows is None else [*C_rows, *fixed_C],
+            proj, conditions_owner, count = self._project(
+                u_no, (G_rows, g_rows, C_rows), fixed, rows, p, barrier_owner, ends
             )
-            proj = self.projector.project(u_no, G, g, G_abs)
-            iterations += 1
-        return proj.u, self._report(
-            u_no, proj, b_max, values, rows, outside, iterations, p, barrier_owner, owner
+            iterations += count
+        report = self._report(
+            u_no, proj, b_max, values, rows, outside, iterations, p, conditions_owner, owner
         )
+        return proj.u, _with_limits(report, p, ends)
 
     def _report(
         self,
@@ -455,6 +511,17 @@ class _RowParameters:
     barrier_count: int
     all_barrier: bool
     none: np.ndarray  # read-only all-False mask, shared by reports
+
+
+def _with_limits(report: FilterReport, p: _RowParameters, ends) -> FilterReport:
+    """The report with the sampled-time CBF limits of ``ends`` per row (if any)."""
+    if ends is not None:
+        if p.all_barrier:
+            report.limits = ends.limit
+        else:
+            report.limits = np.full(p.barrier.shape[0], np.inf)
+            report.limits[p.barrier] = ends.limit
+    return report
 
 
 def _require_finite(total) -> None:

@@ -31,7 +31,11 @@ class FilterReport:
             -1 stands for the boundedness condition of Theorem 3.3.
         outside: ``(l,)`` mask of CBF rows outside the admissible set, which carry the
             invariance recovery condition instead of the barrier condition.
-        iterations: projections solved (Algorithm 1 may need several).
+        iterations: projections solved (Algorithm 1 may need several, and so may CBF rows
+            in sampled time).
+        limits: ``(l,)`` CBF rows in sampled time: the limit z^*_i of the rows whose held
+            pseudo input needed one (:mod:`.sampled_barrier`), +inf for the other rows; None
+            without sampled-time CBF rows.
     """
 
     active: np.ndarray
@@ -47,6 +51,7 @@ class FilterReport:
     violated: np.ndarray
     outside: np.ndarray
     iterations: int
+    limits: np.ndarray | None = None
 
     @property
     def active_count(self) -> int:

@@ -74,6 +74,16 @@ class UncertaintyBounds:
             raise ValueError("a_abs_max must be non-negative")
         return UncertaintyBounds(lo, hi, a_abs, b_min, b_max)
 
+    def uncertain(self) -> np.ndarray:
+        """``(l,)`` rows with any non-zero bound."""
+        return (
+            (self.derivative_min != 0).any(axis=1)
+            | (self.derivative_max != 0).any(axis=1)
+            | (self.a_abs_max != 0).any(axis=1)
+            | (self.b_min != 0)
+            | (self.b_max != 0)
+        )
+
     def subset(self, mask) -> UncertaintyBounds:
         return UncertaintyBounds(
             self.derivative_min[mask],

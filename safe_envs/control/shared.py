@@ -60,6 +60,7 @@ from .invariance import corrective_pseudo_input, invariance_function
 from .planar import project_polygons
 from .projection import Projector
 from .sampled import max_invariance_over_interval
+from .sampled_barrier import HeldBarrierRows
 from .sharing import AFFECTED_TOLERANCE, check_priorities
 from .traps import (
     TrapState,
@@ -104,6 +105,9 @@ class SharedReport:
         joint: ``(n,)`` agents whose inputs come from the joint projection of their
             emergency community after Algorithm 2 left one of them trapped (then ``trapped``
             is False for them and ``trapped_before`` True).
+        limits: ``(l,)`` CBF rows in sampled time: the limit z^*_i of the rows whose held
+            pseudo input needed one (:mod:`.sampled_barrier`), +inf for the others; None
+            otherwise.
     """
 
     values: np.ndarray
@@ -125,6 +129,7 @@ class SharedReport:
     rounds: int = 0
     iterations: int = 1
     joint: np.ndarray | None = None
+    limits: np.ndarray | None = None
 
     @property
     def intervened(self) -> np.ndarray:
@@ -183,7 +188,8 @@ class SharedCorrectiveControl:
         gamma, mu, zeta_a, zeta_b: the single-agent parameters (see
             :class:`~.corrective.CorrectiveControl`), a number or a mapping from constraint
             group to number.
-        sampling_time: T_A for the sampled-time invariance control of sec. 3.2.2.
+        sampling_time: T_A for the sampled-time invariance control of sec. 3.2.2; CBF rows
+            then also hold (3.74) at the end of the interval (:mod:`.sampled_barrier`).
         trap_handling: re-assign communities by Algorithm 2 when an agent is trapped
             (distributed sharing; traps are detected and reported either way).
         hold_communities: keep the communities Algorithm 2 assigned in the next steps, for
@@ -322,7 +328,9 @@ class SharedCorrectiveControl:
             solution = state.solve(conditions)
             excess = np.einsum("lkm,lkm->l", conditions.blocks, u_no[state.safe]) - g
             active = excess > self.tolerance * (1.0 + np.abs(g))
-            return solution.u, state.report(solution, barrier, active, 1)
+            if self.sampling_time is None:
+                return solution.u, state.report(solution, barrier, active, 1)
+            return self._held_barrier(state, conditions, solution, barrier, active)
 
         if self.sampling_time is None:
             active = phi >= 0
@@ -337,6 +345,47 @@ class SharedCorrectiveControl:
         return self._sampled(state, phi, gamma)
 
     # ------------------------------------------------------------------ internals
+    def _held_barrier(self, state: _StepState, conditions, solution, barrier, active):
+        """CBF rows in sampled time (:mod:`.sampled_barrier`): solve again while a row's held
+        pseudo input breaks (3.74) at t_k + T, with the limits z_i <= z^*_i added (at both
+        ends of the interval for rows with rates)."""
+        rows, T = state.rows, self.sampling_time
+        groups = rows.groups
+        ends = HeldBarrierRows(
+            rows.derivatives,
+            rows.relative_degree,
+            self._per_row("mu", groups),
+            self._per_row("zeta_a", groups),
+            self._per_row("zeta_b", groups),
+            T,
+        )
+        iterations = 1
+        while ends.grow(_interval_pseudo_input(rows, solution.u, T)):  # once per row at most
+            index = np.flatnonzero(ends.limited)
+            blocks, g = [rows.a[index]], [ends.limit[index] - rows.b[index]]
+            owners = [index]
+            if rows.rate_a is not None:
+                moving = index[
+                    (rows.rate_a[index] != 0).any(axis=(1, 2)) | (rows.rate_b[index] != 0)
+                ]
+                blocks.append(rows.a[moving] + T * rows.rate_a[moving])
+                g.append(ends.limit[moving] - rows.b[moving] - T * rows.rate_b[moving])
+                owners.append(moving)
+            owner = np.concatenate(owners)
+            limits = _Conditions(
+                np.concatenate([conditions.blocks, *blocks]),
+                np.concatenate((conditions.agents, rows.agents[owner])),
+                np.concatenate([conditions.g, *g]),
+                np.concatenate((conditions.row, owner)),
+            )
+            solution = state.solve(limits)
+            iterations += 1
+        nominal = rows.residual(state.u_no) + rows.b
+        active = active | (ends.limited & (nominal > ends.limit))
+        report = state.report(solution, barrier, active, iterations)
+        report.limits = ends.limit
+        return solution.u, report
+
     def _sampled(self, state: _StepState, phi: np.ndarray, gamma: np.ndarray):
         """Algorithm 1 on the stacked input: grow B_max until no row can become active.
 

@@ -42,8 +42,10 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             mapping from constraint group to ``"invariance"`` / ``"cbf"`` to mix both per
             constraint (Remark 3.15).
         sampled: invariance rows use the sampled-time conditions of sec. 3.2.2 with
-            T_A = the env's control period (True) or the continuous switching law of
-            sec. 3.1 (False, for comparison: it chatters and may overshoot between samples).
+            T_A = the env's control period, and CBF rows also hold (3.74) at the end of each
+            interval (:mod:`~safe_envs.control.sampled_barrier`) (True); or the
+            continuous-time laws at the sampling instants (False, for comparison: invariance
+            control chatters, and both may overshoot between samples).
         record_time: put the wall-clock ``solve_time`` into ``info["safety"]``. Timings
             differ from run to run, so turn it off where infos must repeat exactly (e.g.
             Gymnasium's ``check_env`` compares the infos of two identical steps).

@@ -48,7 +48,10 @@ class SharedSafetyFilter(BaseParallelWrapper):
             or ``"cbf"`` (sec. 3.3).
         sharing: ``"distributed"`` (Theorem 5.1, with priorities), ``"centralized"``
             (sec. 5.1.1) or ``"independent"`` (every agent enforces every constraint alone).
-        sampled: invariance control in sampled time with T_A = the env's control period.
+        sampled: sampled time with T_A = the env's control period: the sampled-time
+            invariance control of sec. 3.2.2, and CBF rows that also hold (3.74) at the end of
+            each interval (:mod:`~safe_envs.control.sampled_barrier`); False for the
+            continuous-time laws evaluated at the sampling instants.
         communities: how priorities map to priority communities (Def. 5.2): None -- every
             distinct priority value is its own community (the lowest evades alone);
             ``"shared"`` -- one community, the effort is split by the weights (5.6); or the
@@ -128,7 +131,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
             priority_communities(np.ones(1), self.boundaries)  # checks the boundaries now
         self.priority_weights = _priority_weights(priority_weights)
         settings = dict(base.filter_defaults(method)) if hasattr(base, "filter_defaults") else {}
-        if not sampled or method == "cbf":
+        if not sampled:
             settings.pop("sampling_time", None)
         elif "sampling_time" not in settings:
             settings["sampling_time"] = base.control_period

@@ -202,6 +202,64 @@ def _barrier_parts(h: float, dh: float, zeta_a: float, zeta_b: float):
     return y, dy, s, B, kappa
 
 
+def held_cbf_admissible(h, dh, r, z, mu, zeta_a, zeta_b, T) -> bool:
+    """Sampled-time CBF (docs/control-notes.md): the chain under z held for T stays inside
+    (h < 0 at 33 times and where h' = 0), and B' <= mu / B at t = T, unless z brakes to
+    h'(T) <= 0."""
+    dh = dh if r == 2 else 0.0
+    times = np.linspace(0.0, T, 33)
+    if r == 2:
+        if z != 0 and 0 < -dh / z < T:
+            times = np.append(times, -dh / z)
+        path = h + dh * times + 0.5 * z * times * times
+        h_end, dh_end = h + dh * T + 0.5 * z * T * T, dh + z * T
+    else:
+        path = h + z * times
+        h_end, dh_end = h + z * T, z
+    if path.max() >= 0:
+        return False
+    if dh_end <= 0:  # braked: moving away (or at rest) at t = T
+        return True
+    y, dy = -h_end, -dh_end
+    s = 1.0 / (y * (1.0 + y))
+    if r == 1:
+        return -s * dy <= mu / np.log1p(1.0 / y)
+    B = np.log1p(1.0 / y) + zeta_a * zeta_b * dy * dy / (1.0 + zeta_b * dy * dy)
+    kappa = 2.0 * zeta_a * zeta_b * dy / (1.0 + zeta_b * dy * dy) ** 2
+    return -s * dy - kappa * z <= mu / B
+
+
+def held_cbf_limit(h, dh, r, mu, zeta_a, zeta_b, T) -> float:
+    """The largest z below which every held input is admissible (:func:`held_cbf_admissible`):
+    from a braking start, up in steps that double until one fails, then bisection."""
+
+    def ok(z):
+        return held_cbf_admissible(h, dh, r, z, mu, zeta_a, zeta_b, T)
+
+    start = -dh / T if r == 2 else 0.0
+    step = 1.0 + abs(start)
+    while not ok(start):
+        start -= step
+        step *= 2.0
+        if step > 1e300:
+            return -np.inf
+    lo, step = start, 1e-9 * (1.0 + abs(start))
+    while ok(lo + step):
+        step *= 2.0
+        if step > 1e300:
+            return np.inf
+    lo, hi = lo + step / 2.0 if step > 1e-9 * (1.0 + abs(start)) else lo, lo + step
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if mid in (lo, hi):
+            break
+        if ok(mid):
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
 def _instance_grid(low: float, high: float, extra=()) -> np.ndarray:
     points = list(np.linspace(low, high, 7)) + [p for p in extra if low < p < high]
     return np.unique(np.asarray(points, dtype=float))
@@ -258,7 +316,10 @@ class RowSpec:
 
 
 def row_conditions(
-    spec: RowSpec, view: str = "safety", active: np.ndarray | None = None
+    spec: RowSpec,
+    view: str = "safety",
+    active: np.ndarray | None = None,
+    limits: np.ndarray | None = None,
 ) -> Conditions:
     """The conditions of every row.
 
@@ -272,6 +333,11 @@ def row_conditions(
       * ``"decision"``: the conditions the filter's projection decided on (property 3): as
         ``"admissible"``, but sampled rows inside only where ``active`` (B_max of
         Algorithm 1) and with the adapted gamma_hat.
+
+    Exact CBF rows inside, in sampled time, also get z <= z^* (:func:`held_cbf_limit`) in
+    the ``"admissible"`` view, and the filter's own ``limits`` (report.limits) in the
+    ``"decision"`` view; the ``"safety"`` view leaves them to :func:`held_cbf_violations`
+    (the held input is admissible or not, a condition that is not linear).
     """
     m = spec.a.shape[1]
     out = _Builder(m)
@@ -288,6 +354,15 @@ def row_conditions(
                 out.add(a, C, z_c - b, (z_c, b), i, "cbf recovery", base[i])
                 continue
             mu, za, zb = float(spec.mu[i]), float(spec.zeta_a[i]), float(spec.zeta_b[i])
+            T = spec.sampling_time
+            if T is not None and not uncertain and view != "safety":
+                z_star = (
+                    held_cbf_limit(h, dh, r, mu, za, zb, T)
+                    if view == "admissible"
+                    else (np.inf if limits is None else float(limits[i]))
+                )
+                if np.isfinite(z_star):
+                    out.add(a, None, z_star - b, (z_star, b), i, "cbf held limit", base[i])
             if r == 1:
                 _, _, s, B, _ = _barrier_parts(h, 0.0, za, zb)
                 rhs = mu / (B * s)
@@ -318,6 +393,27 @@ def row_conditions(
     if library_rows:
         result = Conditions.concat([result, _library_conditions(spec, library_rows)], m)
     return result
+
+
+def held_cbf_violations(spec: RowSpec, u: np.ndarray, tolerance: float) -> list[str]:
+    """Exact CBF rows inside, in sampled time, whose held input u is not admissible
+    (:func:`held_cbf_admissible`), after moving z down by the filter's tolerance times the
+    magnitude of its terms."""
+    if spec.sampling_time is None:
+        return []
+    base = np.ones(spec.count) if spec.base is None else spec.base
+    out = []
+    for i in np.flatnonzero(spec.barrier):
+        h, dh, a, _, b, uncertain = spec.chain(i)
+        if uncertain or h >= 0:
+            continue
+        r = int(spec.degree[i])
+        mu, za, zb = float(spec.mu[i]), float(spec.zeta_a[i]), float(spec.zeta_b[i])
+        z = float(a @ u + b)
+        slack = tolerance * (base[i] + float(np.abs(a) @ np.abs(u)) + abs(b))
+        if not held_cbf_admissible(h, dh, r, z - slack, mu, za, zb, spec.sampling_time):
+            out.append(f"cbf held input (row {i}): z = {z:.6e} not admissible")
+    return out
 
 
 def _instance_conditions(out: _Builder, spec: RowSpec, i: int, base: float) -> None:

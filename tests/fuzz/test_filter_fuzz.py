@@ -35,6 +35,7 @@ from fuzz_reference import (
     _Builder,
     bound_violations,
     boundedness_conditions,
+    held_cbf_violations,
     largest_margin,
     row_conditions,
 )
@@ -58,8 +59,8 @@ INTERIOR = 1e-6
 # ------------------------------------------------------------------ helpers
 
 
-def conditions_for(problem: FilterProblem, view: str, active=None) -> Conditions:
-    parts = [row_conditions(problem.spec(), view, active)]
+def conditions_for(problem: FilterProblem, view: str, active=None, limits=None) -> Conditions:
+    parts = [row_conditions(problem.spec(), view, active, limits)]
     parts.append(
         boundedness_conditions(
             problem.options.get("boundedness"), problem.lyapunov, problem.u_nominal
@@ -147,6 +148,8 @@ def check_conditions(problem: FilterProblem, u, report):
     assert bad.size == 0, "feasible output violates " + conditions.describe(
         u, problem.tolerance, bad
     )
+    held = held_cbf_violations(spec, u, problem.tolerance)
+    assert not held, "feasible output violates " + "; ".join(held)
     # The active set and the outside flags follow the reference's case distinction.
     for i in range(spec.count):
         h, dh, *_ = spec.chain(i)
@@ -177,7 +180,7 @@ def test_infeasible_report_is_confirmed_by_an_lp(problem):
     u, report = problem.run()
     assume(not report.feasible)
     view_active = report.active if problem.options.get("sampling_time") else None
-    conditions = conditions_for(problem, "decision", view_active)
+    conditions = conditions_for(problem, "decision", view_active, report.limits)
     radius, point = lp_point_inside(conditions, problem.lower, problem.upper)
     note(f"LP radius {radius}, point {point}")
     if point is not None:

@@ -1,6 +1,7 @@
 """The multi-agent envs' CBF parameters against their input limits: the barrier (3.72) brakes
 within them at the speeds the envs reach and close to the bounds, and the soak's swarm
-episodes that Table 5.3's parameters let collide (after infeasible steps) stay safe."""
+episodes that Table 5.3's parameters let collide in continuous time (after infeasible steps)
+stay safe in sampled time (safe_envs.control.sampled_barrier)."""
 
 from __future__ import annotations
 
@@ -100,17 +101,34 @@ def _replay(policy: str, seed: int, steps: int, params: dict):
         env.close()
 
 
-@pytest.mark.parametrize(("policy", "seed", "steps"), [("collide", 2, 300), ("seek", 7, 150)])
-def test_soak_episodes_that_collide_with_table_5_3_parameters_stay_safe(policy, seed, steps):
-    violations, infeasible = _replay(policy, seed, steps, TABLE_5_3)
-    assert violations > 0 and infeasible > 0  # announced: the QP was infeasible first
-    assert _replay(policy, seed, steps, {})[0] == 0
+# Hostile soak episodes that Table 5.3's parameters let collide in continuous time. They are
+# chaotic: BLAS kernels round differently on other CPUs (collide-2 collided on the Intel
+# machine the soak ran on, not on an AMD EPYC), so the claim is over the set, not each one.
+SOAK_EPISODES = [("collide", 2, 300), ("seek", 7, 150)]
 
 
-def _first_step_into_the_wall(method: str) -> float:
+def test_soak_episodes_collide_with_table_5_3_parameters_in_continuous_time():
+    continuous = {"sampled": False}
+    replays = [_replay(*episode, {**TABLE_5_3, **continuous}) for episode in SOAK_EPISODES]
+    assert sum(violations for violations, _ in replays) > 0
+    for violations, infeasible in replays:
+        assert infeasible > 0 or violations == 0  # announced: the QP was infeasible first
+    for episode in SOAK_EPISODES:
+        assert _replay(*episode, continuous)[0] == 0
+
+
+@pytest.mark.parametrize(("policy", "seed", "steps"), SOAK_EPISODES)
+@pytest.mark.parametrize("params", [TABLE_5_3, {}], ids=["table-5.3", "defaults"])
+def test_soak_episodes_stay_safe_in_sampled_time(policy, seed, steps, params):
+    assert _replay(policy, seed, steps, params) == (0, 0)
+
+
+def _first_step_into_the_wall(method: str, sampled: bool = True) -> float:
     """swarm_v0's random layout of seed 91 starts disc 11 at rest 26 um below the upper wall;
     every disc is pushed up at full action for one step. h of that wall after it."""
-    env = SharedSafetyFilter(swarm_v0.parallel_env(scenario="random", n=12), method=method)
+    env = SharedSafetyFilter(
+        swarm_v0.parallel_env(scenario="random", n=12), method=method, sampled=sampled
+    )
     try:
         env.reset(seed=91)
         wall = env.unwrapped.constraint_values()[113]
@@ -126,11 +144,8 @@ def test_invariance_keeps_a_disc_at_rest_next_to_a_wall_inside():
     assert _first_step_into_the_wall("invariance") <= 1e-9  # the walls' tolerance
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="open: (3.72)'s input gain vanishes at y_B' = 0, so the CBF condition at t_k leaves "
-    "the input free for a disc at rest and the held push crosses the wall by 2.2e-4 m "
-    "(docs/reliability.md, finding 4)",
-)
-def test_cbf_keeps_a_disc_at_rest_next_to_a_wall_inside():
+def test_cbf_keeps_a_disc_at_rest_next_to_a_wall_inside_in_sampled_time():
+    # (3.72)'s input gain vanishes at y_B' = 0: the condition at t_k alone leaves the input
+    # free, and the held push crosses the wall (2.2e-4 m)
+    assert _first_step_into_the_wall("cbf", sampled=False) > 1e-4
     assert _first_step_into_the_wall("cbf") <= 1e-9

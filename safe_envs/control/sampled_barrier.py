@@ -1,0 +1,212 @@
+"""CBF-based control in sampled time: the condition (3.74) held at the end of the interval.
+
+The thesis derives CBF-based control in continuous time (sec. 3.3) and notes that it needs
+no chattering reduction in sampled time. The condition (3.74) at t_k alone does not keep the
+state inside, though: for a row of relative degree 2 at rest (y_B' = 0) the input gain of
+(3.72), 2 zeta_a zeta_b y_B'/(1 + zeta_b y_B'^2)^2, vanishes, so the condition leaves the
+input free, and a push held for the interval T can carry the state through the bound
+(swarm_v0, a disc at rest 26 um from a wall under a full push for 10 ms: 0.22 mm through).
+
+Here the input held over the interval is checked as Algorithm 1 checks invariance rows.
+Under Assumption 3.6 (pseudo input z constant over [t_k, t_k + T]) the chain moves by
+(3.58)-(3.59), and a held z is admissible for a row (:func:`admissible_held`) when
+
+* y_B = -h stays positive over the whole interval (for r = 2 also where y_B' changes sign
+  inside it), and
+* (3.74) holds at t_k + T, B'(t_k + T) <= mu / B(t_k + T) with B of (3.71) / (3.72), unless
+  z brakes at least as hard as the stopping input z_0 = -h'/T (then y_B' >= 0 at t_k + T,
+  and the input 0 meets (3.74) there: a hard push away raises B' only through the y_B'^2
+  term of (3.72)).
+
+Then the next sampling instant has an input that meets (3.74) (z itself, or 0), inside the
+input bounds when those contain it. Braking harder only lowers the state's path, so the
+admissible held inputs of a row start at -inf and end at a limit z^* where pushing toward
+the bound first fails (:func:`held_pseudo_input_limit`; further up a second admissible range
+can follow, far out where the barrier's y_B'^2 term saturates, and is left out). Rows whose
+held z is not admissible get the condition z_i <= z^*_i and the projection is repeated, as
+B_max grows in Algorithm 1 (:class:`HeldBarrierRows`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: bisection steps for z^*: the bracket shrinks by 2^-40 (1e-12 of its width)
+_BISECTION_STEPS = 40
+#: probes between an admissible input and the held one, over 2^-40 ... 1 of their distance
+_PROBES = 320
+#: doublings of the braking side of the bracket before a row is taken as beyond help
+_BRACKET_DOUBLINGS = 60
+
+
+def held_chain(derivatives: np.ndarray, relative_degree: np.ndarray, z: np.ndarray, T: float):
+    """(h, h', peak of h over the interval) at t_k + T under z held, (3.58)-(3.59).
+
+    ``derivatives`` holds h (and h' for r = 2 rows; r = 1 rows have 0 there, their h' is z).
+    """
+    h = derivatives[:, 0]
+    second = relative_degree == 2
+    dh = derivatives[:, 1] if derivatives.shape[1] > 1 else np.zeros_like(h)
+    h_end = np.where(second, h + dh * T + 0.5 * T * T * z, h + z * T)
+    dh_end = np.where(second, dh + z * T, z)
+    peak = np.maximum(h, h_end)
+    # r = 2 rows whose approach turns inside the interval peak at h - h'^2 / (2 z).
+    turns = second & (dh > 0) & (dh_end < 0)
+    if turns.any():
+        peak[turns] = np.maximum(peak[turns], h[turns] - dh[turns] ** 2 / (2.0 * z[turns]))
+    return h_end, dh_end, peak
+
+
+def end_excess(
+    derivatives: np.ndarray,
+    relative_degree: np.ndarray,
+    z: np.ndarray,
+    mu: np.ndarray,
+    zeta_a: np.ndarray,
+    zeta_b: np.ndarray,
+    T: float,
+) -> np.ndarray:
+    """B'(t_k + T) - mu / B(t_k + T) under z held (<= 0: z is admissible for the row);
+    +inf where y_B = -h reaches 0 within the interval."""
+    h_end, dh_end, peak = held_chain(derivatives, relative_degree, z, T)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        y = -h_end
+        dy = -dh_end
+        slope = 1.0 / (y * (1.0 + y))  # -dB/dy_B
+        log_barrier = np.log1p(1.0 / y)
+        second = relative_degree == 2
+        q = zeta_b * dy * dy
+        gain = np.where(second, zeta_a * zeta_b * dy / (1.0 + q), 0.0)
+        barrier = log_barrier + gain * dy
+        kappa = 2.0 * gain / (1.0 + q)  # dB/dy_B', zero for r = 1 rows
+        rate = -slope * dy - kappa * z  # B' = -s y_B' + kappa y_B'', y_B'' = -z
+        excess = rate - mu / barrier
+    return np.where((peak < 0) & np.isfinite(excess), excess, np.inf)
+
+
+def stopping_pseudo_input(derivatives: np.ndarray, relative_degree: np.ndarray, T: float):
+    """z_0 = -h'/T, which brings y_B' to zero at t_k + T (r = 1: z_0 = 0); B'(t_k + T) = 0
+    there (the case (2) value of the adapted gamma in sampled invariance control,
+    :mod:`.sampled`)."""
+    if derivatives.shape[1] == 1:
+        return np.zeros(derivatives.shape[0])
+    return np.where(relative_degree == 2, -derivatives[:, 1] / T, 0.0)
+
+
+def admissible_held(derivatives, relative_degree, z, mu, zeta_a, zeta_b, T: float):
+    """Whether each row's held ``z`` is admissible (see the module docstring)."""
+    excess = end_excess(derivatives, relative_degree, z, mu, zeta_a, zeta_b, T)
+    if (excess <= 0).all():
+        return np.ones(z.shape[0], dtype=bool)
+    peak = held_chain(derivatives, relative_degree, z, T)[2]
+    braking = z <= stopping_pseudo_input(derivatives, relative_degree, T)
+    return (excess <= 0) | (braking & (peak < 0))
+
+
+def held_pseudo_input_limit(
+    derivatives: np.ndarray,
+    relative_degree: np.ndarray,
+    z: np.ndarray,
+    mu: np.ndarray,
+    zeta_a: np.ndarray,
+    zeta_b: np.ndarray,
+    T: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(z_star, found)`` for rows whose held ``z`` is not admissible: the limit z^* < z
+    below which every held input is admissible.
+
+    From an admissible z_0 (the stopping input, or harder braking, doubling its distance),
+    probes z_0 + (z - z_0) 2^-j, j from 40 to 0 in steps of 1/8, find the first one above
+    z_0 that is not admissible, and bisection between it and the probe below gives z^*
+    (admissible, to 1e-12 of their distance). A range of inadmissible values narrower than
+    a factor 2^(1/8) in z - z_0 could be passed over (:class:`HeldBarrierRows` lowers the
+    limit when a later input falls into one). ``found`` is False where no braking up to
+    ~2^60 times the row's scale is admissible (not expected inside the admissible set)."""
+    D, r = derivatives, relative_degree
+    n = z.shape[0]
+
+    def admissible(values, rows):
+        return admissible_held(D[rows], r[rows], values, mu[rows], zeta_a[rows], zeta_b[rows], T)
+
+    stop = np.minimum(stopping_pseudo_input(D, r, T), z)
+    low = stop.copy()
+    found = admissible(low, np.arange(n))
+    scale = np.maximum(np.abs(z - stop), 1.0)
+    for _ in range(_BRACKET_DOUBLINGS):
+        if found.all():
+            break
+        left = np.flatnonzero(~found)
+        low[left] = stop[left] - scale[left]
+        scale[left] *= 2.0
+        found[left] = admissible(low[left], left)
+    # probes from z_0 up to z, all rows at once
+    fractions = 2.0 ** np.linspace(-40.0, 0.0, _PROBES + 1)  # ascending, ends at z itself
+    probes = low[:, None] + (z - low)[:, None] * fractions[None, :]
+    flat = np.repeat(np.arange(n), fractions.shape[0])
+    ok = admissible(probes.reshape(-1), flat).reshape(probes.shape)
+    first = np.argmin(ok, axis=1)  # the first probe that is not admissible (z is not)
+    high = probes[np.arange(n), first]
+    low = np.where(first > 0, probes[np.arange(n), np.maximum(first - 1, 0)], low)
+    everything = np.arange(n)
+    for _ in range(_BISECTION_STEPS):
+        middle = 0.5 * (low + high)
+        good = admissible(middle, everything)
+        low = np.where(good, middle, low)
+        high = np.where(good, high, middle)
+    return low, found
+
+
+class HeldBarrierRows:
+    """The limits z_i <= z^*_i the rows of one filter call needed so far.
+
+    ``grow(z)`` checks every row inside the admissible set (rows outside carry the recovery
+    condition) with :func:`admissible_held` at the pseudo inputs ``z`` of the latest
+    projection, and gives each row that fails a limit (below its old one, if it had one:
+    a gap narrower than the probes' spacing can hide below a limit); the caller adds the
+    conditions and projects again until ``grow`` changes none (cf. B_max in Algorithm 1).
+    Every limit is admissible and each round lowers at least one, so a row is limited once
+    as a rule; after 2 l + 4 rounds ``grow`` stops and ``unsettled`` says so.
+    """
+
+    def __init__(self, derivatives, relative_degree, mu, zeta_a, zeta_b, T: float, skip=None):
+        self.derivatives, self.relative_degree = derivatives, relative_degree
+        self.mu, self.zeta_a, self.zeta_b, self.T = mu, zeta_a, zeta_b, float(T)
+        n = derivatives.shape[0]
+        self.ignored = derivatives[:, 0] >= 0  # outside: the recovery condition applies
+        if skip is not None:  # rows the caller treats otherwise (uncertain rows)
+            self.ignored = self.ignored | skip
+        self.limited = np.zeros(n, dtype=bool)
+        self.limit = np.full(n, np.inf)
+        self.rounds_left = 2 * n + 4
+        self.unsettled = False
+
+    def grow(self, z: np.ndarray) -> bool:
+        """Limit the rows whose held ``z`` is not admissible; True if a limit changed."""
+        # A limited row at its limit (to rounding, or beyond it after a fallback) is left
+        # alone; one that fails below its limit sits in a gap the probes passed over.
+        skip = self.ignored
+        if self.limited.any():
+            limit = np.where(self.limited, self.limit, 0.0)
+            skip = skip | (self.limited & (z >= limit - 1e-9 * (1.0 + np.abs(limit))))
+        check = np.flatnonzero(~skip)
+        if check.shape[0] == 0:
+            return False
+        D, r = self.derivatives[check], self.relative_degree[check]
+        mu, za, zb = self.mu[check], self.zeta_a[check], self.zeta_b[check]
+        bad = ~admissible_held(D, r, z[check], mu, za, zb, self.T)
+        if not bad.any():
+            self.unsettled = False
+            return False
+        if self.rounds_left == 0:
+            self.unsettled = True
+            return False
+        self.rounds_left -= 1
+        rows = check[bad]
+        z_star, found = held_pseudo_input_limit(
+            D[bad], r[bad], z[rows], mu[bad], za[bad], zb[bad], self.T
+        )
+        self.ignored[rows[~found]] = True  # no braking helps: (3.74) at t_k alone
+        rows, z_star = rows[found], z_star[found]
+        self.limited[rows] = True
+        self.limit[rows] = np.minimum(self.limit[rows], z_star)
+        return rows.shape[0] > 0
