@@ -129,7 +129,8 @@ def test_interrupted_training_keeps_what_it_saved(tmp_path):
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        # faulthandler: SIGABRT dumps every thread's stack, should the run not stop
+        env={**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONFAULTHANDLER": "1"},
     )
     try:
         deadline = time.monotonic() + 120
@@ -139,8 +140,15 @@ def test_interrupted_training_keeps_what_it_saved(tmp_path):
                 break
             assert process.poll() is None, process.stdout.read()
             time.sleep(0.2)
+        else:
+            pytest.fail("no 2 finished episodes in 120 s")
         process.send_signal(signal.SIGINT)
-        output, _ = process.communicate(timeout=60)
+        try:
+            output, _ = process.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            process.send_signal(signal.SIGABRT)
+            stacks, _ = process.communicate(timeout=30)
+            pytest.fail(f"training still running 60 s after SIGINT; its threads:\n{stacks}")
     finally:
         process.kill()
     assert process.returncode == 130, output
