@@ -4,6 +4,7 @@ Usage::
 
     safe-envs benchmark envs [--steps 1000] [--rounds 7] [--envs SafeReach-v0 ...]
     safe-envs benchmark envs --quick    # smoke run: 100 steps, 2 rounds
+    safe-envs benchmark envs --method cbf --continuous   # + the filter with sampled=False
 
 ``python scripts/benchmark_envs.py`` takes the same options.
 
@@ -41,22 +42,33 @@ def _block(env, actions: np.ndarray, solve_times: list | None) -> float:
     return total / len(actions)
 
 
-def benchmark(env_id: str, steps: int, rounds: int, method: str = "invariance") -> dict:
-    """Median time per step of ``env_id`` bare and filtered, and of the filter itself."""
+def benchmark(
+    env_id: str, steps: int, rounds: int, method: str = "invariance", continuous: bool = False
+) -> dict:
+    """Median time per step of ``env_id`` bare and filtered, and of the filter itself; with
+    ``continuous`` also of the filter with ``sampled=False`` (the continuous-time laws at the
+    sampling instants), in the same alternating blocks."""
     bare = gym.make(env_id)
     filtered = SafetyFilter(gym.make(env_id), method=method)
     rng = np.random.default_rng(0)
     bare.reset(seed=0)
     filtered.reset(seed=0)
-    bare_times, filtered_times, solve_times = [], [], []
+    other = None
+    if continuous:
+        other = SafetyFilter(gym.make(env_id), method=method, sampled=False)
+        other.reset(seed=0)
+    bare_times, filtered_times, solve_times, other_solve_times = [], [], [], []
     for _ in range(rounds):
         actions = rng.uniform(-1.0, 1.0, (steps, *bare.action_space.shape))
         bare_times.append(_block(bare, actions, None))
         filtered_times.append(_block(filtered, actions, solve_times))
-    bare.close()
-    filtered.close()
+        if other is not None:
+            _block(other, actions, other_solve_times)
+    for env in (bare, filtered, other):
+        if env is not None:
+            env.close()
     t_bare, t_filtered = float(np.median(bare_times)), float(np.median(filtered_times))
-    return {
+    row = {
         "env": env_id,
         "method": method,
         "bare_us": 1e6 * t_bare,
@@ -66,6 +78,10 @@ def benchmark(env_id: str, steps: int, rounds: int, method: str = "invariance") 
         "ratio": t_filtered / t_bare,
         "filter_us": 1e6 * float(np.median(solve_times)),
     }
+    if other is not None:
+        row["continuous_filter_us"] = 1e6 * float(np.median(other_solve_times))
+        row["sampled_ratio"] = row["filter_us"] / row["continuous_filter_us"]
+    return row
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -75,6 +91,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=7, help="alternating blocks per env")
     parser.add_argument("--envs", nargs="*", default=None, help="env ids (default: all)")
     parser.add_argument("--method", default="invariance", choices=["invariance", "cbf"])
+    parser.add_argument(
+        "--continuous",
+        action="store_true",
+        help="also time the filter with sampled=False in the same blocks (the price of the "
+        "sampled-time conditions)",
+    )
     parser.add_argument("--quick", action="store_true", help="smoke run: 100 steps, 2 rounds")
     args = parser.parse_args(argv)
     if args.quick:
@@ -84,16 +106,21 @@ def main(argv: list[str] | None = None) -> int:
     warnings.simplefilter("ignore")
     env_ids = args.envs or list(ENVS)
     env_ids = [e if e.startswith("safe_envs/") else f"safe_envs/{e}" for e in env_ids]
+    extra = f" {'cont. us':>9} {'samp./cont.':>11}" if args.continuous else ""
     print(
         f"{'env':<30} {'bare us':>9} {'filtered us':>12} {'bare sps':>9} {'filt. sps':>9} "
-        f"{'ratio':>6} {'filter us':>10}"
+        f"{'ratio':>6} {'filter us':>10}{extra}"
     )
     for env_id in env_ids:
-        r = benchmark(env_id, args.steps, args.rounds, args.method)
+        r = benchmark(env_id, args.steps, args.rounds, args.method, args.continuous)
+        extra = ""
+        if args.continuous:
+            extra = f" {r['continuous_filter_us']:9.1f} {r['sampled_ratio']:11.2f}"
         print(
             f"{env_id:<30} {r['bare_us']:9.1f} {r['filtered_us']:12.1f} {r['bare_sps']:9.0f} "
-            f"{r['filtered_sps']:9.0f} {r['ratio']:6.2f} {r['filter_us']:10.1f}"
+            f"{r['filtered_sps']:9.0f} {r['ratio']:6.2f} {r['filter_us']:10.1f}{extra}"
         )
+    print(f"{args.method}; medians over {args.rounds} alternating blocks of {args.steps} steps")
     return 0
 
 
