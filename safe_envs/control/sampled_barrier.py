@@ -31,10 +31,14 @@ from __future__ import annotations
 
 import numpy as np
 
-#: bisection steps for z^*: the bracket shrinks by 2^-40 (1e-12 of its width)
-_BISECTION_STEPS = 40
+#: the search for z^* after the probes: each round splits the bracket at _SPLITS points at
+#: once (one vectorized evaluation), _ROUNDS rounds shrink it by 33^3 (about 3e-5)
+_SPLITS = 32
+_ROUNDS = 3
 #: probes between an admissible input and the held one, over 2^-40 ... 1 of their distance
 _PROBES = 320
+_FRACTIONS = 2.0 ** np.linspace(-40.0, 0.0, _PROBES + 1)  # ascending, ends at z itself
+_SPLIT_POINTS = np.arange(1, _SPLITS + 1) / (_SPLITS + 1)
 #: doublings of the braking side of the bracket before a row is taken as beyond help
 _BRACKET_DOUBLINGS = 60
 
@@ -68,20 +72,24 @@ def end_excess(
 ) -> np.ndarray:
     """B'(t_k + T) - mu / B(t_k + T) under z held (<= 0: z is admissible for the row);
     +inf where y_B = -h reaches 0 within the interval."""
-    h_end, dh_end, peak = held_chain(derivatives, relative_degree, z, T)
+    return _excess_and_peak(derivatives, relative_degree, z, mu, zeta_a, zeta_b, T)[0]
+
+
+def _excess_and_peak(D, r, z, mu, zeta_a, zeta_b, T: float):
+    """:func:`end_excess` and the peak of h over the interval, from one :func:`held_chain`."""
+    h_end, dh_end, peak = held_chain(D, r, z, T)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         y = -h_end
         dy = -dh_end
         slope = 1.0 / (y * (1.0 + y))  # -dB/dy_B
         log_barrier = np.log1p(1.0 / y)
-        second = relative_degree == 2
         q = zeta_b * dy * dy
-        gain = np.where(second, zeta_a * zeta_b * dy / (1.0 + q), 0.0)
+        gain = np.where(r == 2, zeta_a * zeta_b * dy / (1.0 + q), 0.0)
         barrier = log_barrier + gain * dy
         kappa = 2.0 * gain / (1.0 + q)  # dB/dy_B', zero for r = 1 rows
         rate = -slope * dy - kappa * z  # B' = -s y_B' + kappa y_B'', y_B'' = -z
         excess = rate - mu / barrier
-    return np.where((peak < 0) & np.isfinite(excess), excess, np.inf)
+    return np.where((peak < 0) & np.isfinite(excess), excess, np.inf), peak
 
 
 def stopping_pseudo_input(derivatives: np.ndarray, relative_degree: np.ndarray, T: float):
@@ -95,10 +103,7 @@ def stopping_pseudo_input(derivatives: np.ndarray, relative_degree: np.ndarray, 
 
 def admissible_held(derivatives, relative_degree, z, mu, zeta_a, zeta_b, T: float):
     """Whether each row's held ``z`` is admissible (see the module docstring)."""
-    excess = end_excess(derivatives, relative_degree, z, mu, zeta_a, zeta_b, T)
-    if (excess <= 0).all():
-        return np.ones(z.shape[0], dtype=bool)
-    peak = held_chain(derivatives, relative_degree, z, T)[2]
+    excess, peak = _excess_and_peak(derivatives, relative_degree, z, mu, zeta_a, zeta_b, T)
     braking = z <= stopping_pseudo_input(derivatives, relative_degree, T)
     return (excess <= 0) | (braking & (peak < 0))
 
@@ -117,11 +122,12 @@ def held_pseudo_input_limit(
 
     From an admissible z_0 (the stopping input, or harder braking, doubling its distance),
     probes z_0 + (z - z_0) 2^-j, j from 40 to 0 in steps of 1/8, find the first one above
-    z_0 that is not admissible, and bisection between it and the probe below gives z^*
-    (admissible, to 1e-12 of their distance). A range of inadmissible values narrower than
-    a factor 2^(1/8) in z - z_0 could be passed over (:class:`HeldBarrierRows` lowers the
-    limit when a later input falls into one). ``found`` is False where no braking up to
-    ~2^60 times the row's scale is admissible (not expected inside the admissible set)."""
+    z_0 that is not admissible, and three rounds of 32 points each between it and the probe
+    below give z^* (admissible, below the boundary by at most 3e-6 of z - z_0). A range of
+    inadmissible values narrower than a factor 2^(1/8) in z - z_0 could be passed over
+    (:class:`HeldBarrierRows` lowers the limit when a later input falls into one). ``found``
+    is False where no braking up to ~2^60 times the row's scale is admissible (not expected
+    inside the admissible set)."""
     D, r = derivatives, relative_degree
     n = z.shape[0]
 
@@ -140,20 +146,43 @@ def held_pseudo_input_limit(
         scale[left] *= 2.0
         found[left] = admissible(low[left], left)
     # probes from z_0 up to z, all rows at once
-    fractions = 2.0 ** np.linspace(-40.0, 0.0, _PROBES + 1)  # ascending, ends at z itself
-    probes = low[:, None] + (z - low)[:, None] * fractions[None, :]
-    flat = np.repeat(np.arange(n), fractions.shape[0])
-    ok = admissible(probes.reshape(-1), flat).reshape(probes.shape)
+    probes = low[:, None] + (z - low)[:, None] * _FRACTIONS[None, :]
+    ok = _Grid(D, r, mu, zeta_a, zeta_b, T, probes.shape[1]).admissible(probes)
     first = np.argmin(ok, axis=1)  # the first probe that is not admissible (z is not)
-    high = probes[np.arange(n), first]
-    low = np.where(first > 0, probes[np.arange(n), np.maximum(first - 1, 0)], low)
-    everything = np.arange(n)
-    for _ in range(_BISECTION_STEPS):
-        middle = 0.5 * (low + high)
-        good = admissible(middle, everything)
-        low = np.where(good, middle, low)
-        high = np.where(good, high, middle)
+    rows = np.arange(n)
+    high = probes[rows, first]
+    low = np.where(first > 0, probes[rows, np.maximum(first - 1, 0)], low)
+    # the bracket [low, high] (low admissible, high not), split _SPLITS ways per round
+    steps = _SPLIT_POINTS
+    grid = _Grid(D, r, mu, zeta_a, zeta_b, T, _SPLITS)
+    for _ in range(_ROUNDS):
+        points = low[:, None] + (high - low)[:, None] * steps[None, :]
+        bad = ~grid.admissible(points)
+        # new bracket: the first inadmissible point and the point below it
+        first_bad = np.where(bad.any(axis=1), np.argmax(bad, axis=1), _SPLITS)
+        new_low = np.where(first_bad > 0, points[rows, np.maximum(first_bad - 1, 0)], low)
+        new_high = np.where(
+            first_bad < _SPLITS, points[rows, np.minimum(first_bad, _SPLITS - 1)], high
+        )
+        low, high = new_low, new_high
     return low, found
+
+
+class _Grid:
+    """:func:`admissible_held` of n rows at k values each, the rows' data repeated once."""
+
+    def __init__(self, D, r, mu, zeta_a, zeta_b, T: float, k: int):
+        flat = np.repeat(np.arange(D.shape[0]), k)
+        self.D, self.r, self.mu = D[flat], r[flat], mu[flat]
+        self.zeta_a, self.zeta_b, self.T = zeta_a[flat], zeta_b[flat], T
+        self.stop = stopping_pseudo_input(self.D, self.r, T)
+
+    def admissible(self, values: np.ndarray) -> np.ndarray:
+        z = values.reshape(-1)
+        excess, peak = _excess_and_peak(
+            self.D, self.r, z, self.mu, self.zeta_a, self.zeta_b, self.T
+        )
+        return ((excess <= 0) | ((z <= self.stop) & (peak < 0))).reshape(values.shape)
 
 
 class HeldBarrierRows:
