@@ -17,6 +17,9 @@ from safe_envs.agents.envs import make_env
 from safe_envs.agents.policies import act, act_all, load_policy
 from safe_envs.cli import main
 
+# one xdist worker runs this file (module fixture computed once)
+pytestmark = pytest.mark.xdist_group("cli_workflow")
+
 SINGLE = "safe_envs/SafeReach-v0"
 MULTI = "safe_envs/swarm_v0"
 SWARM_KWARGS = '{"scenario": "random", "n": 4, "max_cycles": 120}'

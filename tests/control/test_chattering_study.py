@@ -18,6 +18,9 @@ import pytest
 
 from safe_envs.experiments import chattering
 
+# one xdist worker runs this file (module fixture computed once)
+pytestmark = pytest.mark.xdist_group("chattering_study")
+
 DURATION = 10.0
 
 

@@ -18,6 +18,9 @@ import pytest
 from safe_envs.experiments import catalog
 from safe_envs.experiments.catalog import BENCHMARKS, REPRODUCTIONS, Entry
 
+# one xdist worker runs this file (the session's quick runs computed once)
+pytestmark = pytest.mark.xdist_group("quick_reproduction")
+
 ROOT = Path(__file__).resolve().parents[2]
 ENTRIES = {
     **{f"reproduce {name}": entry for name, entry in REPRODUCTIONS.items()},
@@ -119,3 +122,17 @@ def test_script_runs_as_documented(tmp_path):
         check=True,
     )
     assert "--out" in result.stdout and "--duration" in result.stdout
+
+
+def test_benchmark_envs_times_the_continuous_filter_in_the_same_blocks(capfd):
+    from safe_envs.benchmarks import envs
+
+    argv = ["--steps", "20", "--rounds", "2", "--envs", "SafeCartPole-v0"]
+    assert envs.main([*argv, "--method", "cbf", "--continuous"]) == 0
+    lines = capfd.readouterr().out.splitlines()
+    header = next(line for line in lines if line.startswith("env "))
+    row = next(line for line in lines if line.startswith("safe_envs/SafeCartPole-v0"))
+    assert header.endswith("cont. us samp./cont.")
+    values = [float(v) for v in row.split()[1:]]
+    assert len(values) == 8 and all(v > 0 for v in values)
+    assert values[-1] == pytest.approx(values[-3] / values[-2], rel=1e-2)

@@ -6,6 +6,11 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
+# one xdist worker runs this file (the session's quick runs computed once)
+pytestmark = pytest.mark.xdist_group("quick_reproduction")
+
 METRICS = (
     "safe_rate",
     "success_rate",

@@ -5,6 +5,11 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
+# one xdist worker runs this file (the session's quick runs computed once)
+pytestmark = pytest.mark.xdist_group("quick_reproduction")
+
 
 def test_tiny_run_writes_tables_json_and_figure(quick_reproduction):
     run = quick_reproduction("uncertainty")

@@ -15,6 +15,9 @@ from safe_envs.control.shared import SharedCorrectiveControl
 from safe_envs.multiagent import dual_arm_v0
 from safe_envs.wrappers.shared_safety_filter import SharedSafetyFilter
 
+# one xdist worker runs this file (module fixture computed once)
+pytestmark = pytest.mark.xdist_group("dual_arm_filtered")
+
 #: the thesis's crossing references, five times as fast, with the human's pushes (20 N)
 CROSSING = {"task": "trajectory", "time_scale": 5.0, "human": True, "push_force": 20.0}
 #: 7 s: 35 s of the references, past their closest approach at 28.1 s

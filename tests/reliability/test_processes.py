@@ -32,6 +32,9 @@ from safe_envs.envs.simulation import connected_clients
 from safe_envs.multiagent import dual_arm_v0, swarm_v0
 from safe_envs.wrappers import SafetyFilter, SharedSafetyFilter
 
+# one xdist worker runs this file (module fixture computed once)
+pytestmark = pytest.mark.xdist_group("processes")
+
 TEAMS = {"swarm_v0": swarm_v0, "dual_arm_v0": dual_arm_v0}
 #: (kind, name, filtered) of every env
 SINGLE = [("single", env_id, filtered) for env_id in ENVS for filtered in (False, True)]

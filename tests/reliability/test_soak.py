@@ -17,6 +17,9 @@ from safe_envs.agents.envs import env_ids
 from safe_envs.reliability.adversaries import Adversary
 from safe_envs.reliability.soak import COLUMNS, Combination, combinations, main, run_soak
 
+# one xdist worker runs this file (module fixture computed once)
+pytestmark = pytest.mark.xdist_group("soak")
+
 STEPS_PER_COMBINATION = 120
 
 
