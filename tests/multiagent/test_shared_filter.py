@@ -229,10 +229,10 @@ def test_antipodal_swap_no_collision(make, n, noise):
             {"sharing": sharing}, scenario="circle", n=n, start_noise=noise,
             control_period=1e-3, max_cycles=12000,
         )  # fmt: skip
-        # 4 s show the deadlock (at rest for the last 1 s of them); the rest to max_cycles
-        # only repeats it
+        # n = 8: 4 s show the deadlock (at rest for the last 1 s of them); the rest to
+        # max_cycles only repeats it
         deadlocks = sharing == "distributed" and not noise
-        m = run_episode(env, seed=1, max_steps=4000 if deadlocks else None)
+        m = run_episode(env, seed=1, max_steps=4000 if deadlocks and n == 8 else None)
         assert m.violations == 0 and m.worst_h <= PAIR_TOLERANCE
         outcome[sharing] = m
     assert outcome["centralized"].makespan is not None
