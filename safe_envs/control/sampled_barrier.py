@@ -104,8 +104,12 @@ def stopping_pseudo_input(derivatives: np.ndarray, relative_degree: np.ndarray, 
 def admissible_held(derivatives, relative_degree, z, mu, zeta_a, zeta_b, T: float):
     """Whether each row's held ``z`` is admissible (see the module docstring)."""
     excess, peak = _excess_and_peak(derivatives, relative_degree, z, mu, zeta_a, zeta_b, T)
-    braking = z <= stopping_pseudo_input(derivatives, relative_degree, T)
-    return (excess <= 0) | (braking & (peak < 0))
+    return _admissible(excess, peak, z, stopping_pseudo_input(derivatives, relative_degree, T))
+
+
+def _admissible(excess, peak, z, stop) -> np.ndarray:
+    """(3.74) at t_k + T, or braking to the stopping input with y_B positive throughout."""
+    return (excess <= 0) | ((z <= stop) & (peak < 0))
 
 
 def held_pseudo_input_limit(
@@ -182,7 +186,7 @@ class _Grid:
         excess, peak = _excess_and_peak(
             self.D, self.r, z, self.mu, self.zeta_a, self.zeta_b, self.T
         )
-        return ((excess <= 0) | ((z <= self.stop) & (peak < 0))).reshape(values.shape)
+        return _admissible(excess, peak, z, self.stop).reshape(values.shape)
 
 
 class HeldBarrierRows:
