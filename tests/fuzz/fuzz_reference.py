@@ -395,10 +395,10 @@ def row_conditions(
     return result
 
 
-def held_cbf_violations(spec: RowSpec, u: np.ndarray, tolerance: float) -> list[str]:
+def held_cbf_violations(spec: RowSpec, u: np.ndarray, tolerance: float) -> list[tuple[int, str]]:
     """Exact CBF rows inside, in sampled time, whose held input u is not admissible
     (:func:`held_cbf_admissible`), after moving z down by the filter's tolerance times the
-    magnitude of its terms."""
+    magnitude of its terms: (row, description) of each."""
     if spec.sampling_time is None:
         return []
     base = np.ones(spec.count) if spec.base is None else spec.base
@@ -412,7 +412,7 @@ def held_cbf_violations(spec: RowSpec, u: np.ndarray, tolerance: float) -> list[
         z = float(a @ u + b)
         slack = tolerance * (base[i] + float(np.abs(a) @ np.abs(u)) + abs(b))
         if not held_cbf_admissible(h, dh, r, z - slack, mu, za, zb, spec.sampling_time):
-            out.append(f"cbf held input (row {i}): z = {z:.6e} not admissible")
+            out.append((int(i), f"cbf held input (row {i}): z = {z:.6e} not admissible"))
     return out
 
 

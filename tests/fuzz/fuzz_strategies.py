@@ -651,9 +651,9 @@ def shared_problems(draw, sampled=None, sharing=None, hard=False):
         options["gamma"] = {"agents": options["gamma"], "walls": -_log_uniform(rng, -1.0, 2.0)}
     if sampled is None:
         sampled = draw(st.booleans())
-    # Sampled time with independent sharing (Algorithm 1 on per-agent conditions) has no
-    # reference here.
-    if sampled and method == "invariance" and sharing != "independent":
+    # Sampled time with independent sharing (Algorithm 1 or the held-input limits on
+    # per-agent conditions) has no reference here.
+    if sampled and sharing != "independent":
         options["sampling_time"] = _log_uniform(rng, -3.0, -1.0)
     if hard or draw(st.booleans()):
         options["input_limit"] = _log_uniform(rng, -1.0, 3.0)

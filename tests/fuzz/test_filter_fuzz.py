@@ -149,7 +149,7 @@ def check_conditions(problem: FilterProblem, u, report):
         u, problem.tolerance, bad
     )
     held = held_cbf_violations(spec, u, problem.tolerance)
-    assert not held, "feasible output violates " + "; ".join(held)
+    assert not held, "feasible output violates " + "; ".join(text for _, text in held)
     # The active set and the outside flags follow the reference's case distinction.
     for i in range(spec.count):
         h, dh, *_ = spec.chain(i)
@@ -270,9 +270,9 @@ def assert_same_input(again, u, tolerance: float, context: str = ""):
 # ------------------------------------------------------------------ several agents
 
 
-def shared_safety(problem: SharedProblem, view="safety", active=None) -> Conditions:
+def shared_safety(problem: SharedProblem, view="safety", active=None, limits=None) -> Conditions:
     """Conditions of every row on the stacked input (n m,)."""
-    return row_conditions(problem.spec(), view, active)
+    return row_conditions(problem.spec(), view, active, limits)
 
 
 def independent_conditions(problem: SharedProblem, stacked: Conditions) -> Conditions:
@@ -388,10 +388,20 @@ def test_shared_filter_output_satisfies_the_conditions_of_feasible_agents(proble
     assert not bad, "rows of feasible agents violated: " + conditions.describe(
         flat, problem.tolerance, bad
     )
+    # Sampled-time CBF (centralized, distributed): the held stacked input is admissible.
+    if problem.summary["method"] == "cbf" and problem.summary["sampled"]:
+        limited = report.limits is not None and np.isfinite(report.limits).any()
+        event(f"sampled cbf: {'limits added' if limited else 'no limit needed'}")
+    held = held_cbf_violations(problem.spec(), flat, problem.tolerance)
+    held = [text for i, text in held if report.feasible[rows.agents[i][rows.agents[i] >= 0]].all()]
+    assert not held, "rows of feasible agents violated: " + "; ".join(held)
     if problem.options["sharing"] == "distributed":
-        # Each feasible agent meets its own share (5.4) of every condition it is active in.
+        # Each feasible agent meets its own share (5.4) of every condition it is active in,
+        # the limits z_i <= z^*_i of sampled-time CBF rows included.
         sampled = problem.options.get("sampling_time") is not None
-        decided = shared_safety(problem, "decision", report.active if sampled else None)
+        decided = shared_safety(
+            problem, "decision", report.active if sampled else None, report.limits
+        )
         shares = distributed_conditions(problem, decided, report.communities, known=u)
         m = problem.rows.input_dim
         for j in np.flatnonzero(report.feasible):
@@ -438,8 +448,9 @@ def shared_admissible(problem: SharedProblem) -> Conditions:
         return stacked
     n = problem.rows.n_agents
     communities = np.zeros(n, int) if problem.communities is None else problem.communities
-    # Sampled rows inside are conditions only once they enter B_max: stacked, not shared.
-    interval = stacked.kind == "sampled interval"
+    # Sampled rows inside are conditions only once they enter B_max, and a CBF row's limit
+    # z_i <= z^*_i only once its held input fails: stacked, not shared.
+    interval = np.isin(stacked.kind, ["sampled interval", "cbf held limit"])
     shared = Conditions(*(getattr(stacked, f)[~interval] for f in Conditions._fields()))
     rest = Conditions(*(getattr(stacked, f)[interval] for f in Conditions._fields()))
     return Conditions.concat(
