@@ -22,7 +22,8 @@ the documented fallbacks apply, in this order:
 2. ``"least_squares"``: otherwise (the slack QP raised, returned nothing or a rejected point),
    the correction d = u - u_nominal that solves the violated rows
    G_v d = g_v - G_v u_nominal in the least-squares sense within the (shifted) input bounds
-   (scipy's lsq_linear), starting from the clipped nominal input. No QP backend is involved.
+   (scipy's lsq_linear with BVLS, an active-set method that ends after finitely many
+   steps), starting from the clipped nominal input. No QP backend is involved.
    Should lsq_linear fail as well, the minimum-norm least-squares correction (numpy's SVD
    lstsq), and failing that the mean of the violated rows' own projections (a Cimmino step,
    plain arithmetic), is taken and clipped to the bounds: the last resort is always a
@@ -485,7 +486,10 @@ class Projector:
             target = g[working] - G[working] @ start
             d = None
             try:
-                result = scipy.optimize.lsq_linear(rows, target, bounds=(low, high))
+                # BVLS, not the default TRF: TRF's line search never ends once its step
+                # halves to 0 without a decrease by rounding (scipy issue 18908), which
+                # happened on contradictory rows with right-hand sides of ~1e8.
+                result = scipy.optimize.lsq_linear(rows, target, bounds=(low, high), method="bvls")
                 if np.isfinite(result.x).all():
                     d = result.x
                 else:

@@ -289,3 +289,68 @@ def test_huge_nominal_with_input_bounds_is_solved_by_quadprog(second_opinion):
     assert result.feasible, result.solver_status
     assert result.solver == "quadprog"
     np.testing.assert_allclose(result.u, [957.07453599, -946.16729433], rtol=1e-8)
+
+
+# A generic point with a tiny input map (|a| ~ 3e-8), ten velocity rows of mixed methods in
+# sampled time, one-sided input bounds and weights: the least-squares fallback meets rows
+# that contradict each other with right-hand sides of ~1e8 (-2.4e8 against +8.9e4 on the
+# same row, negated). scipy's lsq_linear with TRF (its default) never returned there: its
+# line search halved the step to 0 without a decrease and looped forever (scipy issue
+# 18908). The long fuzz run of 2026-12-20 hung on it.
+HANG_DERIVATIVES = [
+    [0.0],
+    [0.36153204054159044],
+    [-1.3300795890125354],
+    [-0.0010086591343295148],
+    [-0.9643335963744646],
+    [-0.6885314612632609],
+    [7.702091354699903e-07],
+    [-0.0006864193459941159],
+    [-6.6366356854530295e-12],
+    [-0.0006392497034802061],
+]
+HANG_A = [
+    [2.948232818914252e-08, -6.356536896978519e-09, 2.1231171973020232e-08],
+    [5.8554718539054654e-09, 7.027504970182945e-10, -2.0035215930652615e-08],
+    [-3.781908753679896e-09, 1.5885006612069626e-08, 1.9847514598869472e-09],
+    [-2.948232818914252e-08, 6.356536896978519e-09, -2.1231171973020232e-08],
+    [-5.8554718539054654e-09, -7.027504970182945e-10, 2.0035215930652615e-08],
+    [3.781908753679896e-09, -1.5885006612069626e-08, -1.9847514598869472e-09],
+    [2.948232818914252e-08, -6.356536896978519e-09, 2.1231171973020232e-08],
+    [-2.948232818914252e-08, 6.356536896978519e-09, -2.1231171973020232e-08],
+    [-5.8554718539054654e-09, -7.027504970182945e-10, 2.0035215930652615e-08],
+    [3.781908753679896e-09, -1.5885006612069626e-08, -1.9847514598869472e-09],
+]
+
+
+@pytest.mark.timeout(60)
+def test_least_squares_fallback_ends_on_contradictory_huge_rows():
+    from safe_envs.control import ConstraintRows, CorrectiveControl
+
+    rows = ConstraintRows(
+        np.array(HANG_DERIVATIVES), np.array(HANG_A), np.zeros(10), np.ones(10, dtype=np.int64)
+    )
+    control = CorrectiveControl(
+        3,
+        method=["cbf"] + ["invariance"] * 5 + ["cbf"] * 3 + ["invariance"],
+        gamma=-8.941141960765354,
+        mu=34.84503195735438,
+        zeta_a=0.29841763661133475,
+        zeta_b=0.26473037823065126,
+        sampling_time=0.006130466260381837,
+        weights=np.array(
+            [
+                [-0.10342762814694702, 1.8250504955937858, -0.2533023891294341],
+                [-1.84298630806929, -1.096168070287963, -0.11895240607921176],
+                [-1.1637432069123033, 1.573768241994807, 0.21089370882660072],
+            ]
+        ),
+        input_lower=np.array([-61.8054343703052, 40.94777738063841, -54.092933718300266]),
+        solver="quadprog",
+        analytic=True,
+    )
+    u_nominal = np.array([-1.0826817792024666, -0.4896606939271695, 0.8671156745832328])
+    u, report = control.filter(u_nominal, rows)
+    assert np.isfinite(u).all()
+    assert (u >= control.projector.lower).all()
+    assert not report.feasible and report.fallback == "least_squares"
