@@ -65,6 +65,10 @@ from .qp import solve_dense_qp
 
 #: at most this many columns with a |u| term: exact sign enumeration instead of lifting
 _ENUMERATED_COLUMNS = 4
+#: and at most this many enumerated rows (rows x 2^columns). The slack fallback takes one
+#: slack per enumerated row: 74 rows x 16 sign vectors made a dense QP of 1,188 variables that
+#: DAQP took minutes over; the lifted problem's has one per row and per |u| bound.
+_ENUMERATED_ROWS = 256
 _SIGNS: dict[int, np.ndarray] = {}
 
 
@@ -212,7 +216,9 @@ class Projector:
             )
 
         used = np.flatnonzero(C.any(axis=0))
-        enumerate_signs = used.size <= _ENUMERATED_COLUMNS
+        enumerate_signs = (
+            used.size <= _ENUMERATED_COLUMNS and G.shape[0] << used.size <= _ENUMERATED_ROWS
+        )
         sigma = np.where(u_nominal >= 0.0, 1.0, -1.0)
         # With few |u| columns the exact enumeration is cheaper than a second relaxation.
         for _ in range(1 if enumerate_signs else 2):

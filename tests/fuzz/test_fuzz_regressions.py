@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -354,3 +356,18 @@ def test_least_squares_fallback_ends_on_contradictory_huge_rows():
     assert np.isfinite(u).all()
     assert (u >= control.projector.lower).all()
     assert not report.feasible and report.fallback == "least_squares"
+
+
+@pytest.mark.timeout(60, method="thread")  # DAQP does not return to Python: no signal
+def test_slack_fallback_of_many_robust_rows_returns():
+    """74 robust CBF rows (box model) on an arm with 4 inputs and a rank-deficient Jacobian,
+    infeasible: with the |u| terms enumerated (16 sign vectors) the slack fallback was a dense
+    QP of 1,188 variables, and DAQP spent minutes on it (the long fuzz run of 2026-12-20 with
+    --hypothesis-seed=1). Now the lifted problem is taken and its slack QP is small."""
+    from safe_envs.control import Projector
+
+    data = np.load(Path(__file__).parent / "data" / "robust_slack_qp_slow.npz")
+    projector = Projector(4, weights=data["weights"], lower=data["lower"], analytic=False)
+    result = projector.project(data["u_nominal"], data["G"], data["g"], data["C"])
+    assert np.isfinite(result.u).all() and projector.within_bounds(result.u)
+    assert not result.feasible and result.fallback == "slack"
