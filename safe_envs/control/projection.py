@@ -67,7 +67,7 @@ from .qp import solve_dense_qp
 _ENUMERATED_COLUMNS = 4
 #: and at most this many enumerated rows (rows x 2^columns). The slack fallback takes one
 #: slack per enumerated row: 74 rows x 16 sign vectors made a dense QP of 1,188 variables that
-#: DAQP took minutes over; the lifted problem's has one per row and per |u| bound.
+#: DAQP was still on after 100 s; the lifted problem's has one per row and per |u| bound.
 _ENUMERATED_ROWS = 256
 _SIGNS: dict[int, np.ndarray] = {}
 

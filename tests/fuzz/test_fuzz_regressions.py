@@ -362,7 +362,7 @@ def test_least_squares_fallback_ends_on_contradictory_huge_rows():
 def test_slack_fallback_of_many_robust_rows_returns():
     """74 robust CBF rows (box model) on an arm with 4 inputs and a rank-deficient Jacobian,
     infeasible: with the |u| terms enumerated (16 sign vectors) the slack fallback was a dense
-    QP of 1,188 variables, and DAQP spent minutes on it (the long fuzz run of 2026-12-20 with
+    QP of 1,188 variables, and DAQP ran for more than 100 s (the long fuzz run of 2026-12-20 with
     --hypothesis-seed=1). Now the lifted problem is taken and its slack QP is small."""
     from safe_envs.control import Projector
 
