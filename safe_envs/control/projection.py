@@ -45,7 +45,7 @@ the true conditions, it is the exact solution. sigma is the signs of the nominal
 more than 4 columns carrying a |u| term it then follows the solution once). If that fails
 (typically the minimizer lies on a kink, u_j = 0), the condition is written exactly as the
 linear rows (G + C o sigma) u <= g for every sign vector sigma over the columns where C is
-non-zero -- at most 2^4 rows per condition -- or, for more such columns, lifted to (u, s)
+non-zero -- at most 2^4 rows per condition, 256 in all -- or, beyond that, lifted to (u, s)
 with s >= u, s >= -u and G u + C s <= g, exact up to a cost of 1e-9 on s (moving u by that
 relative amount from the exact minimizer). The usual fallbacks apply to either.
 """
