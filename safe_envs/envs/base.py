@@ -72,6 +72,33 @@ def require_positive(allow_zero: bool = False, **values: float) -> None:
             raise ValueError(f"{name} must be a {kind} number, got {value!r}")
 
 
+def check_reset_options(name: str, options: Any, accepted: tuple[str, ...]) -> dict[str, Any]:
+    """``options`` of ``reset`` as a dict (None: empty): TypeError if it is not a mapping,
+    ValueError naming the keys that ``name`` does not take (and those it does)."""
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise TypeError(f"{name}: reset options must be a dict or None, got {options!r}")
+    unknown = sorted(map(str, set(options) - set(accepted)))
+    if unknown:
+        takes = f"it takes {sorted(accepted)}" if accepted else "it takes none"
+        raise ValueError(f"{name}: unknown reset options {unknown}; {takes}")
+    return dict(options)
+
+
+def real_array(value: Any, what: str) -> np.ndarray:
+    """``value`` as a float64 array, or TypeError naming ``what`` if it is not made of real
+    numbers (a dict, strings, complex numbers, None, other objects): ``np.asarray(...,
+    dtype=float)`` would either fail with a message that does not say whose input it was, or
+    drop an imaginary part without a word."""
+    if isinstance(value, Mapping | str | bytes):
+        raise TypeError(f"{what} must be an array of real numbers, got {value!r}")
+    arr = np.asarray(value)
+    if arr.dtype.kind not in "biuf":
+        raise TypeError(f"{what} must be an array of real numbers, got {value!r}")
+    return arr.astype(float)
+
+
 class _ActionLog:
     """The actions stepped since the last reset, in the order they were applied.
 
@@ -329,6 +356,11 @@ class ReplayPickling:
             )
 
 
+def _copied_info(info: Mapping[str, Any]) -> dict[str, Any]:
+    """A copy of an info dict whose arrays the caller cannot change."""
+    return {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in info.items()}
+
+
 class SafeEnv(ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
     """Base of the single-agent envs; subclasses implement the hooks at the bottom.
 
@@ -351,6 +383,7 @@ class SafeEnv(ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
     def __init__(self, render_mode: str | None = None):
         self.render_mode = check_render_mode(render_mode, self.metadata["render_modes"])
         self._last_observation: np.ndarray | None = None
+        self._last_info: dict[str, Any] = {}
         self._diverged = False
 
     # ------------------------------------------------------------------ safety contract
@@ -394,16 +427,25 @@ class SafeEnv(ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
         return np.zeros(self.input_scale.shape[0])
 
     def action_to_input(self, action) -> np.ndarray:
-        """Physical input u for a normalized action (checked: shape, NaN/inf)."""
-        return self.input_offset() + self.input_scale * self.check_action(action)
+        """Physical input u for a normalized action (checked: type, shape, NaN/inf).
+
+        A finite action may still give a u that is not finite (1e308 times the input
+        scale): u is returned as it is (no overflow warning), and :meth:`step` ends the
+        episode with ``physics_diverged`` instead of simulating it.
+        """
+        action = self.check_action(action)
+        with np.errstate(over="ignore", invalid="ignore"):
+            return self.input_offset() + self.input_scale * action
 
     def input_to_action(self, u: np.ndarray) -> np.ndarray:
         """The action that makes :meth:`step` apply the physical input ``u``."""
         return (np.asarray(u, dtype=float) - self.input_offset()) / self.input_scale
 
     def check_action(self, action) -> np.ndarray:
-        """The action as a float array of the action space's shape, or a clear ValueError."""
-        arr = np.asarray(action, dtype=float)
+        """The action as a float array of the action space's shape; TypeError for anything
+        but real numbers (a dict, strings, complex numbers), ValueError for a wrong shape,
+        NaN or inf, each naming the env."""
+        arr = real_array(action, f"{type(self).__name__}: the action")
         shape = self.action_space.shape
         if arr.shape != shape:
             if arr.size == int(np.prod(shape)) and arr.ndim <= 1:
@@ -417,16 +459,31 @@ class SafeEnv(ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
         return arr
 
     # ------------------------------------------------------------------ Gymnasium API
+    #: the keys ``reset(options=...)`` takes (others: ValueError naming them)
+    reset_options: ClassVar[tuple[str, ...]] = ()
+
+    def _check_open(self) -> None:
+        if self._is_closed():
+            raise RuntimeError(
+                f"{type(self).__name__}: the env is closed (close() released its PyBullet "
+                "client); make a new env"
+            )
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        self._check_open()
+        options = check_reset_options(type(self).__name__, options, self.reset_options)
         super().reset(seed=seed)
         self._diverged = False
-        self._reset_scene(options or {})
+        self._reset_scene(options)
         observation = self._observation()
         self._last_observation = observation
         self._last_h = self.constraint_values()
-        return observation, self._info(self._last_h)
+        info = self._info(self._last_h)
+        self._last_info = _copied_info(info)
+        return observation, info
 
     def step(self, action):
+        self._check_open()
         if self._last_observation is None:
             raise RuntimeError(f"{type(self).__name__}: call reset() before step()")
         if self._diverged:
@@ -434,32 +491,49 @@ class SafeEnv(ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
                 f"{type(self).__name__}: the physics diverged in the last step; call reset()"
             )
         u = self.action_to_input(action)
-        self._simulate(u)
-        if not self._state_is_finite():
-            # Never hand NaNs on: end the episode, repeat the last good observation and its
-            # constraint values (the info keys stay those of every other step).
-            self._diverged = True
-            info = self._info(self._last_h)
-            info["physics_diverged"] = True
-            info["applied_input"] = u
-            return self._last_observation.copy(), 0.0, True, False, info
+        if not np.isfinite(u).all():
+            # An input that overflowed (a huge finite action) is never simulated: nothing
+            # non-finite goes into PyBullet, and the state stays the last one.
+            return self._diverged_step(u)
+        # Overflow is checked below: a state too large for the float32 observation, or h or
+        # the reward no longer finite, ends the episode as a NaN state does.
+        with np.errstate(over="ignore", invalid="ignore"):
+            self._simulate(u)
+            if not self._state_is_finite():
+                return self._diverged_step(u)
+            observation = self._observation()
+            h = self.constraint_values()
+            info = self._info(h)
+            reward = float(self._reward(u))
+        if not (np.isfinite(observation).all() and np.isfinite(h).all() and np.isfinite(reward)):
+            return self._diverged_step(u)
         if self.render_mode == "human":
             self._sync_scene()
-        observation = self._observation()
         self._last_observation = observation
-        h = self.constraint_values()
         self._last_h = h
-        info = self._info(h)
+        self._last_info = _copied_info(info)
         info["applied_input"] = u
-        reward = float(self._reward(u))
         return observation, reward, bool(self._task_terminated()), False, info
 
+    def _diverged_step(self, u: np.ndarray):
+        """End the episode: the last finite observation and its info again (the info keys
+        stay those of every other step), ``physics_diverged`` set, zero reward; the next
+        step asks for ``reset()``. Never a NaN or inf observation."""
+        self._diverged = True
+        info = _copied_info(self._last_info)
+        info["physics_diverged"] = True
+        info["applied_input"] = u
+        return self._last_observation.copy(), 0.0, True, False, info
+
     def render(self):
+        self._check_open()
         if self.render_mode == "rgb_array":
             return self._render_frame()
         return None
 
     def close(self) -> None:
+        """Release the PyBullet client (idempotent); ``reset`` / ``step`` / ``render``
+        afterwards raise a RuntimeError naming the env."""
         sim = getattr(self, "sim", None)
         if sim is not None:
             sim.close()

@@ -122,6 +122,7 @@ class SafeCartPoleEnv(SafeEnv):
 
     #: round-off only (see the class docstring for the measured values)
     violation_tolerance = 1e-9
+    reset_options: ClassVar[tuple[str, ...]] = ("state", "target")
     #: ``info["is_success"]``: largest |target - s| [m] of a cart at its target
     success_tolerance: ClassVar[float] = 0.05
 
@@ -245,7 +246,8 @@ class SafeCartPoleEnv(SafeEnv):
             client.setJointMotorControl2(self._body, 0, pybullet.TORQUE_CONTROL, force=force)
             client.stepSimulation()
         self._read_state()
-        self._action_penalty = 0.01 * (force / float(self.input_scale[0])) ** 2
+        action = force / float(self.input_scale[0])
+        self._action_penalty = 0.01 * action * action  # inf, not OverflowError as ** 2 gives
 
     # ------------------------------------------------------------------ safety contract
     def constraint_values(self) -> np.ndarray:

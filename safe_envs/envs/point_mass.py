@@ -313,6 +313,8 @@ class SafePointMassEnv(SafeEnv):
         return bool(np.isfinite(self.position).all() and np.isfinite(self.velocity).all())
 
     def _sync_scene(self) -> None:
+        if self._diverged:  # no drawable state: the scene keeps the last one
+            return
         sim = self.sim
         sim.move(self._robot_body, (*self.position, 0.2))
         if self.n_obstacles:

@@ -306,10 +306,13 @@ class SafeReachEnv(SafeEnv):
         # Joint targets: IK of the new p_des, approached along a ramp over the substeps with
         # its velocity fed forward (a step to the end target would lag by ~v T).
         q_now, _ = self.arm.joint_state()
-        if np.isfinite(self.desired_position).all():
-            q_end = self.arm.inverse_kinematics(self.desired_position)
-        else:
-            q_end = q_now
+        q_end = q_now
+        if np.isfinite(self.desired_position.astype(np.float32)).all():
+            # Only an IK target the observation can hold; and IK of a target 10^30 m away
+            # may give non-finite joint targets, which must not reach PyBullet either.
+            solution = self.arm.inverse_kinematics(self.desired_position)
+            if np.isfinite(solution).all():
+                q_end = solution
         rate = (q_end - q_now) / T
         pushing = bool(self.push.any())
         dt = self.sim.timestep
@@ -458,6 +461,8 @@ class SafeReachEnv(SafeEnv):
         return bool(np.linalg.norm(self.end_effector - goal) < self.success_tolerance)
 
     def _sync_scene(self) -> None:
+        if self._diverged:  # no drawable state: the scene keeps the last one
+            return
         self.sim.move(self._goal_body, self.goal)
         self.sim.move(self._desired_body, self.desired_position)
         if self._hand_body is not None:

@@ -122,6 +122,7 @@ class SafeReachTorqueEnv(SafeEnv):
     }
     #: joint speeds above this [rad/s] (5x the URDF's 10 rad/s) count as diverged physics
     MAX_JOINT_SPEED = 50.0
+    reset_options: ClassVar[tuple[str, ...]] = ("goal",)
     #: ``info["is_success"]``: flange within this of the admissible goal [m]
     success_tolerance: ClassVar[float] = 0.03
 
@@ -215,6 +216,11 @@ class SafeReachTorqueEnv(SafeEnv):
         so :meth:`safety_kinematics` computes them on demand."""
         arm = self.arm
         self.q, self.dq = arm.joint_state()
+        if not (np.isfinite(self.q).all() and np.isfinite(self.dq).all()):
+            # PyBullet's state blew up: no model queries with it (NaN into PyBullet); the
+            # step ends with physics_diverged (_state_is_finite).
+            self.ee_position = np.full(3, np.nan)
+            return
         self.ee_position = arm.flange_position()
         self._jacobian = arm.jacobian(self.q)
         self.ee_velocity = self._jacobian @ self.dq

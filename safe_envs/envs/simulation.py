@@ -49,9 +49,7 @@ class Simulation:
             )
             gui = False
         self.gui = gui
-        self.client = bullet_client.BulletClient(
-            connection_mode=pybullet.GUI if gui else pybullet.DIRECT
-        )
+        self.client = _QuietClient(pybullet.GUI if gui else pybullet.DIRECT)
         self.client.setAdditionalSearchPath(pybullet_data.getDataPath())
         self.client.setTimeStep(timestep)
         self.client.setGravity(*gravity)
@@ -160,6 +158,26 @@ class Simulation:
                 self.client.disconnect()
             except pybullet.error:
                 pass
+
+
+class _QuietClient(bullet_client.BulletClient):
+    """A :class:`~pybullet_utils.bullet_client.BulletClient` connected without an
+    ``options`` string.
+
+    ``BulletClient`` always passes ``options=""`` to ``pybullet.connect``, and PyBullet's C
+    code echoes any options string it is given as ``argv[0]=...`` on the process's stdout
+    (fd 1, so redirecting ``sys.stdout`` does not catch it): one line per env made, in test
+    output, CLI tables and notebooks. Connecting without the argument prints nothing, needs
+    no file-descriptor redirect and is therefore safe with threads. Everything else
+    (methods bound to the client id, disconnect on garbage collection) is BulletClient's.
+    """
+
+    def __init__(self, connection_mode: int):
+        self._shapes: dict = {}
+        self._pid = os.getpid()
+        self._client = pybullet.connect(connection_mode)
+        if self._client < 0:
+            raise RuntimeError(f"PyBullet could not connect (mode {connection_mode})")
 
 
 #: PyBullet's MAX_PHYSICS_CLIENTS: client ids are the slots 0 .. 1023, the lowest free one first

@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from ..envs.base import ReplayPickling
+from ..envs.base import ReplayPickling, check_reset_options, real_array
 
 
 class SafeParallelEnv(ReplayPickling, ParallelEnv):
@@ -37,7 +37,9 @@ class SafeParallelEnv(ReplayPickling, ParallelEnv):
         """``(n, k)`` array of the agents' actions, in ``possible_agents`` order.
 
         ValueError naming the agent and the problem for a missing or unknown agent, a wrong
-        shape, NaN or inf. Not clipped: a filter may need more than the policy's range.
+        shape, NaN or inf; TypeError naming the agent for an action that is not made of real
+        numbers (strings, complex numbers, a dict). Not clipped: a filter may need more than
+        the policy's range.
         """
         name = self.metadata["name"]
         if not isinstance(actions, Mapping):
@@ -54,7 +56,7 @@ class SafeParallelEnv(ReplayPickling, ParallelEnv):
         shape = self._action_space.shape
         out = np.empty((len(self.possible_agents), *shape))
         for i, agent in enumerate(self.possible_agents):
-            a = np.asarray(actions[agent], dtype=float)
+            a = real_array(actions[agent], f"{name}: the action of {agent}")
             if a.shape != shape:
                 raise ValueError(
                     f"{name}: action of {agent} must have shape {shape}, got {a.shape}"
@@ -64,7 +66,20 @@ class SafeParallelEnv(ReplayPickling, ParallelEnv):
             out[i] = a
         return out
 
+    def _check_open(self) -> None:
+        if self._is_closed():
+            raise RuntimeError(
+                f"{self.metadata['name']}: the env is closed (close() released its PyBullet "
+                "client); make a new env"
+            )
+
+    def _checked_reset_options(self, options: Any) -> dict[str, Any]:
+        """:func:`~safe_envs.envs.base.check_reset_options`: these envs take none."""
+        return check_reset_options(self.metadata["name"], options, ())
+
     def close(self) -> None:
+        """Release the PyBullet client (idempotent); ``reset`` / ``step`` / ``render``
+        afterwards raise a RuntimeError naming the env."""
         sim = getattr(self, "sim", None)
         if sim is not None:
             sim.close()

@@ -313,6 +313,8 @@ class DualArmParallelEnv(SafeParallelEnv):
 
     # ------------------------------------------------------------------ API
     def reset(self, seed: int | None = None, options: dict | None = None):
+        self._check_open()
+        self._checked_reset_options(options)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         rng = self._rng
@@ -347,6 +349,7 @@ class DualArmParallelEnv(SafeParallelEnv):
         return observations, infos
 
     def step(self, actions: dict):
+        self._check_open()
         if not self.agents:
             if self._diverged:
                 raise RuntimeError(
@@ -354,21 +357,30 @@ class DualArmParallelEnv(SafeParallelEnv):
                 )
             raise RuntimeError("dual_arm_v0: call reset() before step() (the episode has ended)")
         u = self.action_to_input(actions)
-        self._last_actions = (u - self.pushes) / self.max_force
-        self._simulate(u)
-        self.cycle += 1
-        if not self._state_is_finite():
+        if not np.isfinite(u).all():  # an overflowed input is not simulated
+            self.cycle += 1
             return self._diverged_step()
-        if self.task == "goals":
-            self._renew_goals()
-        self._update_targets()
-        h = self.constraint_values()
-        observations = self._observations()
-        infos = self._infos(h)
+        self._last_actions = (u - self.pushes) / self.max_force
+        # A state too large for the float32 observations, or h or a reward no longer
+        # finite, ends the episode as a NaN state does.
+        with np.errstate(over="ignore", invalid="ignore"):
+            self._simulate(u)
+            self.cycle += 1
+            if not self._state_is_finite():
+                return self._diverged_step()
+            if self.task == "goals":
+                self._renew_goals()
+            self._update_targets()
+            h = self.constraint_values()
+            observations = self._observations()
+            infos = self._infos(h)
+            error = np.linalg.norm(self.end_effector - self.targets, axis=1)
+            penalty = 0.01 * np.einsum("ij,ij->i", self._last_actions, self._last_actions)
+            reward = -error - penalty
+        finite = (np.isfinite(o).all() for o in observations.values())
+        if not (all(finite) and np.isfinite(h).all() and np.isfinite(reward).all()):
+            return self._diverged_step()
         self._last = (observations, _copied(infos))
-        error = np.linalg.norm(self.end_effector - self.targets, axis=1)
-        penalty = 0.01 * np.einsum("ij,ij->i", self._last_actions, self._last_actions)
-        reward = -error - penalty
         truncated = self.cycle >= self.max_cycles
         names = self.agents
         rewards = {a: float(reward[i]) for i, a in enumerate(names)}
@@ -413,6 +425,7 @@ class DualArmParallelEnv(SafeParallelEnv):
         )
 
     def render(self):
+        self._check_open()
         if self.render_mode == "rgb_array":
             self._sync_scene()
             return self.sim.render(target=(0.0, 0.0, 0.45), distance=1.6, yaw=30.0, pitch=-25.0)
@@ -424,9 +437,12 @@ class DualArmParallelEnv(SafeParallelEnv):
 
         ``actions`` maps each agent to a finite ``(3,)`` action (ValueError naming the agent
         and the problem otherwise). Not clipped: a filter may need more than the policy's
-        range.
+        range. A huge finite action may overflow to an inf input: returned as it is (no
+        warning), :meth:`step` then ends the episode without simulating it.
         """
-        return self.pushes + self.max_force * self.stacked_actions(actions)
+        actions = self.stacked_actions(actions)
+        with np.errstate(over="ignore", invalid="ignore"):
+            return self.pushes + self.max_force * actions
 
     def input_to_action(self, u: np.ndarray) -> dict[str, np.ndarray]:
         """The actions that make :meth:`step` apply the physical inputs ``u`` ``(2, 3)`` [N]:
@@ -574,9 +590,15 @@ class DualArmParallelEnv(SafeParallelEnv):
         for arm, target in zip(self.arms, self.desired_position, strict=True):
             q_now, _ = arm.joint_state()
             starts.append(q_now)
-            # No IK of a non-finite target (PyBullet would hand NaN joint targets on); the
-            # step then ends with physics_diverged.
-            ends.append(arm.inverse_kinematics(target) if np.isfinite(target).all() else q_now)
+            # No IK of a target the float32 observation cannot hold (the step then ends with
+            # physics_diverged), and no non-finite IK solution (of a target 10^30 m away)
+            # into PyBullet's joint targets.
+            end = q_now
+            if np.isfinite(target.astype(np.float32)).all():
+                solution = arm.inverse_kinematics(target)
+                if np.isfinite(solution).all():
+                    end = solution
+            ends.append(end)
         rates = [(end - start) / T for start, end in zip(starts, ends, strict=True)]
         pushing = self.human_enabled and bool(self.pushes.any())
         dt = self.sim.timestep
@@ -664,6 +686,8 @@ class DualArmParallelEnv(SafeParallelEnv):
         return infos
 
     def _sync_scene(self) -> None:
+        if self._diverged:  # no drawable state: the scene keeps the last one
+            return
         sim = self.sim
         for j in range(2):
             sim.move(self._sphere_bodies[j], self.desired_position[j])

@@ -208,6 +208,8 @@ class SwarmParallelEnv(SafeParallelEnv):
 
     # ------------------------------------------------------------------ API
     def reset(self, seed: int | None = None, options: dict | None = None):
+        self._check_open()
+        self._checked_reset_options(options)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         current = layout(self.scenario, self.n, self._rng, self.start_noise)
@@ -225,25 +227,39 @@ class SwarmParallelEnv(SafeParallelEnv):
         return self._observations(), self._infos(self.constraint_values())
 
     def step(self, actions: dict):
+        self._check_open()
         if not self.agents:
             if self._diverged:
                 raise RuntimeError("swarm_v0: the state diverged in the last step; call reset()")
             raise RuntimeError("swarm_v0: call reset() before step() (the episode has ended)")
         u = self.action_to_input(actions)
-        previous = (self.position, self.velocity)
-        self._simulate(u)
         self.cycle += 1
-        if not self._state_is_finite():
+        if not np.isfinite(u).all():  # an overflowed input is not simulated
+            return self._diverged_step()
+        previous = (self.position, self.velocity)
+        # A state too large for the float32 observations, or h or a reward no longer
+        # finite, ends the episode as a NaN state does (the state is restored).
+        with np.errstate(over="ignore", invalid="ignore"):
+            self._simulate(u)
+            representable = self._state_is_finite()
+            if representable:
+                distance = np.linalg.norm(self.goals - self.position, axis=1)
+                arrived = distance < self.goal_tolerance
+                scale = self.max_acceleration**2
+                penalty = 0.01 * np.einsum("ij,ij->i", u, u) / scale
+                reward = self._distance - distance - penalty + arrived.astype(float)
+                h = self.constraint_values()
+                stacked = self._stacked_observations()
+                representable = bool(
+                    np.isfinite(stacked).all()
+                    and np.isfinite(h).all()
+                    and np.isfinite(reward).all()
+                )
+        if not representable:
             self.position, self.velocity = previous
             return self._diverged_step()
-        distance = np.linalg.norm(self.goals - self.position, axis=1)
-        arrived = distance < self.goal_tolerance
-        scale = self.max_acceleration**2
-        penalty = 0.01 * np.einsum("ij,ij->i", u, u) / scale
-        reward = self._distance - distance - penalty + arrived.astype(float)
         self._distance = distance
-        h = self.constraint_values()
-        observations = self._observations()
+        observations = {name: stacked[i] for i, name in enumerate(self.possible_agents)}
         infos = self._infos(h)
         # Table 5.2's push scenarios have no goals to arrive at: they run until truncation.
         done = bool(arrived.all()) and not self.layout.pushes.any()
@@ -285,8 +301,12 @@ class SwarmParallelEnv(SafeParallelEnv):
         )
 
     def action_to_input(self, actions: dict) -> np.ndarray:
-        """``(n, 2)`` accelerations for a dict agent -> action (checked: keys, shape, NaN)."""
-        return self.max_acceleration * self.stacked_actions(actions)
+        """``(n, 2)`` accelerations for a dict agent -> action (checked: keys, shape, NaN).
+        A huge finite action may overflow to an inf input: returned as it is (no warning),
+        :meth:`step` then ends the episode without simulating it."""
+        actions = self.stacked_actions(actions)
+        with np.errstate(over="ignore", invalid="ignore"):
+            return self.max_acceleration * actions
 
     def input_to_action(self, u: np.ndarray) -> dict[str, np.ndarray]:
         """The actions that :meth:`action_to_input` turns into the accelerations ``u``."""
@@ -510,6 +530,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         return near.astype(np.int64), keys.astype(np.int64)
 
     def render(self):
+        self._check_open()
         if self.render_mode == "rgb_array":
             self._sync_scene()
             L = self.layout.arena
@@ -518,6 +539,11 @@ class SwarmParallelEnv(SafeParallelEnv):
 
     # ------------------------------------------------------------------ helpers
     def _observations(self) -> dict[str, np.ndarray]:
+        obs = self._stacked_observations()
+        return {name: obs[i] for i, name in enumerate(self.possible_agents)}
+
+    def _stacked_observations(self) -> np.ndarray:
+        """``(n, obs_dim)`` float32 observations of every agent."""
         p, v, k = self.position, self.velocity, self.neighbours
         own = np.concatenate((p, v, self.goals - p), axis=1)
         if self.n <= _DENSE_AGENTS:
@@ -533,8 +559,7 @@ class SwarmParallelEnv(SafeParallelEnv):
                 row = nearest[i][nearest[i] != i]
                 others[i] = row[:k]
         rel = np.concatenate((p[others] - p[:, None], v[others] - v[:, None]), axis=2)
-        obs = np.concatenate((own, rel.reshape(self.n, -1)), axis=1).astype(np.float32)
-        return {name: obs[i] for i, name in enumerate(self.possible_agents)}
+        return np.concatenate((own, rel.reshape(self.n, -1)), axis=1).astype(np.float32)
 
     def _infos(self, h: np.ndarray) -> dict[str, dict]:
         violated = np.flatnonzero(h > self._tolerances)

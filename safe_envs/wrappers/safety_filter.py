@@ -22,6 +22,8 @@ ROW_PARAMETERS = ("gamma", "mu", "zeta_a", "zeta_b")
 #: parameters passed to :class:`~safe_envs.control.CorrectiveControl` unchanged
 PASSED_ON = ("weights", "input_lower", "input_upper", "solver", "analytic", "tolerance")
 AUGMENTED_ONLY = ("k0",)
+#: default bound on the nominal action, max_i |a_i| (action units; the spaces are [-1, 1])
+MAX_ACTION = 10.0
 
 
 class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -67,6 +69,18 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             these (groups it leaves out are robust; mixes share one QP, Theorem 4.10).
         p, beta: satisfaction probability and confidence for the names above (0.9, 0.1:
             Table 4.1).
+        max_action: the largest nominal action component |a_i| the filter takes (action
+            units: 10 is ten times the policy's range [-1, 1]); a larger one raises a
+            ValueError naming the action, before anything is filtered or stepped. The
+            filters keep the constraints for nominal inputs within this bound, not for any:
+            an unbounded nominal drives the state as fast as the conditions allow, into
+            states where constraints conflict (measured with saturated nominal actions
+            +-a, signs redrawn every 50 steps, 3 seeds x 200 steps per env and method: none
+            violated at a = 10; at 100
+            SafeReach-v0 under invariance control did, by 3.3 cm in 40 steps; at 10^4
+            SafePointMass-v0 under CBF control by metres), and beyond ~10^16 the
+            projection loses the input's scale to round-off. ``float("inf")`` turns the
+            bound off.
         **params: ``weights``, ``input_lower``, ``input_upper``, ``solver``, ``analytic``,
             ``tolerance`` of :class:`~safe_envs.control.CorrectiveControl`.
 
@@ -95,6 +109,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         satisfaction: Any = None,
         p: float = 0.9,
         beta: float = 0.1,
+        max_action: float = MAX_ACTION,
         **params: Any,
     ):
         gym.utils.RecordConstructorArgs.__init__(
@@ -105,8 +120,10 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             satisfaction=satisfaction,
             p=p,
             beta=beta,
+            max_action=max_action,
             **params,
         )
+        self.max_action = _max_action(max_action)
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
         for hook in ("safety_rows", "action_to_input", "input_to_action", "constraint_groups"):
@@ -280,7 +297,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if getattr(base, "_diverged", False):
             # The state is NaN: no rows to filter on. The env says so (and asks for reset).
             return self.env.step(action)
-        u_nominal = base.action_to_input(action)
+        u_nominal = self._nominal_input(base, action)
         start = time.perf_counter()
         if self.augmented:
             u_safe, report = self._augmented(base, u_nominal)
@@ -307,6 +324,36 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             safety["satisfaction"] = {g: k.name for g, k in self.satisfaction.items()}
         info["safety"] = safety
         return observation, reward, terminated, truncated, info
+
+    def _nominal_input(self, base, action) -> np.ndarray:
+        """u_nominal of ``action`` (the env's checks: type, shape, NaN), or a ValueError
+        naming the action when it exceeds ``max_action`` or its input overflows."""
+        checked = base.check_action(action) if hasattr(base, "check_action") else action
+        peak = float(np.max(np.abs(checked), initial=0.0))
+        if peak > self.max_action:
+            raise ValueError(
+                f"SafetyFilter: the nominal action {checked} exceeds max_action="
+                f"{self.max_action:g} (largest |component|: {peak:.3g}); the filter keeps the "
+                "constraints only for bounded nominal inputs (pass max_action= to change it)"
+            )
+        u_nominal = base.action_to_input(checked)
+        if not np.isfinite(u_nominal).all():
+            raise ValueError(
+                f"SafetyFilter: the nominal action {checked} gives a non-finite nominal input "
+                f"{u_nominal} (overflow)"
+            )
+        return u_nominal
+
+
+def _max_action(value) -> float:
+    """``max_action`` as a positive float (inf allowed), ValueError otherwise."""
+    try:
+        bound = float(value)
+    except (TypeError, ValueError):
+        bound = float("nan")
+    if isinstance(value, bool) or not bound > 0:  # NaN fails too
+        raise ValueError(f"max_action must be a positive number (or inf), got {value!r}")
+    return bound
 
 
 def _per_row(value, name: str, groups: tuple[str, ...]):

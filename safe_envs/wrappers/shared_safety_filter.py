@@ -29,6 +29,8 @@ PASSED_ON = (
     "analytic",
     "tolerance",
 )
+#: default bound on each agent's nominal action, max_i |a_i| (action units, spaces [-1, 1])
+MAX_ACTION = 100.0
 #: the env hooks the filter needs (see safe_envs.multiagent.swarm_v0)
 HOOKS = ("safety_rows", "action_to_input", "input_to_action", "input_dim", "control_period")
 
@@ -72,6 +74,14 @@ class SharedSafetyFilter(BaseParallelWrapper):
         cull: build inter-agent rows only for pairs that can come close this step.
         record_time: put the wall-clock filter time into the infos (off where infos must
             repeat exactly).
+        max_action: the largest nominal action component |a_i| of any agent the filter
+            takes (action units, 100 times the policy's range [-1, 1]: the nominal laws of
+            the scenarios ask for up to 10); a larger one raises a ValueError naming the
+            agent, before anything is filtered or stepped. With random saturated nominal
+            actions +-a (2 seeds x 200 steps per env and method) none violated at a = 10^4;
+            at 10^20
+            dual_arm_v0 under invariance control did in 474 agent-steps. ``float("inf")``
+            turns the bound off.
         **params: ``gamma``, ``mu``, ``zeta_a``, ``zeta_b`` (a number or a mapping from
             constraint group to number; the env's ``filter_defaults`` otherwise),
             ``input_limit`` (bound on each input component, see
@@ -102,9 +112,11 @@ class SharedSafetyFilter(BaseParallelWrapper):
         threshold: float = 0.05,
         cull: bool = True,
         record_time: bool = True,
+        max_action: float = MAX_ACTION,
         **params: Any,
     ):
         super().__init__(env)
+        self.max_action = _max_action(max_action)
         base = env.unwrapped
         for hook in HOOKS:
             if not hasattr(base, hook):
@@ -183,7 +195,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
             # The episode has ended (or the physics diverged): nothing to filter; the env
             # says so and asks for reset().
             return self.env.step(actions)
-        u_nominal = base.action_to_input(actions)
+        u_nominal = self._nominal_inputs(base, actions)
         start = time.perf_counter()
         if self.cull:
             gamma = self.control._parameters["gamma"]
@@ -218,6 +230,38 @@ class SharedSafetyFilter(BaseParallelWrapper):
             )
             infos[name]["safety"] = safety
         return observations, rewards, terminations, truncations, infos
+
+    def _nominal_inputs(self, base, actions) -> np.ndarray:
+        """u_nominal of the joint action (the env's checks), or a ValueError naming the
+        agent whose action exceeds ``max_action`` or whose input overflows."""
+        u_nominal = base.action_to_input(actions)  # checks keys, types, shapes, NaN
+        for j, name in enumerate(base.possible_agents):
+            action = np.asarray(actions[name], dtype=float)
+            peak = float(np.max(np.abs(action), initial=0.0))
+            if peak > self.max_action:
+                raise ValueError(
+                    f"SharedSafetyFilter: the nominal action of {name} {action} exceeds "
+                    f"max_action={self.max_action:g} (largest |component|: {peak:.3g}); the "
+                    "filter keeps the constraints only for bounded nominal inputs (pass "
+                    "max_action= to change it)"
+                )
+            if not np.isfinite(u_nominal[j]).all():
+                raise ValueError(
+                    f"SharedSafetyFilter: the nominal action of {name} {action} gives a "
+                    f"non-finite nominal input {u_nominal[j]} (overflow)"
+                )
+        return u_nominal
+
+
+def _max_action(value) -> float:
+    """``max_action`` as a positive float (inf allowed), ValueError otherwise."""
+    try:
+        bound = float(value)
+    except (TypeError, ValueError):
+        bound = float("nan")
+    if isinstance(value, bool) or not bound > 0:  # NaN fails too
+        raise ValueError(f"max_action must be a positive number (or inf), got {value!r}")
+    return bound
 
 
 def _priority_weights(value) -> dict[str, float] | None:
