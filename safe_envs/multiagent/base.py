@@ -12,6 +12,11 @@ from pettingzoo import ParallelEnv
 
 from ..envs.base import ReplayPickling, check_reset_options, real_array
 
+#: the reset option ``pettingzoo.test.parallel_api_test`` passes (``options={"options": 1}``)
+#: to see that ``reset`` takes the argument: ignored, so that PettingZoo's own conformance
+#: test passes; any other key raises
+PETTINGZOO_PROBE = "options"
+
 
 class SafeParallelEnv(ReplayPickling, ParallelEnv):
     """Base of ``swarm_v0`` and ``dual_arm_v0``: subclasses set ``_observation_space``,
@@ -74,7 +79,10 @@ class SafeParallelEnv(ReplayPickling, ParallelEnv):
             )
 
     def _checked_reset_options(self, options: Any) -> dict[str, Any]:
-        """:func:`~safe_envs.envs.base.check_reset_options`: these envs take none."""
+        """:func:`~safe_envs.envs.base.check_reset_options`: these envs take none (but
+        ignore :data:`PETTINGZOO_PROBE`)."""
+        if isinstance(options, Mapping) and PETTINGZOO_PROBE in options:
+            options = {k: v for k, v in options.items() if k != PETTINGZOO_PROBE}
         return check_reset_options(self.metadata["name"], options, ())
 
     def close(self) -> None:

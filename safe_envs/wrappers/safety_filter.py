@@ -294,6 +294,8 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def step(self, action):
         base = self.env.unwrapped
+        if getattr(base, "_check_open", None) is not None:
+            base._check_open()  # a closed env says so (its model queries would fail first)
         if getattr(base, "_diverged", False):
             # The state is NaN: no rows to filter on. The env says so (and asks for reset).
             return self.env.step(action)

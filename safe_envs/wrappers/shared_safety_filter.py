@@ -191,6 +191,8 @@ class SharedSafetyFilter(BaseParallelWrapper):
 
     def step(self, actions: dict):
         base = self.env.unwrapped
+        if getattr(base, "_check_open", None) is not None:
+            base._check_open()  # a closed env says so (its model queries would fail first)
         if not base.agents:
             # The episode has ended (or the physics diverged): nothing to filter; the env
             # says so and asks for reset().
