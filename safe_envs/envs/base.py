@@ -14,6 +14,9 @@ An env exposes, next to the Gymnasium API, what a safety filter needs (DESIGN.md
 
 Actions are applied as given, *not* clipped to the action space: the space is the policy's
 range, and a safety filter may need a larger input than the policy can ask for (e.g. to brake).
+A huge finite action never gives a NaN / inf observation or reward, nor a non-finite number
+in a PyBullet call: an input that overflows is not simulated, and a state the float32
+observation cannot hold ends the episode with ``physics_diverged`` (:meth:`SafeEnv.step`).
 
 Every env (single- and multi-agent) pickles through :class:`ReplayPickling`: a PyBullet client
 cannot travel, so a pickle holds the constructor arguments, the last ``reset`` call and the
@@ -374,6 +377,10 @@ class SafeEnv(ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
     #: group. The default is round-off; envs whose guarantee holds up to a stated numerical
     #: error (nonlinear constraints over a sampling interval, PyBullet's integrator) say so.
     violation_tolerance: float | dict[str, float] = 1e-9
+    #: the largest nominal action component |a_i| a safety filter takes by default (its
+    #: ``max_action``): ten times the policy's range, within which the filters were measured
+    #: to keep the constraints under saturated hostile policies
+    max_nominal_action: ClassVar[float] = 10.0
     #: the physical input u per unit of action: u = input_offset + input_scale * action.
     input_scale: np.ndarray
     control_period: float

@@ -123,6 +123,10 @@ class SafeReachTorqueEnv(SafeEnv):
     #: joint speeds above this [rad/s] (5x the URDF's 10 rad/s) count as diverged physics
     MAX_JOINT_SPEED = 50.0
     reset_options: ClassVar[tuple[str, ...]] = ("goal",)
+    #: the filters' default max_action: the light wrist's nominal torques are ~8 action units
+    #: (the impedance law of safe_envs.agents.nominal), and saturated hostile actions of 100
+    #: (and 10^4) violated nothing under either filter
+    max_nominal_action: ClassVar[float] = 100.0
     #: ``info["is_success"]``: flange within this of the admissible goal [m]
     success_tolerance: ClassVar[float] = 0.03
 

@@ -4,7 +4,7 @@ closing their PyBullet client, pickling (:class:`~safe_envs.envs.base.ReplayPick
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
@@ -30,6 +30,9 @@ class SafeParallelEnv(ReplayPickling, ParallelEnv):
 
     _observation_space: spaces.Box
     _action_space: spaces.Box
+    #: the largest nominal action component |a_i| of an agent that SharedSafetyFilter takes
+    #: by default (its ``max_action``): the scenarios' nominal laws ask for up to ~13
+    max_nominal_action: ClassVar[float] = 100.0
 
     def observation_space(self, agent: str) -> spaces.Box:
         """The same space object for every agent and call (PettingZoo's convention)."""

@@ -55,10 +55,13 @@ termination. ``info[agent]``: ``cost`` (violated constraints involving the agent
 h of its constraints), ``end_effector_margin`` (the same at the measured flange positions),
 ``task_error`` ||p - target||, ``tracking_error`` ||p - p_des||, ``is_success``
 (``task_error`` below ``success_tolerance``, 3 cm: the flange is on its target) and
-``physics_diverged``. A state that is no longer finite (virtual masses or joints NaN / inf,
-joint speeds of 10^3 rad/s) ends the episode for both agents (terminated) with
-``physics_diverged = True``, the last finite observations and infos and zero rewards: NaN is
-never handed on, and the next step asks for ``reset()``.
+``physics_diverged``. A state that is no longer representable (virtual masses or joints NaN /
+inf, joint speeds of 10^3 rad/s, observations too large for float32, h or a reward not
+finite), and an input that itself overflows (not simulated), end the episode for both agents
+(terminated) with ``physics_diverged = True``, the last finite observations and infos and
+zero rewards: NaN / inf is never handed on (nor into PyBullet: no IK of such a target), and
+the next step asks for ``reset()``. ``reset`` takes no options (ValueError naming unknown
+ones); ``reset`` / ``step`` after ``close()`` raise a RuntimeError.
 """
 
 from __future__ import annotations

@@ -34,10 +34,13 @@ violated constraints involving the agent), ``constraint_margin`` (the largest h 
 constraints), ``at_goal``, ``is_success`` (the same: within
 ``goal_tolerance`` of the goal) and ``distance_to_goal`` (not in ``"trap"`` and
 ``"corners"``, whose agents have constant pushes instead of goals, so no success either), and
-``physics_diverged``. A state that is no longer finite (an input so large that the
-integration overflows) ends the episode for every agent (terminated) with
-``physics_diverged = True``: the state stays at the last finite one, whose observations and
-infos the step returns, so NaN is never handed on; the next step asks for ``reset()``.
+``physics_diverged``. A state that is no longer representable (not finite, too large for
+the float32 observations, or h or a reward no longer finite: an input so large that the
+integration overflows), and an input that itself overflows (not simulated), end the episode
+for every agent (terminated) with ``physics_diverged = True``: the state stays at the last
+finite one, whose observations and infos the step returns, so NaN / inf is never handed on;
+the next step asks for ``reset()``. ``reset`` takes no options (ValueError naming unknown
+ones); ``reset`` / ``step`` after ``close()`` raise a RuntimeError.
 """
 
 from __future__ import annotations

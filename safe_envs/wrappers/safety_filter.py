@@ -22,7 +22,7 @@ ROW_PARAMETERS = ("gamma", "mu", "zeta_a", "zeta_b")
 #: parameters passed to :class:`~safe_envs.control.CorrectiveControl` unchanged
 PASSED_ON = ("weights", "input_lower", "input_upper", "solver", "analytic", "tolerance")
 AUGMENTED_ONLY = ("k0",)
-#: default bound on the nominal action, max_i |a_i| (action units; the spaces are [-1, 1])
+#: bound on the nominal action, max_i |a_i| (action units), for envs that do not give one
 MAX_ACTION = 10.0
 
 
@@ -70,8 +70,10 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         p, beta: satisfaction probability and confidence for the names above (0.9, 0.1:
             Table 4.1).
         max_action: the largest nominal action component |a_i| the filter takes (action
-            units: 10 is ten times the policy's range [-1, 1]); a larger one raises a
-            ValueError naming the action, before anything is filtered or stepped. The
+            units; None: the env's ``max_nominal_action``, 10 -- ten times the policy's
+            range [-1, 1] -- or 100 for SafeReachTorque-v0, whose light wrist needs ~8 for
+            its nominal law); a larger one raises a ValueError naming the action, before
+            anything is filtered or stepped. The
             filters keep the constraints for nominal inputs within this bound, not for any:
             an unbounded nominal drives the state as fast as the conditions allow, into
             states where constraints conflict (measured with saturated nominal actions
@@ -109,7 +111,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         satisfaction: Any = None,
         p: float = 0.9,
         beta: float = 0.1,
-        max_action: float = MAX_ACTION,
+        max_action: float | None = None,
         **params: Any,
     ):
         gym.utils.RecordConstructorArgs.__init__(
@@ -123,6 +125,8 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             max_action=max_action,
             **params,
         )
+        if max_action is None:
+            max_action = getattr(env.unwrapped, "max_nominal_action", MAX_ACTION)
         self.max_action = _max_action(max_action)
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped

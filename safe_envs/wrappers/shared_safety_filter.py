@@ -29,7 +29,7 @@ PASSED_ON = (
     "analytic",
     "tolerance",
 )
-#: default bound on each agent's nominal action, max_i |a_i| (action units, spaces [-1, 1])
+#: bound on each agent's nominal action, max_i |a_i| (action units), for envs without one
 MAX_ACTION = 100.0
 #: the env hooks the filter needs (see safe_envs.multiagent.swarm_v0)
 HOOKS = ("safety_rows", "action_to_input", "input_to_action", "input_dim", "control_period")
@@ -75,13 +75,12 @@ class SharedSafetyFilter(BaseParallelWrapper):
         record_time: put the wall-clock filter time into the infos (off where infos must
             repeat exactly).
         max_action: the largest nominal action component |a_i| of any agent the filter
-            takes (action units, 100 times the policy's range [-1, 1]: the nominal laws of
-            the scenarios ask for up to 10); a larger one raises a ValueError naming the
-            agent, before anything is filtered or stepped. With random saturated nominal
-            actions +-a (2 seeds x 200 steps per env and method) none violated at a = 10^4;
-            at 10^20
-            dual_arm_v0 under invariance control did in 474 agent-steps. ``float("inf")``
-            turns the bound off.
+            takes (action units; None: the env's ``max_nominal_action``, 100 times the
+            policy's range [-1, 1]: the nominal laws of the scenarios ask for up to ~13);
+            a larger one raises a ValueError naming the agent, before anything is filtered
+            or stepped. With random saturated nominal actions +-a (2 seeds x 200 steps per
+            env and method) none violated at a = 10^4; at 10^20 dual_arm_v0 under
+            invariance control did in 474 agent-steps. ``float("inf")`` turns the bound off.
         **params: ``gamma``, ``mu``, ``zeta_a``, ``zeta_b`` (a number or a mapping from
             constraint group to number; the env's ``filter_defaults`` otherwise),
             ``input_limit`` (bound on each input component, see
@@ -112,10 +111,12 @@ class SharedSafetyFilter(BaseParallelWrapper):
         threshold: float = 0.05,
         cull: bool = True,
         record_time: bool = True,
-        max_action: float = MAX_ACTION,
+        max_action: float | None = None,
         **params: Any,
     ):
         super().__init__(env)
+        if max_action is None:
+            max_action = getattr(env.unwrapped, "max_nominal_action", MAX_ACTION)
         self.max_action = _max_action(max_action)
         base = env.unwrapped
         for hook in HOOKS:
