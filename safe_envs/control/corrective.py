@@ -405,6 +405,13 @@ class CorrectiveControl:
                 phi_max[b_max] = -np.inf
             top = phi_max.max() if phi_max.shape[0] else -np.inf
             if math.isnan(top) or top == math.inf:  # NaN/inf in a or b shows up here
+                if np.isfinite(D).all() and np.isfinite(a).all() and np.isfinite(b).all():
+                    # Finite rows: it is the input whose pseudo input a u + b overflowed.
+                    raise ValueError(
+                        f"u_nominal {u_no} is too large for the filter: the pseudo input "
+                        "a u + b (or the invariance function over the step) overflows, "
+                        "while the constraint rows are finite"
+                    )
                 _require_finite(top)
             if top < 0:
                 break

@@ -27,6 +27,7 @@ import pytest
 from pybullet_utils.bullet_client import BulletClient
 
 import safe_envs  # noqa: F401  (registers the env ids)
+from safe_envs.control import CorrectiveControl
 from safe_envs.multiagent import dual_arm_v0, swarm_v0
 from safe_envs.wrappers import SafetyFilter, SharedSafetyFilter
 
@@ -250,6 +251,20 @@ def test_nominal_actions_at_the_bound_keep_the_constraints_where_unbounded_ones_
         opened.append(unbounded)
         costs = [_saturated_run(unbounded, 1e4, seed, 200)[0] for seed in range(3)]
         assert sum(costs) > 0
+
+
+def test_corrective_control_blames_an_overflowing_nominal_input_not_the_rows(opened):
+    """CorrectiveControl alone (no wrapper bound): a 1e300 nominal on SafePointMass-v0's finite
+    rows was reported as "constraint rows contain NaN or inf (check the state / kinematics)"."""
+    env = gym.make("safe_envs/SafePointMass-v0").unwrapped
+    opened.append(env)
+    env.reset(seed=1234)
+    rows = env.safety_rows()
+    control = CorrectiveControl(2, sampling_time=env.control_period, gamma=-50.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        with pytest.raises(ValueError, match=r"u_nominal .* is too large for the filter"):
+            control.filter(np.array([1e300, 1e300]), rows)
 
 
 def test_a_shared_filter_refuses_a_nominal_action_beyond_max_action(opened):
