@@ -73,16 +73,15 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             units; None: the env's ``max_nominal_action``, 10 -- ten times the policy's
             range [-1, 1] -- or 100 for SafeReachTorque-v0, whose light wrist needs ~8 for
             its nominal law); a larger one raises a ValueError naming the action, before
-            anything is filtered or stepped. The
-            filters keep the constraints for nominal inputs within this bound, not for any:
-            an unbounded nominal drives the state as fast as the conditions allow, into
-            states where constraints conflict (measured with saturated nominal actions
-            +-a, signs redrawn every 50 steps, 3 seeds x 200 steps per env and method: none
-            violated at a = 10; at 100
-            SafeReach-v0 under invariance control did, by 3.3 cm in 40 steps; at 10^4
-            SafePointMass-v0 under CBF control by metres), and beyond ~10^16 the
-            projection loses the input's scale to round-off. ``float("inf")`` turns the
-            bound off.
+            anything is filtered or stepped. The filters keep the constraints for nominal
+            inputs within such a bound, not for any: an unbounded nominal drives the state
+            as fast as the conditions allow, into states where constraints conflict, and
+            beyond ~10^16 the projection loses the input's scale to round-off. Measured
+            with saturated nominal actions +-a (signs redrawn every 50 steps, 3 seeds x 200
+            steps per env and method): no violation at a = 10 (SafeReachTorque-v0: also at
+            100 and 10^4); at 100 SafeReach-v0 under invariance control violated (40 steps,
+            3.3 cm), at 10^4 SafePointMass-v0 under CBF control (663 steps, metres).
+            ``float("inf")`` turns the bound off.
         **params: ``weights``, ``input_lower``, ``input_upper``, ``solver``, ``analytic``,
             ``tolerance`` of :class:`~safe_envs.control.CorrectiveControl`.
 
