@@ -31,8 +31,10 @@ class SafeParallelEnv(ReplayPickling, ParallelEnv):
     _observation_space: spaces.Box
     _action_space: spaces.Box
     #: the largest nominal action component |a_i| of an agent that SharedSafetyFilter takes
-    #: by default (its ``max_action``): the scenarios' nominal laws ask for up to ~13
-    max_nominal_action: ClassVar[float] = 100.0
+    #: by default (its ``max_action``): swarm_v0's PD law toward the goals grows with the
+    #: arena (at reset: ~13 for 20 random discs, 100 for 1,000, 141 for 2,000), and random
+    #: saturated nominal actions of 10^4 violated nothing under either filter
+    max_nominal_action: ClassVar[float] = 1000.0
 
     def observation_space(self, agent: str) -> spaces.Box:
         """The same space object for every agent and call (PettingZoo's convention)."""

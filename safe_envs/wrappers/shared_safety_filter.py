@@ -30,7 +30,7 @@ PASSED_ON = (
     "tolerance",
 )
 #: bound on each agent's nominal action, max_i |a_i| (action units), for envs without one
-MAX_ACTION = 100.0
+MAX_ACTION = 1000.0
 #: the env hooks the filter needs (see safe_envs.multiagent.swarm_v0)
 HOOKS = ("safety_rows", "action_to_input", "input_to_action", "input_dim", "control_period")
 
@@ -75,8 +75,9 @@ class SharedSafetyFilter(BaseParallelWrapper):
         record_time: put the wall-clock filter time into the infos (off where infos must
             repeat exactly).
         max_action: the largest nominal action component |a_i| of any agent the filter
-            takes (action units; None: the env's ``max_nominal_action``, 100 times the
-            policy's range [-1, 1]: the nominal laws of the scenarios ask for up to ~13);
+            takes (action units; None: the env's ``max_nominal_action``, 1000 times the
+            policy's range [-1, 1]: swarm_v0's PD law toward the goals asks for 100 with
+            1,000 random discs);
             a larger one raises a ValueError naming the agent, before anything is filtered
             or stepped. With random saturated nominal actions +-a (2 seeds x 200 steps per
             env and method) none violated at a = 10^4; at 10^20 dual_arm_v0 under

@@ -271,17 +271,17 @@ def test_a_shared_filter_refuses_a_nominal_action_beyond_max_action(opened):
     env = SharedSafetyFilter(swarm_v0.parallel_env(scenario="swap"), record_time=False)
     opened.append(env)
     env.reset(seed=0)
-    for magnitude in (101.0, 1e20, 1e300, 1.7e308):
+    for magnitude in (1001.0, 1e20, 1e300, 1.7e308):
         actions = {"agent_0": np.zeros(2), "agent_1": np.array([magnitude, 0.0])}
         with pytest.raises(ValueError, match=r"nominal action of agent_1 .* exceeds max_action"):
             env.step(actions)
-    env.step({"agent_0": np.full(2, 100.0), "agent_1": np.full(2, -100.0)})
+    env.step({"agent_0": np.full(2, 1000.0), "agent_1": np.full(2, -1000.0)})
 
 
 @pytest.mark.parametrize("method", ["invariance", "cbf"])
 def test_shared_nominal_actions_at_the_bound_keep_the_constraints(method, opened):
     """Closed loop on swarm_v0 (6 random discs): saturated hostile nominal actions at
-    max_action (100) never violate and never give inf, over several seeds."""
+    max_action (1000) never violate and never give inf, over several seeds."""
     env = SharedSafetyFilter(
         swarm_v0.parallel_env(scenario="random", n=6), method=method, record_time=False
     )
