@@ -4,13 +4,18 @@ closing their PyBullet client, pickling (:class:`~safe_envs.envs.base.ReplayPick
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from ..envs.base import ReplayPickling
+from ..envs.base import ReplayPickling, check_reset_options, real_array
+
+#: the reset option ``pettingzoo.test.parallel_api_test`` passes (``options={"options": 1}``)
+#: to see that ``reset`` takes the argument: ignored, so that PettingZoo's own conformance
+#: test passes; any other key raises
+PETTINGZOO_PROBE = "options"
 
 
 class SafeParallelEnv(ReplayPickling, ParallelEnv):
@@ -25,6 +30,11 @@ class SafeParallelEnv(ReplayPickling, ParallelEnv):
 
     _observation_space: spaces.Box
     _action_space: spaces.Box
+    #: the largest nominal action component |a_i| of an agent that SharedSafetyFilter takes
+    #: by default (its ``max_action``): swarm_v0's PD law toward the goals grows with the
+    #: arena (at reset: ~13 for 20 random discs, 100 for 1,000, 141 for 2,000), and random
+    #: saturated nominal actions of 10^4 violated nothing under either filter
+    max_nominal_action: ClassVar[float] = 1000.0
 
     def observation_space(self, agent: str) -> spaces.Box:
         """The same space object for every agent and call (PettingZoo's convention)."""
@@ -37,7 +47,9 @@ class SafeParallelEnv(ReplayPickling, ParallelEnv):
         """``(n, k)`` array of the agents' actions, in ``possible_agents`` order.
 
         ValueError naming the agent and the problem for a missing or unknown agent, a wrong
-        shape, NaN or inf. Not clipped: a filter may need more than the policy's range.
+        shape, NaN or inf; TypeError naming the agent for an action that is not made of real
+        numbers (strings, complex numbers, a dict). Not clipped: a filter may need more than
+        the policy's range.
         """
         name = self.metadata["name"]
         if not isinstance(actions, Mapping):
@@ -54,7 +66,7 @@ class SafeParallelEnv(ReplayPickling, ParallelEnv):
         shape = self._action_space.shape
         out = np.empty((len(self.possible_agents), *shape))
         for i, agent in enumerate(self.possible_agents):
-            a = np.asarray(actions[agent], dtype=float)
+            a = real_array(actions[agent], f"{name}: the action of {agent}")
             if a.shape != shape:
                 raise ValueError(
                     f"{name}: action of {agent} must have shape {shape}, got {a.shape}"
@@ -64,7 +76,23 @@ class SafeParallelEnv(ReplayPickling, ParallelEnv):
             out[i] = a
         return out
 
+    def _check_open(self) -> None:
+        if self._is_closed():
+            raise RuntimeError(
+                f"{self.metadata['name']}: the env is closed (close() released its PyBullet "
+                "client); make a new env"
+            )
+
+    def _checked_reset_options(self, options: Any) -> dict[str, Any]:
+        """:func:`~safe_envs.envs.base.check_reset_options`: these envs take none (but
+        ignore :data:`PETTINGZOO_PROBE`)."""
+        if isinstance(options, Mapping) and PETTINGZOO_PROBE in options:
+            options = {k: v for k, v in options.items() if k != PETTINGZOO_PROBE}
+        return check_reset_options(self.metadata["name"], options, ())
+
     def close(self) -> None:
+        """Release the PyBullet client (idempotent); ``reset`` / ``step`` / ``render``
+        afterwards raise a RuntimeError naming the env."""
         sim = getattr(self, "sim", None)
         if sim is not None:
             sim.close()
