@@ -49,13 +49,13 @@ def benchmark(
     ``continuous`` also of the filter with ``sampled=False`` (the continuous-time laws at the
     sampling instants), in the same alternating blocks."""
     bare = gym.make(env_id)
-    filtered = SafetyFilter(gym.make(env_id), method=method)
+    filtered = SafetyFilter(gym.make(env_id), method=method, record_time=True)
     rng = np.random.default_rng(0)
     bare.reset(seed=0)
     filtered.reset(seed=0)
     other = None
     if continuous:
-        other = SafetyFilter(gym.make(env_id), method=method, sampled=False)
+        other = SafetyFilter(gym.make(env_id), method=method, sampled=False, record_time=True)
         other.reset(seed=0)
     bare_times, filtered_times, solve_times, other_solve_times = [], [], [], []
     for _ in range(rounds):

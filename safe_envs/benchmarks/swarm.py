@@ -56,7 +56,7 @@ class Run:
         actions = {a: u[i] for i, a in enumerate(base.possible_agents)}
         self.env.step(actions)
         if record:
-            self.times.append(self.env.last_time)
+            self.times.append(self.env.last_solve_time)
             self.conditions.append(int(self.env.last_report.conditions.sum()))
         if not base.agents:
             self.seed += 1

@@ -46,9 +46,11 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             interval (:mod:`~safe_envs.control.sampled_barrier`) (True); or the
             continuous-time laws at the sampling instants (False, for comparison: invariance
             control chatters, and both may overshoot between samples).
-        record_time: put the wall-clock ``solve_time`` into ``info["safety"]``. Timings
-            differ from run to run, so turn it off where infos must repeat exactly (e.g.
-            Gymnasium's ``check_env`` compares the infos of two identical steps).
+        record_time: also put the wall-clock ``solve_time`` into ``info["safety"]`` (off by
+            default: timings differ from run to run, and infos must repeat exactly for the
+            same seed and actions -- Gymnasium's ``check_env`` compares the infos of two
+            identical steps). The time of the last step is always in
+            :attr:`last_solve_time`.
         gamma, mu, zeta_a, zeta_b: method parameters, each a scalar or a mapping from
             constraint group to value; omitted ones take the env's defaults
             (:meth:`~safe_envs.envs.base.SafeEnv.filter_defaults`). For ``"augmented"``,
@@ -73,7 +75,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
     ``info["safety"]`` gets: ``nominal_input``, ``applied_input``, ``intervened``,
     ``correction_norm``, ``active_count``, ``margin`` (max h before the step), ``feasible``,
     ``fallback``, ``solver``, ``solver_status``, ``path``, ``solve_time`` [s] (linearization and
-    filter; None when ``record_time=False``), ``method``; with an uncertain env also
+    filter; None unless ``record_time=True``), ``method``; with an uncertain env also
     ``satisfaction`` (group -> type name).
 
     Faults: a QP backend that raises, returns nothing (infeasible, iteration or time limit),
@@ -91,7 +93,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         env: gym.Env,
         method: str | Mapping[str, str] = "invariance",
         sampled: bool = True,
-        record_time: bool = True,
+        record_time: bool = False,
         satisfaction: Any = None,
         p: float = 0.9,
         beta: float = 0.1,
@@ -168,6 +170,8 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             )
         self.settings = settings
         self.last_report = None
+        #: wall-clock time [s] of the last step's linearization and filter (None before one)
+        self.last_solve_time: float | None = None
         self._previous_nominal: np.ndarray | None = None
         self.satisfaction = self._satisfaction_types(base, satisfaction, p, beta)
         if self.satisfaction and augmented:
@@ -290,7 +294,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             u_safe, report = self.control.filter(u_nominal, base.safety_rows(self._uncertain))
         else:
             u_safe, report = self.control.filter(u_nominal, base.safety_rows())
-        solve_time = time.perf_counter() - start if self.record_time else None
+        self.last_solve_time = time.perf_counter() - start
         self.last_report = report
         observation, reward, terminated, truncated, info = self.env.step(
             base.input_to_action(u_safe)
@@ -300,7 +304,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             nominal_input=u_nominal,
             applied_input=u_safe,
             solver=report.solver,
-            solve_time=solve_time,
+            solve_time=self.last_solve_time if self.record_time else None,
             method=self.method,
         )
         if self.satisfaction:

@@ -70,8 +70,9 @@ class SharedSafetyFilter(BaseParallelWrapper):
             agent still trapped (``info[agent]["safety"]["joint"]``; beyond the thesis).
         threshold: |Phi_th| of the nearly active constraints (Def. 5.7), Table 5.2: 0.05 m.
         cull: build inter-agent rows only for pairs that can come close this step.
-        record_time: put the wall-clock filter time into the infos (off where infos must
-            repeat exactly).
+        record_time: also put the wall-clock filter time into the infos (off by default, so
+            that infos repeat exactly for the same seed and actions); the time of the last
+            step is always in :attr:`last_solve_time`.
         **params: ``gamma``, ``mu``, ``zeta_a``, ``zeta_b`` (a number or a mapping from
             constraint group to number; the env's ``filter_defaults`` otherwise),
             ``input_limit`` (bound on each input component, see
@@ -83,7 +84,8 @@ class SharedSafetyFilter(BaseParallelWrapper):
     projection, ``"not called"`` when none ran; a failed backend gives the fallback input and
     says so here), ``priority``, ``community``, ``weight_share`` (mean weight
     w_ij of its shared conditions), ``trapped`` (before re-assignment), ``reassigned``,
-    ``nominal_input``, ``applied_input``, ``solve_time`` (the whole filter call [s]) and
+    ``nominal_input``, ``applied_input``, ``solve_time`` (the whole filter call [s], None unless
+    ``record_time=True``) and
     ``method`` / ``sharing``. ``last_report`` keeps the full
     :class:`~safe_envs.control.shared.SharedReport`.
     """
@@ -101,7 +103,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
         joint_fallback: bool = True,
         threshold: float = 0.05,
         cull: bool = True,
-        record_time: bool = True,
+        record_time: bool = False,
         **params: Any,
     ):
         super().__init__(env)
@@ -154,7 +156,8 @@ class SharedSafetyFilter(BaseParallelWrapper):
         )
         self.settings = settings
         self.last_report = None
-        self.last_time: float | None = None
+        #: wall-clock time [s] of the last step's rows and filter call (None before one)
+        self.last_solve_time: float | None = None
 
     def _priorities(self, base, rows) -> np.ndarray:
         task = np.asarray(getattr(base, "priorities", np.ones(self.control.n)), dtype=float)
@@ -174,7 +177,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
     def reset(self, seed: int | None = None, options: dict | None = None):
         self.control.reset()
         self.last_report = None
-        self.last_time = None
+        self.last_solve_time = None
         return self.env.reset(seed=seed, options=options)
 
     def step(self, actions: dict):
@@ -199,8 +202,8 @@ class SharedSafetyFilter(BaseParallelWrapper):
         priorities = self._priorities(base, rows)
         communities = priority_communities(priorities, self.boundaries)
         u_safe, report = self.control.filter(u_nominal, rows, priorities, communities)
-        elapsed = time.perf_counter() - start if self.record_time else None
-        self.last_time = elapsed
+        self.last_solve_time = time.perf_counter() - start
+        elapsed = self.last_solve_time if self.record_time else None
         self.last_report = report
         observations, rewards, terminations, truncations, infos = self.env.step(
             base.input_to_action(u_safe)

@@ -263,7 +263,7 @@ def test_narrow_corridor_equal_split_deadlocks_and_priorities_let_both_through(m
 
 
 def test_safety_info_reports_priorities_communities_and_traps(make):
-    env = make({}, scenario="trap", control_period=1e-3)
+    env = make({"record_time": True}, scenario="trap", control_period=1e-3)
     env.reset(seed=0)
     _, _, _, _, infos = env.step(nominal(env))
     keys = {

@@ -39,14 +39,24 @@ def toward_obstacle(base, rng, k):
 
 def test_spaces_unchanged_and_info_complete(make):
     bare = make(POINT_MASS)
-    env = make(POINT_MASS, filtered=True)
+    env = make(POINT_MASS, filtered=True, filter_kwargs={"record_time": True})
     assert env.action_space == bare.action_space
     assert env.observation_space == bare.observation_space
     env.reset(seed=0)
     _, _, _, _, info = env.step(env.action_space.sample())
     assert SAFETY_KEYS <= set(info["safety"])
     assert info["safety"]["solve_time"] > 0
+    assert info["safety"]["solve_time"] == env.last_solve_time
     assert info["safety"]["method"] == "invariance"
+
+
+def test_wall_clock_time_is_opt_in_and_always_an_attribute(make):
+    env = make(POINT_MASS, filtered=True)
+    env.reset(seed=0)
+    assert env.last_solve_time is None
+    _, _, _, _, info = env.step(env.action_space.sample())
+    assert info["safety"]["solve_time"] is None  # infos repeat exactly by default
+    assert env.last_solve_time > 0
 
 
 def test_intervention_is_reported_consistently(make):
