@@ -1,10 +1,144 @@
-"""Checks at the API boundary: bad input raises a ValueError that names the problem."""
+"""Checks at the API boundary: bad input raises a one-line error that names the parameter.
+
+The one place where the package checks what a user passes in: every constructor of the
+control objects, the wrappers and the envs checks its numeric and boolean parameters with
+the functions below, where they enter. The rules:
+
+* a number is a real number: ``bool`` (a subclass of ``int``), strings, complex numbers and
+  None are refused with ``TypeError``; NaN and inf with ``ValueError`` (``allow_inf`` admits
+  inf where it means "no bound");
+* a sign or range the parameter needs (``positive``, ``nonnegative``, ``negative``,
+  ``probability`` in the open interval (0, 1), ``fraction`` in [0, 1]) is a ``ValueError``;
+* a flag is ``True`` or ``False`` (``numpy.bool_`` too): ``"no"`` would be truthy, 1.5 is
+  no flag, so anything else is a ``TypeError`` instead of being read with ``bool()``;
+* an integer is an ``int`` (``numpy.integer``) or an integral float such as ``5.0``;
+* an array (:func:`as_vector`, :func:`as_matrix`, :func:`per_row`) that is no array of real
+  numbers, has the wrong shape or holds NaN / inf is a ``ValueError``.
+"""
 
 from __future__ import annotations
 
 import math
+import numbers
 
 import numpy as np
+
+
+def _number(value, name: str, allow_inf: bool = False) -> float:
+    """``value`` as a float: TypeError unless a real number, ValueError for NaN (and inf)."""
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        value = value.item()
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
+    number = float(value)
+    if math.isnan(number) or (math.isinf(number) and not allow_inf):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return number
+
+
+def finite(value, name: str) -> float:
+    """A finite real number."""
+    return _number(value, name)
+
+
+def positive(value, name: str, allow_inf: bool = False) -> float:
+    """A real number > 0 (finite unless ``allow_inf``)."""
+    number = _number(value, name, allow_inf)
+    if not number > 0:
+        raise ValueError(f"{name} must be positive, got {value!r}")
+    return number
+
+
+def nonnegative(value, name: str) -> float:
+    """A finite real number >= 0."""
+    number = _number(value, name)
+    if not number >= 0:
+        raise ValueError(f"{name} must be non-negative, got {value!r}")
+    return number
+
+
+def negative(value, name: str) -> float:
+    """A finite real number < 0 (e.g. gamma of the invariance functions)."""
+    number = _number(value, name)
+    if not number < 0:
+        raise ValueError(f"{name} must be negative, got {value!r}")
+    return number
+
+
+def probability(value, name: str) -> float:
+    """A probability strictly between 0 and 1 (p, beta of ch. 4: 0 and 1 make no bound)."""
+    number = _number(value, name)
+    if not 0.0 < number < 1.0:
+        raise ValueError(f"{name} must be a probability in (0, 1), got {value!r}")
+    return number
+
+
+def fraction(value, name: str) -> float:
+    """A share in [0, 1]."""
+    number = _number(value, name)
+    if not 0.0 <= number <= 1.0:
+        raise ValueError(f"{name} must lie in [0, 1], got {value!r}")
+    return number
+
+
+def boolean(value, name: str) -> bool:
+    """``True`` or ``False`` (TypeError for anything else: ``"no"`` is not False)."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    raise TypeError(f"{name} must be True or False, got {value!r} ({type(value).__name__})")
+
+
+def integer(value, name: str, minimum: int | None = None) -> int:
+    """An integer (an integral float such as 5.0 too), at least ``minimum`` when given."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be an integer, got {value!r} ({type(value).__name__})")
+    if not isinstance(value, numbers.Integral):
+        if not (math.isfinite(value) and float(value).is_integer()):
+            raise ValueError(f"{name} must be an integer, got {value!r}")
+    number = int(value)
+    if minimum is not None and number < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return number
+
+
+def nearly_active_threshold(value, name: str = "threshold") -> float:
+    """|Phi_th| of the nearly active constraints (Def. 5.7), a margin >= 0 below zero.
+
+    Def. 5.7 calls Phi_th negative, Table 5.2 lists +0.05 m and Table 5.3 -0.025 m; the
+    package takes the margin's size (Table 5.2's sign): a constraint is nearly active when
+    Phi_i >= -threshold. A negative value would read as "already active by that much" under
+    one reading and as the margin under the other, so it is refused rather than guessed.
+    """
+    number = _number(value, name)
+    if number < 0:
+        raise ValueError(
+            f"{name} is the margin |Phi_th| >= 0 of Def. 5.7 (nearly active: Phi >= "
+            f"-{name}; Table 5.3's Phi_th = -0.025 is {name}=0.025), got {value!r}"
+        )
+    return number
+
+
+def as_array(value, name: str) -> np.ndarray:
+    """``np.asarray(value, float)`` whose error names the parameter; booleans and complex
+    numbers are refused (a mask or a dropped imaginary part is no array of numbers)."""
+    if type(value) is np.ndarray:
+        if value.dtype.kind == "f":
+            return value.astype(float, copy=False)
+        raw = value
+    else:
+        if isinstance(value, (str, bytes)):
+            raise ValueError(f"{name} must be a number or an array of numbers, got {value!r}")
+        try:
+            raw = np.asarray(value)
+        except (TypeError, ValueError):
+            raw = None
+    if raw is not None and raw.dtype.kind in "bc":
+        kind = "booleans" if raw.dtype.kind == "b" else "complex numbers"
+        raise ValueError(f"{name} must be real numbers, got {kind}: {value!r}")
+    try:
+        return np.asarray(value if raw is None else raw, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number or an array of numbers, got {value!r}") from None
 
 
 def as_vector(value, name: str, size: int | None = None) -> np.ndarray:
@@ -12,7 +146,7 @@ def as_vector(value, name: str, size: int | None = None) -> np.ndarray:
     if type(value) is np.ndarray and value.dtype == np.float64 and value.ndim == 1:
         arr = value  # per-step fast path: no conversion
     else:
-        arr = np.asarray(value, dtype=float)
+        arr = as_array(value, name)
         if arr.ndim == 0 and size in (None, 1):
             arr = arr.reshape(1)
         if arr.ndim != 1:
@@ -26,9 +160,19 @@ def as_vector(value, name: str, size: int | None = None) -> np.ndarray:
     return arr
 
 
+def bound_vector(value, name: str, size: int) -> np.ndarray:
+    """Input bounds: ``size`` numbers, +-inf for no bound, NaN refused."""
+    arr = as_array(value, name).reshape(-1) if np.ndim(value) <= 1 else None
+    if arr is None or arr.shape != (size,):
+        raise ValueError(f"{name} must be {size} numbers (inf for no bound), got {value!r}")
+    if np.isnan(arr).any():
+        raise ValueError(f"{name} contains NaN: {arr}")
+    return arr
+
+
 def as_matrix(value, name: str, shape: tuple[int | None, int | None]) -> np.ndarray:
     """Return ``value`` as a finite 2-D float array with the given (partly free) shape."""
-    arr = np.asarray(value, dtype=float)
+    arr = as_array(value, name)
     if arr.ndim != 2:
         raise ValueError(f"{name} must be a 2-D array, got shape {arr.shape}")
     for axis, expected in enumerate(shape):
@@ -41,7 +185,9 @@ def as_matrix(value, name: str, shape: tuple[int | None, int | None]) -> np.ndar
 
 def per_row(value, name: str, rows: int, *, negative: bool = False, positive: bool = False):
     """Broadcast a scalar or per-constraint parameter to ``rows`` entries and check its sign."""
-    arr = np.asarray(value, dtype=float)
+    arr = value if type(value) is np.ndarray and value.dtype == np.float64 else None
+    if arr is None:
+        arr = as_array(value, name)
     if arr.ndim == 0:
         arr = np.full(rows, float(arr))
     elif arr.shape != (rows,):

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._validation import as_vector
+from ._validation import as_vector, boolean, positive
 from .corrective import CorrectiveControl
 from .report import FilterReport
 from .rows import ConstraintRows
@@ -71,10 +71,9 @@ class AugmentedInvarianceControl:
         initial_input=None,
         **kwargs,
     ):
-        if not (np.isfinite(k0) and k0 > 0):
-            raise ValueError(f"k0 must be positive (Lemma 3.5), got {k0}")
-        if not (np.isfinite(sampling_time) and sampling_time > 0):
-            raise ValueError(f"sampling_time must be positive, got {sampling_time}")
+        k0 = positive(k0, "k0 (Lemma 3.5: s + k0 Hurwitz)")
+        sampling_time = positive(sampling_time, "sampling_time")
+        sampled = boolean(sampled, "sampled")
         for key in ("method", "boundedness", "sampling_time"):
             if key in kwargs:
                 raise ValueError(

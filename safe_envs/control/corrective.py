@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._validation import as_vector, per_row
+from ._validation import as_vector, bound_vector, integer, per_row, positive
 from .barrier import barrier_conditions, uncertain_barrier_conditions
 from .boundedness import BoundednessCondition, LyapunovRate
 from .invariance import corrective_pseudo_input, invariance_function
@@ -82,9 +82,7 @@ class CorrectiveControl:
         analytic: bool = True,
         tolerance: float = 1e-9,
     ):
-        if isinstance(input_dim, bool) or int(input_dim) != input_dim or input_dim < 1:
-            raise ValueError(f"input_dim must be a positive integer, got {input_dim!r}")
-        self.input_dim = int(input_dim)
+        self.input_dim = integer(input_dim, "input_dim", minimum=1)
         if isinstance(method, str):
             if method not in METHODS:
                 raise ValueError(f"method must be one of {METHODS}, got {method!r}")
@@ -94,21 +92,18 @@ class CorrectiveControl:
                 raise ValueError(f"method entries must be one of {METHODS}, got {bad}")
         self.method = method
         self._gamma, self._mu, self._zeta_a, self._zeta_b = gamma, mu, zeta_a, zeta_b
-        if sampling_time is not None and not (
-            isinstance(sampling_time, (int, float, np.floating))
-            and np.isfinite(sampling_time)
-            and sampling_time > 0
-        ):
-            raise ValueError(f"sampling_time must be a positive number, got {sampling_time!r}")
-        self.sampling_time = None if sampling_time is None else float(sampling_time)
+        self.sampling_time = (
+            None if sampling_time is None else positive(sampling_time, "sampling_time")
+        )
         if boundedness is not None and not isinstance(boundedness, BoundednessCondition):
             raise ValueError("boundedness must be a BoundednessCondition")
         self.boundedness = boundedness
+        m = self.input_dim
         self.projector = Projector(
-            self.input_dim,
+            m,
             weights=weights,
-            lower=input_lower,
-            upper=input_upper,
+            lower=None if input_lower is None else bound_vector(input_lower, "input_lower", m),
+            upper=None if input_upper is None else bound_vector(input_upper, "input_upper", m),
             solver=solver,
             analytic=analytic,
             tolerance=tolerance,
@@ -121,8 +116,8 @@ class CorrectiveControl:
             ("zeta_a", zeta_a, "positive"),
             ("zeta_b", zeta_b, "positive"),
         ):
-            arr = np.atleast_1d(np.asarray(value, dtype=float))
-            per_row(arr, name, arr.shape[0], **{sign: True})
+            count = np.shape(value)[0] if np.ndim(value) == 1 else 1
+            per_row(value, name, count, **{sign: True})
 
     def _params(self, count: int) -> _RowParameters:
         """Per-row parameter arrays for ``count`` rows (validated once, then cached)."""

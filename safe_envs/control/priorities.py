@@ -23,13 +23,13 @@ The reciprocal criteria are capped at :data:`CRITERION_CAP` where their denomina
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ._validation import nonnegative
 from .traps import nearly_active
 
 #: largest value of a reciprocal criterion (joint limits, manipulability): 1 / 1e-9
@@ -53,10 +53,7 @@ class PriorityWeights:
 
     def __post_init__(self):
         for name, value in asdict(self).items():
-            if not math.isfinite(value) or value < 0:
-                raise ValueError(
-                    f"priority weight {name} must be finite and non-negative (5.9), got {value}"
-                )
+            nonnegative(value, f"priority weight {name} (5.9)")
 
     @classmethod
     def table_5_3(cls) -> PriorityWeights:
@@ -102,11 +99,7 @@ def priority_shares(
     if not criteria:
         raise ValueError("priority_shares needs at least one criterion (5.9)")
     for name, omega in weights.items():
-        if not math.isfinite(omega) or omega < 0:
-            raise ValueError(
-                f"the weight of criterion {name!r} must be finite and non-negative (5.9), "
-                f"got {omega}"
-            )
+        nonnegative(omega, f"the weight of criterion {name!r} (5.9)")
     unknown = sorted(set(criteria) - set(weights))
     if unknown:
         raise ValueError(

@@ -61,6 +61,7 @@ import scipy.optimize
 from numpy.typing import ArrayLike
 from scipy.linalg.lapack import dposv
 
+from ._validation import as_array, boolean, bound_vector, integer, positive
 from .qp import solve_dense_qp
 
 #: at most this many columns with a |u| term: exact sign enumeration instead of lifting
@@ -110,8 +111,10 @@ class Projector:
         solver: ``"daqp"`` (default), ``"quadprog"`` or any other qpsolvers backend name.
         analytic: try the analytic solution (3.38) before calling the QP backend.
         tolerance: absolute slack allowed on each condition when checking a point
-            (scaled by the row's magnitude).
-        slack_weight: weight of the slack in the infeasibility fallback.
+            (scaled by the row's magnitude), 0 < tolerance < 1: a NaN, negative or zero one
+            would accept every point or none, and one of 1 or more accepts a point that
+            misses a condition by the condition's own size.
+        slack_weight: weight of the slack in the infeasibility fallback (positive).
     """
 
     def __init__(
@@ -125,13 +128,18 @@ class Projector:
         tolerance: float = 1e-9,
         slack_weight: float = 1e8,
     ):
-        self.m = int(input_dim)
+        self.m = integer(input_dim, "input_dim", minimum=1)
+        tolerance = positive(tolerance, "tolerance")
+        if tolerance >= 1.0:
+            raise ValueError(f"tolerance must be below 1 (it is relative), got {tolerance!r}")
+        slack_weight = positive(slack_weight, "slack_weight")
+        analytic = boolean(analytic, "analytic")
         if weights is None:
             self.w_wt = np.eye(self.m)
             self.hessian = np.eye(self.m)
             self.weighted = False
         else:
-            w = np.asarray(weights, dtype=float)
+            w = as_array(weights, "weights")
             if w.shape != (self.m, self.m) or not np.isfinite(w).all():
                 raise ValueError(f"weights must be a finite ({self.m}, {self.m}) matrix")
             self.w_wt = w @ w.T
@@ -580,12 +588,8 @@ def _second_opinion(solver: str) -> str | None:
 def _bounds(lower, upper, m: int):
     if lower is None and upper is None:
         return None, None
-    lo = np.full(m, -np.inf) if lower is None else np.asarray(lower, dtype=float).ravel()
-    hi = np.full(m, np.inf) if upper is None else np.asarray(upper, dtype=float).ravel()
-    if lo.shape != (m,) or hi.shape != (m,):
-        raise ValueError(f"input bounds must have length {m}")
-    if np.isnan(lo).any() or np.isnan(hi).any():
-        raise ValueError("input bounds contain NaN")
+    lo = np.full(m, -np.inf) if lower is None else bound_vector(lower, "lower", m)
+    hi = np.full(m, np.inf) if upper is None else bound_vector(upper, "upper", m)
     if not (lo <= hi).all():
         raise ValueError(f"input bounds need lower <= upper, got {lo} and {hi}")
     return lo, hi

@@ -53,6 +53,7 @@ import scipy.sparse
 import scipy.sparse.csgraph
 from numpy.typing import ArrayLike
 
+from ._validation import boolean, integer, nearly_active_threshold, negative, positive
 from .agent_rows import AgentRows, agent_inputs
 from .barrier import barrier_conditions
 from .corrective import METHODS, _sampled_pseudo_input
@@ -201,7 +202,9 @@ class SharedCorrectiveControl:
             :meth:`reset` forgets held communities.
         joint_fallback: solve an emergency community jointly when Algorithm 2 ends with an
             agent still trapped (see the module docstring; beyond the thesis).
-        threshold: Phi_th of Def. 5.7 (nearly active constraints) [units of h].
+        threshold: the margin |Phi_th| >= 0 of Def. 5.7: a constraint is nearly active when
+            Phi_i >= -threshold [units of h] (Table 5.2: 0.05 m; Table 5.3's Phi_th = -0.025
+            m is threshold = 0.025; a negative value is refused).
         input_limit: bound on |u_j,k| (see the module docstring), or None.
         solver, analytic, tolerance: as for :class:`~.projection.Projector`.
     """
@@ -226,28 +229,19 @@ class SharedCorrectiveControl:
         tolerance: float = 1e-9,
         joint_fallback: bool = True,
     ):
-        for name, value in (("n_agents", n_agents), ("input_dim", input_dim)):
-            if isinstance(value, bool) or int(value) != value or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        n_agents = integer(n_agents, "n_agents", minimum=1)
+        input_dim = integer(input_dim, "input_dim", minimum=1)
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         if sharing not in SHARING:
             raise ValueError(f"sharing must be one of {SHARING}, got {sharing!r}")
-        if sampling_time is not None and not (
-            isinstance(sampling_time, (int, float, np.floating))
-            and math.isfinite(sampling_time)
-            and sampling_time > 0
-        ):
-            raise ValueError(f"sampling_time must be a positive number, got {sampling_time!r}")
-        if not (isinstance(threshold, (int, float, np.floating)) and math.isfinite(threshold)):
-            raise ValueError(f"threshold must be a finite number, got {threshold!r}")
-        if input_limit is not None and not (
-            isinstance(input_limit, (int, float, np.floating))
-            and math.isfinite(input_limit)
-            and input_limit > 0
-        ):
-            raise ValueError(f"input_limit must be a positive number or None, got {input_limit!r}")
-        self.input_limit = None if input_limit is None else float(input_limit)
+        if sampling_time is not None:
+            sampling_time = positive(sampling_time, "sampling_time")
+        threshold = nearly_active_threshold(threshold)
+        self.input_limit = None if input_limit is None else positive(input_limit, "input_limit")
+        trap_handling = boolean(trap_handling, "trap_handling")
+        hold_communities = boolean(hold_communities, "hold_communities")
+        joint_fallback = boolean(joint_fallback, "joint_fallback")
         self.n = int(n_agents)
         self.m = int(input_dim)
         self.method = method
@@ -258,7 +252,8 @@ class SharedCorrectiveControl:
         self.joint_fallback = bool(joint_fallback)
         self._held: tuple[np.ndarray, np.ndarray] | None = None  # (levels, members)
         self.threshold = float(threshold)
-        self.tolerance = float(tolerance)
+        self._projector_options = {"solver": solver, "analytic": analytic, "tolerance": tolerance}
+        self.tolerance = Projector(1, **self._projector_options).tolerance  # checks them now
         self._parameters = {}
         for name, value, sign in (
             ("gamma", gamma, -1),
@@ -267,8 +262,6 @@ class SharedCorrectiveControl:
             ("zeta_b", zeta_b, 1),
         ):
             self._parameters[name] = _check_parameter(name, value, sign)
-        self._projector_options = {"solver": solver, "analytic": analytic, "tolerance": tolerance}
-        Projector(1, **self._projector_options)  # checks the solver name now
         self._projectors: dict[int, Projector] = {}
 
     # ------------------------------------------------------------------ public
@@ -926,12 +919,7 @@ def _components(n: int, agents: np.ndarray) -> np.ndarray:
 
 
 def _check_parameter(name: str, value, sign: int):
-    def check(v):
-        if not isinstance(v, (int, float, np.floating)) or not math.isfinite(v) or v * sign <= 0:
-            kind = "negative" if sign < 0 else "positive"
-            raise ValueError(f"{name} must be a finite {kind} number, got {v!r}")
-        return float(v)
-
+    check = negative if sign < 0 else positive
     if isinstance(value, Mapping):
-        return {str(k): check(v) for k, v in value.items()}
-    return check(value)
+        return {str(k): check(v, f"{name}[{k!r}]") for k, v in value.items()}
+    return check(value, name)

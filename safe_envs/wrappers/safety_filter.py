@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 
 from ..control import AugmentedInvarianceControl, CorrectiveControl
+from ..control._validation import boolean, finite, probability
 from ..control.augmented import augment_rows
 from ..control.satisfaction import Scenario, satisfaction_type
 from ..envs.base import SafeEnv
@@ -68,7 +69,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             ``Probabilistic`` / ``Scenario``, or a mapping from uncertain group to any of
             these (groups it leaves out are robust; mixes share one QP, Theorem 4.10).
         p, beta: satisfaction probability and confidence for the names above (0.9, 0.1:
-            Table 4.1).
+            Table 4.1), each in (0, 1) -- checked for every env, also where unused.
         **params: ``weights``, ``input_lower``, ``input_upper``, ``solver``, ``analytic``,
             ``tolerance`` of :class:`~safe_envs.control.CorrectiveControl`.
 
@@ -127,8 +128,11 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             )
         groups = tuple(base.constraint_groups)
         self.method = method
-        self.sampled = bool(sampled)
-        self.record_time = bool(record_time)
+        self.sampled = boolean(sampled, "sampled")
+        self.record_time = boolean(record_time, "record_time")
+        # Checked even where unused (an env with exact constraints): a probability outside
+        # (0, 1) is a mistake whatever the env.
+        p, beta = probability(p, "p"), probability(beta, "beta")
         self.augmented = augmented
         row_methods = ["augmented"] if augmented else self._row_methods(method, groups)
         methods_used = set(row_methods)
@@ -323,4 +327,10 @@ def _per_row(value, name: str, groups: tuple[str, ...]):
             f"{name} mapping must give a value for every constraint group; missing "
             f"{sorted(missing)} (groups: {sorted(set(groups))})"
         )
-    return np.array([float(value[g]) for g in groups])
+    extra = set(value) - set(groups)
+    if extra:
+        raise ValueError(
+            f"{name} mapping names groups {sorted(extra, key=str)} the env does not have "
+            f"(groups: {sorted(set(groups))})"
+        )
+    return np.array([finite(value[g], f"{name}[{g!r}]") for g in groups])

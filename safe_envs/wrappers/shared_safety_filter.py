@@ -12,6 +12,7 @@ import numpy as np
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
+from ..control._validation import boolean, nearly_active_threshold, nonnegative
 from ..control.invariance import invariance_function
 from ..control.priorities import PriorityWeights, nearly_active_count, priority_shares
 from ..control.shared import SHARING, SharedCorrectiveControl
@@ -68,7 +69,10 @@ class SharedSafetyFilter(BaseParallelWrapper):
             nearly active (see :class:`~safe_envs.control.shared.SharedCorrectiveControl`).
         joint_fallback: solve an emergency community jointly when Algorithm 2 ends with an
             agent still trapped (``info[agent]["safety"]["joint"]``; beyond the thesis).
-        threshold: |Phi_th| of the nearly active constraints (Def. 5.7), Table 5.2: 0.05 m.
+        threshold: the margin |Phi_th| >= 0 of the nearly active constraints (Def. 5.7: nearly
+            active when Phi >= -threshold), Table 5.2: 0.05 m. Def. 5.7 calls Phi_th negative
+            and Table 5.3 lists -0.025 m, which is threshold=0.025; a negative value is
+            refused (ValueError) rather than read with either sign.
         cull: build inter-agent rows only for pairs that can come close this step.
         record_time: also put the wall-clock filter time into the infos (off by default, so
             that infos repeat exactly for the same seed and actions); the time of the last
@@ -131,7 +135,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
         self.boundaries = (0.0, np.inf) if communities == "shared" else communities
         if self.boundaries is not None:
             priority_communities(np.ones(1), self.boundaries)  # checks the boundaries now
-        self.priority_weights = _priority_weights(priority_weights)
+        self.priority_weights = _priority_weights(priority_weights, base)
         settings = dict(base.filter_defaults(method)) if hasattr(base, "filter_defaults") else {}
         if not sampled:
             settings.pop("sampling_time", None)
@@ -139,10 +143,13 @@ class SharedSafetyFilter(BaseParallelWrapper):
             settings["sampling_time"] = base.control_period
         settings.update(params)
         self.method, self.sharing = method, sharing
-        self.threshold = float(threshold)
+        self.threshold = nearly_active_threshold(threshold)
+        sampled = boolean(sampled, "sampled")
+        hold_communities = boolean(hold_communities, "hold_communities")
         # Envs whose safety_rows take the filter's braking rate cull far pairs (swarm_v0).
-        self.cull = bool(cull) and "deceleration" in inspect.signature(base.safety_rows).parameters
-        self.record_time = bool(record_time)
+        culls = "deceleration" in inspect.signature(base.safety_rows).parameters
+        self.cull = boolean(cull, "cull") and culls
+        self.record_time = boolean(record_time, "record_time")
         self.control = SharedCorrectiveControl(
             len(base.possible_agents),
             base.input_dim,
@@ -223,11 +230,30 @@ class SharedSafetyFilter(BaseParallelWrapper):
         return observations, rewards, terminations, truncations, infos
 
 
-def _priority_weights(value) -> dict[str, float] | None:
+def _priority_weights(value, base) -> dict[str, float] | None:
+    """The weights omega of (5.9) by criterion, checked against the criteria the env has."""
     if value is None:
         return None
     if isinstance(value, PriorityWeights):
-        return value.as_dict()
-    if isinstance(value, Mapping):
-        return {str(k): float(v) for k, v in value.items()}
-    raise ValueError(f"priority_weights must be PriorityWeights or a mapping, got {value!r}")
+        weights = value.as_dict()
+    elif isinstance(value, Mapping):
+        weights = {k: nonnegative(v, f"priority_weights[{k!r}]") for k, v in value.items()}
+    else:
+        raise TypeError(f"priority_weights must be PriorityWeights or a mapping, got {value!r}")
+    own = base.priority_criteria() if hasattr(base, "priority_criteria") else {}
+    available = {"task", "nearly_active", *own}
+    known = available | set(PriorityWeights().as_dict())
+    unknown = sorted((k for k in weights if k not in known), key=str)
+    if unknown:
+        raise ValueError(
+            f"priority_weights names {unknown}, which are no priority criteria; the weights "
+            f"omega of (5.9) are per criterion, one of {sorted(known)} (per-agent task "
+            "priorities are the env's priorities=...)"
+        )
+    absent = sorted(k for k, w in weights.items() if w and k not in available)
+    if absent:
+        raise ValueError(
+            f"priority_weights gives the criteria {absent} non-zero weights, but "
+            f"{type(base).__name__} has no such criterion (it has {sorted(available)})"
+        )
+    return {str(k): float(v) for k, v in weights.items()}
