@@ -27,13 +27,15 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ._validation import as_array
+
 #: a block G_ij with a larger absolute entry counts as "affected" (alpha_ij != 0, Def. 5.3)
 AFFECTED_TOLERANCE = 1e-12
 
 
 def check_priorities(priorities: ArrayLike, c_max: float | None = None) -> np.ndarray:
     """The priorities c_j in ]0, c_max] of Def. 5.1 as an array (ValueError otherwise)."""
-    c = np.asarray(priorities, dtype=float)
+    c = as_array(priorities, "priorities")
     if c.ndim != 1 or c.shape[0] == 0 or not np.isfinite(c).all():
         raise ValueError(f"priorities must be a finite 1-D array, got {priorities!r}")
     if (c <= 0).any():

@@ -33,6 +33,7 @@ import gymnasium as gym
 import numpy as np
 
 from ..control import ConstraintRows
+from ..control._validation import nonnegative, positive
 from .simulation import Simulation
 
 
@@ -60,16 +61,12 @@ def check_render_mode(render_mode: str | None, modes) -> str | None:
 
 
 def require_positive(allow_zero: bool = False, **values: float) -> None:
-    """ValueError naming the first constructor argument that is not a finite positive (or,
-    with ``allow_zero``, non-negative) number."""
+    """TypeError / ValueError naming the first constructor argument that is not a finite
+    positive (or, with ``allow_zero``, non-negative) number (:mod:`safe_envs.control.
+    _validation`)."""
+    check = nonnegative if allow_zero else positive
     for name, value in values.items():
-        try:
-            ok = bool(np.isfinite(value) and (value >= 0 if allow_zero else value > 0))
-        except TypeError:
-            ok = False
-        if not ok:
-            kind = "non-negative" if allow_zero else "positive"
-            raise ValueError(f"{name} must be a {kind} number, got {value!r}")
+        check(value, name)  # TypeError for a non-number (True too), ValueError for the rest
 
 
 class _ActionLog:

@@ -9,6 +9,7 @@ import pybullet
 from gymnasium import spaces
 
 from ..control import Box, ConstraintSet, Kinematics, VelocityLimits
+from ..control._validation import finite, integer, negative
 from .base import SafeEnv, require_positive
 from .simulation import GOAL_RGBA, WORKSPACE_RGBA, Simulation
 
@@ -147,11 +148,9 @@ class SafeCartPoleEnv(SafeEnv):
             timestep=timestep,
             termination_angle=termination_angle,
         )
-        if not (np.isfinite(track_gamma) and track_gamma < 0):
-            raise ValueError(f"track_gamma must be negative, got {track_gamma!r}")
-        if isinstance(frame_skip, bool) or int(frame_skip) != frame_skip or frame_skip < 1:
-            raise ValueError(f"frame_skip must be a positive integer, got {frame_skip!r}")
-        if not (np.isfinite(target_range) and 0 <= target_range < track_limit):
+        negative(track_gamma, "track_gamma")
+        integer(frame_skip, "frame_skip", minimum=1)
+        if not 0 <= finite(target_range, "target_range") < track_limit:
             raise ValueError(
                 f"target_range must lie in [0, track_limit={track_limit}), got {target_range!r}"
             )

@@ -15,13 +15,13 @@ reading's age), and a jump that no hand can make in one period is flagged.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
 
+from ..control._validation import as_array, fraction, integer, positive
 from .trajectories import MinimumJerk
 
 #: the peak speed of a minimum-jerk motion per unit of its mean speed (s = 1/2 in 30 s^2 (1-s)^2)
@@ -33,15 +33,15 @@ TRACKER_HANDLING = ("bound", "trust")
 def check_hand_motion(hand_speed, lunge_share: float) -> tuple[float, float]:
     """``hand_speed`` as ``(low, high)`` (ValueError naming the option if it is not one)."""
     try:
-        low, high = (float(v) for v in hand_speed)
+        low, high = hand_speed
     except (TypeError, ValueError):
         raise ValueError(
             f"hand_speed must be a pair (low, high) in m/s, got {hand_speed!r}"
         ) from None
-    if not (0.0 < low <= high < np.inf):
+    low, high = positive(low, "hand_speed[0]"), positive(high, "hand_speed[1]")
+    if not low <= high:
         raise ValueError(f"hand_speed must be (low, high) with 0 < low <= high, got {hand_speed!r}")
-    if not 0.0 <= float(lunge_share) <= 1.0:
-        raise ValueError(f"lunge_share must lie in [0, 1], got {lunge_share!r}")
+    fraction(lunge_share, "lunge_share")
     return low, high
 
 
@@ -220,22 +220,15 @@ class TrackerFault:
             raise ValueError(
                 f"tracker_fault kind must be one of {TRACKER_FAULTS}, got {self.kind!r}"
             )
-        if isinstance(self.at, bool) or int(self.at) != self.at or self.at < 0:
-            raise ValueError(f"tracker_fault 'at' must be a step index >= 0, got {self.at!r}")
+        object.__setattr__(self, "at", integer(self.at, "tracker_fault 'at'", minimum=0))
         if self.kind != "jump" and self.at < 1:
             raise ValueError(
                 f"a {self.kind} fault needs at >= 1 (a reading before it to hold), got {self.at}"
             )
-        if self.duration is not None and (
-            isinstance(self.duration, bool)
-            or int(self.duration) != self.duration
-            or self.duration < 1
-        ):
-            raise ValueError(
-                f"tracker_fault 'duration' must be a positive number of steps or None, got "
-                f"{self.duration!r}"
-            )
-        offset = np.asarray(self.offset, dtype=float)
+        if self.duration is not None:
+            duration = integer(self.duration, "tracker_fault 'duration' (or None)", minimum=1)
+            object.__setattr__(self, "duration", duration)
+        offset = as_array(self.offset, "tracker_fault 'offset'")
         if offset.shape != (3,) or not np.isfinite(offset).all():
             raise ValueError(
                 f"tracker_fault 'offset' must be 3 finite numbers [m], got {self.offset!r}"
@@ -274,19 +267,9 @@ def check_tracker_options(handling: str, max_speed: float, timeout: float | None
     ``max_hand_speed``, ``tracker_timeout``)."""
     if handling not in TRACKER_HANDLING:
         raise ValueError(f"tracker_handling must be one of {TRACKER_HANDLING}, got {handling!r}")
-    for name, value, optional in (
-        ("max_hand_speed", max_speed, False),
-        ("tracker_timeout", timeout, True),
-    ):
-        if optional and value is None:
-            continue
-        try:
-            ok = bool(math.isfinite(value) and value > 0)
-        except TypeError:
-            ok = False
-        if not ok:
-            extra = " or None" if optional else ""
-            raise ValueError(f"{name} must be a positive number{extra}, got {value!r}")
+    positive(max_speed, "max_hand_speed")
+    if timeout is not None:
+        positive(timeout, "tracker_timeout (or None)")
 
 
 class Reading(NamedTuple):

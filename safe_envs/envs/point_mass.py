@@ -8,6 +8,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..control import Box, ConstraintSet, Kinematics, Spheres
+from ..control._validation import as_vector, boolean, integer
 from .base import SafeEnv, check_uncertainty, require_positive
 from .simulation import GOAL_RGBA, OBSTACLE_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
 from .trajectories import WaypointPath
@@ -94,8 +95,8 @@ class SafePointMassEnv(SafeEnv):
         super().__init__(render_mode)
         if layout not in ("lanes", "free"):
             raise ValueError(f"layout must be 'lanes' or 'free', got {layout!r}")
-        if int(obstacles) != obstacles or obstacles < 0:
-            raise ValueError(f"obstacles must be a non-negative integer, got {obstacles!r}")
+        obstacles = integer(obstacles, "obstacles", minimum=0)
+        walls = boolean(walls, "walls")
         if obstacles == 0 and not walls:
             raise ValueError("SafePointMass needs at least one obstacle or walls=True")
         require_positive(
@@ -110,10 +111,13 @@ class SafePointMassEnv(SafeEnv):
         self.obstacle_radius = float(obstacle_radius)
         self.obstacle_speed = float(obstacle_speed)
         self.walls = bool(walls)
-        self.arena = (float(arena[0]), float(arena[1]))
+        low, high = as_vector(arena, "arena (low, high)", 2)
+        if not low < high:
+            raise ValueError(f"arena must be (low, high) with low < high, got {arena!r}")
+        self.arena = (float(low), float(high))
         self.robot_radius = float(robot_radius)
-        self.start = np.asarray(start, dtype=float)
-        self.goal = np.asarray(goal, dtype=float)
+        self.start = as_vector(start, "start", 2).copy()
+        self.goal = as_vector(goal, "goal", 2).copy()
         self.goal_tolerance = float(goal_tolerance)
         self.control_period = float(control_period)
         self.input_scale = np.full(2, float(max_acceleration))

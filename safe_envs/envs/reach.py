@@ -8,6 +8,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..control import Box, ConstraintSet, Kinematics, Spheres
+from ..control._validation import boolean, integer
 from .base import SafeEnv, check_uncertainty, require_positive
 from .human import (
     HandTracker,
@@ -149,14 +150,12 @@ class SafeReachEnv(SafeEnv):
     ):
         super().__init__(render_mode)
         require_positive(hand_radius=hand_radius, max_force=max_force, virtual_mass=virtual_mass)
-        require_positive(allow_zero=True, push_force=push_force)
-        if int(physics_substeps) != physics_substeps or physics_substeps < 1:
-            raise ValueError(f"physics_substeps must be a positive integer, got {physics_substeps}")
-        self.hand_enabled = bool(hand)
+        require_positive(allow_zero=True, push_force=push_force, goal_margin=goal_margin)
+        self.hand_enabled = boolean(hand, "hand")
         self.hand_radius = float(hand_radius)
         self.goal_margin = float(goal_margin)
         self.virtual_mass = float(virtual_mass)
-        self.substeps = int(physics_substeps)
+        self.substeps = integer(physics_substeps, "physics_substeps", minimum=1)
         timestep = 1.0 / 240.0
         self.control_period = self.substeps * timestep
         self.input_scale = np.full(3, float(max_force))

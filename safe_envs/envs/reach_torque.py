@@ -8,6 +8,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..control import Box, ConstraintSet, JointPositionLimits, Kinematics, VelocityLimits
+from ..control._validation import as_array, integer
 from .base import SafeEnv, require_positive
 from .iiwa import REST_POSE, IiwaArm
 from .reach import WORKSPACE_LOWER, WORKSPACE_UPPER  # the same box as SafeReach
@@ -147,9 +148,7 @@ class SafeReachTorqueEnv(SafeEnv):
             start_noise=start_noise,
             effort_weight=effort_weight,
         )
-        if isinstance(frame_skip, bool) or int(frame_skip) != frame_skip or frame_skip < 1:
-            raise ValueError(f"frame_skip must be a positive integer, got {frame_skip!r}")
-        self.frame_skip = int(frame_skip)
+        self.frame_skip = integer(frame_skip, "frame_skip", minimum=1)
         self.physics_timestep = float(physics_timestep)
         self.control_period = self.frame_skip * self.physics_timestep
         self.velocity_limit = float(velocity_limit)
@@ -160,13 +159,13 @@ class SafeReachTorqueEnv(SafeEnv):
         self.workspace_upper = WORKSPACE_UPPER.copy()
 
         scale = TORQUE_SCALE if torque_scale is None else torque_scale
-        scale = np.asarray(scale, dtype=float)
+        scale = as_array(scale, "torque_scale")
         if scale.ndim > 1 or scale.size not in (1, 7):
             raise ValueError(f"torque_scale must be a scalar or 7 values, got {torque_scale!r}")
         self.input_scale = np.broadcast_to(scale.ravel(), (7,)).copy()
         if not (np.isfinite(self.input_scale).all() and (self.input_scale > 0).all()):
             raise ValueError(f"torque_scale must be positive, got {torque_scale!r}")
-        kd = 0.5 * self.input_scale if damping is None else np.asarray(damping, dtype=float)
+        kd = 0.5 * self.input_scale if damping is None else as_array(damping, "damping")
         if kd.ndim > 1 or kd.size not in (1, 7) or not (np.isfinite(kd).all() and (kd >= 0).all()):
             raise ValueError(f"damping must be a non-negative scalar or 7 values, got {damping!r}")
         self.damping = np.broadcast_to(kd.ravel(), (7,)).copy()

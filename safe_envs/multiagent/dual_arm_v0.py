@@ -71,6 +71,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ..control import Box, Kinematics, Spheres
+from ..control._validation import boolean, integer
 from ..control.agent_rows import AgentRows, agent_inputs
 from ..control.sharing import check_priorities
 from ..envs.base import check_render_mode, require_positive
@@ -198,12 +199,11 @@ class DualArmParallelEnv(SafeParallelEnv):
         require_positive(allow_zero=True, push_force=push_force)
         if max_cycles is None:
             max_cycles = max(1, round(30.0 / control_period))
-        if int(max_cycles) != max_cycles or max_cycles < 1:
-            raise ValueError(f"max_cycles must be a positive integer, got {max_cycles!r}")
+        max_cycles = integer(max_cycles, "max_cycles", minimum=1)
         if physics_substeps is None:
             physics_substeps = max(1, math.ceil(control_period / 0.005 - 1e-9))
-        if int(physics_substeps) != physics_substeps or physics_substeps < 1:
-            raise ValueError(f"physics_substeps must be a positive integer, got {physics_substeps}")
+        physics_substeps = integer(physics_substeps, "physics_substeps", minimum=1)
+        human = boolean(human, "human")
         self.task = task
         self.render_mode = check_render_mode(render_mode, self.metadata["render_modes"])
         self.possible_agents = ["left", "right"]

@@ -49,6 +49,7 @@ from gymnasium import spaces
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import pdist, squareform
 
+from ..control._validation import integer
 from ..control.agent_rows import AgentRows
 from ..control.constraints import sphere_rate_terms
 from ..control.sharing import check_priorities
@@ -116,16 +117,16 @@ class SwarmParallelEnv(SafeParallelEnv):
     ):
         if scenario not in SCENARIOS:
             raise ValueError(f"scenario must be one of {SCENARIOS}, got {scenario!r}")
-        if n is not None and (int(n) != n or n < 2):
-            raise ValueError(f"n must be an integer >= 2, got {n!r}")
+        if n is not None:
+            n = integer(n, "n", minimum=2)
         require_positive(
             max_acceleration=max_acceleration,
             control_period=control_period,
             goal_tolerance=goal_tolerance,
         )
         require_positive(allow_zero=True, start_noise=start_noise)
-        if int(max_cycles) != max_cycles or max_cycles < 1:
-            raise ValueError(f"max_cycles must be a positive integer, got {max_cycles!r}")
+        max_cycles = integer(max_cycles, "max_cycles", minimum=1)
+        neighbours = integer(neighbours, "neighbours", minimum=0)
         self.scenario = scenario
         self.start_noise = float(start_noise)
         self.max_acceleration = float(max_acceleration)
