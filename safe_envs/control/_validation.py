@@ -5,8 +5,7 @@ control objects, the wrappers and the envs checks its numeric and boolean parame
 the functions below, where they enter. The rules:
 
 * a number is a real number: ``bool`` (a subclass of ``int``), strings, complex numbers and
-  None are refused with ``TypeError``; NaN and inf with ``ValueError`` (``allow_inf`` admits
-  inf where it means "no bound");
+  None are refused with ``TypeError``; NaN and inf with ``ValueError``;
 * a sign or range the parameter needs (``positive``, ``nonnegative``, ``negative``,
   ``probability`` in the open interval (0, 1), ``fraction`` in [0, 1]) is a ``ValueError``;
 * a flag is ``True`` or ``False`` (``numpy.bool_`` too): ``"no"`` would be truthy, 1.5 is
@@ -24,14 +23,14 @@ import numbers
 import numpy as np
 
 
-def _number(value, name: str, allow_inf: bool = False) -> float:
-    """``value`` as a float: TypeError unless a real number, ValueError for NaN (and inf)."""
+def _number(value, name: str) -> float:
+    """``value`` as a float: TypeError unless a real number, ValueError for NaN and inf."""
     if isinstance(value, np.ndarray) and value.ndim == 0:
         value = value.item()
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
         raise TypeError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
     number = float(value)
-    if math.isnan(number) or (math.isinf(number) and not allow_inf):
+    if not math.isfinite(number):
         raise ValueError(f"{name} must be finite, got {value!r}")
     return number
 
@@ -41,11 +40,11 @@ def finite(value, name: str) -> float:
     return _number(value, name)
 
 
-def positive(value, name: str, allow_inf: bool = False) -> float:
-    """A real number > 0 (finite unless ``allow_inf``)."""
-    number = _number(value, name, allow_inf)
+def positive(value, name: str) -> float:
+    """A finite real number > 0."""
+    number = _number(value, name)
     if not number > 0:
-        raise ValueError(f"{name} must be positive, got {value!r}")
+        raise ValueError(f"{name} must be a finite positive number, got {value!r}")
     return number
 
 
@@ -53,7 +52,7 @@ def nonnegative(value, name: str) -> float:
     """A finite real number >= 0."""
     number = _number(value, name)
     if not number >= 0:
-        raise ValueError(f"{name} must be non-negative, got {value!r}")
+        raise ValueError(f"{name} must be finite and non-negative, got {value!r}")
     return number
 
 
@@ -61,7 +60,7 @@ def negative(value, name: str) -> float:
     """A finite real number < 0 (e.g. gamma of the invariance functions)."""
     number = _number(value, name)
     if not number < 0:
-        raise ValueError(f"{name} must be negative, got {value!r}")
+        raise ValueError(f"{name} must be a finite negative number, got {value!r}")
     return number
 
 

@@ -99,7 +99,7 @@ def priority_shares(
     if not criteria:
         raise ValueError("priority_shares needs at least one criterion (5.9)")
     for name, omega in weights.items():
-        nonnegative(omega, f"the weight of criterion {name!r} (5.9)")
+        nonnegative(omega, f"the weight of criterion {name!r}")  # (5.9)
     unknown = sorted(set(criteria) - set(weights))
     if unknown:
         raise ValueError(

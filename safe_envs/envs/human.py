@@ -226,7 +226,9 @@ class TrackerFault:
                 f"a {self.kind} fault needs at >= 1 (a reading before it to hold), got {self.at}"
             )
         if self.duration is not None:
-            duration = integer(self.duration, "tracker_fault 'duration' (or None)", minimum=1)
+            duration = integer(
+                self.duration, "tracker_fault 'duration' (a positive number of steps or None)", 1
+            )
             object.__setattr__(self, "duration", duration)
         offset = as_array(self.offset, "tracker_fault 'offset'")
         if offset.shape != (3,) or not np.isfinite(offset).all():

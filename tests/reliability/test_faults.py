@@ -662,8 +662,8 @@ def test_bad_tracker_faults_are_named(fault, message):
     ("kwargs", "message"),
     [
         ({"tracker_handling": "ignore"}, "tracker_handling must be one of"),
-        ({"max_hand_speed": 0.0}, "max_hand_speed must be a positive number"),
-        ({"tracker_timeout": -1.0}, "tracker_timeout must be a positive number or None"),
+        ({"max_hand_speed": 0.0}, "max_hand_speed must be a finite positive number"),
+        ({"tracker_timeout": -1.0}, r"tracker_timeout \(or None\) must be a finite positive"),
         ({"hand": False, "tracker_fault": {"kind": "dropout"}}, "needs hand=True"),
     ],
 )
