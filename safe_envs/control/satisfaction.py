@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ._validation import integer, probability
 from .uncertainty import scenario_count
 
 
@@ -107,8 +108,7 @@ class Probabilistic:
     name = "probabilistic"
 
     def __post_init__(self):
-        if not 0.0 < self.p < 1.0:
-            raise ValueError(f"p must lie in (0, 1), got {self.p!r}")
+        probability(self.p, "p")
 
     def rows(self, model, count: int, input_dim: int, rng: np.random.Generator) -> Bounded:
         return Bounded(model.radius(self.p))
@@ -129,8 +129,8 @@ class Scenario:
 
     def __post_init__(self):
         scenario_count(self.p, self.beta, 1)  # validates p and beta
-        if self.count is not None and (int(self.count) != self.count or self.count < 1):
-            raise ValueError(f"count must be a positive integer, got {self.count!r}")
+        if self.count is not None:
+            integer(self.count, "count", minimum=1)
 
     def sample_count(self, input_dim: int) -> int:
         return int(self.count) if self.count else scenario_count(self.p, self.beta, input_dim)

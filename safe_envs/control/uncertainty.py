@@ -24,6 +24,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.stats import chi2
 
+from ._validation import as_array, integer, nonnegative, positive, probability
+
 
 def scenario_count(p: float, beta: float, input_dim: int) -> int:
     """N_i = ceil(2 / (1 - p) (ln(1 / beta) + m)), Theorems 4.8 and 4.9.
@@ -31,13 +33,9 @@ def scenario_count(p: float, beta: float, input_dim: int) -> int:
     With N_i scenarios of constraint i, corrective control achieves (p, beta)-satisfaction
     (Def. 4.6): p-satisfaction with a confidence of at least 1 - beta. m is the input dimension.
     """
-    if not 0.0 < p < 1.0:
-        raise ValueError(f"p must lie in (0, 1), got {p!r}")
-    if not 0.0 < beta < 1.0:
-        raise ValueError(f"beta must lie in (0, 1), got {beta!r}")
-    if isinstance(input_dim, bool) or int(input_dim) != input_dim or input_dim < 1:
-        raise ValueError(f"input_dim must be a positive integer, got {input_dim!r}")
-    return math.ceil(2.0 / (1.0 - p) * (math.log(1.0 / beta) + int(input_dim)))
+    p, beta = probability(p, "p"), probability(beta, "beta")
+    input_dim = integer(input_dim, "input_dim", minimum=1)
+    return math.ceil(2.0 / (1.0 - p) * (math.log(1.0 / beta) + input_dim))
 
 
 def _check_probability(p: float) -> float:
@@ -54,10 +52,8 @@ class BallUncertainty:
     """
 
     def __init__(self, radius: float, dim: int):
-        if not (np.isfinite(radius) and radius >= 0):
-            raise ValueError(f"radius must be a non-negative number, got {radius!r}")
-        self.dim = int(dim)
-        self.bound = float(radius)
+        self.bound = nonnegative(radius, "radius")
+        self.dim = integer(dim, "dim", minimum=1)
 
     def radius(self, p: float) -> float:
         _check_probability(p)
@@ -73,7 +69,7 @@ class BoxUncertainty:
     """|Delta_j| <= ``half_widths[j]`` (a bounded D_rob); ``bound`` is the box's half diagonal."""
 
     def __init__(self, half_widths: ArrayLike):
-        widths = np.atleast_1d(np.asarray(half_widths, dtype=float))
+        widths = np.atleast_1d(as_array(half_widths, "half_widths"))
         if widths.ndim != 1 or not (np.isfinite(widths).all() and (widths >= 0).all()):
             raise ValueError(f"half_widths must be non-negative numbers, got {half_widths!r}")
         self.half_widths = widths
@@ -98,13 +94,9 @@ class RadialUncertainty:
     """
 
     def __init__(self, r_max: float, alpha: float, dim: int = 2):
-        if not (np.isfinite(r_max) and r_max >= 0):
-            raise ValueError(f"r_max must be a non-negative number, got {r_max!r}")
-        if not (np.isfinite(alpha) and alpha > 0):
-            raise ValueError(f"alpha must be positive, got {alpha!r}")
-        self.bound = float(r_max)
-        self.alpha = float(alpha)
-        self.dim = int(dim)
+        self.bound = nonnegative(r_max, "r_max")
+        self.alpha = positive(alpha, "alpha")
+        self.dim = integer(dim, "dim", minimum=1)
 
     def radius(self, p: float) -> float:
         """r_p = p^alpha r_max, (4.34)."""
@@ -125,7 +117,7 @@ class GaussianUncertainty:
     """
 
     def __init__(self, covariance: ArrayLike):
-        cov = np.atleast_2d(np.asarray(covariance, dtype=float))
+        cov = np.atleast_2d(as_array(covariance, "covariance"))
         if cov.shape[0] != cov.shape[1] or not np.isfinite(cov).all():
             raise ValueError(f"covariance must be a finite square matrix, got shape {cov.shape}")
         if not np.allclose(cov, cov.T):
@@ -156,7 +148,7 @@ class SampledUncertainty:
     """
 
     def __init__(self, data: ArrayLike):
-        arr = np.asarray(data, dtype=float)
+        arr = as_array(data, "data")
         if arr.ndim == 1:
             arr = arr[:, None]
         if arr.ndim != 2 or arr.shape[0] == 0 or not np.isfinite(arr).all():

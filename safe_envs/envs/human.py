@@ -21,7 +21,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ..control._validation import as_array, fraction, integer, positive
+from ..control._validation import as_array, finite, fraction, integer, positive
 from .trajectories import MinimumJerk
 
 #: the peak speed of a minimum-jerk motion per unit of its mean speed (s = 1/2 in 30 s^2 (1-s)^2)
@@ -38,8 +38,8 @@ def check_hand_motion(hand_speed, lunge_share: float) -> tuple[float, float]:
         raise ValueError(
             f"hand_speed must be a pair (low, high) in m/s, got {hand_speed!r}"
         ) from None
-    low, high = positive(low, "hand_speed[0]"), positive(high, "hand_speed[1]")
-    if not low <= high:
+    low, high = finite(low, "hand_speed"), finite(high, "hand_speed")
+    if not 0.0 < low <= high:
         raise ValueError(f"hand_speed must be (low, high) with 0 < low <= high, got {hand_speed!r}")
     fraction(lunge_share, "lunge_share")
     return low, high

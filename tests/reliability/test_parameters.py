@@ -19,6 +19,13 @@ import numpy as np
 import pytest
 
 import safe_envs  # noqa: F401
+from safe_envs.control import (
+    BallUncertainty,
+    BoxUncertainty,
+    Probabilistic,
+    RadialUncertainty,
+    Scenario,
+)
 from safe_envs.control import _validation as check
 from safe_envs.control.augmented import AugmentedInvarianceControl
 from safe_envs.control.corrective import CorrectiveControl
@@ -215,6 +222,11 @@ PARAMETERS = {
         "max_cycles": "optional_integer",
     },
     "TrackerFault": {"at": "integer0", "duration": "optional_integer"},
+    "BallUncertainty": {"radius": "nonnegative", "dim": "integer"},
+    "RadialUncertainty": {"r_max": "nonnegative", "alpha": "positive", "dim": "integer"},
+    "BoxUncertainty": {"half_widths": "vector"},
+    "Probabilistic": {"p": "probability"},
+    "Scenario": {"p": "probability", "beta": "probability", "count": "optional_integer"},
 }
 BAD["bound"] = [NAN, "x", True, [1.0], [NAN, 1.0], [[1.0, 1.0]], [True, False]]
 BAD["matrix"] = [NAN, "x", np.eye(3), [[1.0, NAN], [0.0, 1.0]], [[True, False], [False, True]]]
@@ -260,6 +272,14 @@ def build(name: str, envs, **kwargs):
         return SharedSafetyFilter(envs["swarm"], **kwargs)
     if name == "TrackerFault":
         return TrackerFault(kind="freeze", **kwargs)
+    if name == "BallUncertainty":
+        return BallUncertainty(**{"radius": 0.1, "dim": 2, **kwargs})
+    if name == "RadialUncertainty":
+        return RadialUncertainty(**{"r_max": 0.1, "alpha": 2.0, **kwargs})
+    if name in ("BoxUncertainty", "Probabilistic", "Scenario"):
+        return {"BoxUncertainty": BoxUncertainty, "Probabilistic": Probabilistic}.get(
+            name, Scenario
+        )(**kwargs)
     constructor = {
         "SafeReach": SafeReachEnv,
         "SafeReachTorque": SafeReachTorqueEnv,

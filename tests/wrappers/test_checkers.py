@@ -1,5 +1,6 @@
 """The default wrappers pass the peer checkers: Gymnasium's and SB3's ``check_env`` for every
-registered id, PettingZoo's ``parallel_api_test`` for every multi-agent env.
+registered id, PettingZoo's ``parallel_api_test`` and ``parallel_seed_test`` for every
+multi-agent env.
 
 Gymnasium's checker steps two copies with the same seed and action and compares the infos, so
 the default infos hold nothing that differs between runs (the wall-clock ``solve_time`` is
@@ -13,7 +14,7 @@ import warnings
 import gymnasium as gym
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
-from pettingzoo.test import parallel_api_test
+from pettingzoo.test import parallel_api_test, parallel_seed_test
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import safe_envs  # noqa: F401
@@ -59,3 +60,13 @@ def test_default_shared_safety_filter_passes_parallel_api_test(module, kwargs):
         parallel_api_test(env, num_cycles=30)
     finally:
         env.close()
+
+
+@pytest.mark.parametrize(
+    "module, kwargs",
+    [(swarm_v0, {"scenario": "random", "n": 4}), (dual_arm_v0, {"max_cycles": 40})],
+    ids=["swarm_v0", "dual_arm_v0"],
+)
+def test_default_shared_safety_filter_passes_parallel_seed_test(module, kwargs):
+    """Two filtered envs, the same seed and actions: the same infos (no wall-clock time)."""
+    parallel_seed_test(lambda: SharedSafetyFilter(module.parallel_env(**kwargs)), num_cycles=30)
