@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 
 from ..control import AugmentedInvarianceControl, CorrectiveControl
+from ..control._validation import boolean, finite, positive_bound, probability
 from ..control.augmented import augment_rows
 from ..control.satisfaction import Scenario, satisfaction_type
 from ..envs.base import SafeEnv
@@ -48,9 +49,11 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             interval (:mod:`~safe_envs.control.sampled_barrier`) (True); or the
             continuous-time laws at the sampling instants (False, for comparison: invariance
             control chatters, and both may overshoot between samples).
-        record_time: put the wall-clock ``solve_time`` into ``info["safety"]``. Timings
-            differ from run to run, so turn it off where infos must repeat exactly (e.g.
-            Gymnasium's ``check_env`` compares the infos of two identical steps).
+        record_time: also put the wall-clock ``solve_time`` into ``info["safety"]`` (off by
+            default: timings differ from run to run, and infos must repeat exactly for the
+            same seed and actions -- Gymnasium's ``check_env`` compares the infos of two
+            identical steps). The time of the last step is always in
+            :attr:`last_solve_time`.
         gamma, mu, zeta_a, zeta_b: method parameters, each a scalar or a mapping from
             constraint group to value; omitted ones take the env's defaults
             (:meth:`~safe_envs.envs.base.SafeEnv.filter_defaults`). For ``"augmented"``,
@@ -68,7 +71,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             ``Probabilistic`` / ``Scenario``, or a mapping from uncertain group to any of
             these (groups it leaves out are robust; mixes share one QP, Theorem 4.10).
         p, beta: satisfaction probability and confidence for the names above (0.9, 0.1:
-            Table 4.1).
+            Table 4.1), each in (0, 1) -- checked for every env, also where unused.
         max_action: the largest nominal action component |a_i| the filter takes (action
             units; None: the env's ``max_nominal_action``, 10 -- ten times the policy's
             range [-1, 1] -- or 100 for SafeReachTorque-v0, whose light wrist needs ~8 for
@@ -88,7 +91,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
     ``info["safety"]`` gets: ``nominal_input``, ``applied_input``, ``intervened``,
     ``correction_norm``, ``active_count``, ``margin`` (max h before the step), ``feasible``,
     ``fallback``, ``solver``, ``solver_status``, ``path``, ``solve_time`` [s] (linearization and
-    filter; None when ``record_time=False``), ``method``; with an uncertain env also
+    filter; None unless ``record_time=True``), ``method``; with an uncertain env also
     ``satisfaction`` (group -> type name).
 
     Faults: a QP backend that raises, returns nothing (infeasible, iteration or time limit),
@@ -106,7 +109,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         env: gym.Env,
         method: str | Mapping[str, str] = "invariance",
         sampled: bool = True,
-        record_time: bool = True,
+        record_time: bool = False,
         satisfaction: Any = None,
         p: float = 0.9,
         beta: float = 0.1,
@@ -126,7 +129,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         )
         if max_action is None:
             max_action = getattr(env.unwrapped, "max_nominal_action", MAX_ACTION)
-        self.max_action = _max_action(max_action)
+        self.max_action = positive_bound(max_action, "max_action")
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
         for hook in ("safety_rows", "action_to_input", "input_to_action", "constraint_groups"):
@@ -145,8 +148,11 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             )
         groups = tuple(base.constraint_groups)
         self.method = method
-        self.sampled = bool(sampled)
-        self.record_time = bool(record_time)
+        self.sampled = boolean(sampled, "sampled")
+        self.record_time = boolean(record_time, "record_time")
+        # Checked even where unused (an env with exact constraints): a probability outside
+        # (0, 1) is a mistake whatever the env.
+        p, beta = probability(p, "p"), probability(beta, "beta")
         self.augmented = augmented
         row_methods = ["augmented"] if augmented else self._row_methods(method, groups)
         methods_used = set(row_methods)
@@ -188,6 +194,8 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             )
         self.settings = settings
         self.last_report = None
+        #: wall-clock time [s] of the last step's linearization and filter (None before one)
+        self.last_solve_time: float | None = None
         self._previous_nominal: np.ndarray | None = None
         self.satisfaction = self._satisfaction_types(base, satisfaction, p, beta)
         if self.satisfaction and augmented:
@@ -312,7 +320,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             u_safe, report = self.control.filter(u_nominal, base.safety_rows(self._uncertain))
         else:
             u_safe, report = self.control.filter(u_nominal, base.safety_rows())
-        solve_time = time.perf_counter() - start if self.record_time else None
+        self.last_solve_time = time.perf_counter() - start
         self.last_report = report
         observation, reward, terminated, truncated, info = self.env.step(
             base.input_to_action(u_safe)
@@ -322,7 +330,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             nominal_input=u_nominal,
             applied_input=u_safe,
             solver=report.solver,
-            solve_time=solve_time,
+            solve_time=self.last_solve_time if self.record_time else None,
             method=self.method,
         )
         if self.satisfaction:
@@ -350,17 +358,6 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return u_nominal
 
 
-def _max_action(value) -> float:
-    """``max_action`` as a positive float (inf allowed), ValueError otherwise."""
-    try:
-        bound = float(value)
-    except (TypeError, ValueError):
-        bound = float("nan")
-    if isinstance(value, bool) or not bound > 0:  # NaN fails too
-        raise ValueError(f"max_action must be a positive number (or inf), got {value!r}")
-    return bound
-
-
 def _per_row(value, name: str, groups: tuple[str, ...]):
     """A scalar stays a scalar; a mapping group -> value becomes one value per row."""
     if not isinstance(value, Mapping):
@@ -371,4 +368,10 @@ def _per_row(value, name: str, groups: tuple[str, ...]):
             f"{name} mapping must give a value for every constraint group; missing "
             f"{sorted(missing)} (groups: {sorted(set(groups))})"
         )
-    return np.array([float(value[g]) for g in groups])
+    extra = set(value) - set(groups)
+    if extra:
+        raise ValueError(
+            f"{name} mapping names groups {sorted(extra, key=str)} the env does not have "
+            f"(groups: {sorted(set(groups))})"
+        )
+    return np.array([finite(value[g], f"{name}[{g!r}]") for g in groups])

@@ -12,6 +12,12 @@ import numpy as np
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
+from ..control._validation import (
+    boolean,
+    nearly_active_threshold,
+    nonnegative,
+    positive_bound,
+)
 from ..control.invariance import invariance_function
 from ..control.priorities import PriorityWeights, nearly_active_count, priority_shares
 from ..control.shared import SHARING, SharedCorrectiveControl
@@ -70,10 +76,14 @@ class SharedSafetyFilter(BaseParallelWrapper):
             nearly active (see :class:`~safe_envs.control.shared.SharedCorrectiveControl`).
         joint_fallback: solve an emergency community jointly when Algorithm 2 ends with an
             agent still trapped (``info[agent]["safety"]["joint"]``; beyond the thesis).
-        threshold: |Phi_th| of the nearly active constraints (Def. 5.7), Table 5.2: 0.05 m.
+        threshold: the margin |Phi_th| >= 0 of the nearly active constraints (Def. 5.7: nearly
+            active when Phi >= -threshold), Table 5.2: 0.05 m. Def. 5.7 calls Phi_th negative
+            and Table 5.3 lists -0.025 m, which is threshold=0.025; a negative value is
+            refused (ValueError) rather than read with either sign.
         cull: build inter-agent rows only for pairs that can come close this step.
-        record_time: put the wall-clock filter time into the infos (off where infos must
-            repeat exactly).
+        record_time: also put the wall-clock filter time into the infos (off by default, so
+            that infos repeat exactly for the same seed and actions); the time of the last
+            step is always in :attr:`last_solve_time`.
         max_action: the largest nominal action component |a_i| of any agent the filter
             takes (action units; None: the env's ``max_nominal_action``, 1000 times the
             policy's range [-1, 1]: swarm_v0's PD law toward the goals asks for 100 with
@@ -93,7 +103,8 @@ class SharedSafetyFilter(BaseParallelWrapper):
     projection, ``"not called"`` when none ran; a failed backend gives the fallback input and
     says so here), ``priority``, ``community``, ``weight_share`` (mean weight
     w_ij of its shared conditions), ``trapped`` (before re-assignment), ``reassigned``,
-    ``nominal_input``, ``applied_input``, ``solve_time`` (the whole filter call [s]) and
+    ``nominal_input``, ``applied_input``, ``solve_time`` (the whole filter call [s], None unless
+    ``record_time=True``) and
     ``method`` / ``sharing``. ``last_report`` keeps the full
     :class:`~safe_envs.control.shared.SharedReport`.
     """
@@ -111,14 +122,14 @@ class SharedSafetyFilter(BaseParallelWrapper):
         joint_fallback: bool = True,
         threshold: float = 0.05,
         cull: bool = True,
-        record_time: bool = True,
+        record_time: bool = False,
         max_action: float | None = None,
         **params: Any,
     ):
         super().__init__(env)
         if max_action is None:
             max_action = getattr(env.unwrapped, "max_nominal_action", MAX_ACTION)
-        self.max_action = _max_action(max_action)
+        self.max_action = positive_bound(max_action, "max_action")
         base = env.unwrapped
         for hook in HOOKS:
             if not hasattr(base, hook):
@@ -143,7 +154,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
         self.boundaries = (0.0, np.inf) if communities == "shared" else communities
         if self.boundaries is not None:
             priority_communities(np.ones(1), self.boundaries)  # checks the boundaries now
-        self.priority_weights = _priority_weights(priority_weights)
+        self.priority_weights = _priority_weights(priority_weights, base)
         settings = dict(base.filter_defaults(method)) if hasattr(base, "filter_defaults") else {}
         if not sampled:
             settings.pop("sampling_time", None)
@@ -151,10 +162,13 @@ class SharedSafetyFilter(BaseParallelWrapper):
             settings["sampling_time"] = base.control_period
         settings.update(params)
         self.method, self.sharing = method, sharing
-        self.threshold = float(threshold)
+        self.threshold = nearly_active_threshold(threshold)
+        sampled = boolean(sampled, "sampled")
+        hold_communities = boolean(hold_communities, "hold_communities")
         # Envs whose safety_rows take the filter's braking rate cull far pairs (swarm_v0).
-        self.cull = bool(cull) and "deceleration" in inspect.signature(base.safety_rows).parameters
-        self.record_time = bool(record_time)
+        culls = "deceleration" in inspect.signature(base.safety_rows).parameters
+        self.cull = boolean(cull, "cull") and culls
+        self.record_time = boolean(record_time, "record_time")
         self.control = SharedCorrectiveControl(
             len(base.possible_agents),
             base.input_dim,
@@ -168,7 +182,8 @@ class SharedSafetyFilter(BaseParallelWrapper):
         )
         self.settings = settings
         self.last_report = None
-        self.last_time: float | None = None
+        #: wall-clock time [s] of the last step's rows and filter call (None before one)
+        self.last_solve_time: float | None = None
 
     def _priorities(self, base, rows) -> np.ndarray:
         task = np.asarray(getattr(base, "priorities", np.ones(self.control.n)), dtype=float)
@@ -188,7 +203,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
     def reset(self, seed: int | None = None, options: dict | None = None):
         self.control.reset()
         self.last_report = None
-        self.last_time = None
+        self.last_solve_time = None
         return self.env.reset(seed=seed, options=options)
 
     def step(self, actions: dict):
@@ -215,8 +230,8 @@ class SharedSafetyFilter(BaseParallelWrapper):
         priorities = self._priorities(base, rows)
         communities = priority_communities(priorities, self.boundaries)
         u_safe, report = self.control.filter(u_nominal, rows, priorities, communities)
-        elapsed = time.perf_counter() - start if self.record_time else None
-        self.last_time = elapsed
+        self.last_solve_time = time.perf_counter() - start
+        elapsed = self.last_solve_time if self.record_time else None
         self.last_report = report
         observations, rewards, terminations, truncations, infos = self.env.step(
             base.input_to_action(u_safe)
@@ -257,22 +272,30 @@ class SharedSafetyFilter(BaseParallelWrapper):
         return u_nominal
 
 
-def _max_action(value) -> float:
-    """``max_action`` as a positive float (inf allowed), ValueError otherwise."""
-    try:
-        bound = float(value)
-    except (TypeError, ValueError):
-        bound = float("nan")
-    if isinstance(value, bool) or not bound > 0:  # NaN fails too
-        raise ValueError(f"max_action must be a positive number (or inf), got {value!r}")
-    return bound
-
-
-def _priority_weights(value) -> dict[str, float] | None:
+def _priority_weights(value, base) -> dict[str, float] | None:
+    """The weights omega of (5.9) by criterion, checked against the criteria the env has."""
     if value is None:
         return None
     if isinstance(value, PriorityWeights):
-        return value.as_dict()
-    if isinstance(value, Mapping):
-        return {str(k): float(v) for k, v in value.items()}
-    raise ValueError(f"priority_weights must be PriorityWeights or a mapping, got {value!r}")
+        weights = value.as_dict()
+    elif isinstance(value, Mapping):
+        weights = {k: nonnegative(v, f"priority_weights[{k!r}]") for k, v in value.items()}
+    else:
+        raise TypeError(f"priority_weights must be PriorityWeights or a mapping, got {value!r}")
+    own = base.priority_criteria() if hasattr(base, "priority_criteria") else {}
+    available = {"task", "nearly_active", *own}
+    known = available | set(PriorityWeights().as_dict())
+    unknown = sorted((k for k in weights if k not in known), key=str)
+    if unknown:
+        raise ValueError(
+            f"priority_weights names {unknown}, which are no priority criteria; the weights "
+            f"omega of (5.9) are per criterion, one of {sorted(known)} (per-agent task "
+            "priorities are the env's priorities=...)"
+        )
+    absent = sorted(k for k, w in weights.items() if w and k not in available)
+    if absent:
+        raise ValueError(
+            f"priority_weights gives the criteria {absent} non-zero weights, but "
+            f"{type(base).__name__} has no such criterion (it has {sorted(available)})"
+        )
+    return {str(k): float(v) for k, v in weights.items()}

@@ -207,7 +207,7 @@ def test_a_filter_refuses_a_nominal_action_beyond_max_action(method, opened):
         np.testing.assert_array_equal(base.constraint_values(), h)
     *_, info = env.step([10.0, -10.0])  # at the bound: filtered as ever
     assert info["cost"] == 0 and info["safety"]["feasible"]
-    with pytest.raises(ValueError, match="max_action must be a positive"):
+    with pytest.raises(ValueError, match="max_action must be"):
         SafetyFilter(base, max_action=float("nan"))
 
 
