@@ -77,20 +77,21 @@ def test_lemma_3_1_invariant_set_inside_admissible_set(r):
 
 
 def test_corrective_pseudo_input_cases_for_relative_degree_two():
-    gamma = np.full(5, -3.0)
+    gamma = np.full(6, -3.0)
     chains = np.array(
         [
             [-0.1, 2.0],  # N_2a: Phi > 0, h' >= 0 -> gamma
             [0.5, 0.0],  # N_2a with h' = 0 -> gamma
-            [0.5, -1.0],  # N_2d: h > 0, h' < 0 -> 0
+            [0.5, -2.0],  # N_2d below the re-entry curve (h'^2 >= 2 |gamma| h = 3) -> 0
+            [0.5, -1.0],  # N_2d above it: falls too slowly to re-enter in bounded time -> gamma
             [0.0, 0.0],  # N_2c: on the bound at rest -> 0
             [-1.0, 0.1],  # inactive -> no bound
         ]
     )
-    degree = np.full(5, 2)
+    degree = np.full(6, 2)
     phi = invariance_function(chains, degree, gamma)
     z_c = corrective_pseudo_input(phi, chains, degree, gamma)
-    np.testing.assert_array_equal(z_c, [-3.0, -3.0, 0.0, 0.0, np.inf])
+    np.testing.assert_array_equal(z_c, [-3.0, -3.0, 0.0, -3.0, 0.0, np.inf])
 
 
 def test_corrective_pseudo_input_relative_degree_one():
