@@ -180,7 +180,7 @@ def reentry_time_bound(
     two = outside & (relative_degree == 2)
     if two.any():
         h2, dh, g2 = h[two], derivatives[two, 1], g[two]
-        below = dh * dh >= 2.0 * g2 * h2  # on or below the re-entry curve (dh < 0 there)
+        below = (dh < 0) & (dh * dh >= 2.0 * g2 * h2)  # on or below the re-entry curve
         t_gamma = (dh + np.sqrt(dh * dh + 2.0 * g2 * h2)) / g2
         peak = h2 + np.maximum(dh, 0.0) ** 2 / (2.0 * g2)  # Phi of (3.13)
         with np.errstate(divide="ignore"):
