@@ -7,7 +7,9 @@ B' = a_B u + b_B <= mu / B, is linear in u (3.70).
 
 Outside the admissible set (y_B <= 0) a CBF is undefined. There the row falls back to the
 invariance-control recovery condition h^(r) <= z_c of (3.16), which steers the state back into
-the admissible set in finite time (Theorem 3.2); the report flags these rows as outside.
+the admissible set within the time T_re of :func:`.invariance.reentry_time_bound` (Theorem
+3.2, with (3.28)'s coasting set split at the re-entry curve so that r = 2 rows cannot stall
+outside); the report flags these rows as outside.
 Rows inside but within 1e-12 of the bound use y_B = 1e-12 so that the barrier's slope
 1/(y_B (1 + y_B)) stays finite.
 """

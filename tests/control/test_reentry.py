@@ -124,8 +124,6 @@ def test_reentry_within_the_stated_bound(r, method, sampling_time):
         T_re = bound(state)
         entered, worst_after = closed_loop(control, state, 2.0, T_re + 2.0)
         assert entered is not None and entered <= T_re + DT, (state, entered, T_re)
-        # After re-entry: the sampled law keeps h <= 0 exactly (Theorem 3.5); the
-        # continuous-time law, sampled at 1 ms, chatters across the bound (sec. 3.2.2).
         # After re-entry the sampled law (Theorem 3.5) and the CBF rows keep h <= 0. The
         # continuous-time invariance law, sampled at 1 ms, re-violates as it does from inside
         # (the chattering of sec. 3.2.2, tests/control/test_sampled.py): for r = 1 by at most
