@@ -169,10 +169,14 @@ def reentry_time_bound(
     Args:
         derivatives: ``(l, r_max)`` integrator-chain states h^(k).
         relative_degree: ``(l,)`` relative degrees r_i.
-        gamma: ``(l,)`` negative parameters gamma_i.
+        gamma: ``(l,)`` negative parameters gamma_i (or one for every row).
     """
+    derivatives = np.asarray(derivatives, dtype=float)
+    relative_degree = np.asarray(relative_degree)
+    g = -np.broadcast_to(np.asarray(gamma, dtype=float), relative_degree.shape)  # |gamma|
+    if not (g > 0).all():
+        raise ValueError(f"gamma must be negative (gamma_i < 0), got {-g}")
     h = derivatives[:, 0]
-    g = -np.asarray(gamma, dtype=float)  # |gamma|
     out = np.zeros(h.shape[0])
     outside = h > 0
     one = outside & (relative_degree == 1)

@@ -156,8 +156,10 @@ def test_bound_values_for_each_relative_degree():
     assert T[1] == pytest.approx(0.25 + np.sqrt(0.06125 / 8.0))
     assert T[2] == pytest.approx(0.1 / 5.0)  # below the re-entry curve: coasting, h / |h'|
     assert T[3] == pytest.approx((6 * 0.1 / 4.0) ** (1 / 3))  # root of h + gamma t^3 / 6
-    inside = reentry_time_bound(-D, np.array([1, 2, 2, 3]), np.full(4, -4.0))
+    inside = reentry_time_bound(-D, np.array([1, 2, 2, 3]), -4.0)
     np.testing.assert_array_equal(inside, 0.0)
+    with pytest.raises(ValueError, match="gamma must be negative"):
+        reentry_time_bound(D, np.array([1, 2, 2, 3]), 0.0)
 
 
 @pytest.mark.parametrize("sampling_time", [1e-3, None])
