@@ -102,8 +102,10 @@ def corrective_pseudo_input(
     if derivatives.shape[1] >= 2:
         # N_2d split at the re-entry curve h' = -sqrt(2 |gamma| h): above it, brake on.
         # (r = 1 rows have h' = 0 and r >= 3 rows Phi >= h > 0: gamma for them already.)
-        h, dh = derivatives[:, 0], derivatives[:, 1]
-        push |= (h > 0) & (dh * dh < -2.0 * gamma * h)
+        h = derivatives[:, 0]
+        if h.shape[0] and h.max() > 0:
+            dh = derivatives[:, 1]
+            push |= (h > 0) & (dh * dh < -2.0 * gamma * h)
     if derivatives.shape[1] >= 3:
         for i in np.flatnonzero((relative_degree >= 3) & (phi >= 0)):
             push[i] = phi[i] > 0 or _free_motion_peak(derivatives[i, : relative_degree[i]]) > 0
