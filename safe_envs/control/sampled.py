@@ -33,6 +33,11 @@ bisection on Phi^max, which increases monotonically with z.
 The adapted value satisfies Phi^max(gamma_hat) <= 0 (3.55 with equality for the parabola and
 for r = 1 and r >= 3; the -y'/T case for y' <= 0 brakes less than needed for equality, and is
 >= 0, unlike (3.55)'s gamma_hat < 0: there the output already falls and may keep falling).
+
+Rows outside the admissible set (Phi_i[k] >= h_i > 0) get z_c,i of (3.16) with the re-entry
+split of :func:`.invariance.corrective_pseudo_input`; held over the step it keeps the
+re-entry bound of :func:`.invariance.reentry_time_bound` (a step of gamma that crosses the
+re-entry curve leaves the state below it).
 """
 
 from __future__ import annotations
