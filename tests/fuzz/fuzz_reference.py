@@ -5,7 +5,8 @@ condition code (``invariance``, ``barrier``, ``sampled``, ``corrective``, ``proj
 
 * invariance control (sec. 3.1): Phi of (3.12)/(3.13) on the (worst-instance, (4.15)) chain;
   rows with Phi >= 0 get a u + |Delta_a|^max |u| + b + Delta_b^max <= z_c, z_c of
-  (3.21)-(3.28) (gamma where the chain keeps rising without input, 0 where it falls);
+  (3.21)-(3.28) (gamma where the chain keeps rising without input, 0 where it falls, except
+  outside the admissible set for r = 2 above the re-entry curve h' = -sqrt(2 |gamma| h));
 * sampled-time invariance control (sec. 3.2.2): a row inside (Phi[k] < 0) must keep
   Phi <= 0 over the whole sampling interval under the constant pseudo input z (Lemma 3.6), i.e.
   z <= z_max with z_max = sup{z : max_t Phi(t; z) <= 0}, found by bisection on the exact
@@ -136,9 +137,13 @@ def invariance_value(h: float, dh: float, r: int, gamma: float) -> float:
 
 
 def pseudo_input(phi: float, h: float, dh: float, r: int, gamma: float) -> float | None:
-    """z_c of (3.21)-(3.28); None for an inactive row (Phi < 0)."""
+    """z_c of (3.21)-(3.28); None for an inactive row (Phi < 0). Outside the admissible set
+    an r = 2 row falling slower than h' = -sqrt(2 |gamma| h) gets gamma, not (3.28)'s 0
+    (re-entry in bounded time, docs/control-notes.md)."""
     if phi < 0:
         return None
+    if r == 2 and h > 0 and dh * dh < -2.0 * gamma * h:
+        return gamma
     drift = np.sign(dh) if (r == 2 and dh != 0) else np.sign(h)
     if (phi > 0 and drift >= 0) or (phi == 0 and drift > 0):
         return gamma  # N_a, N_b: the chain keeps rising without input
