@@ -617,7 +617,9 @@ def test_a_jump_onto_the_robot_is_flagged_reported_and_recovered(make):
     )
     assert all(i["safety"]["feasible"] for i in infos[at - 1 :])
     recovered = int(np.argmax(after <= tolerance))
-    assert 0 < recovered <= 14 and (after[recovered:] <= tolerance).all()
+    # Within the re-entry bound T_re of invariance.reentry_time_bound at the jump (h = 0.1 m,
+    # h' = 0.157 m/s, gamma = -18: 8.0 control periods), plus the sample that sees h <= 0.
+    assert 0 < recovered <= 9 and (after[recovered:] <= tolerance).all()
     # Without the filter the hand stays on the robot longer: the recovery is the filter's.
     bare, _, _ = _reach_run(
         make, at + 20, seed, filtered=False, policy=lambda obs: zero, tracker_fault=fault
