@@ -51,6 +51,7 @@ from scipy.spatial.distance import pdist, squareform
 
 from ..control.agent_rows import AgentRows
 from ..control.constraints import sphere_rate_terms
+from ..control.culling import BarrierCulling, barrier_cannot_bind
 from ..control.sharing import check_priorities
 from ..envs.base import check_render_mode, require_positive
 from ..envs.simulation import GOAL_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
@@ -348,6 +349,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         deceleration: float | None = None,
         threshold: float = 0.0,
         acceleration: float | None = None,
+        barrier: BarrierCulling | None = None,
     ) -> AgentRows:
         """The I/O-linearization of the constraints at the current state (relative degree 2).
 
@@ -367,10 +369,13 @@ class SwarmParallelEnv(SafeParallelEnv):
         come within ``threshold`` of touching while braking at that rate after one control
         period are built (the invariance function's own prediction, (3.13)), at the largest
         relative speed the period can end with; the others cannot constrain this step.
+        With ``barrier`` (a CBF filter, whose condition (3.74) acts at every distance) a
+        pair is also built wherever its condition can bind for some input within
+        ``acceleration`` (:func:`~safe_envs.control.culling.barrier_cannot_bind`).
         Without ``acceleration`` every pair is built. ``keys`` index constraint_values().
         """
         p, v, n, r = self.position, self.velocity, self.n, self.radius
-        pairs, keys = self._near_pairs(deceleration, threshold, acceleration)
+        pairs, keys = self._near_pairs(deceleration, threshold, acceleration, barrier)
         parts = []
         if pairs.shape[0]:
             e = p[pairs[:, 0]] - p[pairs[:, 1]]
@@ -450,7 +455,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         return AgentRows.stack(parts)
 
     def _near_pairs(
-        self, deceleration, threshold, acceleration=None
+        self, deceleration, threshold, acceleration=None, barrier=None
     ) -> tuple[np.ndarray, np.ndarray]:
         """Pairs (i < j) to build rows for, and their index in constraint_values().
 
@@ -463,6 +468,9 @@ class SwarmParallelEnv(SafeParallelEnv):
         stopped: the soak's swarm violations at 10 ms.) Candidates come from each agent's
         own radius reach(2 ||v_i||) (one of the two agents of a kept pair has the larger
         one), so a few fast agents do not widen every agent's search.
+
+        With ``barrier`` every pair is a candidate, and one is kept also where its CBF
+        condition can bind (:meth:`_binding_barrier_pairs`): no distance rules that out.
         """
         n = self.n
         if deceleration is None or acceleration is None:
@@ -478,7 +486,9 @@ class SwarmParallelEnv(SafeParallelEnv):
             w = w + gain
             return abs(threshold) + w * w / (2.0 * deceleration) + 2.0 * w * T + 0.1 * self.radius
 
-        if n <= _DENSE_AGENTS:  # all pairs at once is cheaper than a tree for few agents
+        if barrier is not None or n <= _DENSE_AGENTS:
+            # all pairs at once: cheaper than a tree for few agents, and a CBF condition
+            # binds at any distance
             candidates = self._pairs
         else:
             speed = np.sqrt(np.einsum("ij,ij->i", v, v))
@@ -501,13 +511,54 @@ class SwarmParallelEnv(SafeParallelEnv):
         e = p[candidates[:, 0]] - p[candidates[:, 1]]
         dv = v[candidates[:, 0]] - v[candidates[:, 1]]
         limit = 2.0 * self.radius + reach(np.sqrt(np.einsum("ij,ij->i", dv, dv)))
-        near = candidates[np.einsum("ij,ij->i", e, e) <= limit * limit]
+        kept = np.einsum("ij,ij->i", e, e) <= limit * limit
+        if barrier is not None:
+            kept |= self._binding_barrier_pairs(e, dv, float(acceleration), barrier)
+        near = candidates[kept]
         i, j = near[:, 0], near[:, 1]
         keys = i * n - i * (i + 1) // 2 + (j - i - 1)  # pdist's order
-        if n > _DENSE_AGENTS:
+        if n > _DENSE_AGENTS and barrier is None:
             keys = np.unique(keys)  # sorted; a pair may have been found from both ends
             near = self._pairs[keys]
         return near.astype(np.int64), keys.astype(np.int64)
+
+    def _binding_barrier_pairs(
+        self, e: np.ndarray, de: np.ndarray, acceleration: float, barrier: BarrierCulling
+    ) -> np.ndarray:
+        """Mask of the pairs (relative positions ``e``, velocities ``de``) whose CBF
+        condition (3.74) can bind for inputs ||u_j|| <= ``acceleration``.
+
+        The pair rows have unit blocks, a = (-n, n) (5.10), so |a_j u_j| <= U = acceleration
+        for each agent and |a u| <= 2 U for the pair; their rates (:func:`_sphere_rates`)
+        add |rate_a u| <= 2 U ||rate_a|| over the interval. At t_k agent j's share of the
+        condition holds for every admissible input where (3.74) holds over the pseudo
+        inputs b +- max(U / share, U + known_input) (see
+        :func:`~safe_envs.control.culling.barrier_cannot_bind`).
+        """
+        U = acceleration
+        d = np.maximum(np.sqrt(np.einsum("ij,ij->i", e, e)), 1e-12)
+        ede = np.einsum("ij,ij->i", e, de)
+        b = -np.einsum("ij,ij->i", de, de) / d + ede**2 / d**3
+        span = max(U / barrier.share, U + barrier.known_input)
+        reach, rate_b = 2.0 * U, 0.0
+        T = barrier.sampling_time
+        if T is not None:
+            normal = e / d[:, None]
+            rate_a, rate_b = _sphere_rates(normal, de, d, ede)
+            reach = reach + T * 2.0 * U * np.sqrt(np.einsum("ij,ij->i", rate_a, rate_a))
+        free = barrier_cannot_bind(
+            2.0 * self.radius - d,
+            -ede / d,
+            b,
+            span,
+            reach,
+            rate_b,
+            barrier.value("mu", "agents"),
+            barrier.value("zeta_a", "agents"),
+            barrier.value("zeta_b", "agents"),
+            T,
+        )
+        return ~free
 
     def render(self):
         if self.render_mode == "rgb_array":

@@ -12,6 +12,7 @@ import numpy as np
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
+from ..control.culling import BarrierCulling
 from ..control.invariance import invariance_function
 from ..control.priorities import PriorityWeights, nearly_active_count, priority_shares
 from ..control.shared import SHARING, SharedCorrectiveControl
@@ -171,6 +172,50 @@ class SharedSafetyFilter(BaseParallelWrapper):
         # Criteria the weights leave out do not count; a weight without its criterion raises.
         return priority_shares({k: v for k, v in criteria.items() if k in weights}, weights)
 
+    def _culled_rows(self, base, u_nominal: np.ndarray):
+        """The env's rows culled to the pairs whose condition can bind this step, for the
+        method in use, and the priorities where the culling needed them first (else None).
+
+        Invariance control: the pairs within the invariance function's braking reach at
+        |gamma| (the smallest, where gamma is per group), at the input limit. CBF: those,
+        and every pair whose condition (3.74) some admissible input breaks
+        (:class:`~safe_envs.control.culling.BarrierCulling`): the smallest share of a
+        condition an agent can carry comes from the priorities (weights (5.6)), so they are
+        set first; where they count nearly active constraints, from rows culled for
+        invariance control, which keep every nearly active pair (Def. 5.7).
+        """
+        gamma = self.control._parameters["gamma"]
+        decel = -max(gamma.values()) if isinstance(gamma, dict) else -gamma
+        limit = self.control.input_limit  # |u_j,k| <= limit: ||u_j|| <= limit sqrt(m)
+        acceleration = None if limit is None else limit * math.sqrt(base.input_dim)
+        culling = {"deceleration": decel, "threshold": self.threshold, "acceleration": acceleration}
+        if self.method != "cbf" or acceleration is None:
+            return base.safety_rows(**culling), None
+        if "barrier" not in inspect.signature(base.safety_rows).parameters:
+            return base.safety_rows(), None  # no CBF culling rule: every pair
+        priorities = None
+        if self.sharing == "distributed":
+            needs_rows = (self.priority_weights or {}).get("nearly_active", 0.0) > 0
+            rows = base.safety_rows(**culling) if needs_rows else None
+            priorities = self._priorities(base, rows)
+            share = float(priorities.min() / (priorities.min() + priorities.max()))
+        else:  # centralized: the joint condition; independent: each agent carries it alone
+            share = 0.5 if self.sharing == "centralized" else 1.0
+        known = acceleration
+        if self.sharing == "independent":  # the others' nominal inputs, not clipped
+            norms = np.sqrt(np.einsum("ij,ij->i", u_nominal, u_nominal))
+            known = max(acceleration, float(norms.max(initial=0.0)))
+        params = self.control._parameters
+        barrier = BarrierCulling(
+            mu=params["mu"],
+            zeta_a=params["zeta_a"],
+            zeta_b=params["zeta_b"],
+            share=share,
+            known_input=known,
+            sampling_time=self.control.sampling_time,
+        )
+        return base.safety_rows(**culling, barrier=barrier), priorities
+
     def reset(self, seed: int | None = None, options: dict | None = None):
         self.control.reset()
         self.last_report = None
@@ -185,18 +230,13 @@ class SharedSafetyFilter(BaseParallelWrapper):
             return self.env.step(actions)
         u_nominal = base.action_to_input(actions)
         start = time.perf_counter()
+        priorities = None
         if self.cull:
-            gamma = self.control._parameters["gamma"]
-            decel = -max(gamma.values()) if isinstance(gamma, dict) else -gamma
-            limit = self.control.input_limit  # |u_j,k| <= limit: ||u_j|| <= limit sqrt(m)
-            rows = base.safety_rows(
-                deceleration=decel,
-                threshold=self.threshold,
-                acceleration=None if limit is None else limit * math.sqrt(base.input_dim),
-            )
+            rows, priorities = self._culled_rows(base, u_nominal)
         else:
             rows = base.safety_rows()
-        priorities = self._priorities(base, rows)
+        if priorities is None:
+            priorities = self._priorities(base, rows)
         communities = priority_communities(priorities, self.boundaries)
         u_safe, report = self.control.filter(u_nominal, rows, priorities, communities)
         elapsed = time.perf_counter() - start if self.record_time else None
