@@ -1,7 +1,8 @@
 """Per-step filter time of the shared safety filter on swarm_v0, for growing swarms.
 
 For every swarm size n and sharing mode the script runs a seeded ``"random"`` layout
-(sampled-time invariance control, Table 5.1's gamma = -20 m/s^2, T = 10 ms) under Table
+(sampled-time invariance control, Table 5.1's gamma = -20 m/s^2, T = 10 ms; ``--method
+cbf`` for CBF-based control with the env's defaults) under Table
 5.1's PD law toward the goals, saturated to the policy's action range [-1, 1] (5 m/s^2), and
 times what the wrapper does each step: building the culled constraint rows
 (``safety_rows``) and the filter call. All configurations are stepped in turns, a block of
@@ -41,10 +42,10 @@ MODES = ("distributed", "centralized", "independent")
 class Run:
     """One filtered swarm stepped under the saturated PD law."""
 
-    def __init__(self, n: int, sharing: str):
+    def __init__(self, n: int, sharing: str, method: str = "invariance"):
         self.n, self.sharing = n, sharing
         self.base = swarm_v0.parallel_env(scenario="random", n=n, max_cycles=2000)
-        self.env = SharedSafetyFilter(self.base, sharing=sharing)
+        self.env = SharedSafetyFilter(self.base, method=method, sharing=sharing)
         self.seed = 0
         self.env.reset(seed=self.seed)
         self.times: list[float] = []
@@ -71,6 +72,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[10, 50, 100, 1000])
     parser.add_argument("--modes", nargs="+", choices=MODES, default=["distributed", "centralized"])
+    parser.add_argument(
+        "--method",
+        choices=("invariance", "cbf"),
+        default="invariance",
+        help="the filter's method (CBF culls far fewer pairs: its condition acts at every "
+        "distance)",
+    )
     parser.add_argument("--steps", type=int, default=300, help="timed steps per configuration")
     parser.add_argument("--block", type=int, default=25, help="steps per configuration per round")
     parser.add_argument("--warmup", type=int, default=20)
@@ -82,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         f"safe_envs {safe_envs.__version__}, numpy {np.__version__}, Python "
         f"{sys.version.split()[0]}, {platform.machine()}"
     )
-    runs = [Run(n, mode) for n in sorted(args.sizes) for mode in args.modes]
+    runs = [Run(n, mode, args.method) for n in sorted(args.sizes) for mode in args.modes]
     try:
         for run in runs:
             for _ in range(args.warmup):
@@ -97,7 +105,9 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         for run in runs:
             run.close()
-    print(f"\nper-step filter time (safety_rows + filter), {args.steps} steps per row")
+    print(
+        f"\nper-step filter time (safety_rows + filter), {args.method}, {args.steps} steps per row"
+    )
     header = (
         f"{'n':>6} {'sharing':<12} {'median ms':>10} {'p90 ms':>8} {'us/agent':>9} "
         f"{'conditions':>10} {'us/cond.':>9} {'growth':>7} {'n growth':>8} {'cond. growth':>12}"

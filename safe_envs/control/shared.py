@@ -598,7 +598,7 @@ class _StepState:
         self.certificates.update(first.certificates)
         rows = self.rows
         near = nearly_active(self.phi, self.control.threshold) & rows.shared()
-        in_conditions = (conditions.agents >= 0).sum(axis=1) > 1
+        in_conditions = ((conditions.agents >= 0).sum(axis=1) > 1) & ~self._slack(conditions)
         pairs = np.concatenate(
             (_agent_pairs(rows.agents[near]), _agent_pairs(conditions.agents[in_conditions]))
         )
@@ -638,6 +638,22 @@ class _StepState:
                 solution = _merged(solution, joint, members)
                 self.joint = self.joint | members
         return solution
+
+    def _slack(self, conditions: _Conditions) -> np.ndarray:
+        """Conditions that every input within the input limit satisfies, whatever share of
+        them (5.6) an agent carries and whichever agents are active (Defs. 5.3-5.5): agent
+        j's part alpha_j^T u_j <= w_j (g - known) holds for all |u_k| <= limit where
+        max_j ||alpha_j||_1 limit <= w_min g and sum_k ||alpha_k||_1 limit <= g. Re-assigning
+        communities changes no input through them, so they join no agents in Algorithm 2's
+        graph: a CBF condition (3.74) is a condition at every distance, and whether a far,
+        slack one is built (pair culling) must not change the emergency communities."""
+        limit = self.control.input_limit
+        if limit is None:
+            return np.zeros(conditions.g.shape[0], dtype=bool)
+        largest = np.abs(conditions.blocks).sum(axis=2) * limit  # max |alpha_j^T u_j|
+        share = self.c.min() / (self.c.min() + self.c.max())  # the smallest w_ij
+        g = conditions.g
+        return (largest.sum(axis=1) <= g) & (largest.max(axis=1) <= share * g)
 
     def _distributed(self, conditions: _Conditions, levels, detect_traps: bool = False):
         """The conditions (5.4) per agent, solved from the highest community down."""

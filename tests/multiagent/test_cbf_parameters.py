@@ -1,7 +1,8 @@
 """The multi-agent envs' CBF parameters against their input limits: the barrier (3.72) brakes
 within them at the speeds the envs reach and close to the bounds, and the soak's swarm
-episodes that Table 5.3's parameters let collide in continuous time (after infeasible steps)
-stay safe in sampled time (safe_envs.control.sampled_barrier)."""
+episodes that Table 5.3's parameters let collide in continuous time (after infeasible steps,
+while the pair culling dropped binding CBF rows) stay safe in sampled time
+(safe_envs.control.sampled_barrier) and, with the culling fixed, in continuous time."""
 
 from __future__ import annotations
 
@@ -101,20 +102,23 @@ def _replay(policy: str, seed: int, steps: int, params: dict):
         env.close()
 
 
-# Hostile soak episodes that Table 5.3's parameters let collide in continuous time. They are
-# chaotic: BLAS kernels round differently on other CPUs (collide-2 collided on the Intel
-# machine the soak ran on, not on an AMD EPYC), so the claim is over the set, not each one.
+# Hostile soak episodes that Table 5.3's parameters let collide in continuous time, measured
+# while the pair culling dropped binding CBF rows (issue 18, item 7): seek-7 overlapped 52
+# times after 3 infeasible steps with the rows culled by the braking reach, and not at all
+# with every row built. They are chaotic: BLAS kernels round differently on other CPUs
+# (collide-2 collided on the Intel machine the soak ran on, not on an AMD EPYC).
 SOAK_EPISODES = [("collide", 2, 300), ("seek", 7, 150)]
 
 
-def test_soak_episodes_collide_with_table_5_3_parameters_in_continuous_time():
-    continuous = {"sampled": False}
-    replays = [_replay(*episode, {**TABLE_5_3, **continuous}) for episode in SOAK_EPISODES]
-    assert sum(violations for violations, _ in replays) > 0
-    for violations, infeasible in replays:
-        assert infeasible > 0 or violations == 0  # announced: the QP was infeasible first
-    for episode in SOAK_EPISODES:
-        assert _replay(*episode, continuous)[0] == 0
+def test_soak_episodes_that_collided_in_continuous_time_were_the_pair_culling():
+    """With Table 5.3's parameters in continuous time the culled filter runs these episodes
+    exactly as the one that builds every pair row: no collision (36 further episodes of
+    seek / collide / saturated, seeds 0-11, 300 steps: none either)."""
+    for params in ({**TABLE_5_3, "sampled": False}, {"sampled": False}):
+        for episode in SOAK_EPISODES:
+            culled = _replay(*episode, params)
+            assert culled == _replay(*episode, {**params, "cull": False})
+            assert culled[0] == 0
 
 
 @pytest.mark.parametrize(("policy", "seed", "steps"), SOAK_EPISODES)
