@@ -15,6 +15,7 @@ import pytest
 
 from safe_envs.control.barrier import barrier_conditions
 from safe_envs.control.culling import BarrierCulling, barrier_cannot_bind
+from safe_envs.control.priorities import PriorityWeights
 from safe_envs.control.sampled_barrier import admissible_held
 from safe_envs.experiments.multiagent import _lateral
 from safe_envs.multiagent import swarm_v0
@@ -92,16 +93,21 @@ def random_state(rng: np.random.Generator, base, fast: bool) -> None:
 
 
 CASES = [
-    (method, sharing, sampled, limit)
+    (method, sharing, sampled, limit, None)
     for method in ("invariance", "cbf")
     for sharing in ("distributed", "centralized", "independent")
     for sampled in (True, False)
     for limit in ((None, 8.0) if method == "cbf" else (None,))
+] + [  # priorities (5.9) that count nearly active constraints (set before the CBF culling)
+    ("cbf", "distributed", False, 8.0, "nearly_active"),
+    ("invariance", "distributed", True, None, "nearly_active"),
 ]
 
 
-@pytest.mark.parametrize(("method", "sharing", "sampled", "limit"), CASES)
-def test_culled_and_unculled_filters_apply_the_same_inputs(method, sharing, sampled, limit):
+@pytest.mark.parametrize(("method", "sharing", "sampled", "limit", "weights"), CASES)
+def test_culled_and_unculled_filters_apply_the_same_inputs(
+    method, sharing, sampled, limit, weights
+):
     """Random swarm states, priorities and nominal inputs: the culled filter applies the
     same inputs as the one that builds every pair row (to the projection's rounding).
 
@@ -109,8 +115,10 @@ def test_culled_and_unculled_filters_apply_the_same_inputs(method, sharing, samp
     that size break (3.74) for almost any pair that moves. A limit of 8 m/s^2 leaves rows to
     cull; there, and with invariance control, the culling must drop rows in some of the
     states (the test is not vacuous)."""
-    rng = np.random.default_rng(CASES.index((method, sharing, sampled, limit)))
+    rng = np.random.default_rng(CASES.index((method, sharing, sampled, limit, weights)))
     params = {} if limit is None else {"input_limit": limit}
+    if weights is not None:
+        params["priority_weights"] = PriorityWeights(task=1.0, nearly_active=0.5)
     envs = {
         cull: SharedSafetyFilter(
             swarm_v0.parallel_env(scenario="random", n=AGENTS),
