@@ -158,6 +158,11 @@ class DualArmParallelEnv(SafeParallelEnv):
     #: rows (linear in p_des, the sampled-time prediction is exact), 1 mm for the pair, whose
     #: h'' changes within a control period (the O(T^3) prediction error, as SafeReach's hand)
     violation_tolerance: ClassVar[dict[str, float]] = {"workspace": 1e-9, "agents": 1e-3}
+    #: ``SharedSafetyFilter``'s communities by default: one community, as in the thesis's
+    #: experiments (sec. 5.3.3): static priorities (2, 1) share the pair constraint by the
+    #: weights (5.6), w_l = 1/3, w_r = 2/3, and the dynamic priorities (5.9) give a desired
+    #: partition (Fig. 5.15c); a community per priority value would leave it to the right arm
+    default_communities: ClassVar[str | None] = "shared"
     #: inputs per agent: the Cartesian force on its virtual mass [N]
     input_dim: ClassVar[int] = 3
     #: number of agents

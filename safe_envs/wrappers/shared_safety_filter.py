@@ -55,8 +55,11 @@ class SharedSafetyFilter(BaseParallelWrapper):
             continuous-time laws evaluated at the sampling instants.
         communities: how priorities map to priority communities (Def. 5.2): None -- every
             distinct priority value is its own community (the lowest evades alone);
-            ``"shared"`` -- one community, the effort is split by the weights (5.6); or the
-            boundaries s_0 < s_1 < ... of Def. 5.2.
+            ``"shared"`` -- one community, the effort is split by the weights (5.6); the
+            boundaries s_0 < s_1 < ... of Def. 5.2; or ``"default"``: the env's
+            ``default_communities`` (the communities of its thesis experiments: ``"shared"``
+            for ``dual_arm_v0``, sec. 5.3.3's 1/3 : 2/3 split of c = (2, 1)), None where it
+            has none (``swarm_v0``: sec. 5.3.1-5.3.2 put each agent in its own community).
         priority_weights: the weights omega of the priority shares (5.9) as a
             :class:`~safe_envs.control.priorities.PriorityWeights` or mapping criterion ->
             weight. The criteria are the env's task priorities (``"task"``), the number of
@@ -95,7 +98,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
         method: str = "invariance",
         sharing: str = "distributed",
         sampled: bool = True,
-        communities: str | Sequence[float] | None = None,
+        communities: str | Sequence[float] | None = "default",
         priority_weights: PriorityWeights | Mapping[str, float] | None = None,
         trap_handling: bool = True,
         hold_communities: bool = True,
@@ -123,9 +126,12 @@ class SharedSafetyFilter(BaseParallelWrapper):
                 f"SharedSafetyFilter got unknown parameters {sorted(unknown)}; it takes "
                 f"{sorted(PASSED_ON)} besides its named arguments"
             )
+        if isinstance(communities, str) and communities == "default":
+            communities = getattr(base, "default_communities", None)
         if isinstance(communities, str) and communities != "shared":
             raise ValueError(
-                f"communities must be None, 'shared' or community boundaries, got {communities!r}"
+                "communities must be None, 'shared', 'default' or community boundaries, got "
+                f"{communities!r}"
             )
         self.boundaries = (0.0, np.inf) if communities == "shared" else communities
         if self.boundaries is not None:

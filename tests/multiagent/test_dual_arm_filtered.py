@@ -290,7 +290,7 @@ def test_separate_communities_leave_the_pair_to_the_lower_priority(make, monkeyp
     from safe_envs.control import Kinematics
 
     monkeypatch.setattr(Kinematics, "rated", property(lambda self: False))
-    env = make({}, priorities=STATIC, **CROSSING)
+    env = make({"communities": None}, priorities=STATIC, **CROSSING)
     run = run_crossing(env)
     assert_safe(run, env.unwrapped)
     central = SharedCorrectiveControl(2, 3, sharing="centralized", **env.settings)
