@@ -20,7 +20,8 @@ for ``n`` agents). ``"trap"`` and ``"corners"`` come with fixed priorities (Figs
 For a safety filter (:class:`~safe_envs.wrappers.SharedSafetyFilter`) the env gives
 ``action_to_input`` / ``input_to_action`` (acceleration = ``max_acceleration`` * action),
 ``safety_rows()`` (the :class:`~safe_envs.control.agent_rows.AgentRows` at the current state,
-culled to the pairs that can come close within the filter's horizon), ``priorities``,
+culled to the pairs whose condition can bind this step: within the braking reach for
+invariance control, wherever an admissible input breaks (3.74) for CBF), ``priorities``,
 ``priority_criteria()`` and ``nominal_inputs()`` (Table 5.1's PD law toward the goals, or
 Table 5.2's constant accelerations).
 

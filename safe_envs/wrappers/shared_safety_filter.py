@@ -39,7 +39,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
 
     Each step: the agents' actions become physical nominal inputs
     (``action_to_input``), the env linearizes its environmental and inter-agent constraints
-    (``safety_rows``, culled to the pairs that can come close), the priorities and priority
+    (``safety_rows``, culled to the pairs whose condition can bind), the priorities and priority
     communities are set (below), :class:`~safe_envs.control.shared.SharedCorrectiveControl`
     returns the safe inputs, and the env is stepped with the actions that apply them.
 
@@ -73,7 +73,8 @@ class SharedSafetyFilter(BaseParallelWrapper):
         joint_fallback: solve an emergency community jointly when Algorithm 2 ends with an
             agent still trapped (``info[agent]["safety"]["joint"]``; beyond the thesis).
         threshold: |Phi_th| of the nearly active constraints (Def. 5.7), Table 5.2: 0.05 m.
-        cull: build inter-agent rows only for pairs that can come close this step.
+        cull: build inter-agent rows only for the pairs whose condition can bind this step,
+            by the method's rule (see ``_culled_rows``); the safe inputs are the same.
         record_time: put the wall-clock filter time into the infos (off where infos must
             repeat exactly).
         **params: ``gamma``, ``mu``, ``zeta_a``, ``zeta_b`` (a number or a mapping from
