@@ -18,6 +18,7 @@ from ..control._validation import (
     nonnegative,
     positive_bound,
 )
+from ..control.culling import BarrierCulling
 from ..control.invariance import invariance_function
 from ..control.priorities import PriorityWeights, nearly_active_count, priority_shares
 from ..control.shared import SHARING, SharedCorrectiveControl
@@ -46,7 +47,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
 
     Each step: the agents' actions become physical nominal inputs
     (``action_to_input``), the env linearizes its environmental and inter-agent constraints
-    (``safety_rows``, culled to the pairs that can come close), the priorities and priority
+    (``safety_rows``, culled to the pairs whose condition can bind), the priorities and priority
     communities are set (below), :class:`~safe_envs.control.shared.SharedCorrectiveControl`
     returns the safe inputs, and the env is stepped with the actions that apply them.
 
@@ -62,8 +63,11 @@ class SharedSafetyFilter(BaseParallelWrapper):
             continuous-time laws evaluated at the sampling instants.
         communities: how priorities map to priority communities (Def. 5.2): None -- every
             distinct priority value is its own community (the lowest evades alone);
-            ``"shared"`` -- one community, the effort is split by the weights (5.6); or the
-            boundaries s_0 < s_1 < ... of Def. 5.2.
+            ``"shared"`` -- one community, the effort is split by the weights (5.6); the
+            boundaries s_0 < s_1 < ... of Def. 5.2; or ``"default"``: the env's
+            ``default_communities`` (the communities of its thesis experiments: ``"shared"``
+            for ``dual_arm_v0``, sec. 5.3.3's 1/3 : 2/3 split of c = (2, 1)), None where it
+            has none (``swarm_v0``: sec. 5.3.1-5.3.2 put each agent in its own community).
         priority_weights: the weights omega of the priority shares (5.9) as a
             :class:`~safe_envs.control.priorities.PriorityWeights` or mapping criterion ->
             weight. The criteria are the env's task priorities (``"task"``), the number of
@@ -80,7 +84,8 @@ class SharedSafetyFilter(BaseParallelWrapper):
             active when Phi >= -threshold), Table 5.2: 0.05 m. Def. 5.7 calls Phi_th negative
             and Table 5.3 lists -0.025 m, which is threshold=0.025; a negative value is
             refused (ValueError) rather than read with either sign.
-        cull: build inter-agent rows only for pairs that can come close this step.
+        cull: build inter-agent rows only for the pairs whose condition can bind this step,
+            by the method's rule (see ``_culled_rows``); the safe inputs are the same.
         record_time: also put the wall-clock filter time into the infos (off by default, so
             that infos repeat exactly for the same seed and actions); the time of the last
             step is always in :attr:`last_solve_time`.
@@ -115,7 +120,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
         method: str = "invariance",
         sharing: str = "distributed",
         sampled: bool = True,
-        communities: str | Sequence[float] | None = None,
+        communities: str | Sequence[float] | None = "default",
         priority_weights: PriorityWeights | Mapping[str, float] | None = None,
         trap_handling: bool = True,
         hold_communities: bool = True,
@@ -147,9 +152,12 @@ class SharedSafetyFilter(BaseParallelWrapper):
                 f"SharedSafetyFilter got unknown parameters {sorted(unknown)}; it takes "
                 f"{sorted(PASSED_ON)} besides its named arguments"
             )
+        if isinstance(communities, str) and communities == "default":
+            communities = getattr(base, "default_communities", None)
         if isinstance(communities, str) and communities != "shared":
             raise ValueError(
-                f"communities must be None, 'shared' or community boundaries, got {communities!r}"
+                "communities must be None, 'shared', 'default' or community boundaries, got "
+                f"{communities!r}"
             )
         self.boundaries = (0.0, np.inf) if communities == "shared" else communities
         if self.boundaries is not None:
@@ -200,6 +208,50 @@ class SharedSafetyFilter(BaseParallelWrapper):
         # Criteria the weights leave out do not count; a weight without its criterion raises.
         return priority_shares({k: v for k, v in criteria.items() if k in weights}, weights)
 
+    def _culled_rows(self, base, u_nominal: np.ndarray):
+        """The env's rows culled to the pairs whose condition can bind this step, for the
+        method in use, and the priorities where the culling needed them first (else None).
+
+        Invariance control: the pairs within the invariance function's braking reach at
+        |gamma| (the smallest, where gamma is per group), at the input limit. CBF: those,
+        and every pair whose condition (3.74) some admissible input breaks
+        (:class:`~safe_envs.control.culling.BarrierCulling`): the smallest share of a
+        condition an agent can carry comes from the priorities (weights (5.6)), so they are
+        set first; where they count nearly active constraints, from rows culled for
+        invariance control, which keep every nearly active pair (Def. 5.7).
+        """
+        gamma = self.control._parameters["gamma"]
+        decel = -max(gamma.values()) if isinstance(gamma, dict) else -gamma
+        limit = self.control.input_limit  # |u_j,k| <= limit: ||u_j|| <= limit sqrt(m)
+        acceleration = None if limit is None else limit * math.sqrt(base.input_dim)
+        culling = {"deceleration": decel, "threshold": self.threshold, "acceleration": acceleration}
+        if self.method != "cbf" or acceleration is None:
+            return base.safety_rows(**culling), None
+        if "barrier" not in inspect.signature(base.safety_rows).parameters:
+            return base.safety_rows(), None  # no CBF culling rule: every pair
+        priorities = None
+        if self.sharing == "distributed":
+            needs_rows = (self.priority_weights or {}).get("nearly_active", 0.0) > 0
+            rows = base.safety_rows(**culling) if needs_rows else None
+            priorities = self._priorities(base, rows)
+            share = float(priorities.min() / (priorities.min() + priorities.max()))
+        else:  # centralized: the joint condition; independent: each agent carries it alone
+            share = 0.5 if self.sharing == "centralized" else 1.0
+        known = acceleration
+        if self.sharing == "independent":  # the others' nominal inputs, not clipped
+            norms = np.sqrt(np.einsum("ij,ij->i", u_nominal, u_nominal))
+            known = max(acceleration, float(norms.max(initial=0.0)))
+        params = self.control._parameters
+        barrier = BarrierCulling(
+            mu=params["mu"],
+            zeta_a=params["zeta_a"],
+            zeta_b=params["zeta_b"],
+            share=share,
+            known_input=known,
+            sampling_time=self.control.sampling_time,
+        )
+        return base.safety_rows(**culling, barrier=barrier), priorities
+
     def reset(self, seed: int | None = None, options: dict | None = None):
         self.control.reset()
         self.last_report = None
@@ -216,18 +268,13 @@ class SharedSafetyFilter(BaseParallelWrapper):
             return self.env.step(actions)
         u_nominal = self._nominal_inputs(base, actions)
         start = time.perf_counter()
+        priorities = None
         if self.cull:
-            gamma = self.control._parameters["gamma"]
-            decel = -max(gamma.values()) if isinstance(gamma, dict) else -gamma
-            limit = self.control.input_limit  # |u_j,k| <= limit: ||u_j|| <= limit sqrt(m)
-            rows = base.safety_rows(
-                deceleration=decel,
-                threshold=self.threshold,
-                acceleration=None if limit is None else limit * math.sqrt(base.input_dim),
-            )
+            rows, priorities = self._culled_rows(base, u_nominal)
         else:
             rows = base.safety_rows()
-        priorities = self._priorities(base, rows)
+        if priorities is None:
+            priorities = self._priorities(base, rows)
         communities = priority_communities(priorities, self.boundaries)
         u_safe, report = self.control.filter(u_nominal, rows, priorities, communities)
         self.last_solve_time = time.perf_counter() - start
