@@ -9,6 +9,7 @@ import pybullet
 from gymnasium import spaces
 
 from ..control import Box, ConstraintSet, Kinematics, VelocityLimits
+from ..control.rows import ConstraintRows
 from .base import SafeEnv, require_positive
 from .simulation import GOAL_RGBA, WORKSPACE_RGBA, Simulation
 
@@ -18,6 +19,8 @@ CART_HALF_LENGTH = 0.25
 TERMINATION_ANGLE = float(np.deg2rad(12.0))
 #: default gamma of the track rows: braking deceleration of the invariance function [m/s^2]
 TRACK_GAMMA = -5.0
+#: the track rows keep the fall-out function h <= -FALL_MARGIN [m] (see ``_rows_at``)
+FALL_MARGIN = 1e-9
 #: default gamma of the pole-velocity rows: recovery rate outside the bound [rad/s^2]
 POLE_VELOCITY_GAMMA = -10.0
 
@@ -164,8 +167,6 @@ class SafeCartPoleEnv(SafeEnv):
         self.target_range = float(target_range)
         self.input_scale = np.array([float(max_force)])
         self.track_gamma = float(track_gamma)
-        # delta of the class docstring: exact for every track gamma with |gamma| <= this one.
-        self._track_margin = self.timestep**2 * abs(self.track_gamma) / 8.0
 
         self.constraints = ConstraintSet(
             [
@@ -187,6 +188,7 @@ class SafeCartPoleEnv(SafeEnv):
 
         self.sim = Simulation(timestep=self.timestep, gui=render_mode == "human")
         self._build_scene()
+        self._fall_time_angle, self._fall_acceleration = self._fall_bounds()
         self.target = 0.0
         self.q = np.zeros(2)
         self.dq = np.zeros(2)
@@ -280,18 +282,83 @@ class SafeCartPoleEnv(SafeEnv):
         dq = self.dq + dt * acceleration
         return self._rows_at(self.q + dt * self.dq + (0.5 * dt * dt) * acceleration, dq)
 
-    def _rows_at(self, q: np.ndarray, dq: np.ndarray):
+    def _fall_bounds(self) -> tuple[float, float]:
+        """theta_max and A of the fall-out rows (class docstring).
+
+        theta_max = termination_angle + w_max T bounds |theta| at every sample the episode
+        reaches (the last one included), since the pole rows keep |theta'| <= w_max. A is the
+        largest cart acceleration that holds the pole's speed (theta'' = 0) at |theta| <=
+        theta_max: PyBullet's pivot row gives theta'' = alpha0 + alpha1 s'' with alpha1 < 0
+        and alpha0 a function of theta alone (the pole's Coriolis terms vanish), so
+        s''_hold = -alpha0 / alpha1 = g tan(theta) for this URDF, largest at theta_max.
+        """
+        theta_max = self.termination_angle + self.max_pole_velocity * self.control_period
+        if not theta_max < 0.5 * np.pi - 1e-3:
+            raise ValueError(
+                "termination_angle + max_pole_velocity * control period must stay below "
+                f"pi/2 for the track rows, got {theta_max!r} rad"
+            )
+        hold = []
+        for theta in np.linspace(-theta_max, theta_max, 9):
+            alpha0, alpha1, *_ = self._pole_in_cart_acceleration(
+                np.array([0.0, theta]), np.array([0.0, self.max_pole_velocity])
+            )
+            hold.append(-alpha0 / alpha1)
+        return float(theta_max), float(max(hold))
+
+    def _pole_in_cart_acceleration(self, q: np.ndarray, dq: np.ndarray):
+        """(alpha0, alpha1, gain, drift): theta'' = alpha0 + alpha1 s'' at (q, q'), with
+        PyBullet's q'' = gain F + drift."""
         gain, drift = self.dynamics(q, dq)
-        kinematics = {
-            "cart": Kinematics.trusted(q[:1], dq[:1], gain[0:1, None], drift[0:1]),
-            "pole": Kinematics.trusted(q[1:], dq[1:], gain[1:2, None], drift[1:2]),
-        }
-        rows = self.constraints.linearize(kinematics)
-        # Track rows in the semi-implicit integrator's terms (class docstring):
-        # h~ = h - (dt/2) h' + delta.
-        track = rows.derivatives[:2]
-        track[:, 0] += self._track_margin - (0.5 * self.timestep) * track[:, 1]
-        return rows
+        alpha1 = gain[1] / gain[0]
+        return drift[1] - alpha1 * drift[0], alpha1, gain, drift
+
+    def _rows_at(self, q: np.ndarray, dq: np.ndarray):
+        """Track rows: the fall-out rows (class docstring); pole rows: (3.2)-(3.3)."""
+        alpha0, alpha1, gain, drift = self._pole_in_cart_acceleration(q, dq)
+        rows = self.constraints.linearize(
+            {
+                "cart": Kinematics.trusted(q[:1], dq[:1], gain[0:1, None], drift[0:1]),
+                "pole": Kinematics.trusted(q[1:], dq[1:], gain[1:2, None], drift[1:2]),
+            }
+        )
+        T, w = self.control_period, self.max_pole_velocity
+        theta_max, accel = self._fall_time_angle, self._fall_acceleration
+        # Each end in the frame where it lies at +x_max (sigma = -1 mirrors the lower end).
+        sigma = np.array([-1.0, 1.0])
+        s, v = sigma * q[0], sigma * dq[0]
+        theta, omega, a0 = sigma * q[1], sigma * dq[1], sigma * alpha0
+        tau = (theta_max - theta) / w
+        h = s + v * tau + 0.5 * accel * tau * (tau + T) - self.track_limit
+        # The same function one step ahead, exact under PyBullet's semi-implicit step, is a
+        # quadratic c0 + c1 a + c2 a^2 in the (mirrored) cart acceleration a = s''.
+        tau1 = tau - T * (omega + T * a0) / w
+        beta = -(T * T) * alpha1 / w
+        c2 = T * beta + 0.5 * accel * beta * beta
+        c1 = T * T + T * tau1 + v * beta + 0.5 * accel * beta * (2.0 * tau1 + T)
+        # Its root is taken for h = -FALL_MARGIN, not 0: the filter then lands inside by that
+        # much, and round-off never puts h at +1e-16, where (3.16) would demand z <= gamma.
+        c0 = s + T * v + v * tau1 + 0.5 * accel * tau1 * (tau1 + T) - self.track_limit
+        c0 = c0 + FALL_MARGIN
+        disc = c1 * c1 - 4.0 * c2 * c0
+        root = np.sqrt(np.maximum(disc, 0.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            stable = np.where(c1 > 0, -2.0 * c0 / (c1 + root), (root - c1) / (2.0 * c2))
+        # Condition h + T z <= 0  <=>  a <= largest root, with slope q'(root) = sqrt(disc).
+        # Without a real root (only far outside) the linear part c0 + c1 a stands in.
+        real = disc > 0
+        slope = np.where(real, root, c1)
+        offset = np.where(real, -root * stable, c0 - FALL_MARGIN)
+        # h + T z = slope * (sigma * s''(F)) + offset, s''(F) = gain[0] F + drift[0]
+        row_a = (slope * sigma * gain[0] / T)[:, None]
+        row_b = (slope * sigma * drift[0] + offset - h) / T
+        return ConstraintRows.trusted(
+            np.concatenate((h, rows.derivatives[2:, 0]))[:, None],
+            np.vstack((row_a, rows.a[2:])),
+            np.concatenate((row_b, rows.b[2:])),
+            np.ones(4, dtype=np.int64),
+            rows.groups,
+        )
 
     def filter_defaults(self, method: str) -> dict[str, Any]:
         """gamma per group: track ``track_gamma`` (-5 m/s^2: the cart brakes at 5 m/s^2,
