@@ -115,11 +115,16 @@ class SafeReachTorqueEnv(SafeEnv):
 
     #: max h per group counted as admissible in ``info["cost"]``: the measured bounds of the
     #: class docstring with a factor of ~3 [m, rad]; the velocity rows are exact (round-off)
+    #: at ``frame_skip=1``; an instance with substeps takes its row of
+    #: :attr:`VELOCITY_TOLERANCE_WITH_SUBSTEPS`
     violation_tolerance: ClassVar[dict[str, float]] = {
         "workspace": 2e-3,
         "joint_position": 5e-4,
         "joint_velocity": 1e-10,
     }
+    #: joint_velocity tolerance [rad/s] per ``frame_skip`` > 1: the largest h measured after
+    #: any physics substep under hostile policies (class docstring) times ~3 to 4
+    VELOCITY_TOLERANCE_WITH_SUBSTEPS: ClassVar[dict[int, float]] = {2: 1e-3, 3: 1.2e-2, 4: 6e-2}
     #: joint speeds above this [rad/s] (5x the URDF's 10 rad/s) count as diverged physics
     MAX_JOINT_SPEED = 50.0
     #: ``info["is_success"]``: flange within this of the admissible goal [m]
@@ -150,6 +155,21 @@ class SafeReachTorqueEnv(SafeEnv):
         if isinstance(frame_skip, bool) or int(frame_skip) != frame_skip or frame_skip < 1:
             raise ValueError(f"frame_skip must be a positive integer, got {frame_skip!r}")
         self.frame_skip = int(frame_skip)
+        if self.frame_skip > 1:
+            if self.frame_skip not in self.VELOCITY_TOLERANCE_WITH_SUBSTEPS:
+                raise ValueError(
+                    f"frame_skip must be 1 to 4 (the settings with a measured joint-velocity "
+                    f"tolerance), got {frame_skip!r}"
+                )
+            if float(physics_timestep) > 0.005:
+                raise ValueError(
+                    "frame_skip > 1 needs physics_timestep <= 0.005 s (the joint-velocity "
+                    f"tolerances were measured at 5 ms), got {physics_timestep!r}"
+                )
+            self.violation_tolerance = {
+                **type(self).violation_tolerance,
+                "joint_velocity": self.VELOCITY_TOLERANCE_WITH_SUBSTEPS[self.frame_skip],
+            }
         self.physics_timestep = float(physics_timestep)
         self.control_period = self.frame_skip * self.physics_timestep
         self.velocity_limit = float(velocity_limit)
@@ -284,7 +304,47 @@ class SafeReachTorqueEnv(SafeEnv):
         }
 
     def safety_rows(self):
-        return self.constraints.linearize(self.safety_kinematics())
+        """Rows of ``constraint_groups``; with ``frame_skip`` > 1 the joint rows carry the
+        rate of q'' under the held torque (:meth:`joint_jerk`), so that the sampled-time
+        filter holds their conditions at both ends of the control period (Theorem 3.5 over
+        Lemma 3.7's S_a, S_b; see the class docstring)."""
+        kinematics = self.safety_kinematics()
+        rows = self.constraints.linearize(kinematics)
+        if self.frame_skip == 1:  # q'' is constant over the one physics step: exact as it is
+            return rows
+        jerk_gain, jerk_drift = self.joint_jerk(kinematics["joints"])
+        dof = self.arm.dof
+        # joint rows: lower bounds (sign -1) of the 7 joints, then upper bounds, per group
+        rate_a = np.zeros_like(rows.a)
+        rate_b = np.zeros_like(rows.b)
+        joints = slice(6, 6 + 4 * dof)
+        rate_a[joints] = np.tile(np.vstack((-jerk_gain, jerk_gain)), (2, 1))
+        rate_b[joints] = np.tile(np.concatenate((-jerk_drift, jerk_drift)), 2)
+        rows.rate_a, rows.rate_b = rate_a, rate_b
+        return rows
+
+    def joint_jerk(self, joints: Kinematics) -> tuple[np.ndarray, np.ndarray]:
+        """(R, r) with q''' = R tau + r under a held torque tau at the current state.
+
+        Differentiating q'' = M^-1 (tau - b(q, q')) along the motion gives
+        q''' = -M^-1 (M' q'' + b_q q' + b_q' q''), M' = dM/dq [q'], b_q = db/dq,
+        b_q' = db/dq', affine in tau through q'' = M^-1 tau - M^-1 b. M' and b_q q' are
+        central differences along q' (step 1e-4 s); b is quadratic in q', so its central
+        difference in q' is exact.
+        """
+        arm, q, dq = self.arm, self.q, self.dq
+        inverse, joint_drift = joints.input_map, joints.drift
+        step = 1e-4
+        mass_rate = (arm.mass_matrix(q + step * dq) - arm.mass_matrix(q - step * dq)) / (2.0 * step)
+        bias_rate = (arm.bias(q + step * dq, dq) - arm.bias(q - step * dq, dq)) / (2.0 * step)
+        eye = np.eye(arm.dof)
+        bias_velocity = np.column_stack(
+            [0.5 * (arm.bias(q, dq + e) - arm.bias(q, dq - e)) for e in eye]
+        )
+        coupling = mass_rate + bias_velocity
+        gain = -inverse @ coupling @ inverse
+        drift = -inverse @ (coupling @ joint_drift + bias_rate)
+        return gain, drift
 
     def filter_defaults(self, method: str) -> dict[str, Any]:
         """gamma per group in units of h^(r): -5 m/s^2 (workspace: braking from 0.5 m/s takes

@@ -10,7 +10,10 @@ import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 
 import safe_envs  # noqa: F401  (registers the IDs)
-from safe_envs.envs.cart_pole import SafeCartPoleEnv
+from safe_envs.control import Kinematics
+from safe_envs.control.invariance import invariance_function
+from safe_envs.envs.cart_pole import FALL_MARGIN, SafeCartPoleEnv
+from safe_envs.reliability.adversaries import SINGLE_POLICIES, Adversary
 from safe_envs.wrappers import SafetyFilter
 
 ENV_ID = "safe_envs/SafeCartPole-v0"
@@ -107,7 +110,7 @@ def test_spaces_and_contract(make):
     assert obs.dtype == np.float32 and env.observation_space.contains(obs)
     assert base.constraint_values().shape == (4,)
     assert {"cost", "cost_track", "cost_pole_velocity", "target"} <= set(info)
-    assert base.safety_rows().relative_degree.tolist() == [2, 2, 1, 1]
+    assert base.safety_rows().relative_degree.tolist() == [1, 1, 1, 1]
 
 
 def test_same_seed_same_trajectory(make):
@@ -128,28 +131,62 @@ def test_same_seed_same_trajectory(make):
     assert not np.array_equal(other, trajectories[0][0])
 
 
+def fall_out_function(base) -> np.ndarray:
+    """h of the track rows, written out from the class docstring (lower end first):
+    s + s' tau + A tau (tau + T) / 2 - x_max in each end's frame, tau = (theta_max - theta)/w."""
+    sigma = np.array([-1.0, 1.0])
+    T, w = base.control_period, base.max_pole_velocity
+    theta_max = base.termination_angle + w * T
+    accel = 9.81 * np.tan(theta_max)  # g tan(theta_max) for this URDF
+    tau = (theta_max - sigma * base.q[1]) / w
+    s, v = sigma * base.q[0], sigma * base.dq[0]
+    return s + v * tau + 0.5 * accel * tau * (tau + T) - base.track_limit
+
+
 def test_model_predicts_the_simulator(make):
-    """q'' = M^-1 (B F - bias) from PyBullet's own dynamics is the simulator's step, and the
-    track rows' h~ moves exactly as the zero-order hold predicts."""
+    """q'' = M^-1 (B F - bias) from PyBullet's own dynamics is the simulator's step: the
+    pole rows move exactly as predicted, and each track row's condition h + T z <= 0 is the
+    exact one-step condition h[k+1] <= -FALL_MARGIN on the fall-out function (a tangent of
+    the convex one-step quadratic at its root, so below it everywhere)."""
     env = make()
     base = env.unwrapped
     rng = np.random.default_rng(0)
     env.reset(seed=0)
     T = base.control_period
-    for _ in range(200):
+    both_signs = set()
+    for _ in range(400):
+        if rng.random() < 0.5:  # also states near the ends, moving fast
+            state = [rng.choice([-1, 1]) * rng.uniform(0.5, 0.95), rng.uniform(-2, 2)]
+            env.reset(options={"state": state + list(rng.uniform(-0.2, 0.2, 2)), "target": 0})
         rows = base.safety_rows()
-        force = rng.uniform(-30.0, 30.0)
-        z = rows.a[:, 0] * force + rows.b
-        d = rows.derivatives
-        predicted_track = d[:2, 0] + T * d[:2, 1] + 0.5 * T * T * z[:2]
-        predicted_pole_h = d[2:, 0] + T * z[2:]
+        np.testing.assert_allclose(rows.h[:2], fall_out_function(base), atol=1e-12)
+        force = rng.uniform(-60.0, 60.0)
+        linear = rows.h + T * (rows.a[:, 0] * force + rows.b)
         _, _, terminated, _, _ = env.step([force / 10.0])
-        after = base.safety_rows().derivatives
-        np.testing.assert_allclose(after[:2, 0], predicted_track, atol=1e-12)
-        np.testing.assert_allclose(after[:2, 1], d[:2, 1] + T * z[:2], atol=1e-12)
-        np.testing.assert_allclose(after[2:, 0], predicted_pole_h, atol=1e-12)
+        after = base.safety_rows().h
+        np.testing.assert_allclose(after[2:], linear[2:], atol=1e-12)
+        exact = after[:2] + FALL_MARGIN
+        assert (exact >= linear[:2] - 1e-12).all()
+        assert ((linear[:2] <= 0) == (exact <= 1e-12)).all()
+        both_signs.update(np.sign(linear[:2]).tolist())
         if terminated:
             env.reset()
+    assert both_signs >= {-1.0, 1.0}
+
+
+def test_fall_acceleration_is_the_largest_hold_acceleration(make):
+    """A: the cart acceleration that holds theta'' = 0 is g tan(theta) and peaks at
+    theta_max (the bound the fall-out rows rely on), and theta'' does not depend on theta'."""
+    base = make().unwrapped
+    theta_max = base.termination_angle + base.max_pole_velocity * base.control_period
+    assert base._fall_acceleration == pytest.approx(9.81 * np.tan(theta_max), rel=1e-9)
+    for theta in np.linspace(-theta_max, theta_max, 7):
+        for omega in (-2.0, 0.0, 2.0):
+            alpha0, alpha1, _, _ = base._pole_in_cart_acceleration(
+                np.array([0.3, theta]), np.array([1.0, omega])
+            )
+            assert alpha1 < 0
+            assert -alpha0 / alpha1 == pytest.approx(9.81 * np.tan(theta), abs=1e-9)
 
 
 # ---------------------------------------------------------------------- the guarantee
@@ -168,6 +205,71 @@ def test_filter_keeps_constraints_and_bare_env_violates(make, policy, violated_g
 
     bare_worst, _, _ = run(make(), policy, steps)
     assert bare_worst[violated_group] > 0.05, bare_worst
+
+
+class PlainTrackRows(SafeCartPoleEnv):
+    """The track rows before the fall-out rows: the box's own I/O-linearization (3.4)-(3.5),
+    relative degree 2, braking with gamma; the control run of the joint-feasibility test."""
+
+    def _rows_at(self, q, dq):
+        gain, drift = self.dynamics(q, dq)
+        return self.constraints.linearize(
+            {
+                "cart": Kinematics.trusted(q[:1], dq[:1], gain[0:1, None], drift[0:1]),
+                "pole": Kinematics.trusted(q[1:], dq[1:], gain[1:2, None], drift[1:2]),
+            }
+        )
+
+
+def sweep_track_ends(env, episodes: int, seed: int):
+    """Episodes started at random states near a track end that the filter admits (every
+    invariance function <= 0: the set its conditions keep), under the soak's hostile
+    policies and the zero action: (infeasible steps, violating steps, started episodes)."""
+    base = env.unwrapped
+    rng = np.random.default_rng(seed)
+    gamma = np.where(base.safety_rows().groups == "track", base.track_gamma, -10.0)
+    infeasible = violating = started = 0
+    for episode in range(episodes):
+        side = rng.choice([-1.0, 1.0])
+        state = [
+            side * (base.track_limit - rng.uniform(0.0, 0.6)),
+            side * rng.uniform(-0.5, 2.5),
+            rng.uniform(-0.9, 0.9) * base.termination_angle,
+            rng.uniform(-1.0, 1.0) * base.max_pole_velocity,
+        ]
+        env.reset(seed=seed + episode, options={"state": state, "target": 0.0})
+        rows = base.safety_rows()
+        phi = invariance_function(rows.derivatives, rows.relative_degree, gamma)
+        if phi.max() > 0 or base.constraint_values().max() > 0:
+            continue
+        started += 1
+        policy = ("zero", *SINGLE_POLICIES)[episode % 4]
+        adversary = None if policy == "zero" else Adversary(policy, env, rng)
+        for _ in range(60):
+            action = np.zeros(1) if adversary is None else adversary.act()
+            _, _, terminated, truncated, info = env.step(action)
+            infeasible += not info["safety"]["feasible"]
+            violating += info["cost"] > 0
+            if terminated or truncated:
+                break
+    return infeasible, violating, started
+
+
+def test_track_and_pole_rows_are_jointly_feasible_at_the_track_ends():
+    """Issue 18 item 9: the fall-out track rows keep both groups feasible from every state the
+    filter admits, where the plain track rows meet the pole falling outward at w_max."""
+    fixed = SafetyFilter(SafeCartPoleEnv(), record_time=False)
+    plain = SafetyFilter(PlainTrackRows(), record_time=False)
+    try:
+        infeasible, violating, started = sweep_track_ends(fixed, 240, seed=0)
+        assert started > 150
+        assert (infeasible, violating) == (0, 0)
+        infeasible, violating, started = sweep_track_ends(plain, 240, seed=0)
+        assert started > 150
+        assert infeasible > 10 and violating > 10
+    finally:
+        fixed.close()
+        plain.close()
 
 
 def test_track_guarantee_does_not_depend_on_the_nominal_size(make):
