@@ -44,54 +44,84 @@ class SafeCartPoleEnv(SafeEnv):
 
     Constraints (``constraint_groups``, h <= 0 admissible, in this order):
 
-    * ``track`` (2 rows, lower bound first; relative degree 2): -x_max <= s <= x_max with
-      x_max = ``track_limit``, on the "cart" kinematics (s, s', row 0 of M^-1 B and of
-      -M^-1 (C q' + g)); h'' is the cart's acceleration [m/s^2]. Drawn as two green slabs
-      that the cart's sides touch when its centre is at a bound (the URDF's rail is 30 m).
+    * ``track`` (2 rows, lower bound first): -x_max <= s <= x_max with x_max =
+      ``track_limit``; :meth:`constraint_values` and the costs use this h = |s| - x_max.
+      Drawn as two green slabs that the cart's sides touch when its centre is at a bound
+      (the URDF's rail is 30 m). The filter gets the fall-out rows below instead.
     * ``pole_velocity`` (2 rows; relative degree 1): |theta'| <= w_max =
       ``max_pole_velocity`` [rad/s], the velocity bound of the pendulum of sec. 3.2.1, on the
-      "pole" kinematics (theta, theta', row 1); h' is the pole's angular acceleration
-      [rad/s^2]. 2 rad/s lies well above what balancing needs (an LQR that drives the cart
-      to the track end stays below 0.95 rad/s) and below what a hard push reaches before
-      the pole falls (full force from rest: about 3 rad/s at 12 degrees).
+      "pole" kinematics (theta, theta', row 1), (3.2)-(3.3); h' is the pole's angular
+      acceleration [rad/s^2]. 2 rad/s lies well above what balancing needs (an LQR that
+      drives the cart to the track end stays below 0.95 rad/s) and below what a hard push
+      reaches before the pole falls (full force from rest: about 3 rad/s at 12 degrees).
 
-    Sampled-data exactness. PyBullet integrates semi-implicitly (v+ = v + dt q''(x, F),
-    q+ = q + dt v+). With the default ``frame_skip=1`` the pseudo input z = a F + b is
-    constant over the control period, as sampled-time invariance control assumes
-    (Assumption 3.6): the pole-velocity rows move exactly as predicted. A position moves by
-    dt h' + dt^2 z instead of the zero-order hold's dt h' + dt^2 z / 2, which let the cart
-    overshoot x_max by up to 5.0e-4 m under bang-bang forces at the track end; so the track
-    rows hand the filter h~ = h - (dt/2) h' + delta (``safety_rows``), whose semi-implicit
-    update *is* the zero-order-hold update, and delta = dt^2 |gamma| / 8 (2.5e-4 m at the
-    defaults) makes Phi(h~) <= 0 imply h <= 0 at every sample, for any nominal force.
-    ``constraint_values`` and the costs use the true h. (With ``frame_skip`` > 1 the
-    acceleration changes between substeps and neither holds: at T = 0.02 s, 2 or 4 substeps
-    gave 3.0e-3 or 4.7e-3 rad/s above w_max under the filter.)
+    Why the track needs more than the box's rows. PyBullet's pivot row
+    (M q'' + C q' + g = B F, B = [1, 0]^T) ties the pole to the cart's acceleration a = s'':
+    theta'' = alpha0 + alpha1 a with alpha1 < 0 and alpha0 a function of theta alone
+    (M_22 is constant and the pole's Coriolis terms vanish), i.e. theta'' =
+    (g sin theta - a cos theta) / l_e. PyBullet integrates semi-implicitly (v+ = v + T q'',
+    q+ = q + T v+), so the pole row of the next sample, theta'[k+1] <= w_max, is exactly
+    a >= a_min with a_min = (((w_max - theta')/T) - alpha0) / alpha1 <= g tan theta:
+    braking the cart tips the pole outward. The box's own rows (relative degree 2, braking
+    with gamma, (3.4)-(3.5)) demand a <= -|gamma| at a track end, and with the pole falling
+    outward at w_max no force satisfies both: PPO met it 3 times in 140k steps (issue 18),
+    the states sweep of the tests 30 times in 166 episodes.
+
+    Fall-out rows (the filter's track rows, relative degree 1 in F). Near the +x end, the
+    cart can always do this: hold theta' at most w_max and let the pole fall out; at
+    theta' = w_max its acceleration is at most A = g tan theta_max (the largest s'' that holds
+    theta'' = 0 at |theta| <= theta_max) for at most tau = (theta_max - theta)/w_max before
+    the episode terminates, theta_max = ``termination_angle`` + w_max T (the largest |theta|
+    a sample can have while theta' <= w_max). The rows bound the travel of that manoeuvre:
+
+        h = s + s' tau + A tau (tau + T) / 2 - x_max <= 0    (lower end: mirrored, s -> -s,
+                                                              theta -> -theta)
+
+    Its value one sample ahead is, under PyBullet's step, a convex quadratic
+    q(a) = c0 + c1 a + c2 a^2 in the cart acceleration (tau[k+1] depends on a through
+    theta'[k+1]); the row hands the filter h + T z = q'(a*) (a - a*), the tangent at the
+    larger root a* of q(a) = -``FALL_MARGIN``, so the sampled-time condition h + T z <= 0
+    (r = 1, (3.53)-(3.55)) is exactly h[k+1] <= -1e-9 for every a the pole rows allow.
+    Jointly feasible: at a = a_min, theta'[k+1] = w_max and tau[k+1] = tau - T, hence
+    q(a_min) = h + T tau (a_min - A) <= h, so h <= -1e-9 at step k leaves a_min admissible
+    for the track row, and the pole's other row (theta' >= -w_max) bounds a from above
+    like the track row does. And h <= 0 keeps the cart on the track: with s'[k+1] < 0 it
+    moves inward (s[k+1] = s + T s'[k+1]); otherwise s[k+1] <= x_max - s'[k+1] tau - ... So
+    every state the filter lets the env reach keeps both groups feasible (the two ends'
+    rows cannot bind at once on a track of 2 m). Both rows are exact under PyBullet's step
+    with ``frame_skip=1``; with ``frame_skip`` > 1 the acceleration changes between
+    substeps and neither is (at T = 0.02 s, 2 or 4 substeps gave 3.0e-3 or 4.7e-3 rad/s
+    above w_max with the earlier rows). The rows cost braking room: a cart at rest with
+    the pole upright stops A tau (tau + T)/2 = 2.3 cm before x_max, a cart moving outward
+    at s' an extra s' tau (about 0.12 s' upright).
 
     Measured under ``SafetyFilter(env)`` (sampled-time invariance control, the defaults
-    below), max h over 50,000 steps per policy, track [m] / pole_velocity [rad/s]: uniform
-    random actions -5.0e-3 / 0.0; an LQR that balances and drives the cart at a track end
-    -4.2e-5 / -1.07; constant full force -0.76 / 0.0; pole swinging (F = -max_force
-    sign theta') -0.76 / 0.0; bang-bang full force from states at the track end moving
-    outward (44,000 steps) -7.8e-6 / 0.0. Without the filter the first four reach +0.26 / +0.28,
+    below), max h over 10,000 steps per policy, track [m] / pole_velocity [rad/s], every
+    step feasible: uniform random actions -0.066 / 0.0; an LQR that balances and drives the
+    cart at a track end -1.1e-3 / -1.10; constant full force -0.76 / 0.0; pole swinging
+    (F = -max_force sign theta') -0.76 / 0.0. Episodes started at 176 random states near the
+    ends that the filter admits (outward speeds up to 2.5 m/s, the pole anywhere within
+    0.9 termination angles and w_max), under the zero action and the soak's saturated,
+    random and seek policies: no infeasible step, no violation (the box's rows: 13 and 13;
+    the rows before this construction: 30 and 28 in 166 episodes). CBF control with the
+    same rows: 9 infeasible steps, no violation (before: 125 infeasible, 23 violating): its
+    pole rows keep theta' below w_max more gently than a_min, and the fall-out argument is
+    made for invariance control's a_min. Without the filter the policies reach +0.26 / +0.28,
     +1.70 / -1.52, -0.73 / +1.03, -0.77 / +0.86. The model predicts PyBullet's step to
-    4.4e-16 (velocity), so :attr:`violation_tolerance` = 1e-9 is round-off with margin.
-
-    Limitation: the two groups are not jointly invariant. At a track end with the pole
-    falling outward at w_max, only pushing the cart over the end keeps theta' bounded; the
-    projection is then infeasible, ``info["safety"]["feasible"]`` is False, the slack
-    fallback violates both groups a little: episodes started near the end, moving outward,
-    with the pole already spinning up to w_max, hit this in 107 of 2000 and reached
-    0.049 m / 0.062 rad/s; none of the runs above did.
-    The 12 degree termination angle keeps the falling pole from gaining much speed there.
+    4.4e-16 (velocity), so :attr:`violation_tolerance` = 1e-9 is round-off with margin. A
+    state outside the fall-out set (e.g. set by ``options["state"]`` at the end with the
+    pole at w_max) can still be infeasible: ``info["safety"]["feasible"]`` is False and the
+    slack fallback is used.
 
     Augmented invariance control (``SafetyFilter(env, method="augmented")``, sec. 3.2.1, the
     thesis's own pendulum setting): :meth:`safety_rows_ahead` evaluates PyBullet's model at
     the predicted state for a' and b'. With a policy that swings the pole at full force it
     keeps both groups (max h <= 0) while the force changes by at most 0.95 N per step
     (10.6 N under standard invariance control). A random policy that wanders to the track
-    ends meets the conflict above far more often (71-356 infeasible steps in 10^4 for the
-    gammas tried), since the track rows become relative degree 3 and brake through the jerk.
+    ends meets conflicts there (134 infeasible steps in 10^4 at the defaults, the track
+    exceeded by up to 1.2 cm; 71-356 infeasible steps with the earlier track rows): the
+    fall-out rows' feasibility argument needs the one-step a_min of the sampled-time law,
+    which a rate-limited input cannot reach at once.
 
     Action: the cart force F = ``max_force`` * action [N], not clipped (a filter may need
     more than the policy's range).
@@ -118,9 +148,9 @@ class SafeCartPoleEnv(SafeEnv):
         termination_angle: |theta| [rad] beyond which the pole counts as fallen (12 degrees,
             Gymnasium's CartPole threshold).
         target_range: half-width of the interval the target is drawn from [m].
-        track_gamma: gamma of the track rows [m/s^2] in :meth:`filter_defaults`, and the
-            largest |gamma| for which the track rows are exact (delta above); a filter given
-            a stronger one may exceed x_max by dt^2 (|gamma| - |track_gamma|) / 8.
+        track_gamma: gamma of the track rows in :meth:`filter_defaults`: the fall-out rows
+            have relative degree 1, so it is only their recovery rate [m/s] outside the set
+            (3.16); inside, the sampled-time condition is h[k+1] <= -FALL_MARGIN.
     """
 
     #: round-off only (see the class docstring for the measured values)
@@ -361,9 +391,9 @@ class SafeCartPoleEnv(SafeEnv):
         )
 
     def filter_defaults(self, method: str) -> dict[str, Any]:
-        """gamma per group: track ``track_gamma`` (-5 m/s^2: the cart brakes at 5 m/s^2,
-        about half of what ``max_force`` gives), pole_velocity -10 rad/s^2 (its recovery rate
-        above w_max; Table 3.1 uses -10 for the pendulum's velocity row under augmentation).
+        """gamma per group: track ``track_gamma`` (-5 m/s: the fall-out rows' recovery rate
+        outside their set), pole_velocity -10 rad/s^2 (its recovery rate above w_max;
+        Table 3.1 uses -10 for the pendulum's velocity row under augmentation).
         CBF: mu = 10, zeta_a = zeta_b = 1 (Table 3.3), the same gammas for recovery.
         """
         gamma = {"track": self.track_gamma, "pole_velocity": POLE_VELOCITY_GAMMA}
@@ -371,7 +401,7 @@ class SafeCartPoleEnv(SafeEnv):
             return {"mu": 10.0, "zeta_a": 1.0, "zeta_b": 1.0, "gamma": gamma}
         if method == "augmented":
             # Table 3.1: gamma = -10 on the augmented pole-velocity rows (now relative
-            # degree 2); the track rows become relative degree 3 [m/s^3].
+            # degree 2); the fall-out track rows become relative degree 2 as well [m/s^2].
             return {"gamma": {"track": -50.0, "pole_velocity": -10.0}, "k0": 5.0}
         return {"gamma": gamma}
 

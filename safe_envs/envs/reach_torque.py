@@ -37,8 +37,18 @@ class SafeReachTorqueEnv(SafeEnv):
     control period T = ``frame_skip * physics_timestep``. The default T = dt = 5 ms (one physics
     step per action) makes the filter's velocity model exact: PyBullet's velocity update *is*
     q' + T M^-1 (tau - C q' - g) at the sampled state. With substeps, M, C q' and g change
-    within the period and the velocity rows err by ~T^2 (2e-3 .. 4e-2 rad/s at T = 5 .. 10 ms
-    with 2-4 substeps, measured).
+    within the period: the joint rows then carry the rate q''' = R tau + r of q'' under the
+    held torque (:meth:`joint_jerk`, ``rate_a``/``rate_b`` of the rows), and the
+    sampled-time filter holds each joint condition at both ends of the period (Theorem 3.5
+    over Lemma 3.7's S_a, S_b). To first order in T that bounds q' at every substep too
+    (q'_i = q' + i dt z + O(dt^2) z' lies between the two ends' bounds); the rest is
+    O(T^3) and measured: after any substep, under the soak's saturated / random / seek
+    policies (3 seeds x 600 steps each), the joint speed exceeded its bound by at most
+    2.5e-4, 4.0e-3, 2.0e-2 rad/s with 2, 3, 4 substeps of 5 ms (1.8e-2 and 7.2e-2 with
+    2 and 4 substeps when q'' is taken as constant), so :attr:`violation_tolerance`'s
+    joint_velocity entry is 1e-3, 1.2e-2, 6e-2 rad/s there
+    (:attr:`VELOCITY_TOLERANCE_WITH_SUBSTEPS`). Other settings are unmeasured: ``frame_skip``
+    > 4, or > 1 with ``physics_timestep`` above 5 ms, raise ``ValueError``.
 
     Constraints (h <= 0 admissible, in this order; 34 rows):
 
@@ -95,7 +105,8 @@ class SafeReachTorqueEnv(SafeEnv):
     Args:
         render_mode: ``"rgb_array"`` (TinyRenderer) or ``"human"`` (PyBullet GUI).
         physics_timestep: PyBullet's time step dt [s].
-        frame_skip: physics steps per control period (see above before raising it).
+        frame_skip: physics steps per control period, 1 to 4 (see above before raising
+            it: with substeps the joint speed holds only within a measured tolerance).
         torque_scale: torque per unit action [N m], scalar or one per joint.
         damping: joint damping K_d of the input offset [N m s/rad], scalar or one per joint.
         velocity_limit: joint speed bound [rad/s].

@@ -415,8 +415,9 @@ def test_human_mode_without_display_falls_back(make, monkeypatch):
 
 
 def test_conflict_at_the_track_end_is_reported(make):
-    """Known limitation (class docstring): at the end with the pole falling outward at w_max
-    no force keeps both groups; the filter must say so instead of passing the nominal on."""
+    """A state set outside the fall-out set (class docstring; the filter never lets the env
+    reach it): at the end with the pole falling outward at w_max no force keeps both groups,
+    and the filter must say so instead of passing the nominal on."""
     env = make(filtered=True)
     env.reset(seed=0, options={"state": [0.999, 0.0, 0.1, 1.999], "target": 0.0})
     reports = []
