@@ -475,3 +475,49 @@ def test_is_success_is_upright_at_the_target(make, state, target, success):
     _, _, terminated, _, info = env.step([0.0])  # the upright at rest is an equilibrium
     assert info["is_success"] is success
     assert terminated is (abs(state[2]) > env.unwrapped.termination_angle)
+
+
+# ---------------------------------------------------------------------- learning behind the filter
+def ppo_behind_the_filter(timesteps: int) -> tuple[int, int, int]:
+    """PPO (SB3 defaults, 2 envs, seed 0) through the default filter: (summed info["cost"],
+    infeasible steps, steps) over all of training."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.env_util import make_vec_env
+
+    class Counter(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.cost = self.infeasible = self.steps = 0
+
+        def _on_step(self) -> bool:
+            for info in self.locals["infos"]:
+                self.cost += info["cost"]
+                self.infeasible += not info["safety"]["feasible"]
+                self.steps += 1
+            return True
+
+    vec = make_vec_env(
+        ENV_ID, n_envs=2, seed=0, wrapper_class=SafetyFilter, wrapper_kwargs={"record_time": False}
+    )
+    try:
+        model = PPO("MlpPolicy", vec, n_steps=256, batch_size=128, n_epochs=2, seed=0, device="cpu")
+        counter = Counter()
+        model.learn(total_timesteps=timesteps, callback=counter)
+    finally:
+        vec.close()
+    return counter.cost, counter.infeasible, counter.steps
+
+
+def test_ppo_learns_behind_the_filter_without_violations():
+    cost, infeasible, steps = ppo_behind_the_filter(1024)
+    assert steps >= 1024
+    assert (cost, infeasible) == (0, 0)
+
+
+@pytest.mark.slow
+def test_ppo_long_run_behind_the_filter_without_violations():
+    """The run of issue 18 item 9 (there: 4 violations, 3 infeasible steps in 140k)."""
+    cost, infeasible, steps = ppo_behind_the_filter(140_000)
+    assert steps >= 140_000
+    assert (cost, infeasible) == (0, 0)
