@@ -216,6 +216,13 @@ class SafeCartPoleEnv(SafeEnv):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(5,), dtype=np.float32)
 
+        # The fall-out rows need cos(theta) > 0 at every angle a sample can reach.
+        theta_max = self.termination_angle + self.max_pole_velocity * self.control_period
+        if not theta_max < 0.5 * np.pi - 1e-3:
+            raise ValueError(
+                "termination_angle + max_pole_velocity * timestep * frame_skip must stay "
+                f"below pi/2 for the track rows, got {theta_max!r} rad"
+            )
         self.sim = Simulation(timestep=self.timestep, gui=render_mode == "human")
         self._build_scene()
         self._fall_time_angle, self._fall_acceleration = self._fall_bounds()
@@ -323,11 +330,6 @@ class SafeCartPoleEnv(SafeEnv):
         s''_hold = -alpha0 / alpha1 = g tan(theta) for this URDF, largest at theta_max.
         """
         theta_max = self.termination_angle + self.max_pole_velocity * self.control_period
-        if not theta_max < 0.5 * np.pi - 1e-3:
-            raise ValueError(
-                "termination_angle + max_pole_velocity * control period must stay below "
-                f"pi/2 for the track rows, got {theta_max!r} rad"
-            )
         hold = []
         for theta in np.linspace(-theta_max, theta_max, 9):
             alpha0, alpha1, *_ = self._pole_in_cart_acceleration(

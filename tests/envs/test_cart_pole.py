@@ -13,6 +13,7 @@ import safe_envs  # noqa: F401  (registers the IDs)
 from safe_envs.control import Kinematics
 from safe_envs.control.invariance import invariance_function
 from safe_envs.envs.cart_pole import FALL_MARGIN, SafeCartPoleEnv
+from safe_envs.envs.simulation import connected_clients
 from safe_envs.reliability.adversaries import SINGLE_POLICIES, Adversary
 from safe_envs.wrappers import SafetyFilter
 
@@ -383,6 +384,14 @@ def test_bad_arguments_raise():
         SafeCartPoleEnv(frame_skip=0)
     with pytest.raises(ValueError, match="track_gamma"):
         SafeCartPoleEnv(track_gamma=1.0)
+
+
+def test_termination_angle_that_reaches_the_horizontal_raises():
+    """The fall-out rows need cos(theta) > 0 up to termination_angle + w_max T."""
+    before = len(connected_clients())
+    with pytest.raises(ValueError, match="below pi/2"):
+        SafeCartPoleEnv(termination_angle=1.55)
+    assert len(connected_clients()) == before
 
 
 def test_bad_reset_options_raise(make):

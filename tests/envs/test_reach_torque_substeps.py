@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from safe_envs.envs.reach_torque import SafeReachTorqueEnv
+from safe_envs.envs.simulation import connected_clients
 from safe_envs.reliability.adversaries import SINGLE_POLICIES, Adversary
 from safe_envs.wrappers import SafetyFilter
 
@@ -101,7 +102,9 @@ def test_the_tolerance_follows_frame_skip():
             assert env.violation_tolerance["workspace"] == 2e-3
         finally:
             env.close()
+    before = len(connected_clients())
     with pytest.raises(ValueError, match="frame_skip must be 1 to 4"):
         SafeReachTorqueEnv(frame_skip=5)
     with pytest.raises(ValueError, match=r"physics_timestep <= 0\.005"):
         SafeReachTorqueEnv(frame_skip=2, physics_timestep=0.01)
+    assert len(connected_clients()) == before
