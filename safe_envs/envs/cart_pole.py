@@ -87,8 +87,10 @@ class SafeCartPoleEnv(SafeEnv):
     for the track row, and the pole's other row (theta' >= -w_max) bounds a from above
     like the track row does. And h <= 0 keeps the cart on the track: with s'[k+1] < 0 it
     moves inward (s[k+1] = s + T s'[k+1]); otherwise s[k+1] <= x_max - s'[k+1] tau - ... So
-    every state the filter lets the env reach keeps both groups feasible (the two ends'
-    rows cannot bind at once on a track of 2 m). Both rows are exact under PyBullet's step
+    every state the filter lets the env reach keeps both groups feasible (provided the two
+    ends' rows, an upper and a lower bound on a, do not bind together: on the 2 m track that
+    takes speeds of about x_max w_max / theta_max = 8 m/s; no run came near). Both rows are
+    exact under PyBullet's step
     with ``frame_skip=1``; with ``frame_skip`` > 1 the acceleration changes between
     substeps and neither is (at T = 0.02 s, 2 or 4 substeps gave 3.0e-3 or 4.7e-3 rad/s
     above w_max with the earlier rows). The rows cost braking room: a cart at rest with
@@ -106,7 +108,8 @@ class SafeCartPoleEnv(SafeEnv):
     the rows before this construction: 30 and 28 in 166 episodes). CBF control with the
     same rows: 9 infeasible steps, no violation (before: 125 infeasible, 23 violating): its
     pole rows keep theta' below w_max more gently than a_min, and the fall-out argument is
-    made for invariance control's a_min. Without the filter the policies reach +0.26 / +0.28,
+    made for invariance control's a_min. Without the filter (50,000 steps each) the first
+    four policies reach +0.26 / +0.28,
     +1.70 / -1.52, -0.73 / +1.03, -0.77 / +0.86. The model predicts PyBullet's step to
     4.4e-16 (velocity), so :attr:`violation_tolerance` = 1e-9 is round-off with margin. A
     state outside the fall-out set (e.g. set by ``options["state"]`` at the end with the
