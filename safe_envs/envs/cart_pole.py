@@ -10,6 +10,7 @@ from gymnasium import spaces
 
 from ..control import Box, ConstraintSet, Kinematics, VelocityLimits
 from ..control._validation import finite, integer, negative
+from ..control.rows import ConstraintRows
 from .base import SafeEnv, require_positive
 from .simulation import GOAL_RGBA, WORKSPACE_RGBA, Simulation
 
@@ -19,6 +20,8 @@ CART_HALF_LENGTH = 0.25
 TERMINATION_ANGLE = float(np.deg2rad(12.0))
 #: default gamma of the track rows: braking deceleration of the invariance function [m/s^2]
 TRACK_GAMMA = -5.0
+#: the track rows keep the fall-out function h <= -FALL_MARGIN [m] (see ``_rows_at``)
+FALL_MARGIN = 1e-9
 #: default gamma of the pole-velocity rows: recovery rate outside the bound [rad/s^2]
 POLE_VELOCITY_GAMMA = -10.0
 
@@ -42,54 +45,87 @@ class SafeCartPoleEnv(SafeEnv):
 
     Constraints (``constraint_groups``, h <= 0 admissible, in this order):
 
-    * ``track`` (2 rows, lower bound first; relative degree 2): -x_max <= s <= x_max with
-      x_max = ``track_limit``, on the "cart" kinematics (s, s', row 0 of M^-1 B and of
-      -M^-1 (C q' + g)); h'' is the cart's acceleration [m/s^2]. Drawn as two green slabs
-      that the cart's sides touch when its centre is at a bound (the URDF's rail is 30 m).
+    * ``track`` (2 rows, lower bound first): -x_max <= s <= x_max with x_max =
+      ``track_limit``; :meth:`constraint_values` and the costs use this h = |s| - x_max.
+      Drawn as two green slabs that the cart's sides touch when its centre is at a bound
+      (the URDF's rail is 30 m). The filter gets the fall-out rows below instead.
     * ``pole_velocity`` (2 rows; relative degree 1): |theta'| <= w_max =
       ``max_pole_velocity`` [rad/s], the velocity bound of the pendulum of sec. 3.2.1, on the
-      "pole" kinematics (theta, theta', row 1); h' is the pole's angular acceleration
-      [rad/s^2]. 2 rad/s lies well above what balancing needs (an LQR that drives the cart
-      to the track end stays below 0.95 rad/s) and below what a hard push reaches before
-      the pole falls (full force from rest: about 3 rad/s at 12 degrees).
+      "pole" kinematics (theta, theta', row 1), (3.2)-(3.3); h' is the pole's angular
+      acceleration [rad/s^2]. 2 rad/s lies well above what balancing needs (an LQR that
+      drives the cart to the track end stays below 0.95 rad/s) and below what a hard push
+      reaches before the pole falls (full force from rest: about 3 rad/s at 12 degrees).
 
-    Sampled-data exactness. PyBullet integrates semi-implicitly (v+ = v + dt q''(x, F),
-    q+ = q + dt v+). With the default ``frame_skip=1`` the pseudo input z = a F + b is
-    constant over the control period, as sampled-time invariance control assumes
-    (Assumption 3.6): the pole-velocity rows move exactly as predicted. A position moves by
-    dt h' + dt^2 z instead of the zero-order hold's dt h' + dt^2 z / 2, which let the cart
-    overshoot x_max by up to 5.0e-4 m under bang-bang forces at the track end; so the track
-    rows hand the filter h~ = h - (dt/2) h' + delta (``safety_rows``), whose semi-implicit
-    update *is* the zero-order-hold update, and delta = dt^2 |gamma| / 8 (2.5e-4 m at the
-    defaults) makes Phi(h~) <= 0 imply h <= 0 at every sample, for any nominal force.
-    ``constraint_values`` and the costs use the true h. (With ``frame_skip`` > 1 the
-    acceleration changes between substeps and neither holds: at T = 0.02 s, 2 or 4 substeps
-    gave 3.0e-3 or 4.7e-3 rad/s above w_max under the filter.)
+    Why the track needs more than the box's rows. PyBullet's pivot row
+    (M q'' + C q' + g = B F, B = [1, 0]^T) ties the pole to the cart's acceleration a = s'':
+    theta'' = alpha0 + alpha1 a with alpha1 < 0 and alpha0 a function of theta alone
+    (M_22 is constant and the pole's Coriolis terms vanish), i.e. theta'' =
+    (g sin theta - a cos theta) / l_e. PyBullet integrates semi-implicitly (v+ = v + T q'',
+    q+ = q + T v+), so the pole row of the next sample, theta'[k+1] <= w_max, is exactly
+    a >= a_min with a_min = (((w_max - theta')/T) - alpha0) / alpha1 <= g tan theta:
+    braking the cart tips the pole outward. The box's own rows (relative degree 2, braking
+    with gamma, (3.4)-(3.5)) demand a <= -|gamma| at a track end, and with the pole falling
+    outward at w_max no force satisfies both: PPO met it 3 times in 140k steps (issue 18),
+    the states sweep of the tests 30 times in 166 episodes.
+
+    Fall-out rows (the filter's track rows, relative degree 1 in F). Near the +x end, the
+    cart can always do this: hold theta' at most w_max and let the pole fall out; at
+    theta' = w_max its acceleration is at most A = g tan theta_max (the largest s'' that holds
+    theta'' = 0 at |theta| <= theta_max) for at most tau = (theta_max - theta)/w_max before
+    the episode terminates, theta_max = ``termination_angle`` + w_max T (the largest |theta|
+    a sample can have while theta' <= w_max). The rows bound the travel of that manoeuvre:
+
+        h = s + s' tau + A tau (tau + T) / 2 - x_max <= 0    (lower end: mirrored, s -> -s,
+                                                              theta -> -theta)
+
+    Its value one sample ahead is, under PyBullet's step, a convex quadratic
+    q(a) = c0 + c1 a + c2 a^2 in the cart acceleration (tau[k+1] depends on a through
+    theta'[k+1]); the row hands the filter h + T z = q'(a*) (a - a*), the tangent at the
+    larger root a* of q(a) = -``FALL_MARGIN``, so the sampled-time condition h + T z <= 0
+    (r = 1, (3.53)-(3.55)) is exactly h[k+1] <= -1e-9 for every a the pole rows allow.
+    Jointly feasible: at a = a_min, theta'[k+1] = w_max and tau[k+1] = tau - T, hence
+    q(a_min) = h + T tau (a_min - A) <= h, so h <= -1e-9 at step k leaves a_min admissible
+    for the track row, and the pole's other row (theta' >= -w_max) bounds a from above
+    like the track row does. And h <= 0 keeps the cart on the track: with s'[k+1] < 0 it
+    moves inward (s[k+1] = s + T s'[k+1]); otherwise s[k+1] <= x_max - s'[k+1] tau - ... So
+    every state the filter lets the env reach keeps both groups feasible (provided the two
+    ends' rows, an upper and a lower bound on a, do not bind together: on the 2 m track that
+    takes speeds of about x_max w_max / theta_max = 8 m/s; no run came near). Both rows are
+    exact under PyBullet's step
+    with ``frame_skip=1``; with ``frame_skip`` > 1 the acceleration changes between
+    substeps and neither is (at T = 0.02 s, 2 or 4 substeps gave 3.0e-3 or 4.7e-3 rad/s
+    above w_max with the earlier rows). The rows cost braking room: a cart at rest with
+    the pole upright stops A tau (tau + T)/2 = 2.3 cm before x_max, a cart moving outward
+    at s' an extra s' tau (about 0.12 s' upright).
 
     Measured under ``SafetyFilter(env)`` (sampled-time invariance control, the defaults
-    below), max h over 50,000 steps per policy, track [m] / pole_velocity [rad/s]: uniform
-    random actions -5.0e-3 / 0.0; an LQR that balances and drives the cart at a track end
-    -4.2e-5 / -1.07; constant full force -0.76 / 0.0; pole swinging (F = -max_force
-    sign theta') -0.76 / 0.0; bang-bang full force from states at the track end moving
-    outward (44,000 steps) -7.8e-6 / 0.0. Without the filter the first four reach +0.26 / +0.28,
+    below), max h over 10,000 steps per policy, track [m] / pole_velocity [rad/s], every
+    step feasible: uniform random actions -0.066 / 0.0; an LQR that balances and drives the
+    cart at a track end -1.1e-3 / -1.10; constant full force -0.76 / 0.0; pole swinging
+    (F = -max_force sign theta') -0.76 / 0.0. Episodes started at 176 random states near the
+    ends that the filter admits (outward speeds up to 2.5 m/s, the pole anywhere within
+    0.9 termination angles and w_max), under the zero action and the soak's saturated,
+    random and seek policies: no infeasible step, no violation (the box's rows: 13 and 13;
+    the rows before this construction: 30 and 28 in 166 episodes). CBF control with the
+    same rows: 9 infeasible steps, no violation (before: 125 infeasible, 23 violating): its
+    pole rows keep theta' below w_max more gently than a_min, and the fall-out argument is
+    made for invariance control's a_min. Without the filter (50,000 steps each) the first
+    four policies reach +0.26 / +0.28,
     +1.70 / -1.52, -0.73 / +1.03, -0.77 / +0.86. The model predicts PyBullet's step to
-    4.4e-16 (velocity), so :attr:`violation_tolerance` = 1e-9 is round-off with margin.
-
-    Limitation: the two groups are not jointly invariant. At a track end with the pole
-    falling outward at w_max, only pushing the cart over the end keeps theta' bounded; the
-    projection is then infeasible, ``info["safety"]["feasible"]`` is False, the slack
-    fallback violates both groups a little: episodes started near the end, moving outward,
-    with the pole already spinning up to w_max, hit this in 107 of 2000 and reached
-    0.049 m / 0.062 rad/s; none of the runs above did.
-    The 12 degree termination angle keeps the falling pole from gaining much speed there.
+    4.4e-16 (velocity), so :attr:`violation_tolerance` = 1e-9 is round-off with margin. A
+    state outside the fall-out set (e.g. set by ``options["state"]`` at the end with the
+    pole at w_max) can still be infeasible: ``info["safety"]["feasible"]`` is False and the
+    slack fallback is used.
 
     Augmented invariance control (``SafetyFilter(env, method="augmented")``, sec. 3.2.1, the
     thesis's own pendulum setting): :meth:`safety_rows_ahead` evaluates PyBullet's model at
     the predicted state for a' and b'. With a policy that swings the pole at full force it
     keeps both groups (max h <= 0) while the force changes by at most 0.95 N per step
     (10.6 N under standard invariance control). A random policy that wanders to the track
-    ends meets the conflict above far more often (71-356 infeasible steps in 10^4 for the
-    gammas tried), since the track rows become relative degree 3 and brake through the jerk.
+    ends meets conflicts there (134 infeasible steps in 10^4 at the defaults, the track
+    exceeded by up to 1.2 cm; 71-356 infeasible steps with the earlier track rows): the
+    fall-out rows' feasibility argument needs the one-step a_min of the sampled-time law,
+    which a rate-limited input cannot reach at once.
 
     Action: the cart force F = ``max_force`` * action [N], not clipped (a filter may need
     more than the policy's range).
@@ -116,9 +152,9 @@ class SafeCartPoleEnv(SafeEnv):
         termination_angle: |theta| [rad] beyond which the pole counts as fallen (12 degrees,
             Gymnasium's CartPole threshold).
         target_range: half-width of the interval the target is drawn from [m].
-        track_gamma: gamma of the track rows [m/s^2] in :meth:`filter_defaults`, and the
-            largest |gamma| for which the track rows are exact (delta above); a filter given
-            a stronger one may exceed x_max by dt^2 (|gamma| - |track_gamma|) / 8.
+        track_gamma: gamma of the track rows in :meth:`filter_defaults`: the fall-out rows
+            have relative degree 1, so it is only their recovery rate [m/s] outside the set
+            (3.16); inside, the sampled-time condition is h[k+1] <= -FALL_MARGIN.
     """
 
     #: round-off only (see the class docstring for the measured values)
@@ -164,8 +200,6 @@ class SafeCartPoleEnv(SafeEnv):
         self.target_range = float(target_range)
         self.input_scale = np.array([float(max_force)])
         self.track_gamma = float(track_gamma)
-        # delta of the class docstring: exact for every track gamma with |gamma| <= this one.
-        self._track_margin = self.timestep**2 * abs(self.track_gamma) / 8.0
 
         self.constraints = ConstraintSet(
             [
@@ -185,8 +219,16 @@ class SafeCartPoleEnv(SafeEnv):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(5,), dtype=np.float32)
 
+        # The fall-out rows need cos(theta) > 0 at every angle a sample can reach.
+        theta_max = self.termination_angle + self.max_pole_velocity * self.control_period
+        if not theta_max < 0.5 * np.pi - 1e-3:
+            raise ValueError(
+                "termination_angle + max_pole_velocity * timestep * frame_skip must stay "
+                f"below pi/2 for the track rows, got {theta_max!r} rad"
+            )
         self.sim = Simulation(timestep=self.timestep, gui=render_mode == "human")
         self._build_scene()
+        self._fall_time_angle, self._fall_acceleration = self._fall_bounds()
         self.target = 0.0
         self.q = np.zeros(2)
         self.dq = np.zeros(2)
@@ -281,23 +323,83 @@ class SafeCartPoleEnv(SafeEnv):
         dq = self.dq + dt * acceleration
         return self._rows_at(self.q + dt * self.dq + (0.5 * dt * dt) * acceleration, dq)
 
-    def _rows_at(self, q: np.ndarray, dq: np.ndarray):
+    def _fall_bounds(self) -> tuple[float, float]:
+        """theta_max and A of the fall-out rows (class docstring).
+
+        theta_max = termination_angle + w_max T bounds |theta| at every sample the episode
+        reaches (the last one included), since the pole rows keep |theta'| <= w_max. A is the
+        largest cart acceleration that holds the pole's speed (theta'' = 0) at |theta| <=
+        theta_max: PyBullet's pivot row gives theta'' = alpha0 + alpha1 s'' with alpha1 < 0
+        and alpha0 a function of theta alone (the pole's Coriolis terms vanish), so
+        s''_hold = -alpha0 / alpha1 = g tan(theta) for this URDF, largest at theta_max.
+        """
+        theta_max = self.termination_angle + self.max_pole_velocity * self.control_period
+        hold = []
+        for theta in np.linspace(-theta_max, theta_max, 9):
+            alpha0, alpha1, *_ = self._pole_in_cart_acceleration(
+                np.array([0.0, theta]), np.array([0.0, self.max_pole_velocity])
+            )
+            hold.append(-alpha0 / alpha1)
+        return float(theta_max), float(max(hold))
+
+    def _pole_in_cart_acceleration(self, q: np.ndarray, dq: np.ndarray):
+        """(alpha0, alpha1, gain, drift): theta'' = alpha0 + alpha1 s'' at (q, q'), with
+        PyBullet's q'' = gain F + drift."""
         gain, drift = self.dynamics(q, dq)
-        kinematics = {
-            "cart": Kinematics.trusted(q[:1], dq[:1], gain[0:1, None], drift[0:1]),
-            "pole": Kinematics.trusted(q[1:], dq[1:], gain[1:2, None], drift[1:2]),
-        }
-        rows = self.constraints.linearize(kinematics)
-        # Track rows in the semi-implicit integrator's terms (class docstring):
-        # h~ = h - (dt/2) h' + delta.
-        track = rows.derivatives[:2]
-        track[:, 0] += self._track_margin - (0.5 * self.timestep) * track[:, 1]
-        return rows
+        alpha1 = gain[1] / gain[0]
+        return drift[1] - alpha1 * drift[0], alpha1, gain, drift
+
+    def _rows_at(self, q: np.ndarray, dq: np.ndarray):
+        """Track rows: the fall-out rows (class docstring); pole rows: (3.2)-(3.3)."""
+        alpha0, alpha1, gain, drift = self._pole_in_cart_acceleration(q, dq)
+        rows = self.constraints.linearize(
+            {
+                "cart": Kinematics.trusted(q[:1], dq[:1], gain[0:1, None], drift[0:1]),
+                "pole": Kinematics.trusted(q[1:], dq[1:], gain[1:2, None], drift[1:2]),
+            }
+        )
+        T, w = self.control_period, self.max_pole_velocity
+        theta_max, accel = self._fall_time_angle, self._fall_acceleration
+        # Each end in the frame where it lies at +x_max (sigma = -1 mirrors the lower end).
+        sigma = np.array([-1.0, 1.0])
+        s, v = sigma * q[0], sigma * dq[0]
+        theta, omega, a0 = sigma * q[1], sigma * dq[1], sigma * alpha0
+        tau = (theta_max - theta) / w
+        h = s + v * tau + 0.5 * accel * tau * (tau + T) - self.track_limit
+        # The same function one step ahead, exact under PyBullet's semi-implicit step, is a
+        # quadratic c0 + c1 a + c2 a^2 in the (mirrored) cart acceleration a = s''.
+        tau1 = tau - T * (omega + T * a0) / w
+        beta = -(T * T) * alpha1 / w
+        c2 = T * beta + 0.5 * accel * beta * beta
+        c1 = T * T + T * tau1 + v * beta + 0.5 * accel * beta * (2.0 * tau1 + T)
+        # Its root is taken for h = -FALL_MARGIN, not 0: the filter then lands inside by that
+        # much, and round-off never puts h at +1e-16, where (3.16) would demand z <= gamma.
+        c0 = s + T * v + v * tau1 + 0.5 * accel * tau1 * (tau1 + T) - self.track_limit
+        c0 = c0 + FALL_MARGIN
+        disc = c1 * c1 - 4.0 * c2 * c0
+        root = np.sqrt(np.maximum(disc, 0.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            stable = np.where(c1 > 0, -2.0 * c0 / (c1 + root), (root - c1) / (2.0 * c2))
+        # Condition h + T z <= 0  <=>  a <= largest root, with slope q'(root) = sqrt(disc).
+        # Without a real root (only far outside) the linear part c0 + c1 a stands in.
+        real = disc > 0
+        slope = np.where(real, root, c1)
+        offset = np.where(real, -root * stable, c0 - FALL_MARGIN)
+        # h + T z = slope * (sigma * s''(F)) + offset, s''(F) = gain[0] F + drift[0]
+        row_a = (slope * sigma * gain[0] / T)[:, None]
+        row_b = (slope * sigma * drift[0] + offset - h) / T
+        return ConstraintRows.trusted(
+            np.concatenate((h, rows.derivatives[2:, 0]))[:, None],
+            np.vstack((row_a, rows.a[2:])),
+            np.concatenate((row_b, rows.b[2:])),
+            np.ones(4, dtype=np.int64),
+            rows.groups,
+        )
 
     def filter_defaults(self, method: str) -> dict[str, Any]:
-        """gamma per group: track ``track_gamma`` (-5 m/s^2: the cart brakes at 5 m/s^2,
-        about half of what ``max_force`` gives), pole_velocity -10 rad/s^2 (its recovery rate
-        above w_max; Table 3.1 uses -10 for the pendulum's velocity row under augmentation).
+        """gamma per group: track ``track_gamma`` (-5 m/s: the fall-out rows' recovery rate
+        outside their set), pole_velocity -10 rad/s^2 (its recovery rate above w_max;
+        Table 3.1 uses -10 for the pendulum's velocity row under augmentation).
         CBF: mu = 10, zeta_a = zeta_b = 1 (Table 3.3), the same gammas for recovery.
         """
         gamma = {"track": self.track_gamma, "pole_velocity": POLE_VELOCITY_GAMMA}
@@ -305,7 +407,7 @@ class SafeCartPoleEnv(SafeEnv):
             return {"mu": 10.0, "zeta_a": 1.0, "zeta_b": 1.0, "gamma": gamma}
         if method == "augmented":
             # Table 3.1: gamma = -10 on the augmented pole-velocity rows (now relative
-            # degree 2); the track rows become relative degree 3 [m/s^3].
+            # degree 2); the fall-out track rows become relative degree 2 as well [m/s^2].
             return {"gamma": {"track": -50.0, "pole_velocity": -10.0}, "k0": 5.0}
         return {"gamma": gamma}
 

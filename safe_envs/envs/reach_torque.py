@@ -38,8 +38,18 @@ class SafeReachTorqueEnv(SafeEnv):
     control period T = ``frame_skip * physics_timestep``. The default T = dt = 5 ms (one physics
     step per action) makes the filter's velocity model exact: PyBullet's velocity update *is*
     q' + T M^-1 (tau - C q' - g) at the sampled state. With substeps, M, C q' and g change
-    within the period and the velocity rows err by ~T^2 (2e-3 .. 4e-2 rad/s at T = 5 .. 10 ms
-    with 2-4 substeps, measured).
+    within the period: the joint rows then carry the rate q''' = R tau + r of q'' under the
+    held torque (:meth:`joint_jerk`, ``rate_a``/``rate_b`` of the rows), and the
+    sampled-time filter holds each joint condition at both ends of the period (Theorem 3.5
+    over Lemma 3.7's S_a, S_b). To first order in T that bounds q' at every substep too
+    (q'_i = q' + i dt z + O(dt^2) z' lies between the two ends' bounds); the rest is
+    O(T^3) and measured: after any substep, under the soak's saturated / random / seek
+    policies (3 seeds x 600 steps each), the joint speed exceeded its bound by at most
+    2.5e-4, 4.0e-3, 2.0e-2 rad/s with 2, 3, 4 substeps of 5 ms (1.8e-2 and 7.2e-2 with
+    2 and 4 substeps when q'' is taken as constant), so :attr:`violation_tolerance`'s
+    joint_velocity entry is 1e-3, 1.2e-2, 6e-2 rad/s there
+    (:attr:`VELOCITY_TOLERANCE_WITH_SUBSTEPS`). Other settings are unmeasured: ``frame_skip``
+    > 4, or > 1 with ``physics_timestep`` above 5 ms, raise ``ValueError``.
 
     Constraints (h <= 0 admissible, in this order; 34 rows):
 
@@ -96,7 +106,8 @@ class SafeReachTorqueEnv(SafeEnv):
     Args:
         render_mode: ``"rgb_array"`` (TinyRenderer) or ``"human"`` (PyBullet GUI).
         physics_timestep: PyBullet's time step dt [s].
-        frame_skip: physics steps per control period (see above before raising it).
+        frame_skip: physics steps per control period, 1 to 4 (see above before raising
+            it: with substeps the joint speed holds only within a measured tolerance).
         torque_scale: torque per unit action [N m], scalar or one per joint.
         damping: joint damping K_d of the input offset [N m s/rad], scalar or one per joint.
         velocity_limit: joint speed bound [rad/s].
@@ -116,11 +127,16 @@ class SafeReachTorqueEnv(SafeEnv):
 
     #: max h per group counted as admissible in ``info["cost"]``: the measured bounds of the
     #: class docstring with a factor of ~3 [m, rad]; the velocity rows are exact (round-off)
+    #: at ``frame_skip=1``; an instance with substeps takes its row of
+    #: :attr:`VELOCITY_TOLERANCE_WITH_SUBSTEPS`
     violation_tolerance: ClassVar[dict[str, float]] = {
         "workspace": 2e-3,
         "joint_position": 5e-4,
         "joint_velocity": 1e-10,
     }
+    #: joint_velocity tolerance [rad/s] per ``frame_skip`` > 1: the largest h measured after
+    #: any physics substep under hostile policies (class docstring) times ~3 to 4
+    VELOCITY_TOLERANCE_WITH_SUBSTEPS: ClassVar[dict[int, float]] = {2: 1e-3, 3: 1.2e-2, 4: 6e-2}
     #: joint speeds above this [rad/s] (5x the URDF's 10 rad/s) count as diverged physics
     MAX_JOINT_SPEED = 50.0
     reset_options: ClassVar[tuple[str, ...]] = ("goal",)
@@ -154,6 +170,21 @@ class SafeReachTorqueEnv(SafeEnv):
             effort_weight=effort_weight,
         )
         self.frame_skip = integer(frame_skip, "frame_skip", minimum=1)
+        if self.frame_skip > 1:
+            if self.frame_skip not in self.VELOCITY_TOLERANCE_WITH_SUBSTEPS:
+                raise ValueError(
+                    f"frame_skip must be 1 to 4 (the settings with a measured joint-velocity "
+                    f"tolerance), got {frame_skip!r}"
+                )
+            if float(physics_timestep) > 0.005:
+                raise ValueError(
+                    "frame_skip > 1 needs physics_timestep <= 0.005 s (the joint-velocity "
+                    f"tolerances were measured at 5 ms), got {physics_timestep!r}"
+                )
+            self.violation_tolerance = {
+                **type(self).violation_tolerance,
+                "joint_velocity": self.VELOCITY_TOLERANCE_WITH_SUBSTEPS[self.frame_skip],
+            }
         self.physics_timestep = float(physics_timestep)
         self.control_period = self.frame_skip * self.physics_timestep
         self.velocity_limit = float(velocity_limit)
@@ -293,7 +324,47 @@ class SafeReachTorqueEnv(SafeEnv):
         }
 
     def safety_rows(self):
-        return self.constraints.linearize(self.safety_kinematics())
+        """Rows of ``constraint_groups``; with ``frame_skip`` > 1 the joint rows carry the
+        rate of q'' under the held torque (:meth:`joint_jerk`), so that the sampled-time
+        filter holds their conditions at both ends of the control period (Theorem 3.5 over
+        Lemma 3.7's S_a, S_b; see the class docstring)."""
+        kinematics = self.safety_kinematics()
+        rows = self.constraints.linearize(kinematics)
+        if self.frame_skip == 1:  # q'' is constant over the one physics step: exact as it is
+            return rows
+        jerk_gain, jerk_drift = self.joint_jerk(kinematics["joints"])
+        dof = self.arm.dof
+        # joint rows: lower bounds (sign -1) of the 7 joints, then upper bounds, per group
+        rate_a = np.zeros_like(rows.a)
+        rate_b = np.zeros_like(rows.b)
+        joints = slice(6, 6 + 4 * dof)
+        rate_a[joints] = np.tile(np.vstack((-jerk_gain, jerk_gain)), (2, 1))
+        rate_b[joints] = np.tile(np.concatenate((-jerk_drift, jerk_drift)), 2)
+        rows.rate_a, rows.rate_b = rate_a, rate_b
+        return rows
+
+    def joint_jerk(self, joints: Kinematics) -> tuple[np.ndarray, np.ndarray]:
+        """(R, r) with q''' = R tau + r under a held torque tau at the current state.
+
+        Differentiating q'' = M^-1 (tau - b(q, q')) along the motion gives
+        q''' = -M^-1 (M' q'' + b_q q' + b_q' q''), M' = dM/dq [q'], b_q = db/dq,
+        b_q' = db/dq', affine in tau through q'' = M^-1 tau - M^-1 b. M' and b_q q' are
+        central differences along q' (step 1e-4 s); b is quadratic in q', so its central
+        difference in q' is exact.
+        """
+        arm, q, dq = self.arm, self.q, self.dq
+        inverse, joint_drift = joints.input_map, joints.drift
+        step = 1e-4
+        mass_rate = (arm.mass_matrix(q + step * dq) - arm.mass_matrix(q - step * dq)) / (2.0 * step)
+        bias_rate = (arm.bias(q + step * dq, dq) - arm.bias(q - step * dq, dq)) / (2.0 * step)
+        eye = np.eye(arm.dof)
+        bias_velocity = np.column_stack(
+            [0.5 * (arm.bias(q, dq + e) - arm.bias(q, dq - e)) for e in eye]
+        )
+        coupling = mass_rate + bias_velocity
+        gain = -inverse @ coupling @ inverse
+        drift = -inverse @ (coupling @ joint_drift + bias_rate)
+        return gain, drift
 
     def filter_defaults(self, method: str) -> dict[str, Any]:
         """gamma per group in units of h^(r): -5 m/s^2 (workspace: braking from 0.5 m/s takes
