@@ -8,6 +8,20 @@ to its derivative. Augmented nominal control (3.47) for v = 1 is
     u_nominal,a = u_nominal' - k0 (u - u_nominal),   k0 > 0 (Lemma 3.5).
 
 The filter is stateful (chi); call :meth:`reset` at the start of every episode.
+
+Rows of augmented relative degree 3 (position constraints on a force-driven plant) brake to
+rest. The invariance function (3.10) brakes with z = gamma for ever: h'' falls without bound,
+so a face's braking ends with an acceleration toward the opposite face of a box, both faces
+become active at once and Assumption 3.1 fails (a box of +-0.2 m at gamma = -3000: 144-295
+infeasible steps in 8 s and the mass kilometres away). Here the braking is the time-optimal
+stop of (h', h'') with |z| <= |gamma| (bang-bang, one switch), which ends at h' = h'' = 0 like
+the r = 2 braking of (3.22) ends at h' = 0; the invariance function is the largest h along it
+(:func:`rest_invariance_function`). The stop from (h', h'') is odd in (h', h''), so the two
+faces of a box (chains (y - u, y', y'') and (l - y, -y', -y'')) brake with the same z, and the
+rest braking z_M of one face meets the other face's condition too: wherever both are in their
+invariant sets, z = z_M satisfies both (continuous time). The set is only a little smaller
+than that of (3.10): from h'' = 0 the braking distance is h'^(3/2) / sqrt(|gamma|) instead of
+0.943 h'^(3/2) / sqrt(|gamma|).
 """
 
 from __future__ import annotations
@@ -15,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._validation import as_vector
+from ._validation import as_vector, per_row
 from .corrective import CorrectiveControl
 from .report import FilterReport
 from .rows import ConstraintRows
@@ -48,6 +62,95 @@ def augment_rows(
     )
 
 
+def _arc_peak(y, v, c, z, t):
+    """Largest y(s) = y + v s + c s^2/2 + z s^3/6 over 0 <= s <= t, and the state at t.
+
+    Vectorized over rows; the interior maximum lies where y'(s) = v + c s + z s^2/2 = 0.
+    """
+    y_end = y + t * v + (t * t / 2) * c + (t**3 / 6) * z
+    v_end = v + t * c + (t * t / 2) * z
+    c_end = c + t * z
+    peak = np.maximum(y, y_end)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = c * c - 2.0 * z * v
+        root = np.sqrt(np.maximum(disc, 0.0))
+        for sign in (1.0, -1.0):
+            s = np.where(z != 0, (-c + sign * root) / z, np.where(c != 0, -v / c, 0.0))
+            inside = (disc >= 0) & (s > 0) & (s < t)
+            y_s = y + s * v + (s * s / 2) * c + (s**3 / 6) * z
+            peak = np.where(inside, np.maximum(peak, y_s), peak)
+    return peak, y_end, v_end, c_end
+
+
+def rest_braking(dh: np.ndarray, ddh: np.ndarray, jerk: np.ndarray):
+    """The time-optimal stop of (h', h'') with |z| <= ``jerk``: (z_1, t_1, t_2).
+
+    z = z_1 for t_1, then -z_1 for t_2, and then h' = h'' = 0. Switching curve
+    sigma = h' + h''|h''| / (2 jerk): z_1 = -jerk for sigma >= 0, +jerk below it.
+    """
+    sigma = dh + ddh * np.abs(ddh) / (2.0 * jerk)
+    d = np.where(sigma >= 0, -1.0, 1.0)
+    q = np.sqrt(np.maximum(0.5 * ddh * ddh - d * jerk * dh, 0.0))
+    return d * jerk, np.maximum((q - d * ddh) / jerk, 0.0), q / jerk
+
+
+def rest_invariance_function(derivatives: np.ndarray, jerk: np.ndarray) -> np.ndarray:
+    """Phi_rest of rows of relative degree 3: the largest h along the rest braking.
+
+    The analogue of (3.10) with z = gamma replaced by :func:`rest_braking` (``jerk`` =
+    |gamma|); ``derivatives`` are ``(l, 3)`` chains h, h', h''.
+    """
+    h, dh, ddh = derivatives[:, 0], derivatives[:, 1], derivatives[:, 2]
+    z1, t1, t2 = rest_braking(dh, ddh, jerk)
+    first, h1, dh1, ddh1 = _arc_peak(h, dh, ddh, z1, t1)
+    second = _arc_peak(h1, dh1, ddh1, -z1, t2)[0]
+    return np.maximum(first, second)
+
+
+def rest_pseudo_input_limit(
+    derivatives: np.ndarray,
+    jerk: np.ndarray,
+    dt: float | None,
+    reach: np.ndarray,
+    held: bool = False,
+) -> np.ndarray:
+    """The largest pseudo input z_i of each relative-degree-3 row that keeps it, (3.53)-(3.55).
+
+    Sampled time (``dt``): the largest z held over the step with h <= 0 over the step and
+    Phi_rest <= 0 at its end (bisection; Phi^max grows with z), searched in [-reach, reach]
+    (no limit below ``reach``: the limit is ``reach``). Where no z in that range keeps the row
+    (the state is outside the invariant set), and in continuous time (``dt`` None) for rows
+    with Phi_rest >= 0, the limit is the rest braking's own z_1 (Phi_rest stays), less
+    ``jerk`` where Phi_rest > 0 (Phi_rest falls, the recovery of Theorem 3.2); continuous-time
+    rows with Phi_rest < 0 get +inf.
+    """
+    h, dh, ddh = derivatives[:, 0], derivatives[:, 1], derivatives[:, 2]
+    phi = rest_invariance_function(derivatives, jerk)
+    braking = rest_braking(dh, ddh, jerk)[0]
+    recovery = np.where(phi > 0, braking - jerk, braking)
+    if dt is None:
+        return np.where(phi >= 0, recovery, np.inf)
+
+    def keeps(z):
+        if held:
+            peak, h1, dh1, _ = _arc_peak(h, dh, ddh + (0.5 * dt) * z, 0.0 * z, dt)
+            ddh1 = ddh + dt * z
+        else:
+            peak, h1, dh1, ddh1 = _arc_peak(h, dh, ddh, z, dt)
+        after = rest_invariance_function(np.stack((h1, dh1, ddh1), axis=1), jerk)
+        return np.maximum(peak, after) <= 0
+
+    lo, hi = -reach.copy(), reach.copy()
+    free = keeps(hi)
+    stuck = ~keeps(lo)
+    for _ in range(64):
+        mid = 0.5 * (lo + hi)
+        ok = keeps(mid)
+        lo = np.where(ok, mid, lo)
+        hi = np.where(ok, hi, mid)
+    return np.where(free, reach, np.where(stuck, recovery, lo))
+
+
 class AugmentedInvarianceControl:
     """Continuous-input invariance control by augmentation with one integrator (Example 3.8).
 
@@ -58,6 +161,9 @@ class AugmentedInvarianceControl:
             invariance conditions when ``sampled`` is True.
         gamma: gamma_i < 0 of the augmented invariance functions (units of h^(r+1)).
         sampled: use the sampled-time conditions (sec. 3.2.2) on the augmented rows.
+        held: the plant holds the input :meth:`step` returns (the ramp's mean) over the step
+            (zero-order hold) rather than following chi's ramp; rows of relative degree 3 then
+            predict the held motion (:func:`rest_pseudo_input_limit`).
         **kwargs: further :class:`CorrectiveControl` options (weights, solver, ...).
     """
 
@@ -69,6 +175,7 @@ class AugmentedInvarianceControl:
         gamma=-10.0,
         sampled: bool = True,
         initial_input=None,
+        held: bool = False,
         **kwargs,
     ):
         if not (np.isfinite(k0) and k0 > 0):
@@ -83,6 +190,9 @@ class AugmentedInvarianceControl:
                 )
         self.k0 = float(k0)
         self.dt = float(sampling_time)
+        self.sampled = bool(sampled)
+        self.held = bool(held)
+        self._gamma = gamma
         self.inner = CorrectiveControl(
             input_dim,
             method="invariance",
@@ -134,8 +244,53 @@ class AugmentedInvarianceControl:
         """
         u_no = as_vector(u_nominal, "u_nominal", self.input_dim)
         u_no_rate = as_vector(u_nominal_rate, "u_nominal_rate", self.input_dim)
-        u_a, report = self.inner.filter(self.nominal_rate(u_no, u_no_rate), augmented_rows)
+        u_a_nominal = self.nominal_rate(u_no, u_no_rate)
+        rows, braking = self._rest_rows(augmented_rows, u_a_nominal)
+        u_a, report = self.inner.filter(u_a_nominal, rows)
+        if braking is not None:
+            index, phi = braking
+            report.values = report.values.copy()
+            report.values[index] = phi
+            report.h = augmented_rows.h.copy()
         held = self.chi + (0.5 * self.dt) * u_a
         self.rate = u_a
         self.chi = self.chi + self.dt * u_a
         return held, report
+
+    def _rest_rows(self, rows: ConstraintRows, u_a_nominal: np.ndarray):
+        """Rows of relative degree 3 as their limits z_i <= z_i^max under the rest braking.
+
+        Each such row becomes a row of relative degree 1 whose sampled-time (or
+        continuous-time) condition of :class:`CorrectiveControl` is exactly
+        a_i u_a + b_i <= z_i^max of :func:`rest_pseudo_input_limit`: sampled, h~ = -T and
+        b~ = b_i - z_i^max + 1, so h~ + T z~ >= 0 (the row enters B_max) exactly when
+        z_i > z_i^max and the adapted gamma -h~/T = 1 gives that condition; continuous,
+        h~ = 0 and b~ = b_i - z_i^max (active, z_c = 0) where Phi_rest >= 0. Other rows pass
+        unchanged. Returns the rows and (index, Phi_rest) of the replaced rows, or None.
+        """
+        degree = rows.relative_degree
+        index = np.flatnonzero(degree == 3)
+        if index.size == 0:
+            return rows, None
+        gamma = per_row(self._gamma, "gamma", rows.count, negative=True)
+        jerk = -gamma[index]
+        chain = rows.derivatives[index, :3]
+        a, b = rows.a[index], rows.b[index]
+        reach = 1e3 * jerk + 2.0 * np.abs(a @ u_a_nominal + b)
+        dt = self.dt if self.sampled else None
+        limit = rest_pseudo_input_limit(chain, jerk, dt, reach, self.held)
+        derivatives = rows.derivatives.copy()
+        derivatives[index] = 0.0
+        new_a, new_b = rows.a.copy(), rows.b.copy()
+        if dt is not None:
+            derivatives[index, 0] = -dt
+            new_b[index] = b - limit + 1.0
+        else:
+            bounded = np.isfinite(limit)
+            derivatives[index, 0] = np.where(bounded, 0.0, -1.0)
+            new_a[index[~bounded]] = 0.0
+            new_b[index] = np.where(bounded, b - np.where(bounded, limit, 0.0), 0.0)
+        new_degree = degree.copy()
+        new_degree[index] = 1
+        replaced = ConstraintRows(derivatives, new_a, new_b, new_degree, rows.groups)
+        return replaced, (index, rest_invariance_function(chain, jerk))
