@@ -117,7 +117,7 @@ def rest_pseudo_input_limit(
     """The largest pseudo input z_i of each relative-degree-3 row that keeps it, (3.53)-(3.55).
 
     Sampled time (``dt``): the largest z held over the step with h <= 0 over the step and
-    Phi_rest <= 0 at its end (bisection; Phi^max grows with z), searched in [-reach, reach]
+    Phi_rest <= 0 at its end (regula falsi; Phi^max grows with z), searched in [-reach, reach]
     (no limit below ``reach``: the limit is ``reach``). Where no z in that range keeps the row
     (the state is outside the invariant set), and in continuous time (``dt`` None) for rows
     with Phi_rest >= 0, the limit is the rest braking's own z_1 (Phi_rest stays), less
@@ -131,24 +131,47 @@ def rest_pseudo_input_limit(
     if dt is None:
         return np.where(phi >= 0, recovery, np.inf)
 
-    def keeps(z):
+    def excess(z):
+        """Phi^max over the step under z: the largest h in it, or Phi_rest at its end."""
         if held:
             peak, h1, dh1, _ = _arc_peak(h, dh, ddh + (0.5 * dt) * z, 0.0 * z, dt)
             ddh1 = ddh + dt * z
         else:
             peak, h1, dh1, ddh1 = _arc_peak(h, dh, ddh, z, dt)
         after = rest_invariance_function(np.stack((h1, dh1, ddh1), axis=1), jerk)
-        return np.maximum(peak, after) <= 0
+        return np.maximum(peak, after)
 
-    lo, hi = -reach.copy(), reach.copy()
-    free = keeps(hi)
-    stuck = ~keeps(lo)
-    for _ in range(64):
-        mid = 0.5 * (lo + hi)
-        ok = keeps(mid)
-        lo = np.where(ok, mid, lo)
-        hi = np.where(ok, hi, mid)
-    return np.where(free, reach, np.where(stuck, recovery, lo))
+    at_top, at_bottom = excess(reach), excess(-reach)
+    free, stuck = at_top <= 0, at_bottom > 0
+    limit = np.where(free, reach, recovery)
+    search = np.flatnonzero(~free & ~stuck)
+    if search.size:
+        # Regula falsi (Illinois) on the bracket Phi^max(lo) <= 0 < Phi^max(hi): lo stays
+        # on the safe side; Phi^max grows with z.
+        h, dh, ddh, jerk = h[search], dh[search], ddh[search], jerk[search]
+        lo, hi = -reach[search], reach[search].copy()
+        f_lo, f_hi = at_bottom[search], at_top[search]
+        side = np.zeros(search.size)
+        halve = np.zeros(search.size, dtype=bool)  # bisect where the last step shrank < 1/2
+        for _ in range(100):
+            width = hi - lo
+            if (width <= 1e-12 * reach[search]).all():
+                break
+            with np.errstate(divide="ignore", invalid="ignore"):
+                mid = hi - f_hi * width / (f_hi - f_lo)
+            usable = np.isfinite(mid) & (mid > lo) & (mid < hi) & ~halve
+            mid = np.where(usable, mid, lo + 0.5 * width)
+            f_mid = excess(mid)
+            safe = f_mid <= 0
+            lo, f_lo = np.where(safe, mid, lo), np.where(safe, f_mid, f_lo)
+            hi, f_hi = np.where(safe, hi, mid), np.where(safe, f_hi, f_mid)
+            # Illinois: halve the value of the end that stayed twice in a row.
+            f_hi = np.where(safe & (side > 0), 0.5 * f_hi, f_hi)
+            f_lo = np.where(~safe & (side < 0), 0.5 * f_lo, f_lo)
+            side = np.where(safe, 1.0, -1.0)
+            halve = (hi - lo) > 0.5 * width
+        limit[search] = lo
+    return limit
 
 
 class AugmentedInvarianceControl:
@@ -276,7 +299,9 @@ class AugmentedInvarianceControl:
         jerk = -gamma[index]
         chain = rows.derivatives[index, :3]
         a, b = rows.a[index], rows.b[index]
-        reach = 1e3 * jerk + 2.0 * np.abs(a @ u_a_nominal + b)
+        # The search range caps the limit: a row is never held below it, and z beyond it is
+        # only needed where the nominal rate itself goes there.
+        reach = 4.0 * jerk + 2.0 * np.abs(a @ u_a_nominal + b)
         dt = self.dt if self.sampled else None
         limit = rest_pseudo_input_limit(chain, jerk, dt, reach, self.held)
         derivatives = rows.derivatives.copy()

@@ -157,6 +157,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 input_dim,
                 sampling_time=base.control_period,
                 sampled=self.sampled,
+                held=True,  # the env holds u over the step (zero-order hold)
                 **settings,
             )
         else:
