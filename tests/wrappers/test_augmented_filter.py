@@ -20,10 +20,10 @@ TOLERANCE = 1e-6
 )
 def test_seek_policy_does_not_enter_an_obstacle_unannounced(seed):
     """SafePointMass-v0 behind augmented control, the ``seek`` policy (full action along
-    the input row of the constraint nearest to violation). With the ramp prediction an
-    obstacle was entered by 10.9 mm at step 1992 of seed 2 on a step reported feasible
-    (path "analytic"): the env holds the ramp's mean, which moves h by T^3/12 a u_a more
-    than predicted. Predicting the hold (held=True) keeps every feasible step inside."""
+    the input row of the constraint nearest to violation). With (3.10)'s braking the walls'
+    opposite faces bounced the mass until it passed an obstacle at 7 m/s and entered it by
+    10.9 mm (seed 2, step 1992; 47.9 mm at seed 3) on steps reported feasible (path
+    "analytic"). With the rest braking it stays at the wall it seeks: nothing is entered."""
     env = SafetyFilter(
         gym.make("safe_envs/SafePointMass-v0"), method="augmented", record_time=False
     )
