@@ -155,7 +155,7 @@ def rest_pseudo_input_limit(
         halve = np.zeros(search.size, dtype=bool)  # bisect where the last step shrank < 1/2
         for _ in range(100):
             width = hi - lo
-            if (width <= 1e-12 * reach[search]).all():
+            if (width <= 1e-9 * reach[search]).all():  # h then within T^3/6 of that
                 break
             with np.errstate(divide="ignore", invalid="ignore"):
                 mid = hi - f_hi * width / (f_hi - f_lo)
