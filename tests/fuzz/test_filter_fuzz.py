@@ -396,20 +396,28 @@ def test_shared_filter_output_satisfies_the_conditions_of_feasible_agents(proble
     held = [text for i, text in held if report.feasible[rows.agents[i][rows.agents[i] >= 0]].all()]
     assert not held, "rows of feasible agents violated: " + "; ".join(held)
     if problem.options["sharing"] == "distributed":
-        # Each feasible agent meets its own share (5.4) of every condition it is active in,
-        # the limits z_i <= z^*_i of sampled-time CBF rows included.
-        sampled = problem.options.get("sampling_time") is not None
-        decided = shared_safety(
-            problem, "decision", report.active if sampled else None, report.limits
+        check_shares(problem, u, report)
+
+
+def check_shares(problem: SharedProblem, u, report):
+    """Distributed sharing: each feasible agent meets its own share (5.4) of every condition
+    it is active in, the limits z_i <= z^*_i of sampled-time CBF rows included. Agents of
+    an emergency community that Algorithm 2 left trapped and that took the joint projection
+    (5.1) over its members (``report.joint``, the joint fallback of docs/control-notes.md)
+    are held to the stacked rows instead, which the caller checks for every feasible agent."""
+    if report.joint is not None and report.joint.any():
+        event("joint fallback")
+    joint = np.zeros(problem.rows.n_agents, bool) if report.joint is None else report.joint
+    sampled = problem.options.get("sampling_time") is not None
+    decided = shared_safety(problem, "decision", report.active if sampled else None, report.limits)
+    shares = distributed_conditions(problem, decided, report.communities, known=u)
+    m = problem.rows.input_dim
+    for j in np.flatnonzero(report.feasible & ~joint):
+        mine = agent_block(shares, j, m)
+        bad = mine.violated(u[j], problem.tolerance)
+        assert bad.size == 0, f"agent {j} breaks its share: " + mine.describe(
+            u[j], problem.tolerance, bad
         )
-        shares = distributed_conditions(problem, decided, report.communities, known=u)
-        m = problem.rows.input_dim
-        for j in np.flatnonzero(report.feasible):
-            mine = agent_block(shares, j, m)
-            bad = mine.violated(u[j], problem.tolerance)
-            assert bad.size == 0, f"agent {j} breaks its share: " + mine.describe(
-                u[j], problem.tolerance, bad
-            )
 
 
 @budget(default=50, long=4_000)

@@ -371,3 +371,113 @@ def test_slack_fallback_of_many_robust_rows_returns():
     result = projector.project(data["u_nominal"], data["G"], data["g"], data["C"])
     assert np.isfinite(result.u).all() and projector.within_bounds(result.u)
     assert not result.feasible and result.fallback == "slack"
+
+
+# ---------------------------------------------------------------------------------------------
+# Found by the long run with --hypothesis-seed=987654 (issue 18, item 8). Each case is the
+# shrunk example of a property, rebuilt and passed to the property's own body, so the case
+# checks what the fuzz test checks.
+
+
+def _check_property(test, problem) -> None:
+    """Run the body of the hypothesis test ``test`` on ``problem`` (once, no shrinking)."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    once = settings(max_examples=1, database=None, deadline=None, phases=["generate"])
+    once(given(st.just(problem))(test.hypothesis.inner_test))()
+
+
+def _shared_problem(summary, derivatives, a, agents, groups, u_nominal, options, **extra):
+    from fuzz_strategies import SharedProblem
+
+    n = len(derivatives)
+    rows = AgentRows(
+        np.array(derivatives),
+        np.array(a),
+        np.array(agents),
+        np.array(extra.get("b", [0.0] * n)),
+        np.full(n, summary["degree"]),
+        options["n_agents"],
+        groups=groups,
+    )
+    priorities = extra.get("priorities")
+    communities = extra.get("communities")
+    return SharedProblem(
+        rows,
+        np.array(u_nominal),
+        options,
+        None if priorities is None else np.array(priorities),
+        None if communities is None else np.array(communities),
+        summary,
+    )
+
+
+def test_joint_fallback_agents_are_held_to_the_stacked_rows():
+    """Distributed sampled-time CBF with an input limit: Algorithm 2 leaves agent 0 trapped
+    after its 5 rounds, and the joint fallback gives all four agents the inputs of one
+    projection (5.1) over them. Those satisfy every stacked row, but not the shares (5.4):
+    agent 3 misses its share of the pair row (1, 3) by 0.57. The property held joint agents
+    to their shares; it now holds them to the stacked rows (the fallback's documented
+    promise, docs/control-notes.md), and every other feasible agent to its shares."""
+    import test_filter_fuzz as fuzz
+
+    prop = fuzz.test_shared_filter_output_satisfies_the_conditions_of_feasible_agents
+
+    problem = _shared_problem(
+        {"degree": 1, "sampled": True, "method": "cbf"},
+        [
+            [-2.5163416793842672, 0.0],
+            [-1.268455356566454, 0.0],
+            [-1.6114556564107398, 0.0],
+            [0.021228827519551352, 0.0],
+            [0.007828735665414754, 0.0],
+            [0.0, 0.0],
+            [0.14664120568914651, 0.0],
+            [-2.1326549475112375, 0.0],
+        ],
+        [
+            [[0.9214619503181547, 0.3884686269389881], [-0.9214619503181547, -0.3884686269389881]],
+            [[0.9490322628420482, -0.3151789397864356], [-0.9490322628420482, 0.3151789397864356]],
+            [[0.7390804225884837, 0.6736171976326232], [-0.7390804225884837, -0.6736171976326232]],
+            [
+                [0.9844080736005557, 0.17589981418421952],
+                [-0.9844080736005557, -0.17589981418421952],
+            ],
+            [[-0.4105223078162208, -0.9118505550720709], [0.4105223078162208, 0.9118505550720709]],
+            [[-0.9898259241587134, -0.1422836598606777], [0.9898259241587134, 0.1422836598606777]],
+            [[-0.9997933131601503, 0.020330542546857153], [0.0, 0.0]],
+            [[0.03494267802192542, -0.9993893181601732], [0.0, 0.0]],
+        ],
+        [[0, 1], [2, 3], [0, 2], [0, 3], [1, 3], [1, 2], [0, -1], [3, -1]],
+        ["agents"] * 6 + ["walls"] * 2,
+        [
+            [-0.2400796312408571, 0.8199322025303787],
+            [-0.9210233248437808, -0.3586866956974859],
+            [0.505767309501882, -0.23369467756864473],
+            [2.777022891290243, 1.3413720694598725],
+        ],
+        {
+            "n_agents": 4,
+            "input_dim": 2,
+            "method": "cbf",
+            "sharing": "distributed",
+            "gamma": -0.3228072479317071,
+            "mu": 16.95849109057904,
+            "zeta_a": 0.5337630074914751,
+            "zeta_b": 1.5469237122184596,
+            "trap_handling": True,
+            "solver": "daqp",
+            "analytic": False,
+            "sampling_time": 0.0021334171154403494,
+            "input_limit": 0.8029004854387909,
+        },
+    )
+    u, report = problem.run()
+    assert report.feasible.all() and report.joint.all()
+    assert report.trapped_before[0] and not report.trapped.any()
+    # The joint inputs break agent 3's share: the exemption is needed, not a formality.
+    decided = fuzz.shared_safety(problem, "decision", report.active, report.limits)
+    shares = fuzz.distributed_conditions(problem, decided, report.communities, known=u)
+    assert fuzz.agent_block(shares, 3, 2).violated(u[3], problem.tolerance).size == 1
+    _check_property(prop, problem)
