@@ -339,10 +339,28 @@ class Projector:
         nominal input of 1e8 leaves quadprog 3e-9 past a bound of 957). The conditions are
         checked on the clipped point.
         """
+        # The backends' tolerances are absolute (DAQP: 1e-11): with right-hand sides of
+        # ~1e23 (a CBF row of input gain ~1e-10 just inside at speed) rounding alone breaks
+        # them and both report "infeasible". The projection is invariant under u = s v
+        # (cost s^2 ||W^-1 (v - u_nominal / s)||^2), so such problems are solved in v with
+        # s a power of two (exact division) that brings the rows' right-hand sides to ~1.
+        scale = _rhs_scale(gs)
         try:
-            x, status = solve_dense_qp(
-                self.hessian, -self.hessian @ u_nominal, Gs, gs, self.lower, self.upper, solver
-            )
+            if scale == 1.0:
+                x, status = solve_dense_qp(
+                    self.hessian, -self.hessian @ u_nominal, Gs, gs, self.lower, self.upper, solver
+                )
+            else:
+                x, status = solve_dense_qp(
+                    self.hessian,
+                    -self.hessian @ (u_nominal / scale),
+                    Gs,
+                    gs / scale,
+                    None if self.lower is None else self.lower / scale,
+                    None if self.upper is None else self.upper / scale,
+                    solver,
+                )
+                x = None if x is None else np.asarray(x, dtype=float) * scale
             u = None if x is None else _point(x, self.m)
         except Exception as err:  # a failing backend must not end the control loop
             return None, _backend_error(err)
@@ -513,6 +531,18 @@ class Projector:
                 break
             working |= new
         return u, "; ".join(dict.fromkeys(notes))
+
+
+#: right-hand sides (of rows of unit norm) above this are solved scaled (:meth:`Projector._qp`)
+_SCALED_RHS = 1e8
+
+
+def _rhs_scale(g: np.ndarray) -> float:
+    """1, or the power of two nearest max |g| where that exceeds :data:`_SCALED_RHS`."""
+    largest = float(np.abs(g).max()) if g.shape[0] else 0.0
+    if not largest > _SCALED_RHS or not math.isfinite(largest):
+        return 1.0
+    return math.ldexp(1.0, math.frexp(largest)[1])
 
 
 def _last_resort(rows: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, str]:

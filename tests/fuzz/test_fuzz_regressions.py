@@ -481,3 +481,62 @@ def test_joint_fallback_agents_are_held_to_the_stacked_rows():
     shares = fuzz.distributed_conditions(problem, decided, report.communities, known=u)
     assert fuzz.agent_block(shares, 3, 2).violated(u[3], problem.tolerance).size == 1
     _check_property(prop, problem)
+
+
+def test_cbf_row_needing_huge_inputs_is_solved_scaled():
+    """A generic point 2.5e-11 inside a plane and approaching it at 1244 (continuous-time CBF,
+    r = 2): the input gain of (3.72), kappa a, is ~5e-10 and the condition needs
+    |a u| ~ 1e23. Both backends reported "infeasible" (DAQP's absolute tolerance 1e-11 at
+    right-hand sides of 1e23; quadprog's point missed the one-sided bounds by rounding), the
+    least-squares input broke the condition, though every input within 2e22 of
+    (3.7e23, 2e22, 2e22) satisfies it (HiGHS; found with FUZZ_MAX_EXAMPLES=12000 at
+    --hypothesis-seed=987654). The QP is now solved for v = u / s, s a power of two."""
+    import test_filter_fuzz as fuzz
+    from fuzz_strategies import FilterProblem
+
+    from safe_envs.control import BoundednessCondition, ConstraintRows, LyapunovRate
+
+    rows = ConstraintRows(
+        np.array(
+            [
+                [-2.5424107263916085e-11, 1244.0044705144132],
+                [-1.0673814996636577, 57.13838798975591],
+            ]
+        ),
+        np.array(
+            [
+                [-0.9078297866693905, 1.2218922646709587, -4.515326686136845],
+                [-0.14374461726088847, 0.5467532810784225, -0.5715243572751632],
+            ]
+        ),
+        np.array([0.0, -12235.354170909182]),
+        np.array([2, 2]),
+    )
+    options = {
+        "input_dim": 3,
+        "method": "cbf",
+        "gamma": [-0.23596621672706306, -10.277162986056998],
+        "mu": 8.741149231878376,
+        "zeta_a": 1.7012581665586313,
+        "zeta_b": 3.425391510598943,
+        "weights": np.array(
+            [
+                [-1.0685255518015215, -0.5498956383146939, -0.1022292978745931],
+                [0.3164550818502229, -1.3233381898321184, 1.346735794023089],
+                [-0.22883142347129334, 0.7376628726245954, 2.339783560875767],
+            ]
+        ),
+        "input_lower": np.array([0.7242869285499118, 1.379727680877699, -1.1632056638448327]),
+        "solver": "daqp",
+        "analytic": False,
+        "boundedness": BoundednessCondition(v_max=1.543832077532855, alpha=0.4740481444962123),
+    }
+    lyapunov = LyapunovRate(
+        1.9580950026408062,
+        np.array([-0.3139228145364278, 1.4580206835369587, 1.9602583164499647]),
+        1.801634869866125,
+    )
+    problem = FilterProblem(rows, np.zeros(3), options, lyapunov, {"sampled": False})
+    u, report = problem.run()
+    assert report.feasible and report.path == "qp", report.solver_status
+    fuzz.check_conditions(problem, u, report)
