@@ -802,7 +802,13 @@ class _StepState:
         return certificate.trapped, certificate.rows[certificate.rows < G.shape[0]]
 
     def _centralized(self, conditions: _Conditions) -> _Solution:
-        """One projection over the stacked inputs (5.1)-(5.2), solved per group of agents."""
+        """One projection over the stacked inputs (5.1)-(5.2), solved per group of agents.
+
+        Each round adds the conditions the last solution violates (at least one, or it is
+        the solution), so every condition is in after as many rounds as there are; one more
+        confirms it. A bound of n + 1 rounds cut chains of conditions that each become
+        violated only once the one before holds (measured: 3 rounds for one agent).
+        """
         control, n, m = self.control, self.control.n, self.control.m
         blocks, agents, g = conditions.blocks, conditions.agents, conditions.g
         safe = np.where(agents >= 0, agents, 0)
@@ -811,7 +817,8 @@ class _StepState:
         result.conditions = np.bincount(agents[used], minlength=n).astype(np.int64)
         first = agents[np.arange(agents.shape[0]), np.argmax(used, axis=1)]
         work = np.zeros(g.shape[0], dtype=bool)
-        for _ in range(n + 1):
+        rounds = g.shape[0] + 1
+        for _ in range(rounds):
             excess = np.einsum("qkm,qkm->q", blocks, result.u[safe]) - g
             scale = np.einsum("qkm,qkm->q", np.abs(blocks), np.abs(result.u[safe]))
             new = (excess > control.tolerance * (1.0 + np.abs(g) + scale)) & ~work
@@ -856,7 +863,7 @@ class _StepState:
             bad = excess > control.tolerance * (1.0 + np.abs(g) + scale)
             left = np.zeros(n, dtype=bool)
             left[agents[bad][used[bad]]] = True
-            _flag(result, left, f"conditions still violated after {n + 1} rounds")
+            _flag(result, left, f"conditions still violated after {rounds} rounds")
         return result
 
 

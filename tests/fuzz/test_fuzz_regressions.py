@@ -540,3 +540,27 @@ def test_cbf_row_needing_huge_inputs_is_solved_scaled():
     u, report = problem.run()
     assert report.feasible and report.path == "qp", report.solver_status
     fuzz.check_conditions(problem, u, report)
+
+
+def test_centralized_sharing_adds_conditions_until_none_is_violated():
+    """Centralized sharing solves a relaxation and adds the conditions its solution violates.
+    It stopped after n + 1 rounds and reported the agents infeasible, without a fallback,
+    when a chain of conditions became violated one per round (the review's seed-987654 run:
+    centralized CBF with an input limit reported infeasible where HiGHS finds a ball of
+    radius 0.96). Here one agent: u_x >= 1, then u_y >= u_x - 0.5, then u_z >= u_y - 0.25
+    (invariance rows on the bound, z_c = 0), three rounds; the projection is (1, 0.5, 0.25)."""
+    a = np.zeros((3, 2, 3))
+    a[0, 0], a[1, 0], a[2, 0] = [-1.0, 0.0, 0.0], [1.0, -1.0, 0.0], [0.0, 1.0, -1.0]
+    rows = AgentRows(
+        np.zeros((3, 1)),
+        a,
+        np.array([[0, -1]] * 3),
+        np.array([1.0, -0.5, -0.25]),
+        np.ones(3, dtype=np.int64),
+        1,
+        groups=["walls"] * 3,
+    )
+    control = SharedCorrectiveControl(1, 3, sharing="centralized")
+    u, report = control.filter(np.zeros((1, 3)), rows)
+    assert report.feasible.all() and report.fallback == [None], report.solver_status
+    np.testing.assert_allclose(u, [[1.0, 0.5, 0.25]], atol=1e-12)
