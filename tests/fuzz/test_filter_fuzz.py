@@ -474,7 +474,13 @@ def test_shared_filter_admissible_nominal_passes_and_output_is_idempotent(proble
     limit = problem.options.get("input_limit")
     control = problem.control()
     u, report = problem.run(control)
-    if report.feasible.all() and problem.options["sharing"] != "independent":
+    # Inputs of the joint fallback (one projection (5.1) over an emergency community) meet
+    # the stacked rows, not the shares (5.4): a second distributed pass corrects the agents
+    # whose shares they break, as it would any nominal input (Theorem 5.1 is sufficient only).
+    joint = report.joint is not None and report.joint.any()
+    if joint:
+        event("joint fallback: no second pass")
+    if report.feasible.all() and problem.options["sharing"] != "independent" and not joint:
         again, second = problem.run(control, u_nominal=u, communities=report.communities)
         assert second.feasible.all()
         assert_same_input(again.reshape(-1), u.reshape(-1), problem.tolerance)

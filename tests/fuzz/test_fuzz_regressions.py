@@ -564,3 +564,91 @@ def test_centralized_sharing_adds_conditions_until_none_is_violated():
     u, report = control.filter(np.zeros((1, 3)), rows)
     assert report.feasible.all() and report.fallback == [None], report.solver_status
     np.testing.assert_allclose(u, [[1.0, 0.5, 0.25]], atol=1e-12)
+
+
+WALL_AGENTS = [[0, -1], [0, -1], [1, -1], [2, -1], [1, -1], [1, -1]]
+
+
+def test_second_pass_after_the_joint_fallback_is_not_required_to_return_it():
+    """Distributed sampled-time invariance control with an input limit: agent 1 is trapped,
+    Algorithm 2 leaves it so, and the joint fallback gives all four agents one projection
+    (5.1). Filtered again (its output as the nominal, same communities), the distributed
+    pass finds agent 3's input breaking its share (5.4) and moves it from (-31.1, 31.1) to
+    (-28.5, 31.1), both passes feasible: property 5 held for outputs of the distributed rule
+    only. It is now checked where no agent took the joint fallback (found by a search of
+    the seed-987654 kind of failure, the review's item 8 (d))."""
+    import test_filter_fuzz as fuzz
+
+    problem = _shared_problem(
+        {"degree": 1, "sampled": True, "method": "invariance"},
+        [
+            [-0.5666389128761923, 0.0],
+            [-0.8253417670949933, 0.0],
+            [0.0, 0.0],
+            [4.982037760115077e-07, 0.0],
+            [-2.4071202808784165e-09, 0.0],
+            [-1.0673814996636586, 0.0],
+            [-4.124631094484246, 0.0],
+            [-9.568312233233693, 0.0],
+            [-2.448620177875806, 0.0],
+            [-3.352388347848832, 0.0],
+            [-8.590995982786515, 0.0],
+            [-3.7579857469887187e-10, 0.0],
+        ],
+        [
+            [[0.908325244973683, 0.4182645685968376], [-0.908325244973683, -0.4182645685968376]],
+            [[-0.8013645021049565, 0.598176340861184], [0.8013645021049565, -0.598176340861184]],
+            [[0.7374330451376365, 0.6754202424705914], [-0.7374330451376365, -0.6754202424705914]],
+            [
+                [-0.9769996613468376, 0.21324085379721433],
+                [0.9769996613468376, -0.21324085379721433],
+            ],
+            [[0.6188958029305959, 0.7854730963660648], [-0.6188958029305959, -0.7854730963660648]],
+            [
+                [0.9529053422031512, 0.30326788290337525],
+                [-0.9529053422031512, -0.30326788290337525],
+            ],
+            [[-0.884145910262821, 0.46721088318395143], [0.0, 0.0]],
+            [[0.12544684194507735, -0.9921003426297195], [0.0, 0.0]],
+            [[0.2130883639800423, -0.9770329314492472], [0.0, 0.0]],
+            [[-0.2824157221219969, 0.9592921139560728], [0.0, 0.0]],
+            [[-0.9809116576105658, -0.19445390189886205], [0.0, 0.0]],
+            [[0.7645480314343287, -0.6445667596377372], [0.0, 0.0]],
+        ],
+        [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3], *WALL_AGENTS],
+        ["agents"] * 6 + ["walls"] * 6,
+        [
+            [-4.454133120083229, 656.4749350763358],
+            [-1288.3614637495543, 395.1220601820082],
+            [429.86369482223, 696.0427239628685],
+            [-1184.1179667571892, -661.702572039035],
+        ],
+        {
+            "n_agents": 4,
+            "input_dim": 2,
+            "method": "invariance",
+            "sharing": "distributed",
+            "gamma": -6.065967660121742,
+            "mu": 1.0321282770791997,
+            "zeta_a": 0.6070689229520895,
+            "zeta_b": 363.9966678769466,
+            "trap_handling": True,
+            "solver": "daqp",
+            "analytic": False,
+            "sampling_time": 0.002846526210270598,
+            "input_limit": 31.099154272476138,
+        },
+        priorities=[0.9317519014656098, 8.343177061768637, 7.892273244137965, 2.4697574856302267],
+    )
+    control = problem.control()
+    u, report = problem.run(control)
+    assert report.feasible.all() and report.joint.all() and report.trapped_before[1]
+    again, second = problem.run(control, u_nominal=u, communities=report.communities)
+    assert second.feasible.all() and not second.joint.any()
+    assert not np.allclose(again[3], u[3])  # the distributed rule corrects agent 3's share
+    _check_property(
+        fuzz.test_shared_filter_output_satisfies_the_conditions_of_feasible_agents, problem
+    )
+    _check_property(
+        fuzz.test_shared_filter_admissible_nominal_passes_and_output_is_idempotent, problem
+    )
