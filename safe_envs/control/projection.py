@@ -327,11 +327,29 @@ class Projector:
                     return Projection(u, "qp", True, solver, status, nominal_violated=violated)
                 status = f"{status}; rejected: {reason}"
             notes.append(status if solver == self.solver else f"{solver}: {status}")
+        # The backends' tolerances are absolute (DAQP: 1e-11). Where a condition keeps u
+        # further than 1e8 from the origin (a CBF row of input gain ~5e-10 just inside at
+        # speed needed |u| ~ 1e23) rounding alone breaks them and both said "infeasible".
+        # The projection is invariant under u = s v (cost s^2 ||W^-1 (v - u_nominal/s)||^2),
+        # so it is solved once more in v, s the power of two nearest that distance (exact
+        # division). Only after both failed: solved problems stay as they were.
+        scale = _distance_scale(gs)
+        if scale != 1.0:
+            u, status = self._qp(u_nominal, Gs, gs, self.solver, scale)
+            if u is not None:
+                reason = self._rejection(G, g, u)
+                if reason is None:
+                    status = "; ".join((*notes, f"scaled by {scale:.0e}: {status}"))
+                    return Projection(u, "qp", True, self.solver, status, nominal_violated=violated)
+                status = f"{status}; rejected: {reason}"
+            notes.append(f"scaled by {scale:.0e}: {status}")
         result = self._fallback(u_nominal, G, g, "; ".join(notes))
         result.nominal_violated = violated
         return result
 
-    def _qp(self, u_nominal, Gs, gs, solver: str) -> tuple[np.ndarray | None, str]:
+    def _qp(
+        self, u_nominal, Gs, gs, solver: str, scale: float = 1.0
+    ) -> tuple[np.ndarray | None, str]:
         """One backend's point for the projection (None: it gave none), snapped to the bounds.
 
         A point within rounding of a bound (``tolerance`` relative to the bound) is clipped
@@ -339,18 +357,12 @@ class Projector:
         nominal input of 1e8 leaves quadprog 3e-9 past a bound of 957). The conditions are
         checked on the clipped point.
         """
-        # The backends' tolerances are absolute (DAQP: 1e-11): with right-hand sides of
-        # ~1e23 (a CBF row of input gain ~1e-10 just inside at speed) rounding alone breaks
-        # them and both report "infeasible". The projection is invariant under u = s v
-        # (cost s^2 ||W^-1 (v - u_nominal / s)||^2), so such problems are solved in v with
-        # s a power of two (exact division) that brings the rows' right-hand sides to ~1.
-        scale = _rhs_scale(gs)
         try:
             if scale == 1.0:
                 x, status = solve_dense_qp(
                     self.hessian, -self.hessian @ u_nominal, Gs, gs, self.lower, self.upper, solver
                 )
-            else:
+            else:  # u = scale v (see _project_linear)
                 x, status = solve_dense_qp(
                     self.hessian,
                     -self.hessian @ (u_nominal / scale),
@@ -533,14 +545,16 @@ class Projector:
         return u, "; ".join(dict.fromkeys(notes))
 
 
-#: right-hand sides (of rows of unit norm) above this are solved scaled (:meth:`Projector._qp`)
-_SCALED_RHS = 1e8
+#: conditions (rows of unit norm) that keep u further than this from the origin get a scaled
+#: second attempt (:meth:`Projector._project_linear`)
+_SCALED_DISTANCE = 1e8
 
 
-def _rhs_scale(g: np.ndarray) -> float:
-    """1, or the power of two nearest max |g| where that exceeds :data:`_SCALED_RHS`."""
-    largest = float(np.abs(g).max()) if g.shape[0] else 0.0
-    if not largest > _SCALED_RHS or not math.isfinite(largest):
+def _distance_scale(g: np.ndarray) -> float:
+    """1, or the power of two nearest the largest distance -g_i > :data:`_SCALED_DISTANCE` by
+    which a condition G_i u <= g_i (unit rows) keeps u from the origin."""
+    largest = -float(g.min()) if g.shape[0] else 0.0
+    if not largest > _SCALED_DISTANCE or not math.isfinite(largest):
         return 1.0
     return math.ldexp(1.0, math.frexp(largest)[1])
 

@@ -490,7 +490,8 @@ def test_cbf_row_needing_huge_inputs_is_solved_scaled():
     right-hand sides of 1e23; quadprog's point missed the one-sided bounds by rounding), the
     least-squares input broke the condition, though every input within 2e22 of
     (3.7e23, 2e22, 2e22) satisfies it (HiGHS; found with FUZZ_MAX_EXAMPLES=12000 at
-    --hypothesis-seed=987654). The QP is now solved for v = u / s, s a power of two."""
+    --hypothesis-seed=987654). After both backends fail, the QP is now solved once more for
+    v = u / s, s a power of two near the distance the condition keeps u from the origin."""
     import test_filter_fuzz as fuzz
     from fuzz_strategies import FilterProblem
 
