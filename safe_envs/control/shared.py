@@ -589,8 +589,10 @@ class _StepState:
         outsider's conditions, and each round re-solves the members only.
         """
         # Algorithm 1 solves several times per step: later solves start from the
-        # communities an earlier one assigned.
+        # communities an earlier one assigned. ``joint`` describes the solution returned
+        # (the last solve's), not an earlier solve's.
         start = self.communities
+        self.joint = np.zeros(self.control.n, dtype=bool)
         first = self._distributed(conditions, start, detect_traps=True)
         if not first.trapped.any():
             return first

@@ -348,3 +348,46 @@ def test_a_nominal_input_beyond_the_limit_is_clipped_not_moved_onto_its_conditio
     u, report = control.filter(u_no, rows)
     assert report.active[0]
     np.testing.assert_allclose(u[0], [-5.0, 0.0])
+
+
+def test_joint_flag_describes_the_last_solve(monkeypatch):
+    """Algorithm 1 and the sampled-time CBF limits solve several times per step; the report's
+    ``joint`` must name the agents whose inputs came from the joint projection in the solve
+    whose inputs are returned. It accumulated over the solves, so a later solve that freed
+    every agent (distributed inputs) still reported them joint (and the fuzz properties,
+    which hold joint agents to the stacked rows instead of their shares, skipped them)."""
+    import functools
+
+    import safe_envs.control.shared as shared
+    from safe_envs.control.traps import assign_communities
+
+    rows, u_no = fig_5_3_rows()
+    communities = np.array([0, 1, 2, 3])
+    monkeypatch.setattr(
+        shared, "assign_communities", functools.partial(assign_communities, max_rounds=0)
+    )
+    control = SharedCorrectiveControl(4, 2, gamma=-20.0, hold_communities=False)
+    phi = shared.invariance_function(
+        rows.derivatives, rows.relative_degree, np.full(rows.count, -20.0)
+    )
+    state = shared._StepState(control, u_no, rows, np.ones(4), communities, communities, phi)
+    active = phi >= 0
+    z_c = shared.corrective_pseudo_input(
+        phi[active],
+        rows.derivatives[active],
+        rows.relative_degree[active],
+        np.full(active.sum(), -20.0),
+    )
+    trapping = shared._Conditions(
+        rows.a[active], rows.agents[active], z_c - rows.b[active], np.flatnonzero(active)
+    )
+    state.solve(trapping)
+    assert state.joint.all()  # Algorithm 2 cut at zero rounds: the joint fallback
+    free = shared._Conditions(
+        np.zeros((0, 2, 2)),
+        np.zeros((0, 2), dtype=np.int64),
+        np.zeros(0),
+        np.zeros(0, dtype=np.int64),
+    )
+    solution = state.solve(free)
+    assert solution.feasible.all() and not state.joint.any()
