@@ -315,34 +315,31 @@ class Projector:
         norms = np.sqrt(np.einsum("ij,ij->i", G, G))
         scale = 1.0 / np.where(norms > 0, norms, 1.0)
         Gs, gs = G * scale[:, None], g * scale
-        notes = []
-        for solver in (self.solver, self.second_opinion):
-            if solver is None:
-                break
-            u, status = self._qp(u_nominal, Gs, gs, solver)
-            if u is not None:
-                reason = self._rejection(G, g, u)
-                if reason is None:
-                    status = "; ".join((*notes, status))
-                    return Projection(u, "qp", True, solver, status, nominal_violated=violated)
-                status = f"{status}; rejected: {reason}"
-            notes.append(status if solver == self.solver else f"{solver}: {status}")
         # The backends' tolerances are absolute (DAQP: 1e-11). Where a condition keeps u
         # further than 1e8 from the origin (a CBF row of input gain ~5e-10 just inside at
-        # speed needed |u| ~ 1e23) rounding alone breaks them and both said "infeasible".
-        # The projection is invariant under u = s v (cost s^2 ||W^-1 (v - u_nominal/s)||^2),
-        # so it is solved once more in v, s the power of two nearest that distance (exact
-        # division). Only after both failed: solved problems stay as they were.
-        scale = _distance_scale(gs)
-        if scale != 1.0:
-            u, status = self._qp(u_nominal, Gs, gs, self.solver, scale)
+        # speed needed |u| ~ 1e23) rounding alone breaks them: DAQP said "infeasible", and
+        # quadprog either missed the bounds by rounding or never returned (a condition
+        # u_1 <= -1.3e17, --hypothesis-seed=20261224). The projection is invariant under
+        # u = s v (cost s^2 ||W^-1 (v - u_nominal / s)||^2), so after the first backend fails
+        # it is solved in v, s the power of two nearest that distance (exact division),
+        # before the second opinion is asked. Problems the first backend solves stay as
+        # they were.
+        distance = _distance_scale(gs)
+        attempts = [(self.solver, 1.0)]
+        if distance != 1.0:
+            attempts.append((self.solver, distance))
+        if self.second_opinion is not None:
+            attempts.append((self.second_opinion, 1.0))
+        notes = []
+        for solver, factor in attempts:
+            u, status = self._qp(u_nominal, Gs, gs, solver, factor)
             if u is not None:
                 reason = self._rejection(G, g, u)
                 if reason is None:
-                    status = "; ".join((*notes, f"scaled by {scale:.0e}: {status}"))
-                    return Projection(u, "qp", True, self.solver, status, nominal_violated=violated)
+                    status = "; ".join((*notes, _attempt(solver, factor, self.solver, status)))
+                    return Projection(u, "qp", True, solver, status, nominal_violated=violated)
                 status = f"{status}; rejected: {reason}"
-            notes.append(f"scaled by {scale:.0e}: {status}")
+            notes.append(_attempt(solver, factor, self.solver, status))
         result = self._fallback(u_nominal, G, g, "; ".join(notes))
         result.nominal_violated = violated
         return result
@@ -548,6 +545,13 @@ class Projector:
 #: conditions (rows of unit norm) that keep u further than this from the origin get a scaled
 #: second attempt (:meth:`Projector._project_linear`)
 _SCALED_DISTANCE = 1e8
+
+
+def _attempt(solver: str, scale: float, first: str, status: str) -> str:
+    """A backend's answer in ``solver_status``: named unless it is the first, scaled if so."""
+    if scale != 1.0:
+        status = f"scaled by {scale:.0e}: {status}"
+    return status if solver == first and scale == 1.0 else f"{solver}: {status}"
 
 
 def _distance_scale(g: np.ndarray) -> float:

@@ -653,3 +653,34 @@ def test_second_pass_after_the_joint_fallback_is_not_required_to_return_it():
     _check_property(
         fuzz.test_shared_filter_admissible_nominal_passes_and_output_is_idempotent, problem
     )
+
+
+# The projection the long run at --hypothesis-seed=20261224 stopped in (issue 18): a
+# condition u_1 <= -1.26e17 beside six of moderate size (rows of unit norm, two repeated).
+# DAQP says "infeasible" (its absolute tolerance), and quadprog, the second opinion, never
+# returned (the filter call ran for over 7 minutes, stopped by hand). DAQP on the problem
+# scaled by 2^57 solves it; that attempt now comes before the second opinion.
+FAR_NOMINAL = [-2.0581161154522545, -0.5735725016669088, 1.0722833767961488]
+FAR_G = [
+    [1.0, -0.0, -0.0],
+    [0.5694104320594842, -0.5422914921163348, -0.617812024356981],
+    [-0.6042108607959441, -0.7908138338488451, 0.09768682556780935],
+    [0.5694104320594842, -0.5422914921163348, -0.617812024356981],
+    [-0.6042108607959441, -0.7908138338488451, 0.09768682556780935],
+    [0.0, 0.0, 1.0],
+    [0.855928587530317, -0.5170809569443551, -0.0036792681156144736],
+]
+FAR_G_RHS = [-1.2649357941257603e17, -0.03779377486146873, -0.2215582181673799]
+FAR_G_RHS += [-2.636764752803978, -0.013098118661059062, -0.08538818920744927]
+FAR_G_RHS += [-1.468962219672688]
+
+
+@pytest.mark.timeout(60, method="thread")  # quadprog does not return to Python: no signal
+def test_condition_far_from_the_origin_is_solved_before_the_second_opinion():
+    from safe_envs.control import Projector
+
+    G, g = np.array(FAR_G), np.array(FAR_G_RHS)
+    result = Projector(3, analytic=False).project(np.array(FAR_NOMINAL), G, g)
+    assert result.feasible and result.path == "qp" and result.solver == "daqp"
+    assert "scaled" in result.solver_status
+    assert (G @ result.u - g <= 1e-9 * (1 + np.abs(g) + np.abs(G) @ np.abs(result.u))).all()
