@@ -323,23 +323,38 @@ class Projector:
         norms = np.sqrt(np.einsum("ij,ij->i", G, G))
         scale = 1.0 / np.where(norms > 0, norms, 1.0)
         Gs, gs = G * scale[:, None], g * scale
+        # The backends' tolerances are absolute (DAQP: 1e-11). Where a condition keeps u
+        # further than 1e8 from the origin (a CBF row of input gain ~5e-10 just inside at
+        # speed needed |u| ~ 1e23) rounding alone breaks them: DAQP said "infeasible", and
+        # quadprog either missed the bounds by rounding or never returned (a condition
+        # u_1 <= -1.3e17, --hypothesis-seed=20261224). The projection is invariant under
+        # u = s v (cost s^2 ||W^-1 (v - u_nominal / s)||^2), so after the first backend fails
+        # it is solved in v, s the power of two nearest that distance (exact division),
+        # before the second opinion is asked. Problems the first backend solves stay as
+        # they were.
+        distance = _distance_scale(gs)
+        attempts = [(self.solver, 1.0)]
+        if distance != 1.0:
+            attempts.append((self.solver, distance))
+        if self.second_opinion is not None:
+            attempts.append((self.second_opinion, 1.0))
         notes = []
-        for solver in (self.solver, self.second_opinion):
-            if solver is None:
-                break
-            u, status = self._qp(u_nominal, Gs, gs, solver)
+        for solver, factor in attempts:
+            u, status = self._qp(u_nominal, Gs, gs, solver, factor)
             if u is not None:
                 reason = self._rejection(G, g, u)
                 if reason is None:
-                    status = "; ".join((*notes, status))
+                    status = "; ".join((*notes, _attempt(solver, factor, self.solver, status)))
                     return Projection(u, "qp", True, solver, status, nominal_violated=violated)
                 status = f"{status}; rejected: {reason}"
-            notes.append(status if solver == self.solver else f"{solver}: {status}")
+            notes.append(_attempt(solver, factor, self.solver, status))
         result = self._fallback(u_nominal, G, g, "; ".join(notes))
         result.nominal_violated = violated
         return result
 
-    def _qp(self, u_nominal, Gs, gs, solver: str) -> tuple[np.ndarray | None, str]:
+    def _qp(
+        self, u_nominal, Gs, gs, solver: str, scale: float = 1.0
+    ) -> tuple[np.ndarray | None, str]:
         """One backend's point for the projection (None: it gave none), snapped to the bounds.
 
         A point within rounding of a bound (``tolerance`` relative to the bound) is clipped
@@ -348,9 +363,21 @@ class Projector:
         checked on the clipped point.
         """
         try:
-            x, status = solve_dense_qp(
-                self.hessian, -self.hessian @ u_nominal, Gs, gs, self.lower, self.upper, solver
-            )
+            if scale == 1.0:
+                x, status = solve_dense_qp(
+                    self.hessian, -self.hessian @ u_nominal, Gs, gs, self.lower, self.upper, solver
+                )
+            else:  # u = scale v (see _project_linear)
+                x, status = solve_dense_qp(
+                    self.hessian,
+                    -self.hessian @ (u_nominal / scale),
+                    Gs,
+                    gs / scale,
+                    None if self.lower is None else self.lower / scale,
+                    None if self.upper is None else self.upper / scale,
+                    solver,
+                )
+                x = None if x is None else np.asarray(x, dtype=float) * scale
             u = None if x is None else _point(x, self.m)
         except Exception as err:  # a failing backend must not end the control loop
             return None, _backend_error(err)
@@ -521,6 +548,27 @@ class Projector:
                 break
             working |= new
         return u, "; ".join(dict.fromkeys(notes))
+
+
+#: conditions (rows of unit norm) that keep u further than this from the origin get a scaled
+#: second attempt (:meth:`Projector._project_linear`)
+_SCALED_DISTANCE = 1e8
+
+
+def _attempt(solver: str, scale: float, first: str, status: str) -> str:
+    """A backend's answer in ``solver_status``: named unless it is the first, scaled if so."""
+    if scale != 1.0:
+        status = f"scaled by {scale:.0e}: {status}"
+    return status if solver == first and scale == 1.0 else f"{solver}: {status}"
+
+
+def _distance_scale(g: np.ndarray) -> float:
+    """1, or the power of two nearest the largest distance -g_i > :data:`_SCALED_DISTANCE` by
+    which a condition G_i u <= g_i (unit rows) keeps u from the origin."""
+    largest = -float(g.min()) if g.shape[0] else 0.0
+    if not largest > _SCALED_DISTANCE or not math.isfinite(largest):
+        return 1.0
+    return math.ldexp(1.0, math.frexp(largest)[1])
 
 
 def _last_resort(rows: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, str]:

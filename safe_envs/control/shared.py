@@ -582,8 +582,10 @@ class _StepState:
         outsider's conditions, and each round re-solves the members only.
         """
         # Algorithm 1 solves several times per step: later solves start from the
-        # communities an earlier one assigned.
+        # communities an earlier one assigned. ``joint`` describes the solution returned
+        # (the last solve's), not an earlier solve's.
         start = self.communities
+        self.joint = np.zeros(self.control.n, dtype=bool)
         first = self._distributed(conditions, start, detect_traps=True)
         if not first.trapped.any():
             return first
@@ -811,7 +813,13 @@ class _StepState:
         return certificate.trapped, certificate.rows[certificate.rows < G.shape[0]]
 
     def _centralized(self, conditions: _Conditions) -> _Solution:
-        """One projection over the stacked inputs (5.1)-(5.2), solved per group of agents."""
+        """One projection over the stacked inputs (5.1)-(5.2), solved per group of agents.
+
+        Each round adds the conditions the last solution violates (at least one, or it is
+        the solution), so every condition is in after as many rounds as there are; one more
+        confirms it. A bound of n + 1 rounds cut chains of conditions that each become
+        violated only once the one before holds (measured: 3 rounds for one agent).
+        """
         control, n, m = self.control, self.control.n, self.control.m
         blocks, agents, g = conditions.blocks, conditions.agents, conditions.g
         safe = np.where(agents >= 0, agents, 0)
@@ -820,7 +828,8 @@ class _StepState:
         result.conditions = np.bincount(agents[used], minlength=n).astype(np.int64)
         first = agents[np.arange(agents.shape[0]), np.argmax(used, axis=1)]
         work = np.zeros(g.shape[0], dtype=bool)
-        for _ in range(n + 1):
+        rounds = g.shape[0] + 1
+        for _ in range(rounds):
             excess = np.einsum("qkm,qkm->q", blocks, result.u[safe]) - g
             scale = np.einsum("qkm,qkm->q", np.abs(blocks), np.abs(result.u[safe]))
             new = (excess > control.tolerance * (1.0 + np.abs(g) + scale)) & ~work
@@ -865,7 +874,7 @@ class _StepState:
             bad = excess > control.tolerance * (1.0 + np.abs(g) + scale)
             left = np.zeros(n, dtype=bool)
             left[agents[bad][used[bad]]] = True
-            _flag(result, left, f"conditions still violated after {n + 1} rounds")
+            _flag(result, left, f"conditions still violated after {rounds} rounds")
         return result
 
 

@@ -371,3 +371,316 @@ def test_slack_fallback_of_many_robust_rows_returns():
     result = projector.project(data["u_nominal"], data["G"], data["g"], data["C"])
     assert np.isfinite(result.u).all() and projector.within_bounds(result.u)
     assert not result.feasible and result.fallback == "slack"
+
+
+# ---------------------------------------------------------------------------------------------
+# Found by the long run with --hypothesis-seed=987654 (issue 18, item 8). Each case is the
+# shrunk example of a property, rebuilt and passed to the property's own body, so the case
+# checks what the fuzz test checks.
+
+
+def _check_property(test, problem) -> None:
+    """Run the body of the hypothesis test ``test`` on ``problem`` (once, no shrinking)."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    once = settings(max_examples=1, database=None, deadline=None, phases=["generate"])
+    once(given(st.just(problem))(test.hypothesis.inner_test))()
+
+
+def _shared_problem(summary, derivatives, a, agents, groups, u_nominal, options, **extra):
+    from fuzz_strategies import SharedProblem
+
+    n = len(derivatives)
+    rows = AgentRows(
+        np.array(derivatives),
+        np.array(a),
+        np.array(agents),
+        np.array(extra.get("b", [0.0] * n)),
+        np.full(n, summary["degree"]),
+        options["n_agents"],
+        groups=groups,
+    )
+    priorities = extra.get("priorities")
+    communities = extra.get("communities")
+    return SharedProblem(
+        rows,
+        np.array(u_nominal),
+        options,
+        None if priorities is None else np.array(priorities),
+        None if communities is None else np.array(communities),
+        summary,
+    )
+
+
+def test_joint_fallback_agents_are_held_to_the_stacked_rows():
+    """Distributed sampled-time CBF with an input limit: Algorithm 2 leaves agent 0 trapped
+    after its 5 rounds, and the joint fallback gives all four agents the inputs of one
+    projection (5.1) over them. Those satisfy every stacked row, but not the shares (5.4):
+    agent 3 misses its share of the pair row (1, 3) by 0.57. The property held joint agents
+    to their shares; it now holds them to the stacked rows (the fallback's documented
+    promise, docs/control-notes.md), and every other feasible agent to its shares."""
+    import test_filter_fuzz as fuzz
+
+    prop = fuzz.test_shared_filter_output_satisfies_the_conditions_of_feasible_agents
+
+    problem = _shared_problem(
+        {"degree": 1, "sampled": True, "method": "cbf"},
+        [
+            [-2.5163416793842672, 0.0],
+            [-1.268455356566454, 0.0],
+            [-1.6114556564107398, 0.0],
+            [0.021228827519551352, 0.0],
+            [0.007828735665414754, 0.0],
+            [0.0, 0.0],
+            [0.14664120568914651, 0.0],
+            [-2.1326549475112375, 0.0],
+        ],
+        [
+            [[0.9214619503181547, 0.3884686269389881], [-0.9214619503181547, -0.3884686269389881]],
+            [[0.9490322628420482, -0.3151789397864356], [-0.9490322628420482, 0.3151789397864356]],
+            [[0.7390804225884837, 0.6736171976326232], [-0.7390804225884837, -0.6736171976326232]],
+            [
+                [0.9844080736005557, 0.17589981418421952],
+                [-0.9844080736005557, -0.17589981418421952],
+            ],
+            [[-0.4105223078162208, -0.9118505550720709], [0.4105223078162208, 0.9118505550720709]],
+            [[-0.9898259241587134, -0.1422836598606777], [0.9898259241587134, 0.1422836598606777]],
+            [[-0.9997933131601503, 0.020330542546857153], [0.0, 0.0]],
+            [[0.03494267802192542, -0.9993893181601732], [0.0, 0.0]],
+        ],
+        [[0, 1], [2, 3], [0, 2], [0, 3], [1, 3], [1, 2], [0, -1], [3, -1]],
+        ["agents"] * 6 + ["walls"] * 2,
+        [
+            [-0.2400796312408571, 0.8199322025303787],
+            [-0.9210233248437808, -0.3586866956974859],
+            [0.505767309501882, -0.23369467756864473],
+            [2.777022891290243, 1.3413720694598725],
+        ],
+        {
+            "n_agents": 4,
+            "input_dim": 2,
+            "method": "cbf",
+            "sharing": "distributed",
+            "gamma": -0.3228072479317071,
+            "mu": 16.95849109057904,
+            "zeta_a": 0.5337630074914751,
+            "zeta_b": 1.5469237122184596,
+            "trap_handling": True,
+            "solver": "daqp",
+            "analytic": False,
+            "sampling_time": 0.0021334171154403494,
+            "input_limit": 0.8029004854387909,
+        },
+    )
+    u, report = problem.run()
+    assert report.feasible.all() and report.joint.all()
+    assert report.trapped_before[0] and not report.trapped.any()
+    # The joint inputs break agent 3's share: the exemption is needed, not a formality.
+    decided = fuzz.shared_safety(problem, "decision", report.active, report.limits)
+    shares = fuzz.distributed_conditions(problem, decided, report.communities, known=u)
+    assert fuzz.agent_block(shares, 3, 2).violated(u[3], problem.tolerance).size == 1
+    _check_property(prop, problem)
+
+
+def test_cbf_row_needing_huge_inputs_is_solved_scaled():
+    """A generic point 2.5e-11 inside a plane and approaching it at 1244 (continuous-time CBF,
+    r = 2): the input gain of (3.72), kappa a, is ~5e-10 and the condition needs
+    |a u| ~ 1e23. Both backends reported "infeasible" (DAQP's absolute tolerance 1e-11 at
+    right-hand sides of 1e23; quadprog's point missed the one-sided bounds by rounding), the
+    least-squares input broke the condition, though every input within 2e22 of
+    (3.7e23, 2e22, 2e22) satisfies it (HiGHS; found with FUZZ_MAX_EXAMPLES=12000 at
+    --hypothesis-seed=987654). After both backends fail, the QP is now solved once more for
+    v = u / s, s a power of two near the distance the condition keeps u from the origin."""
+    import test_filter_fuzz as fuzz
+    from fuzz_strategies import FilterProblem
+
+    from safe_envs.control import BoundednessCondition, ConstraintRows, LyapunovRate
+
+    rows = ConstraintRows(
+        np.array(
+            [
+                [-2.5424107263916085e-11, 1244.0044705144132],
+                [-1.0673814996636577, 57.13838798975591],
+            ]
+        ),
+        np.array(
+            [
+                [-0.9078297866693905, 1.2218922646709587, -4.515326686136845],
+                [-0.14374461726088847, 0.5467532810784225, -0.5715243572751632],
+            ]
+        ),
+        np.array([0.0, -12235.354170909182]),
+        np.array([2, 2]),
+    )
+    options = {
+        "input_dim": 3,
+        "method": "cbf",
+        "gamma": [-0.23596621672706306, -10.277162986056998],
+        "mu": 8.741149231878376,
+        "zeta_a": 1.7012581665586313,
+        "zeta_b": 3.425391510598943,
+        "weights": np.array(
+            [
+                [-1.0685255518015215, -0.5498956383146939, -0.1022292978745931],
+                [0.3164550818502229, -1.3233381898321184, 1.346735794023089],
+                [-0.22883142347129334, 0.7376628726245954, 2.339783560875767],
+            ]
+        ),
+        "input_lower": np.array([0.7242869285499118, 1.379727680877699, -1.1632056638448327]),
+        "solver": "daqp",
+        "analytic": False,
+        "boundedness": BoundednessCondition(v_max=1.543832077532855, alpha=0.4740481444962123),
+    }
+    lyapunov = LyapunovRate(
+        1.9580950026408062,
+        np.array([-0.3139228145364278, 1.4580206835369587, 1.9602583164499647]),
+        1.801634869866125,
+    )
+    problem = FilterProblem(rows, np.zeros(3), options, lyapunov, {"sampled": False})
+    u, report = problem.run()
+    assert report.feasible and report.path == "qp", report.solver_status
+    fuzz.check_conditions(problem, u, report)
+
+
+def test_centralized_sharing_adds_conditions_until_none_is_violated():
+    """Centralized sharing solves a relaxation and adds the conditions its solution violates.
+    It stopped after n + 1 rounds and reported the agents infeasible, without a fallback,
+    when a chain of conditions became violated one per round (the review's seed-987654 run:
+    centralized CBF with an input limit reported infeasible where HiGHS finds a ball of
+    radius 0.96). Here one agent: u_x >= 1, then u_y >= u_x - 0.5, then u_z >= u_y - 0.25
+    (invariance rows on the bound, z_c = 0), three rounds; the projection is (1, 0.5, 0.25)."""
+    a = np.zeros((3, 2, 3))
+    a[0, 0], a[1, 0], a[2, 0] = [-1.0, 0.0, 0.0], [1.0, -1.0, 0.0], [0.0, 1.0, -1.0]
+    rows = AgentRows(
+        np.zeros((3, 1)),
+        a,
+        np.array([[0, -1]] * 3),
+        np.array([1.0, -0.5, -0.25]),
+        np.ones(3, dtype=np.int64),
+        1,
+        groups=["walls"] * 3,
+    )
+    control = SharedCorrectiveControl(1, 3, sharing="centralized")
+    u, report = control.filter(np.zeros((1, 3)), rows)
+    assert report.feasible.all() and report.fallback == [None], report.solver_status
+    np.testing.assert_allclose(u, [[1.0, 0.5, 0.25]], atol=1e-12)
+
+
+WALL_AGENTS = [[0, -1], [0, -1], [1, -1], [2, -1], [1, -1], [1, -1]]
+
+
+def test_second_pass_after_the_joint_fallback_is_not_required_to_return_it():
+    """Distributed sampled-time invariance control with an input limit: agent 1 is trapped,
+    Algorithm 2 leaves it so, and the joint fallback gives all four agents one projection
+    (5.1). Filtered again (its output as the nominal, same communities), the distributed
+    pass finds agent 3's input breaking its share (5.4) and moves it from (-31.1, 31.1) to
+    (-28.5, 31.1), both passes feasible: property 5 held for outputs of the distributed rule
+    only. It is now checked where no agent took the joint fallback (found by a search of
+    the seed-987654 kind of failure, the review's item 8 (d))."""
+    import test_filter_fuzz as fuzz
+
+    problem = _shared_problem(
+        {"degree": 1, "sampled": True, "method": "invariance"},
+        [
+            [-0.5666389128761923, 0.0],
+            [-0.8253417670949933, 0.0],
+            [0.0, 0.0],
+            [4.982037760115077e-07, 0.0],
+            [-2.4071202808784165e-09, 0.0],
+            [-1.0673814996636586, 0.0],
+            [-4.124631094484246, 0.0],
+            [-9.568312233233693, 0.0],
+            [-2.448620177875806, 0.0],
+            [-3.352388347848832, 0.0],
+            [-8.590995982786515, 0.0],
+            [-3.7579857469887187e-10, 0.0],
+        ],
+        [
+            [[0.908325244973683, 0.4182645685968376], [-0.908325244973683, -0.4182645685968376]],
+            [[-0.8013645021049565, 0.598176340861184], [0.8013645021049565, -0.598176340861184]],
+            [[0.7374330451376365, 0.6754202424705914], [-0.7374330451376365, -0.6754202424705914]],
+            [
+                [-0.9769996613468376, 0.21324085379721433],
+                [0.9769996613468376, -0.21324085379721433],
+            ],
+            [[0.6188958029305959, 0.7854730963660648], [-0.6188958029305959, -0.7854730963660648]],
+            [
+                [0.9529053422031512, 0.30326788290337525],
+                [-0.9529053422031512, -0.30326788290337525],
+            ],
+            [[-0.884145910262821, 0.46721088318395143], [0.0, 0.0]],
+            [[0.12544684194507735, -0.9921003426297195], [0.0, 0.0]],
+            [[0.2130883639800423, -0.9770329314492472], [0.0, 0.0]],
+            [[-0.2824157221219969, 0.9592921139560728], [0.0, 0.0]],
+            [[-0.9809116576105658, -0.19445390189886205], [0.0, 0.0]],
+            [[0.7645480314343287, -0.6445667596377372], [0.0, 0.0]],
+        ],
+        [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3], *WALL_AGENTS],
+        ["agents"] * 6 + ["walls"] * 6,
+        [
+            [-4.454133120083229, 656.4749350763358],
+            [-1288.3614637495543, 395.1220601820082],
+            [429.86369482223, 696.0427239628685],
+            [-1184.1179667571892, -661.702572039035],
+        ],
+        {
+            "n_agents": 4,
+            "input_dim": 2,
+            "method": "invariance",
+            "sharing": "distributed",
+            "gamma": -6.065967660121742,
+            "mu": 1.0321282770791997,
+            "zeta_a": 0.6070689229520895,
+            "zeta_b": 363.9966678769466,
+            "trap_handling": True,
+            "solver": "daqp",
+            "analytic": False,
+            "sampling_time": 0.002846526210270598,
+            "input_limit": 31.099154272476138,
+        },
+        priorities=[0.9317519014656098, 8.343177061768637, 7.892273244137965, 2.4697574856302267],
+    )
+    control = problem.control()
+    u, report = problem.run(control)
+    assert report.feasible.all() and report.joint.all() and report.trapped_before[1]
+    again, second = problem.run(control, u_nominal=u, communities=report.communities)
+    assert second.feasible.all() and not second.joint.any()
+    assert not np.allclose(again[3], u[3])  # the distributed rule corrects agent 3's share
+    _check_property(
+        fuzz.test_shared_filter_output_satisfies_the_conditions_of_feasible_agents, problem
+    )
+    _check_property(
+        fuzz.test_shared_filter_admissible_nominal_passes_and_output_is_idempotent, problem
+    )
+
+
+# The projection the long run at --hypothesis-seed=20261224 stopped in (issue 18): a
+# condition u_1 <= -1.26e17 beside six of moderate size (rows of unit norm, two repeated).
+# DAQP says "infeasible" (its absolute tolerance), and quadprog, the second opinion, never
+# returned (the filter call ran for over 7 minutes, stopped by hand). DAQP on the problem
+# scaled by 2^57 solves it; that attempt now comes before the second opinion.
+FAR_NOMINAL = [-2.0581161154522545, -0.5735725016669088, 1.0722833767961488]
+FAR_G = [
+    [1.0, -0.0, -0.0],
+    [0.5694104320594842, -0.5422914921163348, -0.617812024356981],
+    [-0.6042108607959441, -0.7908138338488451, 0.09768682556780935],
+    [0.5694104320594842, -0.5422914921163348, -0.617812024356981],
+    [-0.6042108607959441, -0.7908138338488451, 0.09768682556780935],
+    [0.0, 0.0, 1.0],
+    [0.855928587530317, -0.5170809569443551, -0.0036792681156144736],
+]
+FAR_G_RHS = [-1.2649357941257603e17, -0.03779377486146873, -0.2215582181673799]
+FAR_G_RHS += [-2.636764752803978, -0.013098118661059062, -0.08538818920744927]
+FAR_G_RHS += [-1.468962219672688]
+
+
+@pytest.mark.timeout(60, method="thread")  # quadprog does not return to Python: no signal
+def test_condition_far_from_the_origin_is_solved_before_the_second_opinion():
+    from safe_envs.control import Projector
+
+    G, g = np.array(FAR_G), np.array(FAR_G_RHS)
+    result = Projector(3, analytic=False).project(np.array(FAR_NOMINAL), G, g)
+    assert result.feasible and result.path == "qp" and result.solver == "daqp"
+    assert "scaled" in result.solver_status
+    assert (G @ result.u - g <= 1e-9 * (1 + np.abs(g) + np.abs(G) @ np.abs(result.u))).all()
