@@ -419,7 +419,12 @@ def test_joint_fallback_agents_are_held_to_the_stacked_rows():
     projection (5.1) over them. Those satisfy every stacked row, but not the shares (5.4):
     agent 3 misses its share of the pair row (1, 3) by 0.57. The property held joint agents
     to their shares; it now holds them to the stacked rows (the fallback's documented
-    promise, docs/control-notes.md), and every other feasible agent to its shares."""
+    promise, docs/control-notes.md), and every other feasible agent to its shares.
+
+    Since the CBF culling fix (Algorithm 2's agent graph leaves out shared conditions that
+    no input within the limit breaks, :mod:`safe_envs.control.shared`), the joint inputs of
+    this example keep agent 3's share too; that joint inputs can break a share is shown by
+    ``test_second_pass_after_the_joint_fallback_is_not_required_to_return_it``."""
     import test_filter_fuzz as fuzz
 
     prop = fuzz.test_shared_filter_output_satisfies_the_conditions_of_feasible_agents
@@ -476,10 +481,6 @@ def test_joint_fallback_agents_are_held_to_the_stacked_rows():
     u, report = problem.run()
     assert report.feasible.all() and report.joint.all()
     assert report.trapped_before[0] and not report.trapped.any()
-    # The joint inputs break agent 3's share: the exemption is needed, not a formality.
-    decided = fuzz.shared_safety(problem, "decision", report.active, report.limits)
-    shares = fuzz.distributed_conditions(problem, decided, report.communities, known=u)
-    assert fuzz.agent_block(shares, 3, 2).violated(u[3], problem.tolerance).size == 1
     _check_property(prop, problem)
 
 
