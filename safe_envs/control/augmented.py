@@ -36,7 +36,12 @@ from .rows import ConstraintRows
 
 
 def augment_rows(
-    rows: ConstraintRows, chi: ArrayLike, a_rate: ArrayLike, b_rate: ArrayLike
+    rows: ConstraintRows,
+    chi: ArrayLike,
+    a_rate: ArrayLike,
+    b_rate: ArrayLike,
+    rate_a: ArrayLike | None = None,
+    rate_b: ArrayLike | None = None,
 ) -> ConstraintRows:
     """Rows of the augmented system (3.45) from the plant's rows.
 
@@ -48,6 +53,10 @@ def augment_rows(
         chi: the current plant input.
         a_rate, b_rate: time derivatives a' ``(l, m)`` and b' ``(l,)`` along the augmented
             system's drift.
+        rate_a, rate_b: the rate of the augmented pseudo input z = h^(r+1) over the coming
+            step, z' = rate_a u_a + rate_b (``(l, m)``, ``(l,)``; see :mod:`.rows`), e.g. from
+            :func:`augmented_pseudo_input_rates`; None (both) takes a, b~ as constant over the
+            step (Assumption 3.6).
     """
     chi = as_vector(chi, "chi", rows.input_dim)
     a_rate = np.asarray(a_rate, dtype=float).reshape(rows.a.shape)
@@ -58,8 +67,36 @@ def augment_rows(
     top = rows.a @ chi + rows.b
     derivatives[np.arange(rows.count), rows.relative_degree] = top
     return ConstraintRows(
-        derivatives, rows.a, a_rate @ chi + b_rate, rows.relative_degree + 1, rows.groups
+        derivatives,
+        rows.a,
+        a_rate @ chi + b_rate,
+        rows.relative_degree + 1,
+        rows.groups,
+        rate_a=rate_a,
+        rate_b=rate_b,
     )
+
+
+def augmented_pseudo_input_rates(
+    drift: np.ndarray,
+    drift_chi: np.ndarray,
+    a_end: np.ndarray,
+    drift_end: np.ndarray,
+    a: np.ndarray,
+    dt: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The rate z' = rate_a u_a + rate_b of the augmented pseudo input over a step of ``dt``.
+
+    z = a u_a + b~(x, chi) with b~ = a' chi + b' (3.45). Over the step the state moves (a and
+    b~ at its end: ``a_end``, ``drift_end``, from the plant's prediction under chi held) and
+    chi ramps by dt u_a, which moves b~ by dt (d b~/d chi) u_a (``drift_chi``, ``(l, m)``).
+    So z at the end of the step is (a_end + dt drift_chi) u_a + drift_end, to first order in
+    dt, and the secant rate from ``drift`` = b~ at its start is returned: the sampled-time
+    conditions then hold at both ends of the interval (Lemma 3.7's S_a, S_b, (3.57)).
+    """
+    rate_a = (a_end + dt * drift_chi - a) / dt
+    rate_b = (drift_end - drift) / dt
+    return rate_a, rate_b
 
 
 def _arc_peak(y, v, c, z, t):
@@ -113,6 +150,7 @@ def rest_pseudo_input_limit(
     dt: float | None,
     reach: np.ndarray,
     held: bool = False,
+    drift: np.ndarray | None = None,
 ) -> np.ndarray:
     """The largest pseudo input z_i of each relative-degree-3 row that keeps it, (3.53)-(3.55).
 
@@ -123,6 +161,10 @@ def rest_pseudo_input_limit(
     with Phi_rest >= 0, the limit is the rest braking's own z_1 (Phi_rest stays), less
     ``jerk`` where Phi_rest > 0 (Phi_rest falls, the recovery of Theorem 3.2); continuous-time
     rows with Phi_rest < 0 get +inf.
+
+    ``held``: the plant holds its input over the step. Of z = a u_a + b~ only the input's
+    part a u_a is then held (h'' moves by dt (z - b~)/2 at once), while the drift b~
+    (``drift``, zero when None) ramps h'' as in the chain: h''(s) = h'' + dt (z - b~)/2 + s b~.
     """
     h, dh, ddh = derivatives[:, 0], derivatives[:, 1], derivatives[:, 2]
     phi = rest_invariance_function(derivatives, jerk)
@@ -134,7 +176,8 @@ def rest_pseudo_input_limit(
     def excess(z):
         """Phi^max over the step under z: the largest h in it, or Phi_rest at its end."""
         if held:
-            peak, h1, dh1, _ = _arc_peak(h, dh, ddh + (0.5 * dt) * z, 0.0 * z, dt)
+            ramp = 0.0 * z if drift is None else drift + 0.0 * z
+            peak, h1, dh1, _ = _arc_peak(h, dh, ddh + (0.5 * dt) * (z - ramp), ramp, dt)
             ddh1 = ddh + dt * z
         else:
             peak, h1, dh1, ddh1 = _arc_peak(h, dh, ddh, z, dt)
@@ -149,6 +192,8 @@ def rest_pseudo_input_limit(
         # Regula falsi (Illinois) on the bracket Phi^max(lo) <= 0 < Phi^max(hi): lo stays
         # on the safe side; Phi^max grows with z.
         h, dh, ddh, jerk = h[search], dh[search], ddh[search], jerk[search]
+        if drift is not None:
+            drift = drift[search]
         lo, hi = -reach[search], reach[search].copy()
         f_lo, f_hi = at_bottom[search], at_top[search]
         side = np.zeros(search.size)
@@ -303,7 +348,7 @@ class AugmentedInvarianceControl:
         # only needed where the nominal rate itself goes there.
         reach = 4.0 * jerk + 2.0 * np.abs(a @ u_a_nominal + b)
         dt = self.dt if self.sampled else None
-        limit = rest_pseudo_input_limit(chain, jerk, dt, reach, self.held)
+        limit = rest_pseudo_input_limit(chain, jerk, dt, reach, self.held, b)
         derivatives = rows.derivatives.copy()
         derivatives[index] = 0.0
         new_a, new_b = rows.a.copy(), rows.b.copy()
@@ -317,5 +362,15 @@ class AugmentedInvarianceControl:
             new_b[index] = np.where(bounded, b - np.where(bounded, limit, 0.0), 0.0)
         new_degree = degree.copy()
         new_degree[index] = 1
-        replaced = ConstraintRows(derivatives, new_a, new_b, new_degree, rows.groups)
+        # Rates pass through: the replaced row's pseudo input is z_i - z_i^max + 1, so its
+        # condition at t_k + T (CorrectiveControl._sampled) is z_i + T z_i' <= z_i^max.
+        replaced = ConstraintRows(
+            derivatives,
+            new_a,
+            new_b,
+            new_degree,
+            rows.groups,
+            rate_a=rows.rate_a,
+            rate_b=rows.rate_b,
+        )
         return replaced, (index, rest_invariance_function(chain, jerk))

@@ -11,13 +11,15 @@ import numpy as np
 
 from ..control import AugmentedInvarianceControl, CorrectiveControl
 from ..control._validation import boolean, finite, positive_bound, probability
-from ..control.augmented import augment_rows
+from ..control.augmented import augment_rows, augmented_pseudo_input_rates
 from ..control.satisfaction import Scenario, satisfaction_type
 from ..envs.base import SafeEnv
 
 METHODS = ("invariance", "cbf")
 #: step of the forward difference that gives a' and b' for augmented invariance control [s]
 RATE_STEP = 1e-6
+#: relative step in chi of the difference d b~ / d chi that gives the augmented rows' rates
+CHI_STEP = 1e-3
 #: parameters that may be given per constraint group (a mapping group -> value)
 ROW_PARAMETERS = ("gamma", "mu", "zeta_a", "zeta_b")
 #: parameters passed to :class:`~safe_envs.control.CorrectiveControl` unchanged
@@ -298,11 +300,33 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._previous_nominal = u_nominal
         chi = self.control.input
         rows = base.safety_rows()
-        ahead = base.safety_rows_ahead(chi, RATE_STEP)
-        a_rate = (ahead.a - rows.a) / RATE_STEP
-        b_rate = (ahead.b - rows.b) / RATE_STEP
+        a_rate, b_rate = _drift_rates(base, rows, chi, 0.0)
+        drift = a_rate @ chi + b_rate
+        rate_a = rate_b = None
+        if self.sampled:
+            rate_a, rate_b = self._pseudo_input_rates(base, rows, chi, drift, T)
+        augmented = augment_rows(rows, chi, a_rate, b_rate, rate_a, rate_b)
         # The env holds the ramp's mean chi + T u_a / 2 (see AugmentedInvarianceControl.step).
-        return self.control.step(u_nominal, rate, augment_rows(rows, chi, a_rate, b_rate))
+        return self.control.step(u_nominal, rate, augmented)
+
+    @staticmethod
+    def _pseudo_input_rates(base, rows, chi: np.ndarray, drift: np.ndarray, T: float):
+        """z' of the augmented rows over the coming step (:func:`~safe_envs.control.augmented.
+        augmented_pseudo_input_rates`): a and b~ at the step's end from the env's prediction
+        under chi held, and d b~ / d chi by a difference in each input (b~ is affine in chi
+        for mechanical plants: a' depends on the velocity, b' is affine in the acceleration).
+        """
+        end = base.safety_rows_ahead(chi, T)
+        a_end_rate, b_end_rate = _drift_rates(base, end, chi, T)
+        drift_end = a_end_rate @ chi + b_end_rate
+        drift_chi = np.empty_like(rows.a)
+        for j in range(chi.shape[0]):
+            step = CHI_STEP * (1.0 + abs(chi[j]))
+            moved = chi.copy()
+            moved[j] += step
+            a_moved, b_moved = _drift_rates(base, rows, moved, 0.0)
+            drift_chi[:, j] = (a_moved @ moved + b_moved - drift) / step
+        return augmented_pseudo_input_rates(drift, drift_chi, end.a, drift_end, rows.a, T)
 
     def step(self, action):
         base = self.env.unwrapped
@@ -357,6 +381,13 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 f"{u_nominal} (overflow)"
             )
         return u_nominal
+
+
+def _drift_rates(base, rows, chi: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """a' and b' (3.45) of ``rows`` -- the env's rows at the state reached by holding chi for
+    ``t`` -- along the drift with chi held: a forward difference of ``safety_rows_ahead``."""
+    ahead = base.safety_rows_ahead(chi, t + RATE_STEP)
+    return (ahead.a - rows.a) / RATE_STEP, (ahead.b - rows.b) / RATE_STEP
 
 
 def _per_row(value, name: str, groups: tuple[str, ...]):
