@@ -16,6 +16,7 @@ import pytest
 
 import safe_envs  # noqa: F401
 from safe_envs.wrappers import SafetyFilter
+from safe_envs.wrappers.safety_filter import RATE_STEP
 
 #: r_x = r_i [m]: the obstacle's sphere row has radius 0.5 m
 RADIUS = 0.25
@@ -98,3 +99,45 @@ def test_fast_pass_enters_the_obstacle_without_the_filter():
     finally:
         env.close()
     assert worst > 0.1
+
+
+def _end_of_step_errors(T: float) -> tuple[float, float]:
+    """|z(t_k + T) - z(t_k)| and |z(t_k + T) - (z + T z')| for the wrapper's rates z', with
+    z(t_k + T) from the augmented rows rebuilt where the ramp u = chi + s u_a takes the mass
+    (the obstacle moved on too): a mass at 6 m/s beside the obstacle, |u_a| ~ 2500 m/s^3."""
+    env = SafetyFilter(_env(), method="augmented")
+    try:
+        env.reset(seed=0)
+        base = env.unwrapped
+        base.position = base.obstacle_constraint.centers[0] + np.array([0.1, -0.52])
+        base.velocity = np.array([6.0, 1.0])
+        chi, u_a = np.array([-30.0, 80.0]), np.array([2000.0, -1500.0])
+
+        def pseudo_input(chi):
+            rows = base.safety_rows()
+            ahead = base.safety_rows_ahead(chi, RATE_STEP)
+            a_rate, b_rate = (ahead.a - rows.a) / RATE_STEP, (ahead.b - rows.b) / RATE_STEP
+            drift = a_rate @ chi + b_rate
+            return rows, drift, (rows.a @ u_a + drift)[0]
+
+        rows, drift, start = pseudo_input(chi)
+        rate_a, rate_b = env._pseudo_input_rates(base, rows, chi, drift, T)
+        predicted = start + T * (rate_a @ u_a + rate_b)[0]
+        base.position = base.position + T * base.velocity + T**2 / 2 * chi + T**3 / 6 * u_a
+        base.velocity = base.velocity + T * chi + T**2 / 2 * u_a
+        base.time += T
+        base._move_obstacles()
+        actual = pseudo_input(chi + T * u_a)[2]
+    finally:
+        env.close()
+    return abs(actual - start), abs(actual - predicted)
+
+
+def test_pseudo_input_rates_predict_the_end_of_the_step():
+    """The rates take the error of z at the step's end from O(T) (z held over the step,
+    Assumption 3.6) to O(T^2). Measured: 1820 -> 465 m/s^3 at T = 20 ms, 1038 -> 119 at 10 ms."""
+    held, rated = _end_of_step_errors(0.02)
+    held_half, rated_half = _end_of_step_errors(0.01)
+    assert rated < 0.3 * held
+    assert 0.4 < held_half / held < 0.7  # first order
+    assert 0.15 < rated_half / rated < 0.35  # second order
