@@ -22,6 +22,10 @@ rest braking z_M of one face meets the other face's condition too: wherever both
 invariant sets, z = z_M satisfies both (continuous time). The set is only a little smaller
 than that of (3.10): from h'' = 0 the braking distance is h'^(3/2) / sqrt(|gamma|) instead of
 0.943 h'^(3/2) / sqrt(|gamma|).
+
+Over a sampling interval the pseudo input z = a u_a + b~ of a row moves with the state and
+with chi's ramp; rows that carry its rate (:func:`augmented_pseudo_input_rates`) hold their
+conditions at both ends of the interval, as the rows of standard sampled-time control do.
 """
 
 from __future__ import annotations
@@ -299,7 +303,11 @@ class AugmentedInvarianceControl:
         """Return the input to hold over the coming step and advance chi by one step.
 
         ``augmented_rows`` are the rows of the augmented system at (x[k], chi[k]), e.g. from
-        :func:`augment_rows` or a model's Lie derivatives of the augmented dynamics.
+        :func:`augment_rows` or a model's Lie derivatives of the augmented dynamics. Rows with
+        rates (``rate_a``, ``rate_b``: z' over the step, :func:`augmented_pseudo_input_rates`)
+        hold their sampled-time conditions at both ends of the interval; without them z is
+        taken as constant over the step (Assumption 3.6), which a fast pass along a sphere
+        breaks (docs/control-notes.md, "Rates of the augmented pseudo input").
 
         The integrator makes chi ramp from chi[k] to chi[k+1] = chi[k] + T u_a over the step;
         the sampled-time conditions predict the constraints for that ramp. A plant that holds
