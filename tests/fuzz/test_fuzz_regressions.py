@@ -478,7 +478,7 @@ def test_joint_fallback_agents_are_held_to_the_stacked_rows():
             "input_limit": 0.8029004854387909,
         },
     )
-    u, report = problem.run()
+    _, report = problem.run()
     assert report.feasible.all() and report.joint.all()
     assert report.trapped_before[0] and not report.trapped.any()
     _check_property(prop, problem)
