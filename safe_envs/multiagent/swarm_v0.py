@@ -345,7 +345,10 @@ class SwarmParallelEnv(SafeParallelEnv):
         fallbacks, overlaps of up to 7 cm (20,000 steps each of saturated / seek / collide:
         13 / 52 / 69 violations, 42 / 17 / 10 infeasible steps); with these: 0 violations,
         1 / 2 / 3 infeasible steps. The price: the nominal goal-reaching of 12 random discs
-        takes 4.7 s instead of 3.3 s (makespan, 6 seeds).
+        takes 4.7 s instead of 3.3 s (makespan, 6 seeds). These counts were measured before
+        the CBF pair culling was made valid for CBF (issue 18, item 7: the old rule dropped
+        binding pair rows, which caused the collisions the Table 5.3 runs counted); they
+        are to be measured again with the present culling.
         """
         limits = {"input_limit": 100.0}
         if method == "cbf":
