@@ -14,6 +14,7 @@ from ..control._validation import boolean, finite, positive_bound, probability
 from ..control.augmented import augment_rows, augmented_pseudo_input_rates
 from ..control.satisfaction import Scenario, satisfaction_type
 from ..envs.base import SafeEnv
+from .nominal import check_nominal
 
 METHODS = ("invariance", "cbf")
 #: step of the forward difference that gives a' and b' for augmented invariance control [s]
@@ -367,19 +368,8 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         """u_nominal of ``action`` (the env's checks: type, shape, NaN), or a ValueError
         naming the action when it exceeds ``max_action`` or its input overflows."""
         checked = base.check_action(action) if hasattr(base, "check_action") else action
-        peak = float(np.max(np.abs(checked), initial=0.0))
-        if peak > self.max_action:
-            raise ValueError(
-                f"SafetyFilter: the nominal action {checked} exceeds max_action="
-                f"{self.max_action:g} (largest |component|: {peak:.3g}); the filter keeps the "
-                "constraints only for bounded nominal inputs (pass max_action= to change it)"
-            )
         u_nominal = base.action_to_input(checked)
-        if not np.isfinite(u_nominal).all():
-            raise ValueError(
-                f"SafetyFilter: the nominal action {checked} gives a non-finite nominal input "
-                f"{u_nominal} (overflow)"
-            )
+        check_nominal(checked, u_nominal, self.max_action, "SafetyFilter")
         return u_nominal
 
 

@@ -23,6 +23,7 @@ from ..control.invariance import invariance_function
 from ..control.priorities import PriorityWeights, nearly_active_count, priority_shares
 from ..control.shared import SHARING, SharedCorrectiveControl
 from ..control.sharing import priority_communities
+from .nominal import check_nominal
 
 METHODS = ("invariance", "cbf")
 #: parameters passed to :class:`~safe_envs.control.shared.SharedCorrectiveControl` unchanged
@@ -303,19 +304,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
         u_nominal = base.action_to_input(actions)  # checks keys, types, shapes, NaN
         for j, name in enumerate(base.possible_agents):
             action = np.asarray(actions[name], dtype=float)
-            peak = float(np.max(np.abs(action), initial=0.0))
-            if peak > self.max_action:
-                raise ValueError(
-                    f"SharedSafetyFilter: the nominal action of {name} {action} exceeds "
-                    f"max_action={self.max_action:g} (largest |component|: {peak:.3g}); the "
-                    "filter keeps the constraints only for bounded nominal inputs (pass "
-                    "max_action= to change it)"
-                )
-            if not np.isfinite(u_nominal[j]).all():
-                raise ValueError(
-                    f"SharedSafetyFilter: the nominal action of {name} {action} gives a "
-                    f"non-finite nominal input {u_nominal[j]} (overflow)"
-                )
+            check_nominal(action, u_nominal[j], self.max_action, "SharedSafetyFilter", name)
         return u_nominal
 
 
