@@ -62,7 +62,7 @@ from .planar import project_polygons
 from .projection import Projector
 from .sampled import max_invariance_over_interval
 from .sampled_barrier import HeldBarrierRows
-from .sharing import AFFECTED_TOLERANCE, check_priorities
+from .sharing import affected_blocks, check_priorities
 from .traps import (
     TrapState,
     assign_communities,
@@ -654,7 +654,7 @@ class _StepState:
         """The conditions (5.4) per agent, solved from the highest community down."""
         blocks, agents, g = conditions.blocks, conditions.agents, conditions.g
         safe = np.where(agents >= 0, agents, 0)
-        affected = (agents >= 0) & (np.abs(blocks).max(axis=2) > AFFECTED_TOLERANCE)
+        affected = affected_blocks(np.where(agents >= 0, np.abs(blocks).max(axis=2), 0.0))
         level = np.where(affected, levels[safe], _BIG)
         lowest = level.min(axis=1)
         active = affected & (level == lowest[:, None])
@@ -685,7 +685,7 @@ class _StepState:
         """Every affected agent carries each condition alone, the others at their nominal."""
         blocks, agents, g = conditions.blocks, conditions.agents, conditions.g
         safe = np.where(agents >= 0, agents, 0)
-        affected = (agents >= 0) & (np.abs(blocks).max(axis=2) > AFFECTED_TOLERANCE)
+        affected = affected_blocks(np.where(agents >= 0, np.abs(blocks).max(axis=2), 0.0))
         contribution = np.einsum("qkm,qkm->qk", blocks, self.u_no[safe])
         contribution = np.where(agents >= 0, contribution, 0.0)
         others = contribution.sum(axis=1, keepdims=True) - contribution

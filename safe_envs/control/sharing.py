@@ -29,8 +29,19 @@ from numpy.typing import ArrayLike
 
 from ._validation import as_array
 
-#: a block G_ij with a larger absolute entry counts as "affected" (alpha_ij != 0, Def. 5.3)
+#: a block G_ij whose largest absolute entry exceeds this fraction of the largest block of
+#: its row counts as "affected" (alpha_ij != 0, Def. 5.3). Relative to the row: a condition
+#: scaled by a positive factor (the CBF input gain of (3.74) can be ~1e-10) is the same
+#: condition, and an agent left out of it by an absolute threshold still moves the row by
+#: alpha_ij u_j, which is not negligible when its other conditions need a large u_j.
 AFFECTED_TOLERANCE = 1e-12
+
+
+def affected_blocks(largest: np.ndarray) -> np.ndarray:
+    """Mask of the affected blocks (Def. 5.3) from ``largest``, ``(l, k)``: each block's
+    largest absolute entry (0 for padding); relative to its row's largest block."""
+    scale = largest.max(axis=1, keepdims=True)
+    return (largest > 0) & (largest > AFFECTED_TOLERANCE * scale)
 
 
 def check_priorities(priorities: ArrayLike, c_max: float | None = None) -> np.ndarray:
@@ -76,7 +87,7 @@ def affected_agents(blocks: Sequence[np.ndarray]) -> np.ndarray:
     """
     if not blocks:
         raise ValueError("need the input blocks of at least one agent")
-    return np.column_stack([np.abs(G).max(axis=1) > AFFECTED_TOLERANCE for G in blocks])
+    return affected_blocks(np.column_stack([np.abs(G).max(axis=1) for G in blocks]))
 
 
 def active_agents(affected: np.ndarray, communities: ArrayLike) -> np.ndarray:

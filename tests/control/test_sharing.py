@@ -69,6 +69,12 @@ def test_affected_agents_from_input_blocks():
     np.testing.assert_array_equal(affected_agents(blocks), [[True, False], [False, True]])
 
 
+def test_affected_agents_do_not_depend_on_the_scale_of_the_row():
+    # a CBF row (3.74) scaled by a tiny input gain is the same condition (Def. 5.3)
+    blocks = [np.array([[5e-13, -7e-13], [1.0, 0.0]]), np.array([[-5e-13, 7e-13], [1e-15, 0.0]])]
+    np.testing.assert_array_equal(affected_agents(blocks), [[True, True], [True, False]])
+
+
 @st.composite
 def shared_problems(draw):
     seed = draw(st.integers(0, 2**31 - 1))

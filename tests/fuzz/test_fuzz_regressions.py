@@ -656,6 +656,74 @@ def test_second_pass_after_the_joint_fallback_is_not_required_to_return_it():
     )
 
 
+def test_pair_row_with_a_tiny_input_gain_is_shared_by_its_agents():
+    """Distributed continuous-time CBF, fast agents, zeta_b = 708: the input gain kappa a of
+    (3.72) is ~1e-11 on every row, and row 2 (agents 1, 2) has blocks of at most 7.6e-13.
+    Both agents counted as not affected (an absolute threshold of 1e-12, Def. 5.3), so no
+    agent carried the row; row 3 then moved agent 2 to |u| ~ 1e17, and row 2 was broken by
+    7.5e4 while both agents reported feasible. Affected is now relative to the row's largest
+    block: a condition scaled by a positive factor is the same condition."""
+    import test_filter_fuzz as fuzz
+
+    prop = fuzz.test_shared_filter_output_satisfies_the_conditions_of_feasible_agents
+
+    problem = _shared_problem(
+        {"degree": 2, "sampled": False, "method": "cbf"},
+        [
+            [-3.1467888218782023, -205.34734365175717],
+            [-0.9871153331475857, 321.7659716070028],
+            [-3.163925067287555, -879.3050666963893],
+            [-4.66292348288988e-05, 292.53849393107924],
+            [-8.691746541025013, 176.65324859220058],
+            [-3.102596402688945, 630.9436969339838],
+            [-2.8834738205645087, -157.40046763712633],
+        ],
+        [
+            [
+                [0.5081681809685101, -0.5685391648850314, -0.6469376460239322],
+                [-0.5081681809685101, 0.5685391648850314, 0.6469376460239322],
+            ],
+            [
+                [0.9052265722985608, 0.41545116086441874, -0.08924788928039304],
+                [-0.9052265722985608, -0.41545116086441874, 0.08924788928039304],
+            ],
+            [
+                [-0.47089783254345496, 0.6571909705645079, -0.5885195489653308],
+                [0.47089783254345496, -0.6571909705645079, 0.5885195489653308],
+            ],
+            [
+                [0.008615464725582314, 0.09834291786752479, -0.9951152919500651],
+                [-0.008615464725582314, -0.09834291786752479, 0.9951152919500651],
+            ],
+            [[-0.9823877377754339, -0.15941054944415284, 0.09748132843975023], [0.0, 0.0, 0.0]],
+            [[0.6938226010178266, 0.12585612568979088, 0.7090630676767851], [0.0, 0.0, 0.0]],
+            [[-0.7172328903642329, -0.18279960131765743, 0.6724293916374225], [0.0, 0.0, 0.0]],
+        ],
+        [[0, 1], [0, 3], [1, 2], [0, 2], [3, -1], [1, -1], [1, -1]],
+        ["agents"] * 4 + ["walls"] * 3,
+        [[0.0, 0.0, 0.0]] * 4,
+        {
+            "n_agents": 4,
+            "input_dim": 3,
+            "method": "cbf",
+            "sharing": "distributed",
+            "gamma": -1.2174333084964284,
+            "mu": 0.3252291456890569,
+            "zeta_a": 0.27714262089887004,
+            "zeta_b": 707.9941110064191,
+            "trap_handling": False,
+            "solver": "daqp",
+            "analytic": False,
+        },
+        b=[-277352.4747603493, -80093.37855414844, -37027.96651935383, -28780.206588662622]
+        + [0.0] * 3,
+    )
+    _, report = problem.run()
+    assert report.feasible.all()
+    assert report.conditions[2] == 2  # agent 2 carries rows 2 and 3
+    _check_property(prop, problem)
+
+
 # The projection the long run at --hypothesis-seed=20261224 stopped in (issue 18): a
 # condition u_1 <= -1.26e17 beside six of moderate size (rows of unit norm, two repeated).
 # DAQP says "infeasible" (its absolute tolerance), and quadprog, the second opinion, never
