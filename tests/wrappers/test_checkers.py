@@ -49,11 +49,14 @@ def test_default_safety_filter_passes_sb3_check_env(env_id):
         env.close()
 
 
-@pytest.mark.parametrize(
+MULTIAGENT_ENVS = pytest.mark.parametrize(
     "module, kwargs",
     [(swarm_v0, {"scenario": "random", "n": 4}), (dual_arm_v0, {"max_cycles": 40})],
     ids=["swarm_v0", "dual_arm_v0"],
 )
+
+
+@MULTIAGENT_ENVS
 def test_default_shared_safety_filter_passes_parallel_api_test(module, kwargs):
     env = SharedSafetyFilter(module.parallel_env(**kwargs))
     try:
@@ -62,11 +65,7 @@ def test_default_shared_safety_filter_passes_parallel_api_test(module, kwargs):
         env.close()
 
 
-@pytest.mark.parametrize(
-    "module, kwargs",
-    [(swarm_v0, {"scenario": "random", "n": 4}), (dual_arm_v0, {"max_cycles": 40})],
-    ids=["swarm_v0", "dual_arm_v0"],
-)
+@MULTIAGENT_ENVS
 def test_default_shared_safety_filter_passes_parallel_seed_test(module, kwargs):
     """Two filtered envs, the same seed and actions: the same infos (no wall-clock time)."""
     parallel_seed_test(lambda: SharedSafetyFilter(module.parallel_env(**kwargs)), num_cycles=30)
