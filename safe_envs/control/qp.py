@@ -76,11 +76,6 @@ def _solve_qpsolvers(H, f, A, b, lower, upper, solver):
             f"QP backend {solver!r} is not installed; available: {qpsolvers.available_solvers}. "
             f"Install it, e.g. `pip install safe-envs[quadprog]` for quadprog."
         )
-    # quadprog cycles forever on exactly repeated rows (seen with duplicate constraints);
-    # dropping repeats changes nothing about the problem.
-    if A.shape[0] > 1:
-        unique = np.unique(np.column_stack((A, b)), axis=0)
-        A, b = unique[:, :-1], unique[:, -1]
     G, h = A, b
     if lower is not None:
         n = H.shape[0]
@@ -89,9 +84,52 @@ def _solve_qpsolvers(H, f, A, b, lower, upper, solver):
         hi_rows = np.isfinite(upper)
         G = np.vstack((A, -eye[lo_rows], eye[hi_rows]))
         h = np.concatenate((b, -lower[lo_rows], upper[hi_rows]))
+    G, h = distinct_rows(G, h)
+    if G is None:
+        return None, "infeasible (a zero row with a negative bound)"
     x = qpsolvers.solve_qp(
         H, f, G if G.shape[0] else None, h if G.shape[0] else None, solver=solver
     )
     if x is None:
         return None, "no solution"
     return np.asarray(x, dtype=float), "found"
+
+
+#: rows whose unit directions and distances agree to this (relative) are one condition
+SAME_ROW = 1e-9
+
+
+def distinct_rows(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
+    """The conditions ``A x <= b`` without zero rows and without repeats (``None`` for ``A``
+    when a zero row has ``b < 0``: no x satisfies it).
+
+    quadprog cycles forever on two rows that are equal up to round-off (rows one ulp apart,
+    ``--hypothesis-seed=5550123``; rows 1e-12 apart are solved). A zero row with
+    ``b >= 0`` says nothing about x. Rows whose unit directions agree within
+    :data:`SAME_ROW` and whose distances ``b / |a|`` agree within
+    ``SAME_ROW (1 + |distance|)`` are one condition; the tightest is kept. The caller
+    checks the point against the original rows, so a merge never passes an input the
+    original conditions refuse.
+    """
+    if A.shape[0] == 0:
+        return A, b
+    norms = np.sqrt(np.einsum("ij,ij->i", A, A))
+    zero = norms == 0.0
+    if (b[zero] < 0.0).any():
+        return None, b
+    A, b, norms = A[~zero], b[~zero], norms[~zero]
+    if A.shape[0] < 2:
+        return A, b
+    directions = A / norms[:, None]
+    distances = b / norms
+    order = np.argsort(distances, kind="stable")  # the tightest of a group comes first
+    directions, distances, A, b = directions[order], distances[order], A[order], b[order]
+    same = (np.abs(directions[:, None, :] - directions[None, :, :]).max(axis=2) <= SAME_ROW) & (
+        np.abs(distances[:, None] - distances[None, :])
+        <= SAME_ROW * (1.0 + np.abs(distances))[:, None]
+    )
+    keep = np.ones(A.shape[0], dtype=bool)
+    for i in range(A.shape[0]):
+        if keep[i]:
+            keep[i + 1 :] &= ~same[i, i + 1 :]
+    return A[keep], b[keep]
