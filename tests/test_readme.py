@@ -45,13 +45,14 @@ def test_multiagent_guide_examples_run():
 
 
 def test_workflow_guide_example_runs(tmp_path, monkeypatch):
-    """docs/workflow.md's Python example with 400 timesteps, in a temporary directory."""
+    """docs/workflow.md's Python examples (the workflow with 400 timesteps, in a temporary
+    directory; SuperSuit + SB3 with 256)."""
     monkeypatch.chdir(tmp_path)
     run_python_blocks(
         README.parent / "docs" / "workflow.md",
-        1,
-        lambda code: code.replace("timesteps=100_000", "timesteps=400").replace(
-            "episodes=10", "episodes=1"
+        2,
+        lambda code: _short_training(
+            code.replace("timesteps=100_000", "timesteps=400").replace("episodes=10", "episodes=1")
         ),
     )
     assert (tmp_path / "runs" / "reach" / "model.zip").is_file()
