@@ -139,6 +139,16 @@ def _vec_costs(vec, copies: int) -> tuple[np.ndarray, list]:
     return total, infos
 
 
+def _start_infos() -> list[dict]:
+    """The reset infos of the swap (its start is fixed), per agent."""
+    env = swarm_v0.parallel_env(**SWAP)
+    try:
+        _, infos = env.reset(seed=0)
+    finally:
+        env.close()
+    return [infos[a] for a in env.possible_agents]
+
+
 def test_terminal_step_infos_carry_that_steps_cost():
     """A hostile policy drives agent_1 into the wall of the bare env: every violating step
     counts, the terminal one too, in each slot of two copies; the reset's infos are in
@@ -153,25 +163,21 @@ def test_terminal_step_infos_carry_that_steps_cost():
         vec.close()
     np.testing.assert_array_equal(summed, np.tile(total, 2))
     assert [info["cost"] for info in infos] == [*last, *last]
-    fresh = swarm_v0.parallel_env(**SWAP)
-    try:
-        _, expected = fresh.reset(seed=0)  # the swap's start is fixed
-    finally:
-        fresh.close()
-    assert reset_infos == [expected["agent_0"], expected["agent_1"]] * 2
+    assert reset_infos == _start_infos() * 2
 
 
 def test_plain_supersuit_hands_the_next_episodes_reset_infos_on_the_terminal_step():
     """Demonstration: SuperSuit merges the reset's infos over the terminal step's, so the
-    last step's cost is that of the next episode's start (0) and the episode's sum is short
-    by it."""
+    last step's cost is that of the next episode's start (0 here) and the episode's sum is
+    short by the terminal step's."""
     total, last = _direct_costs()
     vec = _plain_supersuit(lambda: swarm_v0.parallel_env(**SWAP))
     try:
         summed, infos = _vec_costs(vec, 1)
     finally:
         vec.close()
-    assert [info["cost"] for info in infos] == [0, 0]
+    start = [info["cost"] for info in _start_infos()]
+    assert [info["cost"] for info in infos] == start == [0, 0]
     np.testing.assert_array_equal(summed, total - last)
 
 
