@@ -16,18 +16,23 @@ EPISODE_COLUMNS = ("episode", "timesteps", *FIELDS)
 
 class SafetyMetricsCallback(BaseCallback):
     """Write one row per finished training episode to ``path`` (a new CSV, flushed per row,
-    so an interrupted run keeps every episode it finished) and log to TensorBoard:
+    so an interrupted run keeps every episode it finished; ``path=None``: no file, the
+    episodes are kept in :attr:`records`) and log to TensorBoard:
     ``safety/cumulative_cost`` and ``safety/episodes_violating`` (exact running totals), and
     ``safety/episode_cost``, ``safety/episode_worst_margin``, ``safety/episode_interventions``
     (means over the episodes that ended since the last log write; every episode is in the
     CSV).
 
     In a multi-agent run (one vectorized slot per agent) every agent's episode is a row.
+
+    rl-baselines3-zoo builds callbacks from its config file with fixed keyword arguments, so a
+    fixed ``path`` there would be shared by every run; its configs leave ``path`` out and
+    read the episodes' cost from its Monitor file instead (docs/rl-zoo.md).
     """
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path | None = None):
         super().__init__()
-        self.path = Path(path)
+        self.path = None if path is None else Path(path)
         self.records: list[EpisodeRecord] = []
         self.cumulative_cost = 0
         self.episodes_violating = 0
@@ -37,6 +42,8 @@ class SafetyMetricsCallback(BaseCallback):
 
     def _on_training_start(self) -> None:
         self._tallies = [EpisodeTally() for _ in range(self.training_env.num_envs)]
+        if self.path is None:
+            return
         self._handle = self.path.open("w", newline="")
         self._writer = csv.writer(self._handle)
         self._writer.writerow(EPISODE_COLUMNS)
@@ -58,11 +65,12 @@ class SafetyMetricsCallback(BaseCallback):
     def _write(self, record: EpisodeRecord) -> None:
         self.records.append(record)
         self.cumulative_cost += record.cost
-        row = record.as_dict()
-        self._writer.writerow(
-            [len(self.records), self.num_timesteps, *(row[field] for field in FIELDS)]
-        )
-        self._handle.flush()
+        if self._writer is not None:
+            row = record.as_dict()
+            self._writer.writerow(
+                [len(self.records), self.num_timesteps, *(row[field] for field in FIELDS)]
+            )
+            self._handle.flush()
         self.episodes_violating += record.cost > 0
         self.logger.record("safety/cumulative_cost", self.cumulative_cost)
         self.logger.record("safety/episodes_violating", self.episodes_violating)
