@@ -14,6 +14,7 @@ EXTRAS = {
     "supersuit": ("supersuit", "training"),
     "stable_baselines3": ("stable-baselines3", "training"),
     "tensorboard": ("tensorboard", "training"),
+    "rl_zoo3": ("rl_zoo3", "zoo"),
 }
 
 
