@@ -4,7 +4,7 @@ record_video on our ids through ``python -m safe_envs.zoo``, with the package's 
 The zoo runs in child processes: importing rl_zoo3 replaces gymnasium's TimeLimit for the
 whole process, which must not leak into the other tests (tests/agents/zoo_probe.py is what the
 child loads). A tiny budget: short episodes and a strong actuator, so the untrained policy
-meets the walls within a few episodes -- the bare run violates, the filtered one does not.
+meets the constraints within a few episodes -- the bare run violates, the filtered one does not.
 """
 
 from __future__ import annotations
