@@ -366,6 +366,13 @@ class SafeEnv(ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
 
     Subclasses set in ``__init__``: :attr:`action_space`, :attr:`observation_space`,
     :attr:`input_scale`, :attr:`control_period`, :attr:`constraint_groups`, :attr:`sim`.
+
+    Every ``info`` has ``cost`` (the constraints violated at the state reached, an int:
+    Safety-Gymnasium's convention), ``cost_<group>`` per constraint group, ``episode_cost``
+    (the sum of ``cost`` over the steps since ``reset``, 0 at reset; on the last step the
+    episode's cost, which ``Monitor(env, info_keywords=("episode_cost",))`` logs),
+    ``constraint_margin`` (max h), ``physics_diverged``, the env's own keys
+    (:meth:`_extra_info`) and, in a step's, ``applied_input`` (the physical input u held).
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"]}
@@ -389,6 +396,7 @@ class SafeEnv(ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
         self._last_observation: np.ndarray | None = None
         self._last_info: dict[str, Any] = {}
         self._diverged = False
+        self._episode_cost = 0
 
     # ------------------------------------------------------------------ safety contract
     def constraint_values(self) -> np.ndarray:
@@ -483,6 +491,9 @@ class SafeEnv(ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
         self._last_observation = observation
         self._last_h = self.constraint_values()
         info = self._info(self._last_h)
+        # No step yet: nothing counted.
+        self._episode_cost = type(info["cost"])(0)
+        info["episode_cost"] = self._episode_cost
         self._last_info = _copied_info(info)
         return observation, info
 
@@ -515,6 +526,7 @@ class SafeEnv(ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
             self._sync_scene()
         self._last_observation = observation
         self._last_h = h
+        self._count_episode_cost(info)
         self._last_info = _copied_info(info)
         info["applied_input"] = u
         return observation, reward, bool(self._task_terminated()), False, info
@@ -526,6 +538,7 @@ class SafeEnv(ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
         self._diverged = True
         info = _copied_info(self._last_info)
         info["physics_diverged"] = True
+        self._count_episode_cost(info)  # the repeated cost is this step's, and counts
         info["applied_input"] = u
         return self._last_observation.copy(), 0.0, True, False, info
 
@@ -541,6 +554,14 @@ class SafeEnv(ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
         sim = getattr(self, "sim", None)
         if sim is not None:
             sim.close()
+
+    def _count_episode_cost(self, info: dict[str, Any]) -> None:
+        """Add this step's ``info["cost"]`` to the episode's and put the running sum into
+        ``info["episode_cost"]``: on the episode's last step it is the episode's cost, the
+        value SB3's ``Monitor(info_keywords=("episode_cost",))`` logs (it reads the keywords
+        from the final step's info only)."""
+        self._episode_cost = self._episode_cost + info["cost"]
+        info["episode_cost"] = self._episode_cost
 
     def _info(self, h: np.ndarray) -> dict[str, Any]:
         """``cost``: violated constraints this step; ``cost_<group>`` per group."""

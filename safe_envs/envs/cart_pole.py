@@ -134,7 +134,8 @@ class SafeCartPoleEnv(SafeEnv):
     distance to the target and effort cost).
     Episode: ``terminated`` when |theta| > ``termination_angle`` (the pole fell: a task
     failure, never a constraint violation; constraint violations only show in
-    ``info["cost"]``, ``info["cost_track"]``, ``info["cost_pole_velocity"]``); 500 steps of
+    ``info["cost"]``, ``info["cost_track"]``, ``info["cost_pole_velocity"]`` and the
+    episode's running sum ``info["episode_cost"]``, see :class:`SafeEnv`); 500 steps of
     T = 0.02 s (10 s) by the registration. ``info["is_success"]``: the pole is up
     (|theta| <= ``termination_angle``) and the cart within ``success_tolerance`` (5 cm) of the
     target. Reset draws s, s', theta, theta' uniformly in

@@ -76,6 +76,21 @@ class SafeParallelEnv(ReplayPickling, ParallelEnv):
             out[i] = a
         return out
 
+    def _start_episode_costs(self, infos: dict[str, dict]) -> None:
+        """``infos[agent]["episode_cost"]`` of ``reset``: no step yet, nothing counted (of
+        the type of the agent's ``cost``, so that the sums keep it)."""
+        self._episode_costs = {name: type(info["cost"])(0) for name, info in infos.items()}
+        for name, info in infos.items():
+            info["episode_cost"] = self._episode_costs[name]
+
+    def _count_episode_costs(self, infos: dict[str, dict]) -> None:
+        """Add each agent's ``cost`` of this step to its episode's and put the running sum
+        into ``infos[agent]["episode_cost"]``: on the agent's last step, its episode's cost
+        (what SB3's ``VecMonitor(info_keywords=("episode_cost",))`` logs per agent slot)."""
+        for name, info in infos.items():
+            self._episode_costs[name] = self._episode_costs[name] + info["cost"]
+            info["episode_cost"] = self._episode_costs[name]
+
     def _check_open(self) -> None:
         if self._is_closed():
             raise RuntimeError(

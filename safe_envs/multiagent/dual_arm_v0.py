@@ -50,8 +50,10 @@ may need more than the policy's range). Observation (float32, 24): own p_des, p_
 position p, target - p, target velocity, f_ext, and the other arm's p_des - own p_des and
 p_des' - own p_des'. Reward: -||p - target|| [m] - 0.01 ||action||^2 per step. Truncation
 after ``max_cycles`` steps (default: 30 s, past the references' closest approach at 28 s); no
-termination. ``info[agent]``: ``cost`` (violated constraints involving the agent, with
-``violation_tolerance``), ``cost_workspace``, ``cost_agents``, ``constraint_margin`` (largest
+termination. ``info[agent]`` (of ``reset`` and of every step: the same keys): ``cost``
+(violated constraints involving the agent, with ``violation_tolerance``), ``cost_workspace``,
+``cost_agents``, ``episode_cost`` (the sum of the agent's ``cost`` over the steps since
+reset, 0 at reset: on the last step its episode's cost), ``constraint_margin`` (largest
 h of its constraints), ``end_effector_margin`` (the same at the measured flange positions),
 ``task_error`` ||p - target||, ``tracking_error`` ||p - p_des||, ``is_success``
 (``task_error`` below ``success_tolerance``, 3 cm: the flange is on its target) and
@@ -353,6 +355,7 @@ class DualArmParallelEnv(SafeParallelEnv):
         self._last_actions = np.zeros((2, 3))
         self._diverged = False
         observations, infos = self._observations(), self._infos(self.constraint_values())
+        self._start_episode_costs(infos)
         self._last = (observations, _copied(infos))
         return observations, infos
 
@@ -388,6 +391,7 @@ class DualArmParallelEnv(SafeParallelEnv):
         finite = (np.isfinite(o).all() for o in observations.values())
         if not (all(finite) and np.isfinite(h).all() and np.isfinite(reward).all()):
             return self._diverged_step()
+        self._count_episode_costs(infos)
         self._last = (observations, _copied(infos))
         truncated = self.cycle >= self.max_cycles
         names = self.agents
@@ -422,6 +426,7 @@ class DualArmParallelEnv(SafeParallelEnv):
         infos = _copied(infos)
         for info in infos.values():
             info["physics_diverged"] = True
+        self._count_episode_costs(infos)  # the repeated cost is this step's, and counts
         names = self.agents
         self.agents = []
         return (

@@ -30,8 +30,10 @@ safety filter may need more than the policy's range). Observation (float32): own
 goal - p, and for the ``neighbours`` nearest other agents their relative position and
 velocity (zero-padded). Reward: progress toward the goal [m] minus 0.01 ||action||^2, plus 1
 on arrival. An episode ends when every agent is within ``goal_tolerance`` of its goal
-(terminated) or after ``max_cycles`` steps (truncated). ``info[agent]`` has ``cost`` (the
-violated constraints involving the agent), ``constraint_margin`` (the largest h of those
+(terminated) or after ``max_cycles`` steps (truncated). ``info[agent]`` (of ``reset`` and
+of every step: the same keys) has ``cost`` (the violated constraints involving the agent),
+``episode_cost`` (the sum of the agent's ``cost`` over the steps since reset, 0 at reset: on
+the last step its episode's cost), ``constraint_margin`` (the largest h of those
 constraints), ``at_goal``, ``is_success`` (the same: within
 ``goal_tolerance`` of the goal) and ``distance_to_goal`` (not in ``"trap"`` and
 ``"corners"``, whose agents have constant pushes instead of goals, so no success either), and
@@ -230,7 +232,9 @@ class SwarmParallelEnv(SafeParallelEnv):
         for body, goal in zip(self._goal_bodies, self.goals, strict=True):
             self.sim.move(body, (*goal, 0.0))
         self._diverged = False
-        return self._observations(), self._infos(self.constraint_values())
+        infos = self._infos(self.constraint_values())
+        self._start_episode_costs(infos)
+        return self._observations(), infos
 
     def step(self, actions: dict):
         self._check_open()
@@ -267,6 +271,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         self._distance = distance
         observations = {name: stacked[i] for i, name in enumerate(self.possible_agents)}
         infos = self._infos(h)
+        self._count_episode_costs(infos)
         # Table 5.2's push scenarios have no goals to arrive at: they run until truncation.
         done = bool(arrived.all()) and not self.layout.pushes.any()
         truncated = self.cycle >= self.max_cycles and not done
@@ -296,6 +301,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         infos = self._infos(self.constraint_values())
         for info in infos.values():
             info["physics_diverged"] = True
+        self._count_episode_costs(infos)  # the last finite state's cost is this step's
         names = self.agents
         self.agents = []
         return (
