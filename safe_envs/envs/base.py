@@ -367,12 +367,13 @@ class SafeEnv(ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
     Subclasses set in ``__init__``: :attr:`action_space`, :attr:`observation_space`,
     :attr:`input_scale`, :attr:`control_period`, :attr:`constraint_groups`, :attr:`sim`.
 
-    Every ``info`` has ``cost`` (the constraints violated at the state reached, an int:
-    Safety-Gymnasium's convention), ``cost_<group>`` per constraint group, ``episode_cost``
-    (the sum of ``cost`` over the steps since ``reset``, 0 at reset; on the last step the
-    episode's cost, which ``Monitor(env, info_keywords=("episode_cost",))`` logs),
-    ``constraint_margin`` (max h), ``physics_diverged``, the env's own keys
-    (:meth:`_extra_info`) and, in a step's, ``applied_input`` (the physical input u held).
+    Every ``info`` (of ``reset`` and of each step: the same keys) has ``cost`` (the
+    constraints violated at the state reached, an int: Safety-Gymnasium's convention),
+    ``cost_<group>`` per constraint group, ``episode_cost`` (the sum of ``cost`` over the
+    steps since ``reset``, 0 at reset; on the last step the episode's cost, which
+    ``Monitor(env, info_keywords=("episode_cost",))`` logs), ``constraint_margin`` (max h),
+    ``physics_diverged``, ``applied_input`` (the physical input u held over the step; zeros
+    at reset, where none has been applied) and the env's own keys (:meth:`_extra_info`).
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"]}
@@ -491,10 +492,11 @@ class SafeEnv(ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
         self._last_observation = observation
         self._last_h = self.constraint_values()
         info = self._info(self._last_h)
-        # No step yet: nothing counted.
+        # No step yet: nothing counted, nothing applied (the keys of every step's info).
         self._episode_cost = type(info["cost"])(0)
         info["episode_cost"] = self._episode_cost
         self._last_info = _copied_info(info)
+        info["applied_input"] = np.zeros(self.input_scale.shape[0])
         return observation, info
 
     def step(self, action):

@@ -95,7 +95,16 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
     ``correction_norm``, ``active_count``, ``margin`` (max h before the step), ``feasible``,
     ``fallback``, ``solver``, ``solver_status``, ``path``, ``solve_time`` [s] (linearization and
     filter; None unless ``record_time=True``), ``method``; with an uncertain env also
-    ``satisfaction`` (group -> type name).
+    ``satisfaction`` (group -> type name). The info of ``reset`` has it too, with the same
+    keys and value types and values that mean "no step yet": ``nominal_input`` and
+    ``applied_input`` zeros of the input's shape (nothing was asked for or applied; never
+    NaN), ``intervened`` False, ``correction_norm`` 0.0, ``active_count`` 0, ``margin`` max h
+    at the reset state (``constraint_values()``), ``feasible`` True, ``fallback`` and
+    ``solver`` None, ``solver_status`` ``"not called"``, ``path`` ``"reset"``, ``solve_time``
+    0.0 with ``record_time=True`` (None otherwise). So every info of an episode -- reset and
+    steps -- has the same keys (the env's, ``episode_cost`` among them, plus ``safety``), and
+    Gymnasium's vector envs, which stack each key into an array with a mask of the envs that
+    gave it, give masks that are True everywhere on their autoreset steps too.
 
     Faults: a QP backend that raises, returns nothing (infeasible, iteration or time limit),
     NaN, or a point that violates the conditions never ends the loop and never passes the
@@ -291,7 +300,46 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             # The plant input chi starts at the env's own offset (e.g. gravity compensation).
             self.control.reset(self.env.unwrapped.input_offset())
             self._previous_nominal = None
+        info["safety"] = self._reset_safety(self.env.unwrapped)
         return observation, info
+
+    def _reset_safety(self, base) -> dict[str, Any]:
+        """``info["safety"]`` of ``reset``: the keys and value types of a step's, with
+        values that mean "no step yet" (see the class docstring), so that a vector env's
+        per-key arrays and masks stay whole on its autoreset steps."""
+        h = np.asarray(base.constraint_values(), dtype=float)
+        nothing = np.zeros(self._input_dim)
+        summary = {
+            "intervened": False,
+            "correction_norm": 0.0,
+            "active_count": 0,
+            "margin": float(h.max()) if h.size else -np.inf,
+            "feasible": True,
+            "solver_status": "not called",
+            "path": "reset",
+            "fallback": None,
+            "solver": None,
+        }
+        return self._safety_info(summary, nothing, nothing.copy(), 0.0)
+
+    def _safety_info(
+        self,
+        summary: dict[str, Any],
+        u_nominal: np.ndarray,
+        u_safe: np.ndarray,
+        solve_time: float,
+    ) -> dict[str, Any]:
+        """``info["safety"]``: the filter call's ``summary`` and what the wrapper adds."""
+        safety = dict(summary)
+        safety.update(
+            nominal_input=u_nominal,
+            applied_input=u_safe,
+            solve_time=solve_time if self.record_time else None,
+            method=self.method,
+        )
+        if self.satisfaction:
+            safety["satisfaction"] = {g: k.name for g, k in self.satisfaction.items()}
+        return safety
 
     def _augmented(self, base, u_nominal: np.ndarray):
         """Augmented invariance control (sec. 3.2.1): filter the input's rate u_a."""
@@ -351,17 +399,8 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         observation, reward, terminated, truncated, info = self.env.step(
             base.input_to_action(u_safe)
         )
-        safety = report.as_dict()
-        safety.update(
-            nominal_input=u_nominal,
-            applied_input=u_safe,
-            solver=report.solver,
-            solve_time=self.last_solve_time if self.record_time else None,
-            method=self.method,
-        )
-        if self.satisfaction:
-            safety["satisfaction"] = {g: k.name for g, k in self.satisfaction.items()}
-        info["safety"] = safety
+        summary = {**report.as_dict(), "solver": report.solver}
+        info["safety"] = self._safety_info(summary, u_nominal, u_safe, self.last_solve_time)
         return observation, reward, terminated, truncated, info
 
     def _nominal_input(self, base, action) -> np.ndarray:

@@ -112,7 +112,14 @@ class SharedSafetyFilter(BaseParallelWrapper):
     ``nominal_input``, ``applied_input``, ``solve_time`` (the whole filter call [s], None unless
     ``record_time=True``) and
     ``method`` / ``sharing``. ``last_report`` keeps the full
-    :class:`~safe_envs.control.shared.SharedReport`.
+    :class:`~safe_envs.control.shared.SharedReport`. The infos of ``reset`` have
+    ``"safety"`` too, with the same keys and value types and values that mean "no step yet":
+    ``nominal_input`` and ``applied_input`` zeros (never NaN), ``intervened``, ``trapped``,
+    ``reassigned`` and ``joint`` False, ``correction_norm`` 0.0, ``conditions`` 0,
+    ``feasible`` True, ``fallback`` and ``weight_share`` None (no shared condition yet),
+    ``solver_status`` ``"not called"``, ``solve_time`` 0.0 with ``record_time=True`` (None
+    otherwise), and the ``priority`` and ``community`` the filter gives the agent at the
+    reset state. So an agent's infos have the same keys at reset and at every step.
     """
 
     def __init__(
@@ -257,7 +264,67 @@ class SharedSafetyFilter(BaseParallelWrapper):
         self.control.reset()
         self.last_report = None
         self.last_solve_time = None
-        return self.env.reset(seed=seed, options=options)
+        observations, infos = self.env.reset(seed=seed, options=options)
+        base = self.env.unwrapped
+        for j, summary in enumerate(self._reset_summaries(base)):
+            name = base.possible_agents[j]
+            if name in infos:
+                nothing = np.zeros(base.input_dim)
+                infos[name]["safety"] = self._safety_info(summary, nothing, nothing.copy(), 0.0)
+        return observations, infos
+
+    def _reset_summaries(self, base) -> list[dict[str, Any]]:
+        """Each agent's part of ``infos[agent]["safety"]`` at reset: the keys and value types
+        of :meth:`~safe_envs.control.shared.SharedReport.agent`, with values that mean "no
+        step yet" -- and the priority and community the filter gives the agent at the reset
+        state (class docstring)."""
+        rows = priorities = None
+        if (self.priority_weights or {}).get("nearly_active", 0.0) > 0:
+            # Def. 5.7 counts the nearly active constraints: the rows a step would build.
+            if self.cull:
+                idle = np.zeros((len(base.possible_agents), base.input_dim))
+                rows, priorities = self._culled_rows(base, idle)
+            else:
+                rows = base.safety_rows()
+        if priorities is None:
+            priorities = self._priorities(base, rows)
+        communities = priority_communities(priorities, self.boundaries)
+        return [
+            {
+                "intervened": False,
+                "correction_norm": 0.0,
+                "conditions": 0,
+                "feasible": True,
+                "fallback": None,
+                "solver_status": "not called",
+                "priority": float(priorities[j]),
+                "community": int(communities[j]),
+                "weight_share": None,
+                "trapped": False,
+                "reassigned": False,
+                "joint": False,
+            }
+            for j in range(len(base.possible_agents))
+        ]
+
+    def _safety_info(
+        self,
+        summary: dict[str, Any],
+        u_nominal: np.ndarray,
+        u_safe: np.ndarray,
+        solve_time: float | None,
+    ) -> dict[str, Any]:
+        """``infos[agent]["safety"]``: the agent's part of the filter call's report and what
+        the wrapper adds."""
+        safety = dict(summary)
+        safety.update(
+            nominal_input=u_nominal,
+            applied_input=u_safe,
+            solve_time=solve_time if self.record_time else None,
+            method=self.method,
+            sharing=self.sharing,
+        )
+        return safety
 
     def step(self, actions: dict):
         base = self.env.unwrapped
@@ -279,7 +346,6 @@ class SharedSafetyFilter(BaseParallelWrapper):
         communities = priority_communities(priorities, self.boundaries)
         u_safe, report = self.control.filter(u_nominal, rows, priorities, communities)
         self.last_solve_time = time.perf_counter() - start
-        elapsed = self.last_solve_time if self.record_time else None
         self.last_report = report
         observations, rewards, terminations, truncations, infos = self.env.step(
             base.input_to_action(u_safe)
@@ -287,15 +353,9 @@ class SharedSafetyFilter(BaseParallelWrapper):
         for j, name in enumerate(base.possible_agents):
             if name not in infos:
                 continue
-            safety = report.agent(j)
-            safety.update(
-                nominal_input=u_nominal[j],
-                applied_input=u_safe[j],
-                solve_time=elapsed,
-                method=self.method,
-                sharing=self.sharing,
+            infos[name]["safety"] = self._safety_info(
+                report.agent(j), u_nominal[j], u_safe[j], self.last_solve_time
             )
-            infos[name]["safety"] = safety
         return observations, rewards, terminations, truncations, infos
 
     def _nominal_inputs(self, base, actions) -> np.ndarray:
