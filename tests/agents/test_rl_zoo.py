@@ -18,7 +18,6 @@ import sys
 from pathlib import Path
 
 import gymnasium as gym
-import numpy as np
 import pytest
 
 import safe_envs  # noqa: F401
@@ -56,15 +55,6 @@ needs_zoo = pytest.mark.skipif(
 )
 
 
-def env_gives_episode_cost() -> bool:
-    env = gym.make(ENV_ID)
-    try:
-        env.reset(seed=0)
-        return "episode_cost" in env.step(np.zeros(2))[4]
-    finally:
-        env.close()
-
-
 def child_env() -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(HERE)])}
 
@@ -80,10 +70,6 @@ def zoo(tmp_path_factory):
     """One child process: the filtered training run, the same run with the filter taken out of
     the config, then the zoo's enjoy on the filtered run."""
     tmp = tmp_path_factory.mktemp("zoo")
-    episode_cost = env_gives_episode_cost()
-    # The package's config logs info["episode_cost"]; until every env gives it, the Monitor
-    # reads the last step's cost (the checks below look at episode_cost only where it exists).
-    monitor = [] if episode_cost else ["monitor_kwargs:dict(info_keywords=('cost',))"]
 
     def train(name: str, *extra: str) -> list[str]:
         # The config's callback, and a probe that records the training env's stack.
@@ -92,7 +78,7 @@ def zoo(tmp_path_factory):
         return [
             *f"train --algo ppo --env {ENV_ID} --seed 0 --eval-freq -1 -n {TIMESTEPS}".split(),
             *("-f", str(tmp / name), "--env-kwargs", *ENV_KWARGS),
-            *("--hyperparams", *TINY, *monitor, callbacks, *extra),
+            *("--hyperparams", *TINY, callbacks, *extra),
         ]
 
     job = {
@@ -127,7 +113,6 @@ def zoo(tmp_path_factory):
         "probes": probes,
         "found": found,
         "stdout": done.stdout,
-        "episode_cost": episode_cost,
     }
 
 
@@ -158,13 +143,10 @@ def test_zoo_training_behind_the_filter_keeps_the_constraints(zoo):
     assert (run / RUN_NAME / "vecnormalize.pkl").is_file()
     rows = monitor_rows(run)
     assert len(rows) == 3
-    if zoo["episode_cost"]:
-        # The Monitor column is each episode's total cost (not its last step's).
-        for name, episodes in (("filtered", filtered), ("bare", bare)):
-            column = [int(float(r["episode_cost"])) for r in monitor_rows(zoo["runs"][name])]
-            assert column == [e["cost"] for e in episodes]
-    else:
-        assert [float(r["cost"]) for r in rows] == [0.0, 0.0, 0.0]
+    # The Monitor column is each episode's total cost (not its last step's).
+    for name, episodes in (("filtered", filtered), ("bare", bare)):
+        column = [int(float(r["episode_cost"])) for r in monitor_rows(zoo["runs"][name])]
+        assert column == [e["cost"] for e in episodes]
     # SafetyMetricsCallback from the config (no path: the zoo's logger only) logged its rows.
     assert zoo["stdout"].count("episode_interventions") >= 2
 
