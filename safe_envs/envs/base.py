@@ -356,12 +356,43 @@ class ReplayPickling:
             )
 
 
+class ApprovedActions:
+    """The hook through which a safety filter tells its env which action it made safe.
+
+    Just before stepping, ``SafetyFilter`` / ``SharedSafetyFilter`` call
+    :meth:`approve_action`; from the first approval on, the env's ``step`` admits only that
+    action, once (:class:`~safe_envs.wrappers.stack.ActionGuard`): another action (a wrapper
+    between filter and env changed it) or a second step (a wrapper repeats actions, or the
+    env is stepped around the filter) raises :class:`~safe_envs.wrappers.stack.
+    UnapprovedActionError` before anything is simulated. An env no filter approved for
+    steps as before. The guard is not pickled: a copy is an env without a filter until its
+    own filter approves.
+    """
+
+    def approve_action(self, action: Any, stack: Any) -> None:
+        """``action`` is the one the next ``step`` must apply; ``stack`` (a
+        :class:`~safe_envs.wrappers.stack.FilterStack`) names the filter and the wrappers
+        between it and the env, for the error."""
+        guard = self.__dict__.get("_action_guard")
+        if guard is None:
+            from ..wrappers.stack import ActionGuard  # the wrappers import this module
+
+            guard = self.__dict__["_action_guard"] = ActionGuard()
+        guard.approve(action, stack)
+
+    def _admit_action(self, action: Any) -> None:
+        """The env's ``step`` calls this before it simulates anything (see the class)."""
+        guard = self.__dict__.get("_action_guard")
+        if guard is not None:
+            guard.admit(action)
+
+
 def _copied_info(info: Mapping[str, Any]) -> dict[str, Any]:
     """A copy of an info dict whose arrays the caller cannot change."""
     return {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in info.items()}
 
 
-class SafeEnv(ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
+class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
     """Base of the single-agent envs; subclasses implement the hooks at the bottom.
 
     Subclasses set in ``__init__``: :attr:`action_space`, :attr:`observation_space`,
@@ -494,6 +525,7 @@ class SafeEnv(ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
             raise RuntimeError(
                 f"{type(self).__name__}: the physics diverged in the last step; call reset()"
             )
+        self._admit_action(action)  # behind a filter: the action it approved, once
         u = self.action_to_input(action)
         if not np.isfinite(u).all():
             # An input that overflowed (a huge finite action) is never simulated: nothing

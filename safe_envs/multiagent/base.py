@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from ..envs.base import ReplayPickling, check_reset_options, real_array
+from ..envs.base import ApprovedActions, ReplayPickling, check_reset_options, real_array
 
 #: the reset option ``pettingzoo.test.parallel_api_test`` passes (``options={"options": 1}``)
 #: to see that ``reset`` takes the argument: ignored, so that PettingZoo's own conformance
@@ -18,7 +18,7 @@ from ..envs.base import ReplayPickling, check_reset_options, real_array
 PETTINGZOO_PROBE = "options"
 
 
-class SafeParallelEnv(ReplayPickling, ParallelEnv):
+class SafeParallelEnv(ApprovedActions, ReplayPickling, ParallelEnv):
     """Base of ``swarm_v0`` and ``dual_arm_v0``: subclasses set ``_observation_space``,
     ``_action_space`` (one Box for every agent) and ``sim``.
 

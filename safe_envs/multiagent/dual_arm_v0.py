@@ -364,6 +364,7 @@ class DualArmParallelEnv(SafeParallelEnv):
                     "dual_arm_v0: the physics diverged in the last step; call reset()"
                 )
             raise RuntimeError("dual_arm_v0: call reset() before step() (the episode has ended)")
+        self._admit_action(actions)  # behind a filter: the actions it approved, once
         u = self.action_to_input(actions)
         if not np.isfinite(u).all():  # an overflowed input is not simulated
             self.cycle += 1

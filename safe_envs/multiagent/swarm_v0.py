@@ -238,6 +238,7 @@ class SwarmParallelEnv(SafeParallelEnv):
             if self._diverged:
                 raise RuntimeError("swarm_v0: the state diverged in the last step; call reset()")
             raise RuntimeError("swarm_v0: call reset() before step() (the episode has ended)")
+        self._admit_action(actions)  # behind a filter: the actions it approved, once
         u = self.action_to_input(actions)
         self.cycle += 1
         if not np.isfinite(u).all():  # an overflowed input is not simulated

@@ -3,9 +3,13 @@
 * :class:`SafetyFilter` -- Gymnasium, one agent (ch. 3, 4);
 * :class:`SharedSafetyFilter` -- PettingZoo ParallelEnv, several agents sharing constraints
   by priority (ch. 5).
+
+Wrappers that change or repeat actions go outside a filter, not between it and the env
+(:mod:`safe_envs.wrappers.stack`).
 """
 
 from .safety_filter import SafetyFilter
 from .shared_safety_filter import SharedSafetyFilter
+from .stack import UnapprovedActionError
 
-__all__ = ["SafetyFilter", "SharedSafetyFilter"]
+__all__ = ["SafetyFilter", "SharedSafetyFilter", "UnapprovedActionError"]

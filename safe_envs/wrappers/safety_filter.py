@@ -15,6 +15,7 @@ from ..control.augmented import augment_rows, augmented_pseudo_input_rates
 from ..control.satisfaction import Scenario, satisfaction_type
 from ..envs.base import SafeEnv
 from .nominal import check_nominal
+from .stack import check_stack
 
 METHODS = ("invariance", "cbf")
 #: step of the forward difference that gives a' and b' for augmented invariance control [s]
@@ -41,7 +42,15 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
     the action space when the filter needs more than the policy's range (the envs do not clip).
 
     Args:
-        env: a safe_envs env (possibly wrapped).
+        env: a safe_envs env, possibly wrapped in wrappers that hand each action on unchanged,
+            once (``gym.make``'s TimeLimit, OrderEnforcing, PassiveEnvChecker; Monitor,
+            RecordEpisodeStatistics, observation and reward wrappers). A wrapper that changes
+            or repeats actions (any ``gymnasium.ActionWrapper``: ClipAction, RescaleAction,
+            ...; RepeatAction, MaxAndSkipObservation) belongs outside the filter and is
+            refused here (ValueError naming it); one the check cannot know (a user's own that
+            changes the action in ``step``) is refused at its first step, before anything is
+            simulated (:class:`~safe_envs.wrappers.stack.UnapprovedActionError`), see
+            :mod:`safe_envs.wrappers.stack`.
         method: ``"invariance"`` (sampled-time invariance control, sec. 3.2.2, by default),
             ``"cbf"`` (CBF-based control (3.72)/(3.74)), ``"augmented"`` (augmented invariance
             control, sec. 3.2.1: the applied input is continuous, its rate is filtered), or a
@@ -141,6 +150,9 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
                     f"SafetyFilter needs a safe_envs env (one with {hook!r}); got "
                     f"{type(base).__name__}"
                 )
+        # Wrappers that change or repeat actions go outside the filter (stack.py).
+        self._stack = check_stack(env, "SafetyFilter")
+        self._approves = hasattr(base, "approve_action")
         augmented = isinstance(method, str) and method == "augmented"
         allowed = (*ROW_PARAMETERS, *PASSED_ON, *(AUGMENTED_ONLY if augmented else ()))
         unknown = set(params) - set(allowed)
@@ -348,9 +360,10 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             u_safe, report = self.control.filter(u_nominal, base.safety_rows())
         self.last_solve_time = time.perf_counter() - start
         self.last_report = report
-        observation, reward, terminated, truncated, info = self.env.step(
-            base.input_to_action(u_safe)
-        )
+        action = base.input_to_action(u_safe)
+        if self._approves:
+            base.approve_action(action, self._stack)  # the env admits this action, once
+        observation, reward, terminated, truncated, info = self.env.step(action)
         safety = report.as_dict()
         safety.update(
             nominal_input=u_nominal,

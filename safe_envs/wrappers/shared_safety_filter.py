@@ -24,6 +24,7 @@ from ..control.priorities import PriorityWeights, nearly_active_count, priority_
 from ..control.shared import SHARING, SharedCorrectiveControl
 from ..control.sharing import priority_communities
 from .nominal import check_nominal
+from .stack import check_stack
 
 METHODS = ("invariance", "cbf")
 #: parameters passed to :class:`~safe_envs.control.shared.SharedCorrectiveControl` unchanged
@@ -53,7 +54,15 @@ class SharedSafetyFilter(BaseParallelWrapper):
     returns the safe inputs, and the env is stepped with the actions that apply them.
 
     Args:
-        env: a safe_envs multi-agent ParallelEnv (``swarm_v0``, ``dual_arm_v0``).
+        env: a safe_envs multi-agent ParallelEnv (``swarm_v0``, ``dual_arm_v0``), possibly
+            wrapped in wrappers that hand each joint action on unchanged, once (PettingZoo's
+            conversions and order enforcing, observation and reward wrappers). PettingZoo /
+            SuperSuit wrappers that change or repeat actions (``clip_actions_v0``,
+            ``scale_actions_v0``, ``sticky_actions_v0``, ``frame_skip_v0``,
+            ``ClipOutOfBoundsWrapper``, ...) belong outside the filter and are refused here
+            (ValueError naming them); a user's own that changes the actions in ``step`` is
+            refused at its first step, before anything is simulated
+            (:class:`~safe_envs.wrappers.stack.UnapprovedActionError`).
         method: ``"invariance"`` (sampled-time invariance control, sec. 3.2.2, by default)
             or ``"cbf"`` (sec. 3.3).
         sharing: ``"distributed"`` (Theorem 5.1, with priorities), ``"centralized"``
@@ -143,6 +152,9 @@ class SharedSafetyFilter(BaseParallelWrapper):
                     f"SharedSafetyFilter needs a safe_envs multi-agent env (one with {hook!r});"
                     f" got {type(base).__name__}"
                 )
+        # Wrappers that change or repeat actions go outside the filter (stack.py).
+        self._stack = check_stack(env, "SharedSafetyFilter")
+        self._approves = hasattr(base, "approve_action")
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         if sharing not in SHARING:
@@ -281,9 +293,10 @@ class SharedSafetyFilter(BaseParallelWrapper):
         self.last_solve_time = time.perf_counter() - start
         elapsed = self.last_solve_time if self.record_time else None
         self.last_report = report
-        observations, rewards, terminations, truncations, infos = self.env.step(
-            base.input_to_action(u_safe)
-        )
+        safe_actions = base.input_to_action(u_safe)
+        if self._approves:
+            base.approve_action(safe_actions, self._stack)  # the env admits these, once
+        observations, rewards, terminations, truncations, infos = self.env.step(safe_actions)
         for j, name in enumerate(base.possible_agents):
             if name not in infos:
                 continue
