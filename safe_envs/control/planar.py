@@ -23,6 +23,7 @@ def project_polygons(
     h: np.ndarray,
     valid: np.ndarray,
     tolerance: float = 1e-9,
+    bound: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Nearest points of the polygons G_a u <= h_a to u_nominal_a, for every agent a.
 
@@ -32,6 +33,11 @@ def project_polygons(
         h: ``(A, k)`` right-hand sides.
         valid: ``(A, k)`` which rows are real (padding rows are ignored).
         tolerance: relative slack of the feasibility check, as in :class:`~.projection.Projector`.
+        bound: the input bound |u_k| <= bound (its four lines among the rows), or None.
+            Candidates are clipped onto it before they are checked: a vertex of a condition
+            and a bound line lands a rounding error off the line (1.9e-9 beyond a bound of
+            19.6, --hypothesis-seed=5550123), and the bounds hold exactly, as the
+            :class:`~.projection.Projector` snaps its points onto them.
 
     Returns ``(u, found)``: the projections ``(A, 2)`` and whether a feasible candidate
     exists (where it does not, ``u`` is u_nominal and the polygon is empty up to tolerance).
@@ -59,6 +65,8 @@ def project_polygons(
         vertex = np.where(meet[..., None], vertex, np.inf)  # never chosen
         candidates.append(vertex)
     points = np.concatenate(candidates, axis=1)  # (A, C, 2)
+    if bound is not None:
+        points = np.where(np.isfinite(points), np.clip(points, -bound, bound), points)
     finite = np.isfinite(points).all(axis=2)
     safe_points = np.where(finite[..., None], points, 0.0)
     residual = np.einsum("akm,acm->ack", G, safe_points) - h[:, None, :]

@@ -794,7 +794,9 @@ class _StepState:
             Gp = np.concatenate((Gp, np.broadcast_to(box, (index.size, 4, 2))), axis=1)
             hp = np.concatenate((hp, np.full((index.size, 4), limit)), axis=1)
             valid = np.concatenate((valid, np.ones((index.size, 4), dtype=bool)), axis=1)
-        u, found = project_polygons(self.u_no[agents[index]], Gp, hp, valid, self.control.tolerance)
+        u, found = project_polygons(
+            self.u_no[agents[index]], Gp, hp, valid, self.control.tolerance, bound=limit
+        )
         result.u[agents[index[found]]] = u[found]
         left = todo.copy()
         left[index[found]] = False

@@ -753,3 +753,46 @@ def test_condition_far_from_the_origin_is_solved_before_the_second_opinion():
     assert result.feasible and result.path == "qp" and result.solver == "daqp"
     assert "scaled" in result.solver_status
     assert (G @ result.u - g <= 1e-9 * (1 + np.abs(g) + np.abs(G) @ np.abs(result.u))).all()
+
+
+def test_planar_projection_keeps_the_input_limit_exactly():
+    """Distributed sampled-time CBF, two agents in the plane, input limit 19.6 (long profile,
+    ``--hypothesis-seed=5550123``): agent 0's projection by the planar closed form
+    (:func:`~safe_envs.control.planar.project_polygons`) was the vertex of a wall row and
+    the bound line u_2 = 19.6, computed 1.9e-9 beyond the bound, and accepted within the
+    conditions' relative tolerance; the input bounds hold to 1e-9 absolute. Candidates are
+    now clipped onto the bounds before they are checked."""
+    import test_filter_fuzz as fuzz
+
+    prop = fuzz.test_shared_filter_output_satisfies_the_conditions_of_feasible_agents
+    problem = _shared_problem(
+        {"degree": 1, "sampled": True, "method": "cbf"},
+        [[-1.2648859737396378e-07, 0.0], [-2.421343954015181, 0.0], [0.0, 0.0]],
+        [
+            [[0.7914322107253411, 0.6112569474667748], [-0.7914322107253411, -0.6112569474667748]],
+            [[-0.18643885448904424, -0.9824665661165335], [0.0, 0.0]],
+            [[0.9958759337584082, 0.09072554524949758], [0.0, 0.0]],
+        ],
+        [[0, 1], [1, -1], [0, -1]],
+        ["agents", "walls", "walls"],
+        [[-657.0205097313982, 581.3578449483598], [-1320.164800016678, 49.773522719123015]],
+        {
+            "n_agents": 2,
+            "input_dim": 2,
+            "method": "cbf",
+            "sharing": "distributed",
+            "gamma": -0.2354696908359765,
+            "mu": 0.14909520225058676,
+            "zeta_a": 3.057853241922963,
+            "zeta_b": 0.8665487124200919,
+            "trap_handling": False,
+            "solver": "daqp",
+            "analytic": False,
+            "sampling_time": 0.012966632644772689,
+            "input_limit": 19.611164218526227,
+        },
+        communities=[0, 2],
+    )
+    u, _ = problem.run()
+    assert (np.abs(u) <= problem.options["input_limit"]).all()
+    _check_property(prop, problem)
