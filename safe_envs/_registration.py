@@ -18,3 +18,17 @@ def register_envs() -> None:
     for env_id, (entry_point, steps) in ENVS.items():
         if env_id not in gymnasium.registry:
             gymnasium.register(id=env_id, entry_point=entry_point, max_episode_steps=steps)
+
+
+def registered_horizon(cls: type) -> int:
+    """``max_episode_steps`` of the id whose entry point is ``cls`` (a subclass: its first
+    registered base); ValueError for a class no id is registered with."""
+    steps = {entry: horizon for entry, horizon in ENVS.values()}
+    for klass in cls.__mro__:
+        horizon = steps.get(f"{klass.__module__}:{klass.__qualname__}")
+        if horizon is not None:
+            return horizon
+    raise ValueError(
+        f"{cls.__name__} is not registered: make it with gymnasium.make(..., "
+        "max_episode_steps=N) so its episode length is known"
+    )

@@ -171,10 +171,11 @@ class _History:
     def __init__(self) -> None:
         self.reset: tuple[Any, Any, dict[str, Any]] | None = None  # seed, options, RNG states
         self.actions = _ActionLog()
+        self.proposals = _ActionLog()  # the policy's own action of each step (a filter's input)
         self.busy = False  # inside a recorded call (super() chains record once)
 
     def __getstate__(self) -> dict[str, Any]:
-        return {"reset": self.reset, "actions": self.actions}
+        return {"reset": self.reset, "actions": self.actions, "proposals": self.proposals}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state, busy=False)
@@ -217,6 +218,9 @@ def _recorded(method: Callable, kind: str) -> Callable:
             # its state is part of the record.
             getattr(self, "np_random", None)
             states = _generator_states(self)
+        # The policy's own action behind a filter (ApprovedActions): part of what the step
+        # observes and rewards, so the replay proposes it again.
+        proposal = self.__dict__.get("_proposed_action")
         history.busy = True
         try:
             result = method(self, *args, **kwargs)
@@ -225,8 +229,11 @@ def _recorded(method: Callable, kind: str) -> Callable:
         if kind == "reset":
             history.reset = (seed, options, states)
             history.actions = _ActionLog()
+            history.proposals = _ActionLog()
         else:
-            history.actions.append(args[0] if args else next(iter(kwargs.values())))
+            action = args[0] if args else next(iter(kwargs.values()))
+            history.actions.append(action)
+            history.proposals.append(action if proposal is None else proposal)
         return result
 
     recorded.__wrapped_for_replay__ = True
@@ -333,7 +340,8 @@ class ReplayPickling:
             seed, options, before = history.reset
             _set_generator_states(self, before)
             self.reset(seed=seed, options=copy.deepcopy(options))
-            for action in history.actions:
+            for action, proposal in zip(history.actions, history.proposals, strict=True):
+                self.__dict__["_proposed_action"] = proposal
                 self.step(action)
         replayed = _generator_states(self)
         _set_generator_states(self, state["generators"])
@@ -369,16 +377,26 @@ class ApprovedActions:
     own filter approves.
     """
 
-    def approve_action(self, action: Any, stack: Any) -> None:
+    def approve_action(self, action: Any, stack: Any, proposed: Any = None) -> None:
         """``action`` is the one the next ``step`` must apply; ``stack`` (a
         :class:`~safe_envs.wrappers.stack.FilterStack`) names the filter and the wrappers
-        between it and the env, for the error."""
+        between it and the env, for the error. ``proposed``: the policy's own (nominal)
+        action that the filter corrected into ``action``, in action units; the env charges
+        its action penalty on it and observes the correction (:meth:`_take_proposal`)."""
         guard = self.__dict__.get("_action_guard")
         if guard is None:
             from ..wrappers.stack import ActionGuard  # the wrappers import this module
 
             guard = self.__dict__["_action_guard"] = ActionGuard()
         guard.approve(action, stack)
+        self.__dict__["_proposed_action"] = proposed
+
+    def _take_proposal(self, applied: Any) -> Any:
+        """The policy's own action of the coming step: what its filter was proposed, or the
+        applied action itself when no filter stands in between (then nothing was corrected).
+        Taken once: the next step needs a new approval."""
+        proposed = self.__dict__.pop("_proposed_action", None)
+        return applied if proposed is None else proposed
 
     def _admit_action(self, action: Any) -> None:
         """The env's ``step`` calls this before it simulates anything (see the class)."""
@@ -405,6 +423,13 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
     ``Monitor(env, info_keywords=("episode_cost",))`` logs), ``constraint_margin`` (max h),
     ``physics_diverged``, ``applied_input`` (the physical input u held over the step; zeros
     at reset, where none has been applied) and the env's own keys (:meth:`_extra_info`).
+
+    Behind a safety filter the env knows the policy's own action of each step (the filter's
+    input, :meth:`ApprovedActions.approve_action`): :attr:`policy_action` is it (the applied
+    action when no filter stands in between) and :attr:`last_correction` the applied action
+    minus it (zeros at reset and without a filter), both in action units. Rewards charge
+    their action penalties on :attr:`policy_action`, never on the filter's correction, and
+    observations may show :attr:`last_correction` and :meth:`time_left`.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"]}
@@ -429,6 +454,9 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
         self._last_info: dict[str, Any] = {}
         self._diverged = False
         self._episode_cost = 0
+        self._elapsed_steps = 0
+        self.policy_action: np.ndarray | None = None
+        self.last_correction: np.ndarray | None = None
 
     # ------------------------------------------------------------------ safety contract
     def constraint_values(self) -> np.ndarray:
@@ -518,6 +546,10 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
         options = check_reset_options(type(self).__name__, options, self.reset_options)
         super().reset(seed=seed)
         self._diverged = False
+        self._elapsed_steps = 0
+        self.__dict__.pop("_proposed_action", None)
+        self.policy_action = np.zeros(self.action_space.shape)
+        self.last_correction = np.zeros(self.action_space.shape)
         self._reset_scene(options)
         observation = self._observation()
         self._last_observation = observation
@@ -539,7 +571,12 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
                 f"{type(self).__name__}: the physics diverged in the last step; call reset()"
             )
         self._admit_action(action)  # behind a filter: the action it approved, once
-        u = self.action_to_input(action)
+        applied = self.check_action(action)
+        proposed = self._take_proposal(applied)
+        self.policy_action = applied if proposed is applied else self.check_action(proposed)
+        self.last_correction = applied - self.policy_action
+        self._elapsed_steps += 1
+        u = self.action_to_input(applied)
         if not np.isfinite(u).all():
             # An input that overflowed (a huge finite action) is never simulated: nothing
             # non-finite goes into PyBullet, and the state stays the last one.
@@ -564,6 +601,19 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
         self._last_info = _copied_info(info)
         info["applied_input"] = u
         return observation, reward, bool(self._task_terminated()), False, info
+
+    def episode_steps(self) -> int:
+        """The episode's length in steps that :meth:`time_left` counts down: the horizon
+        this class is registered with (``gymnasium.make``'s ``TimeLimit``). An env cannot
+        see the ``TimeLimit`` around it, so ``gymnasium.make(id, max_episode_steps=N)``
+        shortens the episodes without changing what the observation says is left."""
+        from .._registration import registered_horizon  # the package imports this module
+
+        return registered_horizon(type(self))
+
+    def time_left(self) -> float:
+        """The fraction of the episode still to run: 1 at reset, 0 at the last step."""
+        return max(0.0, 1.0 - self._elapsed_steps / self.episode_steps())
 
     def _diverged_step(self, u: np.ndarray):
         """End the episode: the last finite observation and its info again (the info keys

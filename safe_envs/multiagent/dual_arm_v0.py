@@ -368,6 +368,7 @@ class DualArmParallelEnv(SafeParallelEnv):
                 )
             raise RuntimeError("dual_arm_v0: call reset() before step() (the episode has ended)")
         self._admit_action(actions)  # behind a filter: the actions it approved, once
+        self._take_proposal(actions)  # its rewards are charged on the applied actions
         u = self.action_to_input(actions)
         if not np.isfinite(u).all():  # an overflowed input is not simulated
             self.cycle += 1

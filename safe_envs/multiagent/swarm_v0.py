@@ -243,6 +243,7 @@ class SwarmParallelEnv(SafeParallelEnv):
                 raise RuntimeError("swarm_v0: the state diverged in the last step; call reset()")
             raise RuntimeError("swarm_v0: call reset() before step() (the episode has ended)")
         self._admit_action(actions)  # behind a filter: the actions it approved, once
+        self._take_proposal(actions)  # its rewards are charged on the applied actions
         u = self.action_to_input(actions)
         self.cycle += 1
         if not np.isfinite(u).all():  # an overflowed input is not simulated

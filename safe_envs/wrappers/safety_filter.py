@@ -396,7 +396,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if getattr(base, "_diverged", False):
             # The state is NaN: no rows to filter on. The env says so (and asks for reset).
             return self.env.step(action)
-        u_nominal = self._nominal_input(base, action)
+        proposed, u_nominal = self._nominal_input(base, action)
         start = time.perf_counter()
         if self.augmented:
             u_safe, report = self._augmented(base, u_nominal)
@@ -410,19 +410,21 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.last_report = report
         action = base.input_to_action(u_safe)
         if self._approves:
-            base.approve_action(action, self._stack)  # the env admits this action, once
+            # The env admits this action, once, and learns the policy's own (its penalty's).
+            base.approve_action(action, self._stack, proposed=proposed)
         observation, reward, terminated, truncated, info = self.env.step(action)
         summary = {**report.as_dict(), "solver": report.solver}
         info["safety"] = self._safety_info(summary, u_nominal, u_safe, self.last_solve_time)
         return observation, reward, terminated, truncated, info
 
-    def _nominal_input(self, base, action) -> np.ndarray:
-        """u_nominal of ``action`` (the env's checks: type, shape, NaN), or a ValueError
-        naming the action when it exceeds ``max_action`` or its input overflows."""
+    def _nominal_input(self, base, action) -> tuple[np.ndarray, np.ndarray]:
+        """The checked ``action`` (the env's checks: type, shape, NaN) and its u_nominal, or
+        a ValueError naming the action when it exceeds ``max_action`` or its input
+        overflows."""
         checked = base.check_action(action) if hasattr(base, "check_action") else action
         u_nominal = base.action_to_input(checked)
         check_nominal(checked, u_nominal, self.max_action, "SafetyFilter")
-        return u_nominal
+        return checked, u_nominal
 
 
 def _drift_rates(base, rows, chi: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:

@@ -361,7 +361,8 @@ class SharedSafetyFilter(BaseParallelWrapper):
         self.last_report = report
         safe_actions = base.input_to_action(u_safe)
         if self._approves:
-            base.approve_action(safe_actions, self._stack)  # the env admits these, once
+            # The env admits these, once, and learns the policies' own (their penalties').
+            base.approve_action(safe_actions, self._stack, proposed=base.input_to_action(u_nominal))
         observations, rewards, terminations, truncations, infos = self.env.step(safe_actions)
         for j, name in enumerate(base.possible_agents):
             if name not in infos:
