@@ -19,7 +19,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-ALGORITHMS = ("ppo", "sac", "td3")
+ALGORITHMS = ("ppo", "sac", "td3", "ppo_lagrangian")
 #: keys the trainer reads itself: vectorized copies, the policy class, TD3's noise, and
 #: ``normalize`` (observations and rewards scaled by running statistics, SB3's VecNormalize)
 TRAINER_KEYS = ("n_envs", "policy", "action_noise_std", "normalize")

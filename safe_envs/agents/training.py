@@ -45,7 +45,7 @@ class TrainConfig:
 
     Attributes:
         env_id: a safe_envs id (:func:`~safe_envs.agents.envs.env_ids`).
-        algo: ``"ppo"``, ``"sac"`` or ``"td3"``.
+        algo: ``"ppo"``, ``"sac"``, ``"td3"`` or ``"ppo_lagrangian"``.
         filter: ``"none"``, ``"invariance"`` or ``"cbf"`` during training.
         timesteps: environment steps to train (in multi-agent envs: agent-steps).
         seed: seeds the learner, the env resets and the filter.
@@ -123,7 +123,10 @@ def algorithm_class(algo: str):
     """The stable-baselines3 class of ``algo``."""
     from stable_baselines3 import PPO, SAC, TD3
 
-    return {"ppo": PPO, "sac": SAC, "td3": TD3}[check_algorithm(algo)]
+    from .lagrangian import PPOLagrangian
+
+    classes = {"ppo": PPO, "sac": SAC, "td3": TD3, "ppo_lagrangian": PPOLagrangian}
+    return classes[check_algorithm(algo)]
 
 
 def make_vec_env(
