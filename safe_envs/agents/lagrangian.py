@@ -66,19 +66,11 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 from torch.nn import functional as F
 
+from ..control._validation import nonnegative
+
 #: offset of the cost critic's torch seed from the model's seed (a stream of its own, so the
 #: policy's initialization and action noise are PPO's)
 _COST_SEED_OFFSET = 7919
-
-
-def check_nonnegative(name: str, value: Any) -> float:
-    """``value`` as a float; ValueError unless it is a finite real number >= 0."""
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value) or value < 0:
-        raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
-    return value
 
 
 def update_multiplier(
@@ -235,9 +227,9 @@ class PPOLagrangian(PPO):
         _init_setup_model: bool = True,
         **kwargs: Any,
     ):
-        self.cost_limit = check_nonnegative("cost_limit", cost_limit)
-        self.lagrange_multiplier = check_nonnegative("lambda_init", lambda_init)
-        self.lambda_lr = check_nonnegative("lambda_lr", lambda_lr)
+        self.cost_limit = nonnegative(cost_limit, "cost_limit")
+        self.lagrange_multiplier = nonnegative(lambda_init, "lambda_init")
+        self.lambda_lr = nonnegative(lambda_lr, "lambda_lr")
         if rollout_buffer_class is None:
             rollout_buffer_class = CostRolloutBuffer
         if not (

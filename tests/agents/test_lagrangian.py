@@ -290,7 +290,7 @@ def test_save_and_load_keep_lambda_and_the_cost_critic(tmp_path):
 @pytest.mark.parametrize("name", ["cost_limit", "lambda_init", "lambda_lr"])
 @pytest.mark.parametrize("value", [math.nan, math.inf, -0.1, "1", True, None])
 def test_lagrangian_parameters_are_validated(name, value):
-    with pytest.raises(ValueError, match=name):
+    with pytest.raises((TypeError, ValueError), match=name):
         toy_model(n_envs=1, **{name: value})
 
 
