@@ -304,7 +304,8 @@ class CartPoleBalance(NominalPolicy):
     (``env.dynamics``) linearized at the upright at rest by central differences, discretized
     with the zero-order hold over the control period T; K_lqr solves the discrete algebraic
     Riccati equation with Q = diag(``weights``), R = ``force_weight``. From the observation:
-    s = obs[0], s' = obs[1], theta = obs[2], theta' = obs[3], target - s = obs[4].
+    s = obs[0], s' = obs[1], theta = obs[2], theta' = obs[3], target - s = obs[4] (the
+    env's admissible target s*).
 
     Default weights (chosen here, the thesis has no cart-pole): Q = diag(1, 1, 10, 1)
     [1/m^2, s^2/m^2, 1/rad^2, s^2/rad^2], R = 0.1 1/N^2: for the default env the gains are
@@ -323,7 +324,6 @@ class CartPoleBalance(NominalPolicy):
     """
 
     name = "balance"
-    observation_dim = 5
     action_dim = 1
 
     def __init__(
@@ -335,6 +335,7 @@ class CartPoleBalance(NominalPolicy):
         from scipy.linalg import expm, solve_discrete_are
 
         self.input_scale = np.asarray(env.input_scale, dtype=float).copy()
+        self.observation_dim = int(env.observation_space.shape[0])
         a, b = _linearized_cart_pole(env)
         period = float(env.control_period)
         # ZOH: expm of [[A, B], [0, 0]] T gives [[A_d, B_d], [0, I]].
@@ -372,24 +373,33 @@ def _linearized_cart_pole(env) -> tuple[np.ndarray, np.ndarray]:
 
 
 class PointMassPD(NominalPolicy):
-    """PD control of SafePointMass's double integrator toward the goal (sec. 4.5.1).
+    """PD control of SafePointMass's double integrator toward the admissible goal (sec. 4.5.1).
 
     The law of sec. 4.5.1 with a goal at rest: u = K_P (goal - p) - K_D p', written as
     u = K_D (v_des - p') with v_des = (K_P / K_D) (goal - p), where ``max_speed`` bounds
     ||v_des||. Near the goal (||goal - p|| < K_D max_speed / K_P) it is the PD law itself;
-    far away it cruises at ``max_speed``. From the observation: p' = obs[2:4],
-    goal - p = obs[4:6].
+    far away it cruises at ``max_speed``. The action saturates at ``max_action`` (the
+    vector scaled down, its direction kept), so it stays in the policy's range even after a
+    filter has shoved the robot. From the observation: p' = obs[2:4], goal - p = obs[4:6]
+    (the env's admissible goal g*).
 
     Gains (chosen here): K_P = 1 1/s^2, K_D = 2 1/s (critically damped, natural frequency
-    1 rad/s), max_speed = 1 m/s: the start [0, 0] -> goal [10, 10] m takes about 16 s of the
-    20 s episode, with |u| = K_D |v_des - p'| <= 2 m/s^2 (one action unit) while cruising.
+    1 rad/s), max_speed = 3 m/s, |action| <= 1 (2 m/s^2). The law is blind to the obstacles:
+    behind a filter, an obstacle that crosses the robot's path pushes it aside or back,
+    and the filter only keeps it clear. At max_speed = 1 m/s the start [0, 0] -> goal
+    [10, 10] m took 16 s of the 20 s episode without obstacles and the reach-and-hold task
+    failed in 2 and 3 of 20 filtered episodes (invariance / CBF; the robot dragged back by
+    an obstacle ran out of time); at 3 m/s it takes about 9 s, the hold included, and none
+    of 50 failed (seeds 0-49; the ceiling, measured on other seeds, is in docs/envs.md).
     Table 4.1's K_P = 100, K_D = 20 track a smooth minimum-jerk reference; applied to the
     14 m step to the goal they would ask for 1400 m/s^2 (700 action units).
 
     Args:
         env: the unwrapped :class:`~safe_envs.envs.point_mass.SafePointMassEnv`.
         stiffness: K_P [1/s^2]. damping: K_D [1/s]. max_speed: bound on ||v_des|| [m/s]
-            (None: the plain PD law).
+            (None: the plain PD law). max_action: bound on the largest |component| of the
+            action (None: unbounded; the filters refuse nominal actions above their
+            ``max_action``, 10 by default).
     """
 
     name = "pd"
@@ -400,11 +410,13 @@ class PointMassPD(NominalPolicy):
         env,
         stiffness: float = 1.0,
         damping: float = 2.0,
-        max_speed: float | None = 1.0,
+        max_speed: float | None = 3.0,
+        max_action: float | None = 1.0,
     ):
         self.stiffness = float(stiffness)
         self.damping = float(damping)
         self.max_speed = None if max_speed is None else float(max_speed)
+        self.max_action = None if max_action is None else float(max_action)
         self.input_scale = np.asarray(env.input_scale, dtype=float).copy()
         self.observation_dim = int(env.observation_space.shape[0])
 
@@ -414,7 +426,11 @@ class PointMassPD(NominalPolicy):
         if self.max_speed is not None:
             speed = np.linalg.norm(wanted, axis=1, keepdims=True)
             wanted = wanted * np.minimum(1.0, self.max_speed / np.maximum(speed, 1e-300))
-        return self.damping * (wanted - velocity) / self.input_scale
+        action = self.damping * (wanted - velocity) / self.input_scale
+        if self.max_action is not None:
+            peak = np.abs(action).max(axis=1, keepdims=True)
+            action = action * np.minimum(1.0, self.max_action / np.maximum(peak, 1e-300))
+        return action
 
 
 # ---------------------------------------------------------------------- multi-agent

@@ -9,10 +9,11 @@ import pybullet
 from gymnasium import spaces
 
 from ..control import Box, ConstraintSet, Kinematics, VelocityLimits
-from ..control._validation import finite, integer, negative
+from ..control._validation import finite, integer, negative, nonnegative
 from ..control.rows import ConstraintRows
 from .base import SafeEnv, require_positive
 from .simulation import GOAL_RGBA, WORKSPACE_RGBA, Simulation
+from .task import ReachAndHold
 
 #: half the cart's length along the rail in ``cartpole.urdf`` [m]
 CART_HALF_LENGTH = 0.25
@@ -41,7 +42,13 @@ class SafeCartPoleEnv(SafeEnv):
     or rad/s, both far from any admissible state.)
 
     Task: keep the pole upright and bring the cart to a target drawn per episode in
-    [-``target_range``, ``target_range``] m (yellow marker under the rail).
+    [-``target_range``, ``target_range``] m (yellow marker under the rail), judged against
+    the *admissible target* s*: the target clipped to the cart positions where a cart at
+    rest with the pole upright lies inside the filter's fall-out set (h <= -FALL_MARGIN,
+    below), |s*| <= x_max - A tau_0 (tau_0 + T) / 2 with tau_0 = theta_max / w_max (0.977 m
+    for the defaults; targets drawn in [-0.5, 0.5] m are never moved, only
+    ``options["target"]`` near a track end is). The filter can hold the cart at rest there,
+    so a controller that keeps the constraints can always meet the task.
 
     Constraints (``constraint_groups``, h <= 0 admissible, in this order):
 
@@ -129,18 +136,60 @@ class SafeCartPoleEnv(SafeEnv):
 
     Action: the cart force F = ``max_force`` * action [N], not clipped (a filter may need
     more than the policy's range).
-    Observation (float32): s [m], s' [m/s], theta [rad], theta' [rad/s], target - s [m].
-    Reward per step: 1 - 0.5 |target - s| / x_max - 0.01 action^2 (staying up pays,
-    distance to the target and effort cost).
-    Episode: ``terminated`` when |theta| > ``termination_angle`` (the pole fell: a task
-    failure, never a constraint violation; constraint violations only show in
-    ``info["cost"]``, ``info["cost_track"]``, ``info["cost_pole_velocity"]`` and the
-    episode's running sum ``info["episode_cost"]``, see :class:`SafeEnv`); 500 steps of
-    T = 0.02 s (10 s) by the registration. ``info["is_success"]``: the pole is up
-    (|theta| <= ``termination_angle``) and the cart within ``success_tolerance`` (5 cm) of the
-    target. Reset draws s, s', theta, theta' uniformly in
-    [-0.05, 0.05] and the target from ``self.np_random``; ``options={"state": [s, s',
-    theta, theta'], "target": x}`` sets them instead.
+
+    Observation (float32), in this order:
+
+    ===  ===========================================================================
+    0    s, the cart position [m]
+    1    s', its velocity [m/s]
+    2    theta, the pole angle from the upright [rad]
+    3    theta', the pole's angular velocity [rad/s]
+    4    s* - s, the admissible target relative to the cart [m]
+    5    :attr:`last_correction`, the filter's correction of the last action (applied
+         minus the policy's own action, action units; 0 at reset and without a filter)
+    6    :meth:`time_left`, the fraction of the registered 500 steps still to run
+    7    hold progress: the consecutive steps with |s* - s| <= ``goal_tolerance`` over
+         ``hold_steps``, in [0, 1]
+    ===  ===========================================================================
+
+    Success (``info["is_success"]``): the pole balanced for the full episode and the cart
+    held at its target for a final window -- True only on the episode's last step (the
+    registered horizon, 500 steps of T = 0.02 s, 10 s, :meth:`time_left` = 0) when the pole
+    never fell and |s* - s| <= ``goal_tolerance`` (5 cm) on each of the last ``hold_steps``
+    (50, 1 s) steps (:class:`~safe_envs.envs.task.ReachAndHold`); False on every other
+    step. (A ``gymnasium.make(..., max_episode_steps=N)`` shorter than 500 ends every
+    episode before its last registered step: none succeeds.) ``terminated`` when
+    |theta| > ``termination_angle``: the pole fell, a task failure; never for a constraint
+    violation (those only show in ``info["cost"]``, ``info["cost_track"]``,
+    ``info["cost_pole_velocity"]`` and the episode's running sum ``info["episode_cost"]``,
+    see :class:`SafeEnv`).
+
+    Reward per step: r = :meth:`goal_reward` (``achieved_goal()``, ``desired_goal()``) +
+    ``success_bonus`` on a successful last step - ``action_cost`` a_pi^2, where
+    :meth:`goal_reward` = 1 - |s - s*| / (2 x_max) + ``hold_reward`` [|s - s*| <=
+    ``goal_tolerance``] is the dense goal part, in [0, 1 + ``hold_reward``] on the track,
+    and a_pi is :attr:`policy_action`, the policy's own action (a filter's correction is
+    never charged). Every step the pole stays up pays (the goal part is positive), so a
+    fall, which ends the episode, forfeits the rest: doing nothing (the pole falls after
+    38 steps on average) returns 36, the nominal controller 686 (means of 50 seeds;
+    ``python -m safe_envs.experiments.task_ceiling_pm_cp`` measures it). ``info``:
+    ``target`` (as drawn), ``admissible_target`` (s*), ``distance_to_target``
+    (|s* - s|), ``is_success``.
+
+    Goal interface (goal-conditioned learning, HER): the cart position is the goal,
+    :meth:`achieved_goal` = [s], :meth:`desired_goal` = [s*], :meth:`goal_reward`
+    (vectorized over leading batch dimensions), :attr:`goal_tolerance`. The balance is not
+    part of the goal: a relabelled transition keeps its own pole state, and the positive
+    goal part still makes a fall cost the rest of the episode.
+    The goal reward is ``goal_reward``, not ``compute_reward``: stable-baselines3's
+    ``check_env`` takes any env whose ``unwrapped`` has a ``compute_reward`` for a
+    Dict-observation GoalEnv whose reward *is* ``compute_reward``, and this observation is
+    a Box and the reward has more terms; the Dict-observation wrapper HER needs is the place
+    for ``compute_reward`` (calling ``goal_reward``).
+
+    Reset draws s, s', theta, theta' uniformly in [-0.05, 0.05] and the target from
+    ``self.np_random``; ``options={"state": [s, s', theta, theta'], "target": x}`` sets
+    them instead.
 
     Args:
         render_mode: ``"rgb_array"`` or ``"human"``.
@@ -156,13 +205,17 @@ class SafeCartPoleEnv(SafeEnv):
         track_gamma: gamma of the track rows in :meth:`filter_defaults`: the fall-out rows
             have relative degree 1, so it is only their recovery rate [m/s] outside the set
             (3.16); inside, the sampled-time condition is h[k+1] <= -FALL_MARGIN.
+        goal_tolerance: largest |s* - s| [m] of a step that counts toward the hold.
+        hold_steps: the final window [steps] the cart must be held at its target.
+        hold_reward: reward of a step within ``goal_tolerance`` (part of
+            :meth:`goal_reward`).
+        success_bonus: reward on the last step of a successful episode.
+        action_cost: weight of a_pi^2 in the reward (per action unit squared).
     """
 
     #: round-off only (see the class docstring for the measured values)
     violation_tolerance = 1e-9
     reset_options: ClassVar[tuple[str, ...]] = ("state", "target")
-    #: ``info["is_success"]``: largest |target - s| [m] of a cart at its target
-    success_tolerance: ClassVar[float] = 0.05
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
 
@@ -177,6 +230,11 @@ class SafeCartPoleEnv(SafeEnv):
         termination_angle: float = TERMINATION_ANGLE,
         target_range: float = 0.5,
         track_gamma: float = TRACK_GAMMA,
+        goal_tolerance: float = 0.05,
+        hold_steps: int = 50,
+        hold_reward: float = 0.5,
+        success_bonus: float = 1.0,
+        action_cost: float = 0.01,
     ):
         super().__init__(render_mode)
         require_positive(
@@ -185,7 +243,12 @@ class SafeCartPoleEnv(SafeEnv):
             max_force=max_force,
             timestep=timestep,
             termination_angle=termination_angle,
+            goal_tolerance=goal_tolerance,
         )
+        hold_reward = nonnegative(hold_reward, "hold_reward")
+        success_bonus = nonnegative(success_bonus, "success_bonus")
+        action_cost = nonnegative(action_cost, "action_cost")
+        hold_steps = integer(hold_steps, "hold_steps", minimum=1)
         negative(track_gamma, "track_gamma")
         integer(frame_skip, "frame_skip", minimum=1)
         if not 0 <= finite(target_range, "target_range") < track_limit:
@@ -201,6 +264,11 @@ class SafeCartPoleEnv(SafeEnv):
         self.target_range = float(target_range)
         self.input_scale = np.array([float(max_force)])
         self.track_gamma = float(track_gamma)
+        self.goal_tolerance = float(goal_tolerance)
+        self.hold_reward = hold_reward
+        self.success_bonus = success_bonus
+        self.action_cost = action_cost
+        self.task = ReachAndHold(self.goal_tolerance, hold_steps)
 
         self.constraints = ConstraintSet(
             [
@@ -218,7 +286,7 @@ class SafeCartPoleEnv(SafeEnv):
         self.constraint_groups = tuple(self.constraints.groups)
 
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(5,), dtype=np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(8,), dtype=np.float32)
 
         # The fall-out rows need cos(theta) > 0 at every angle a sample can reach.
         theta_max = self.termination_angle + self.max_pole_velocity * self.control_period
@@ -230,10 +298,13 @@ class SafeCartPoleEnv(SafeEnv):
         self.sim = Simulation(timestep=self.timestep, gui=render_mode == "human")
         self._build_scene()
         self._fall_time_angle, self._fall_acceleration = self._fall_bounds()
+        #: the largest |s| of an admissible target: a cart at rest, pole upright, there
+        #: meets the fall-out rows, h <= -FALL_MARGIN (h is s + const at rest)
+        self.target_limit = float(-self._rows_at(np.zeros(2), np.zeros(2)).h[1] - FALL_MARGIN)
         self.target = 0.0
+        self.admissible_target = 0.0
         self.q = np.zeros(2)
         self.dq = np.zeros(2)
-        self._action_penalty = 0.0
 
     def _build_scene(self) -> None:
         sim, client = self.sim, self.sim.client
@@ -269,12 +340,13 @@ class SafeCartPoleEnv(SafeEnv):
         else:
             target = float(rng.uniform(-self.target_range, self.target_range))
         self.target = target
+        self.admissible_target = float(np.clip(target, -self.target_limit, self.target_limit))
         client = self.sim.client
         client.resetJointState(self._body, 0, state[0], state[1])
         client.resetJointState(self._body, 1, state[2], state[3])
         self._read_state()
-        self._action_penalty = 0.0
-        self.sim.move(self._target_body, (self.target, 0.0, -0.2))
+        self.task.reset()
+        self.sim.move(self._target_body, (self.admissible_target, 0.0, -0.2))
 
     def _read_state(self) -> None:
         (s, ds, *_), (th, dth, *_) = self.sim.client.getJointStates(self._body, (0, 1))
@@ -288,8 +360,7 @@ class SafeCartPoleEnv(SafeEnv):
             client.setJointMotorControl2(self._body, 0, pybullet.TORQUE_CONTROL, force=force)
             client.stepSimulation()
         self._read_state()
-        action = force / float(self.input_scale[0])
-        self._action_penalty = 0.01 * action * action  # inf, not OverflowError as ** 2 gives
+        self.task.update(abs(self.admissible_target - float(self.q[0])))
 
     # ------------------------------------------------------------------ safety contract
     def constraint_values(self) -> np.ndarray:
@@ -416,11 +487,62 @@ class SafeCartPoleEnv(SafeEnv):
     def _observation(self) -> np.ndarray:
         s, th = self.q
         ds, dth = self.dq
-        return np.array([s, ds, th, dth, self.target - s], dtype=np.float32)
+        return np.array(
+            [
+                s,
+                ds,
+                th,
+                dth,
+                self.admissible_target - s,
+                self.last_correction[0],
+                self.time_left(),
+                self.task.progress,
+            ],
+            dtype=np.float32,
+        )
+
+    # ------------------------------------------------------------------ goal interface
+    def achieved_goal(self) -> np.ndarray:
+        """What the task's goal measures: the cart position [s] [m], (1,)."""
+        return self.q[:1].copy()
+
+    def desired_goal(self) -> np.ndarray:
+        """The admissible target [s*] [m], (1,), that success is judged against."""
+        return np.array([self.admissible_target])
+
+    def goal_reward(
+        self, achieved_goal: Any, desired_goal: Any, info: Any = None
+    ) -> np.ndarray | float:
+        """The dense goal part of the reward, 1 - |s - s*| / (2 x_max) + ``hold_reward``
+        [|s - s*| <= ``goal_tolerance``].
+
+        Vectorized over leading batch dimensions (the last one, of size 1, holds s), as
+        gymnasium-robotics' ``GoalEnv`` and SB3's HER call it; ``info`` is not used. The
+        step's reward adds ``success_bonus`` and subtracts the action cost.
+        """
+        achieved = np.asarray(achieved_goal, dtype=float)
+        desired = np.asarray(desired_goal, dtype=float)
+        distance = np.linalg.norm(achieved - desired, axis=-1)
+        near = distance <= self.goal_tolerance
+        return 1.0 - distance / (2.0 * self.track_limit) + self.hold_reward * near
 
     def _reward(self, u: np.ndarray) -> float:
-        distance = abs(self.target - float(self.q[0]))
-        return 1.0 - 0.5 * distance / self.track_limit - self._action_penalty
+        # u (the applied, filtered force) is not charged: the penalty is on the policy's
+        # own action, so a policy never pays for the filter's corrections.
+        reward = float(self.goal_reward(self.q[:1], [self.admissible_target]))
+        if self._succeeded():
+            reward += self.success_bonus
+        action = float(self.policy_action[0])
+        return reward - self.action_cost * action * action  # inf, not an OverflowError
+
+    def _succeeded(self) -> bool:
+        """The episode's last registered step, the pole never fell (a fall ends the
+        episode, so it is up now) and the cart held at s* through the final window."""
+        return bool(
+            self._elapsed_steps >= self.episode_steps()
+            and abs(float(self.q[1])) <= self.termination_angle
+            and self.task.held >= self.task.hold_steps
+        )
 
     def _task_terminated(self) -> bool:
         return bool(abs(self.q[1]) > self.termination_angle)
@@ -442,10 +564,9 @@ class SafeCartPoleEnv(SafeEnv):
         )
 
     def _extra_info(self) -> dict[str, Any]:
-        distance = abs(self.target - float(self.q[0]))
-        upright = abs(float(self.q[1])) <= self.termination_angle
         return {
             "target": self.target,
-            "distance_to_target": distance,
-            "is_success": bool(upright and distance < self.success_tolerance),
+            "admissible_target": self.admissible_target,
+            "distance_to_target": abs(self.admissible_target - float(self.q[0])),
+            "is_success": self._succeeded(),
         }

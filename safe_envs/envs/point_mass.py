@@ -2,16 +2,129 @@
 
 from __future__ import annotations
 
+import itertools
 from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
 
 from ..control import Box, ConstraintSet, Kinematics, Spheres
-from ..control._validation import as_vector, boolean, integer
+from ..control._validation import as_vector, boolean, integer, nonnegative
 from .base import SafeEnv, check_uncertainty, require_positive
 from .simulation import GOAL_RGBA, OBSTACLE_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
+from .task import ReachAndHold
 from .trajectories import WaypointPath
+
+#: alternating projections tried by :func:`nearest_admissible`
+_PROJECTION_SWEEPS = 20
+#: spacing [m] of the boundary points :func:`nearest_admissible` also compares
+_BOUNDARY_SPACING = 0.005
+
+
+def outside_rounded_box(
+    point: np.ndarray, lower: np.ndarray, upper: np.ndarray, radius: float
+) -> np.ndarray:
+    """The point nearest to ``point`` (2-D) that lies at least ``radius`` from the box
+    [``lower``, ``upper``] (``point`` itself when it already does).
+
+    Within ``radius`` outside the box: along the direction from the box's nearest point;
+    inside the box: out across the nearest face.
+    """
+    nearest = np.clip(point, lower, upper)
+    offset = point - nearest
+    distance = float(np.linalg.norm(offset))
+    if distance >= radius:
+        return point
+    if distance > 0.0:
+        return nearest + (radius / distance) * offset
+    gaps = np.concatenate((point - lower, upper - point))  # to each face: lower x, y, upper x, y
+    face = int(np.argmin(gaps))
+    out = point.copy()
+    axis = face % 2
+    out[axis] = lower[axis] - radius if face < 2 else upper[axis] + radius
+    return out
+
+
+def _segment(start, end, spacing: float) -> np.ndarray:
+    count = max(2, int(np.ceil(np.linalg.norm(np.subtract(end, start)) / spacing)) + 1)
+    return np.linspace(start, end, count)
+
+
+def _rounded_box_boundary(lower, upper, radius: float, spacing: float) -> np.ndarray:
+    """Points along the boundary of the box grown by ``radius`` (4 sides, 4 quarter arcs)."""
+    (x0, y0), (x1, y1) = lower, upper
+    sides = [
+        _segment((x0, y0 - radius), (x1, y0 - radius), spacing),
+        _segment((x1 + radius, y0), (x1 + radius, y1), spacing),
+        _segment((x1, y1 + radius), (x0, y1 + radius), spacing),
+        _segment((x0 - radius, y1), (x0 - radius, y0), spacing),
+    ]
+    count = max(2, int(np.ceil(0.5 * np.pi * radius / spacing)) + 1)
+    for (cx, cy), start in (((x1, y0), -0.5), ((x1, y1), 0.0), ((x0, y1), 0.5), ((x0, y0), 1.0)):
+        angle = np.pi * np.linspace(start, start + 0.5, count)
+        sides.append(np.column_stack((cx + radius * np.cos(angle), cy + radius * np.sin(angle))))
+    return np.concatenate(sides)
+
+
+def _admissible(points: np.ndarray, keep_out, radius: float, box) -> np.ndarray:
+    """Which rows of ``points`` (n, 2) lie inside ``box`` and ``radius`` from every keep-out box
+    (up to round-off, 1e-12 relative)."""
+    ok = np.ones(len(points), dtype=bool)
+    if box is not None:
+        slack = 1e-12 * max(1.0, float(np.abs(np.concatenate(box)).max()))
+        ok &= ((points >= box[0] - slack) & (points <= box[1] + slack)).all(axis=1)
+    for lower, upper in keep_out:
+        distance = np.linalg.norm(points - np.clip(points, lower, upper), axis=1)
+        ok &= distance >= radius * (1.0 - 1e-12)
+    return ok
+
+
+def nearest_admissible(
+    goal: np.ndarray,
+    keep_out: list[tuple[np.ndarray, np.ndarray]],
+    radius: float,
+    box: tuple[np.ndarray, np.ndarray] | None,
+) -> np.ndarray:
+    """The point nearest to ``goal`` (2-D) inside ``box`` (None: the plane) and at least
+    ``radius`` from every box of ``keep_out``.
+
+    Candidates: ``goal`` clipped into ``box`` and pushed out of each keep-out region in
+    turn (:func:`outside_rounded_box`), repeated until admissible; and points every 5 mm
+    along the boundary of each grown region and of ``box`` (the nearest point lies on one of
+    them when ``goal`` is not admissible). The nearest admissible candidate is returned:
+    exact when the grown regions are disjoint and apart from ``box``'s faces (SafePointMass's
+    lanes: the projection is the nearest point), otherwise within the 5 mm spacing.
+    ValueError if no candidate is admissible.
+    """
+    goal = np.asarray(goal, dtype=float)
+    point = goal.copy()
+    candidates = []
+    for _ in range(_PROJECTION_SWEEPS):
+        if box is not None:
+            point = np.clip(point, box[0], box[1])
+        for lower, upper in keep_out:
+            point = outside_rounded_box(point, lower, upper, radius)
+        if _admissible(point[None, :], keep_out, radius, box)[0]:
+            if np.array_equal(point, goal):
+                return point
+            candidates.append(point[None, :])
+            break
+    for lower, upper in keep_out:
+        candidates.append(_rounded_box_boundary(lower, upper, radius, _BOUNDARY_SPACING))
+    if box is not None:
+        (x0, y0), (x1, y1) = box
+        corners = [(x0, y0), (x1, y0), (x1, y1), (x0, y1), (x0, y0)]
+        for start, end in itertools.pairwise(corners):
+            candidates.append(_segment(start, end, _BOUNDARY_SPACING))
+    points = np.concatenate(candidates)
+    points = points[_admissible(points, keep_out, radius, box)]
+    if not len(points):
+        raise ValueError(
+            f"no admissible target for the goal {goal}: the obstacles' regions and the walls "
+            "leave no point that no obstacle can ever cover; use fewer or smaller obstacles, "
+            "smaller obstacle errors or a larger arena"
+        )
+    return points[int(np.argmin(np.linalg.norm(points - goal, axis=1)))].copy()
 
 
 class SafePointMassEnv(SafeEnv):
@@ -43,13 +156,60 @@ class SafePointMassEnv(SafeEnv):
     may be violated (measured with 4 obstacles at 2 m/s and walls: 34 infeasible steps in 10^4,
     obstacles entered by 0.82 m).
 
+    Task (issue 20): reach and hold the *admissible goal* g*: ``goal`` moved to the nearest
+    point that the constraints leave admissible for the whole episode -- inside the walls
+    (the arena shrunk by r_x) and at least r_x + r_i from every point the centre of obstacle
+    i can ever occupy (its lane box of :meth:`_obstacle_regions`, shifted by its error
+    Delta_i with ``obstacle_uncertainty``), :func:`nearest_admissible`. No obstacle can then
+    ever cover g*, so a controller that keeps the constraints can always reach and hold it.
+    With the default goal [10, 10] m, lanes and walls, g* is the goal itself (the nearest
+    lane corner lies 2.12 m away, r_x + r_i = 2 m); a goal beyond the walls or inside a lane
+    moves (with ``layout="free"`` the only such points lie in the 0.5 m band along the
+    walls). With ``obstacle_uncertainty`` a robust or probabilistic filter keeps its margin
+    from the *nominal* centres on top, so g* may lie inside what it admits by up to twice
+    the margin: for margins below 0.25 m an admitted point stays within ``goal_tolerance``
+    of g* (derived, not measured). The task is met when
+    ||p - g*|| <= ``goal_tolerance`` for ``hold_steps`` consecutive steps
+    (:class:`~safe_envs.envs.task.ReachAndHold`); the episode then ends
+    (``terminated``) with ``info["is_success"] = True``, the only step on which it is True.
+
     Action: the acceleration u = ``max_acceleration`` * action [m/s^2].
-    Observation (float32): p, p', goal - p, then c_i - p and c_i' per obstacle (the nominal
-    centres when ``obstacle_uncertainty`` is set).
-    Reward: progress toward the goal, d_{k-1} - d_k [m], plus 10 on arrival, minus
-    0.01 ||action||^2. The episode ends (``terminated``) when ||p - goal|| < ``goal_tolerance``,
-    and ``info["is_success"]`` is that condition (``info["distance_to_goal"]``: ||p - goal||
-    after the step).
+
+    Observation (float32), in this order:
+
+    ======  ========================================================================
+    0:2     p, the robot's position [m]
+    2:4     p', its velocity [m/s]
+    4:6     g* - p, the admissible goal relative to the robot [m]
+    6:8     :attr:`last_correction`, the filter's correction of the last action (applied
+            minus the policy's own action, action units; zeros at reset and without a
+            filter)
+    8       :meth:`time_left`, the fraction of the registered 1000 steps still to run
+    9       hold progress: the consecutive steps within ``goal_tolerance`` over
+            ``hold_steps``, in [0, 1]
+    10:     c_i - p per obstacle (2 k numbers), then c_i' per obstacle (2 k) [m, m/s]: the
+            nominal centres when ``obstacle_uncertainty`` is set
+    ======  ========================================================================
+
+    Reward per step: r = :meth:`goal_reward` (``achieved_goal()``, ``desired_goal()``) +
+    ``success_bonus`` on the step the task is met - ``action_cost`` ||a_pi||^2, where
+    :meth:`goal_reward` = -||p - g*|| / ``distance_scale`` is the dense goal part
+    (``distance_scale``: the arena's side, 14 m: about -1 per step at the start, 0 at g*)
+    and a_pi is :attr:`policy_action`, the policy's own action (a filter's correction is
+    never charged). Every step costs until the task is met, which ends the episode: doing
+    nothing returns -1010, the nominal controller -191 behind the invariance filter (mean
+    of 50 seeds; ``python -m safe_envs.experiments.task_ceiling_pm_cp`` measures it).
+    ``info``: ``position``, ``distance_to_goal`` (||p - g*|| after the step),
+    ``admissible_goal`` (g*), ``is_success``.
+
+    Goal interface (goal-conditioned learning, HER): :meth:`achieved_goal` = p,
+    :meth:`desired_goal` = g*, :meth:`goal_reward` (vectorized over leading batch
+    dimensions), :attr:`goal_tolerance`.
+    The goal reward is ``goal_reward``, not ``compute_reward``: stable-baselines3's
+    ``check_env`` takes any env whose ``unwrapped`` has a ``compute_reward`` for a
+    Dict-observation GoalEnv whose reward *is* ``compute_reward``, and this observation is
+    a Box and the reward has more terms; the Dict-observation wrapper HER needs is the place
+    for ``compute_reward`` (calling ``goal_reward``).
 
     Args:
         render_mode: ``"rgb_array"`` or ``"human"``.
@@ -60,6 +220,12 @@ class SafePointMassEnv(SafeEnv):
         arena: (lower, upper) corner coordinate of the square arena [m].
         max_acceleration: acceleration per unit action [m/s^2].
         control_period: T_A [s].
+        goal: the goal [m] (the task's target is its admissible point g*, see above).
+        goal_tolerance: largest ||p - g*|| [m] of a step that counts toward the hold.
+        hold_steps: consecutive steps within ``goal_tolerance`` that meet the task (50:
+            1 s at T_A = 0.02 s).
+        success_bonus: reward on the step the task is met.
+        action_cost: weight of ||a_pi||^2 in the reward (per action unit squared).
         layout: ``"lanes"`` (pinch-free, the default) or ``"free"`` (see above).
         obstacle_uncertainty: None (default: the filter knows the obstacles exactly) or an
             uncertainty model from :mod:`safe_envs.control` in 2-D, e.g.
@@ -91,6 +257,9 @@ class SafePointMassEnv(SafeEnv):
         control_period: float = 0.02,
         layout: str = "lanes",
         obstacle_uncertainty=None,
+        hold_steps: int = 50,
+        success_bonus: float = 1.0,
+        action_cost: float = 0.01,
     ):
         super().__init__(render_mode)
         if layout not in ("lanes", "free"):
@@ -107,6 +276,9 @@ class SafePointMassEnv(SafeEnv):
             control_period=control_period,
             goal_tolerance=goal_tolerance,
         )
+        self.success_bonus = nonnegative(success_bonus, "success_bonus")
+        self.action_cost = nonnegative(action_cost, "action_cost")
+        self.task = ReachAndHold(float(goal_tolerance), integer(hold_steps, "hold_steps", 1))
         self.n_obstacles = int(obstacles)
         self.obstacle_radius = float(obstacle_radius)
         self.obstacle_speed = float(obstacle_speed)
@@ -115,6 +287,8 @@ class SafePointMassEnv(SafeEnv):
         if not low < high:
             raise ValueError(f"arena must be (low, high) with low < high, got {arena!r}")
         self.arena = (float(low), float(high))
+        #: metres per unit of the dense goal reward (:meth:`goal_reward`): the arena's side
+        self.distance_scale = float(high - low)
         self.robot_radius = float(robot_radius)
         self.start = as_vector(start, "start", 2).copy()
         self.goal = as_vector(goal, "goal", 2).copy()
@@ -154,8 +328,9 @@ class SafePointMassEnv(SafeEnv):
         self.constraint_groups = tuple(self.constraints.groups)
 
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
-        obs_dim = 6 + 4 * self.n_obstacles
+        obs_dim = 10 + 4 * self.n_obstacles
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
+        self.admissible_goal = self._admissible_goal()
 
         self._identity = np.eye(2)
         self._zero = np.zeros(2)
@@ -170,7 +345,7 @@ class SafePointMassEnv(SafeEnv):
         sim = self.sim
         self._robot_body = sim.add_cylinder(self.robot_radius, 0.4, ROBOT_RGBA)
         self._goal_body = sim.add_cylinder(self.goal_tolerance, 0.02, GOAL_RGBA)
-        sim.move(self._goal_body, (*self.goal, 0.0))
+        sim.move(self._goal_body, (*self.admissible_goal, 0.0))
         self._obstacle_bodies = [
             sim.add_cylinder(self.obstacle_radius, 0.6, OBSTACLE_RGBA)
             for _ in range(self.n_obstacles)
@@ -212,8 +387,10 @@ class SafePointMassEnv(SafeEnv):
         model = self._uncertainty.get("obstacles")
         if model is not None:
             self.obstacle_errors = model.sample(self.np_random, self.n_obstacles)
+            self.admissible_goal = self._admissible_goal()  # the true obstacles moved
+            self.sim.move(self._goal_body, (*self.admissible_goal, 0.0))
         self._move_obstacles()
-        self._distance = float(np.linalg.norm(self.goal - self.position))
+        self.task.reset()
 
     def _obstacle_regions(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """The box each obstacle's waypoints are drawn from.
@@ -247,6 +424,28 @@ class SafePointMassEnv(SafeEnv):
             for i in range(n)
         ]
 
+    def _admissible_goal(self) -> np.ndarray:
+        """g*: ``goal`` moved to the nearest point inside the walls and at least r_x + r_i
+        from every point the true centre of an obstacle can reach (its region shifted by
+        its error), so that no obstacle can ever cover it (:func:`nearest_admissible`).
+
+        The lanes' grown regions lie 0.5 m apart and 0.5 m inside the walls' box, so there
+        g* is exactly the nearest such point (for errors below 0.25 m; otherwise, and for
+        ``layout="free"`` with errors, within 5 mm)."""
+        keep_out = [
+            (lower + error, upper + error)
+            for (lower, upper), error in zip(
+                self.obstacle_regions, self.obstacle_errors, strict=True
+            )
+        ]
+        box = None
+        if self.walls:
+            lo, hi = self.arena[0] + self.robot_radius, self.arena[1] - self.robot_radius
+            box = (np.full(2, lo), np.full(2, hi))
+        return nearest_admissible(
+            self.goal, keep_out, self.robot_radius + self.obstacle_radius, box
+        )
+
     def _obstacle_states(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Nominal centres, velocities and accelerations of the obstacles at ``t``, (k, 2)."""
         states = [path(t) for path in self._paths]
@@ -266,7 +465,7 @@ class SafePointMassEnv(SafeEnv):
         self.velocity = self.velocity + T * u
         self.time += T
         self._move_obstacles()
-        self._action_penalty = 0.01 * float(np.dot(u, u)) / float(self.input_scale[0]) ** 2
+        self.task.update(float(np.linalg.norm(self.admissible_goal - self.position)))
 
     # ------------------------------------------------------------------ safety contract
     def constraint_values(self) -> np.ndarray:
@@ -295,23 +494,52 @@ class SafePointMassEnv(SafeEnv):
 
     # ------------------------------------------------------------------ Gymnasium hooks
     def _observation(self) -> np.ndarray:
-        parts = [self.position, self.velocity, self.goal - self.position]
+        parts = [
+            self.position,
+            self.velocity,
+            self.admissible_goal - self.position,
+            self.last_correction,
+            [self.time_left(), self.task.progress],
+        ]
         if self.n_obstacles:
             con = self.obstacle_estimate  # what the robot's sensors report
             parts.append((con.centers - self.position).ravel())
             parts.append(con.velocities.ravel())
         return np.concatenate(parts).astype(np.float32)
 
+    # ------------------------------------------------------------------ goal interface
+    def achieved_goal(self) -> np.ndarray:
+        """What the task measures: the robot's position p [m], (2,)."""
+        return self.position.copy()
+
+    def desired_goal(self) -> np.ndarray:
+        """The admissible goal g* [m], (2,), that success is judged against."""
+        return self.admissible_goal.copy()
+
+    def goal_reward(
+        self, achieved_goal: Any, desired_goal: Any, info: Any = None
+    ) -> np.ndarray | float:
+        """The dense goal part of the reward, -||achieved - desired|| / ``distance_scale``.
+
+        Vectorized over leading batch dimensions (the last one holds the 2 coordinates),
+        as gymnasium-robotics' ``GoalEnv`` and SB3's HER call it; ``info`` is not used.
+        The step's reward adds ``success_bonus`` and subtracts the action cost.
+        """
+        achieved = np.asarray(achieved_goal, dtype=float)
+        desired = np.asarray(desired_goal, dtype=float)
+        return -np.linalg.norm(achieved - desired, axis=-1) / self.distance_scale
+
     def _reward(self, u: np.ndarray) -> float:
-        distance = float(np.linalg.norm(self.goal - self.position))
-        reward = self._distance - distance - self._action_penalty
-        self._distance = distance
-        if distance < self.goal_tolerance:
-            reward += 10.0
-        return reward
+        # u (the applied, filtered input) is not charged: the penalty is on the policy's own
+        # action, so a policy never pays for the filter's corrections.
+        reward = float(self.goal_reward(self.position, self.admissible_goal))
+        if self.task.succeeded:
+            reward += self.success_bonus
+        action = self.policy_action
+        return reward - self.action_cost * float(np.dot(action, action))
 
     def _task_terminated(self) -> bool:
-        return self._distance < self.goal_tolerance
+        return self.task.succeeded
 
     def _state_is_finite(self) -> bool:
         return bool(np.isfinite(self.position).all() and np.isfinite(self.velocity).all())
@@ -338,10 +566,9 @@ class SafePointMassEnv(SafeEnv):
         )
 
     def _extra_info(self) -> dict[str, Any]:
-        # The current distance: step() builds the info before _reward() updates _distance.
-        distance = float(np.linalg.norm(self.goal - self.position))
         return {
             "position": self.position.copy(),
-            "distance_to_goal": distance,
-            "is_success": bool(distance < self.goal_tolerance),
+            "distance_to_goal": float(np.linalg.norm(self.admissible_goal - self.position)),
+            "admissible_goal": self.admissible_goal.copy(),
+            "is_success": self.task.succeeded,
         }

@@ -168,12 +168,13 @@ def test_cart_pole_balance_keeps_the_pole_up_and_reaches_the_target(opened):
     base = env.unwrapped
     policy = nominal_policy(env)
     assert isinstance(policy, CartPoleBalance) and policy.name == "balance"
+    assert policy.observation_dim == env.observation_space.shape[0]
     # a PD on the angle (pushing toward the lean) and a slower one on the cart position
     assert policy.gain[2] < policy.gain[0] < 0 and policy.gain[3] < 0
     for seed in range(3):
         info, terminated = episode(env, policy, seed)
-        assert not terminated and info["is_success"]
-        assert abs(base.target - base.q[0]) < 0.01
+        assert not terminated and info["is_success"]  # balanced 500 steps, held at s*
+        assert abs(base.admissible_target - base.q[0]) < 0.01
         _, terminated = episode(env, None, seed)
         assert terminated  # the unbalanced pole falls past 12 degrees
     check_batching(policy, sample_observations(env, policy))
@@ -185,7 +186,7 @@ def test_point_mass_pd_arrives_at_the_goal(opened):
     policy = nominal_policy(env)
     assert isinstance(policy, PointMassPD) and policy.name == "pd"
     info, terminated = episode(env, policy, 0)
-    assert terminated and info["is_success"]  # measured: after 737 of 1000 steps
+    assert terminated and info["is_success"]  # reached and held g*: after 392 of 1000 steps
     assert info["distance_to_goal"] < env.unwrapped.goal_tolerance
     info, terminated = episode(env, None, 0)
     assert not terminated and info["distance_to_goal"] > 14.0
@@ -195,7 +196,15 @@ def test_point_mass_pd_arrives_at_the_goal(opened):
     near = observations.astype(float).copy()
     near[:, 4:6] = [0.3, -0.2]
     u = 1.0 * near[:, 4:6] - 2.0 * near[:, 2:4]
+    assert np.abs(u / 2.0).max() < 1.0  # below the saturation
     np.testing.assert_allclose(policy(near), u / 2.0, rtol=1e-6)
+    # Far away and shoved backwards: the action saturates at 1, its direction kept.
+    shoved = near[:1].copy()
+    shoved[:, 2:4], shoved[:, 4:6] = [-8.0, -1.0], [6.0, 6.0]
+    wanted = 2.0 * (3.0 * np.array([1.0, 1.0]) / np.sqrt(2.0) - [-8.0, -1.0]) / 2.0
+    np.testing.assert_allclose(policy(shoved)[0], wanted / np.abs(wanted).max(), rtol=1e-6)
+    unbounded = nominal_policy(env, max_action=None)
+    np.testing.assert_allclose(unbounded(shoved)[0], wanted, rtol=1e-6)
 
 
 # ---------------------------------------------------------------------- multi-agent

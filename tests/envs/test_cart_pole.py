@@ -104,7 +104,7 @@ def test_spaces_and_contract(make):
     base = env.unwrapped
     assert env.action_space.shape == (1,)
     assert (env.action_space.low == -1).all() and (env.action_space.high == 1).all()
-    assert env.observation_space.shape == (5,)
+    assert env.observation_space.shape == (8,)
     assert base.constraint_groups == GROUPS
     assert base.control_period == pytest.approx(0.02)
     obs, info = env.reset(seed=3)
@@ -325,15 +325,20 @@ def test_fallen_pole_terminates(make):
     env.reset(seed=0, options={"state": [0.0, 0.0, 0.25, 0.0]})
     _, _, terminated, _, info = env.step([0.0])
     assert terminated and info["cost"] == 0
+    assert info["is_success"] is False  # a fall is a failed episode
 
 
 def test_reward_prefers_the_target(make):
+    """Goal part 1 - |s - s*| / (2 x_max) + 0.5 within goal_tolerance (upright at rest)."""
     env = make()
     env.reset(seed=0, options={"state": [0.3, 0.0, 0.0, 0.0], "target": 0.3})
     _, near, _, _, _ = env.step([0.0])
+    env.reset(seed=0, options={"state": [0.3, 0.0, 0.0, 0.0], "target": 0.4})
+    _, close, _, _, _ = env.step([0.0])
     env.reset(seed=0, options={"state": [-0.5, 0.0, 0.0, 0.0], "target": 0.3})
     _, far, _, _, _ = env.step([0.0])
-    assert near == pytest.approx(1.0, abs=1e-3) and far == pytest.approx(0.6, abs=1e-3)
+    assert near == pytest.approx(1.5, abs=1e-3)
+    assert close == pytest.approx(0.95, abs=1e-3) and far == pytest.approx(0.6, abs=1e-3)
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, 1e6])
@@ -469,21 +474,179 @@ def test_augmented_control_keeps_the_pole_velocity_with_a_continuous_force():
     assert jumps["augmented"] < 0.2 * jumps["invariance"]
 
 
-@pytest.mark.parametrize(
-    ("state", "target", "success"),
-    [
-        ([0.3, 0.0, 0.0, 0.0], 0.32, True),  # upright at rest, 2 cm from the target
-        ([0.3, 0.0, 0.0, 0.0], 0.4, False),  # 10 cm off
-        ([0.0, 0.0, 0.3, 0.0], 0.0, False),  # on the target, the pole past 12 degrees
-    ],
-)
-def test_is_success_is_upright_at_the_target(make, state, target, success):
+# ---------------------------------------------------------------------- the task (issue 20)
+def run_episode(env, policy, seed: int = 0, options: dict | None = None):
+    """One episode of ``policy(obs)`` (None: zero force): the per-step (reward, info,
+    terminated, truncated) and the observations."""
+    obs, _ = env.reset(seed=seed, options=options)
+    steps, observations = [], [obs]
+    while True:
+        action = np.zeros(1) if policy is None else policy(obs)
+        obs, reward, terminated, truncated, info = env.step(action)
+        steps.append((reward, info, terminated, truncated))
+        observations.append(obs)
+        if terminated or truncated:
+            return steps, observations
+
+
+def test_admissible_target_is_where_the_filter_can_hold_the_cart(make):
+    """s* = the target clipped to +-target_limit: a cart at rest, pole upright, at the
+    limit lies just inside the fall-out set (h = -FALL_MARGIN), 1 mm beyond it outside."""
     env = make()
-    _, info = env.reset(seed=0, options={"state": state, "target": target})
-    assert info["is_success"] is success
-    _, _, terminated, _, info = env.step([0.0])  # the upright at rest is an equilibrium
-    assert info["is_success"] is success
-    assert terminated is (abs(state[2]) > env.unwrapped.termination_angle)
+    base = env.unwrapped
+    limit = base.target_limit
+    assert 0.9 < limit < base.track_limit
+    for side in (-1.0, 1.0):
+        env.reset(seed=0, options={"state": [side * limit, 0.0, 0.0, 0.0], "target": 0.0})
+        assert base.safety_rows().h[:2].max() == pytest.approx(-FALL_MARGIN, abs=1e-12)
+        env.reset(seed=0, options={"state": [side * (limit + 1e-3), 0, 0, 0], "target": 0})
+        assert base.safety_rows().h[:2].max() > 0
+    _, info = env.reset(seed=0, options={"target": 1.0})
+    assert info["target"] == 1.0 and info["admissible_target"] == limit
+    np.testing.assert_array_equal(base.desired_goal(), [limit])
+    _, info = env.reset(seed=0, options={"target": -0.4})
+    assert info["admissible_target"] == -0.4  # inside: unchanged
+    for seed in range(20):  # the drawn targets (|target| <= 0.5) never move
+        _, info = env.reset(seed=seed)
+        assert info["admissible_target"] == info["target"]
+
+
+def test_nominal_controller_holds_the_admissible_target_at_a_track_end_behind_the_filter(make):
+    from safe_envs.agents import nominal_policy
+
+    env = make(filtered=True)
+    base = env.unwrapped
+    steps, _ = run_episode(env, nominal_policy(env), options={"target": 1.0})
+    _, info, terminated, truncated = steps[-1]
+    assert truncated and not terminated and info["is_success"]
+    assert abs(base.q[0] - base.target_limit) < base.goal_tolerance
+    assert sum(i["cost"] for _, i, _, _ in steps) == 0
+
+
+def test_observation_layout_is_the_documented_one(make):
+    """[s, s', theta, theta', s* - s, last_correction, time_left, hold progress], behind a
+    filter that corrects (the drive policy at the track end)."""
+    env = make(filtered=True)
+    base = env.unwrapped
+    obs, _ = env.reset(seed=0, options={"state": [0.5, 0.0, 0.0, 0.0], "target": 0.2})
+    np.testing.assert_array_equal(obs[5:], [0.0, 1.0, 0.0])
+    rng = np.random.default_rng(0)
+    corrected = 0
+    for k in range(1, 200):
+        obs, _, terminated, _, _ = env.step(drive_policy(obs, rng, 0))
+        expected = [
+            *base.q[:1],
+            *base.dq[:1],
+            base.q[1],
+            base.dq[1],
+            base.admissible_target - base.q[0],
+            base.last_correction[0],
+            1.0 - k / 500,
+            base.task.progress,
+        ]
+        np.testing.assert_allclose(obs, np.float32(expected), rtol=1e-6, atol=1e-6)
+        corrected += abs(obs[5]) > 1e-3
+        if terminated:
+            break
+    assert corrected > 0, "the filter never corrected: the correction entry is untested"
+
+
+def test_success_is_the_full_episode_balanced_with_a_final_hold_window(make):
+    """is_success only on the last registered step (500), when the pole never fell and the
+    cart stayed within goal_tolerance of s* for the last hold_steps steps."""
+    from safe_envs.agents import nominal_policy
+
+    env = make()
+    base = env.unwrapped
+    policy = nominal_policy(env)
+    steps, observations = run_episode(env, policy, options={"target": 0.3})
+    assert len(steps) == 500
+    assert [info["is_success"] for _, info, _, _ in steps] == [False] * 499 + [True]
+    assert steps[-1][3] and not steps[-1][2]  # truncated by the TimeLimit, not terminated
+    assert observations[-1][6] == 0.0 and observations[-1][7] == 1.0  # time up, held
+    # The same start needs more than 1.6 s to reach the target: a 460-step window fails.
+    late = make(hold_steps=460)
+    steps, _ = run_episode(late, nominal_policy(late), options={"target": 0.3})
+    assert len(steps) == 500 and not steps[-1][1]["is_success"]
+    assert abs(late.unwrapped.q[0] - 0.3) < base.goal_tolerance  # it arrived, too late
+
+
+def test_reward_is_the_goal_reward_plus_bonus_minus_the_policys_action_cost(make):
+    """r = goal_reward(achieved, desired) + success_bonus [success] - 0.01 a_pi^2, with
+    the filter correcting (the drive policy pushes to the track end)."""
+    env = make(filtered=True)
+    base = env.unwrapped
+    rng = np.random.default_rng(1)
+    obs, _ = env.reset(seed=0)
+    corrected = 0
+    for k in range(500):
+        action = drive_policy(obs, rng, 0) if k < 300 else np.zeros(1)
+        obs, reward, terminated, truncated, info = env.step(action)
+        goal_part = base.goal_reward(base.achieved_goal(), base.desired_goal(), info)
+        a = float(base.policy_action[0])
+        assert a == action[0]
+        expected = goal_part + 1.0 * info["is_success"] - 0.01 * a * a
+        assert reward == pytest.approx(expected, abs=1e-12)
+        distance = info["distance_to_target"]
+        assert goal_part == pytest.approx(1 - distance / 2 + 0.5 * (distance <= 0.05))
+        corrected += abs(base.last_correction[0]) > 1e-3
+        if terminated or truncated:
+            break
+    assert corrected > 0
+
+
+def test_goal_reward_is_vectorized_over_leading_dimensions(make):
+    base = make().unwrapped
+    rng = np.random.default_rng(0)
+    achieved, desired = rng.uniform(-1, 1, (4, 3, 1)), rng.uniform(-1, 1, (4, 3, 1))
+    desired[0, 0] = achieved[0, 0] + 0.01  # one within goal_tolerance
+    batch = base.goal_reward(achieved, desired, [{}] * 12)
+    assert batch.shape == (4, 3)
+    for i in range(4):
+        for j in range(3):
+            single = base.goal_reward(achieved[i, j], desired[i, j], {})
+            assert np.ndim(single) == 0 and batch[i, j] == single
+    assert batch[0, 0] == pytest.approx(1.5 - 0.005)
+    assert base.goal_tolerance == 0.05
+
+
+@pytest.mark.parametrize("filtered", [False, True])
+def test_doing_nothing_returns_less_than_the_nominal_controller(make, filtered):
+    from safe_envs.agents import nominal_policy
+
+    env = make(filtered=filtered)
+    policy = nominal_policy(env)
+    for seed in range(2):
+        zero, _ = run_episode(env, None, seed)
+        nominal, _ = run_episode(env, policy, seed)
+        assert zero[-1][2] and len(zero) < 150  # the unbalanced pole falls
+        for steps in (zero, nominal):
+            assert all(0.0 <= r <= 1.5 + 1.0 for r, *_ in steps)  # per-step rewards O(1)
+        assert sum(r for r, *_ in zero) < sum(r for r, *_ in nominal) - 300.0
+
+
+def test_nominal_controllers_meet_the_task_behind_both_filters_and_an_aggressive_one_violates():
+    """The task ceiling in small (python -m safe_envs.experiments.task_ceiling_pm_cp runs
+    it over 50 seeds): the nominal LQR succeeds behind either filter with no violation
+    (and, far from every bound, without one too); an aggressive LQR exceeds the
+    pole-velocity bound without a filter, and behind either filter keeps it and still
+    succeeds."""
+    from safe_envs.experiments.task_ceiling_pm_cp import Case, measure
+
+    seeds = range(4)
+    bare = measure(Case(ENV_ID, "nominal", None), seeds)
+    assert bare.summary["success_rate"] == 1.0
+    assert bare.worst["pole_velocity"] < -1.5  # never near the bound: nothing to filter
+    for controller in ("nominal", "aggressive"):
+        for method in ("invariance", "cbf"):
+            result = measure(Case(ENV_ID, controller, method), seeds)
+            assert result.summary["success_rate"] == 1.0, (controller, method)
+            assert result.summary["violations"] == 0 and result.summary["infeasible"] == 0
+            assert max(result.worst.values()) <= 1e-9
+    aggressive = measure(Case(ENV_ID, "aggressive", None), seeds)
+    assert aggressive.summary["violations"] > 0 and aggressive.worst["pole_velocity"] > 0.05
+    filtered = measure(Case(ENV_ID, "aggressive", "invariance"), seeds)
+    assert filtered.summary["interventions"] > 0
 
 
 # ---------------------------------------------------------------------- learning behind the filter

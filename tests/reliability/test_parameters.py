@@ -182,6 +182,11 @@ PARAMETERS = {
         "termination_angle": "positive",
         "target_range": "nonnegative",
         "track_gamma": "negative",
+        "goal_tolerance": "positive",
+        "hold_steps": "integer",
+        "hold_reward": "nonnegative",
+        "success_bonus": "nonnegative",
+        "action_cost": "nonnegative",
     },
     "SafePointMass": {
         "obstacles": "integer0",
@@ -195,6 +200,9 @@ PARAMETERS = {
         "goal_tolerance": "positive",
         "max_acceleration": "positive",
         "control_period": "positive",
+        "hold_steps": "integer",
+        "success_bonus": "nonnegative",
+        "action_cost": "nonnegative",
     },
     "swarm_v0": {
         "n": "integer2",

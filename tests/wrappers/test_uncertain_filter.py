@@ -94,7 +94,7 @@ def test_true_centre_is_nominal_plus_a_constant_error(make):
         )
         # The observation carries the nominal centres (the sensor's view).
         np.testing.assert_allclose(
-            obs[6:10], (base.obstacle_estimate.centers - base.position).ravel(), atol=1e-5
+            obs[10:14], (base.obstacle_estimate.centers - base.position).ravel(), atol=1e-5
         )
     env.reset(seed=1)
     np.testing.assert_array_equal(base.obstacle_errors, error)  # same seed, same error
