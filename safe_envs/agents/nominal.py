@@ -148,7 +148,9 @@ class ReachImpedance(NominalPolicy):
     with a goal at rest as the reference (p_ref' = p_ref'' = 0). The env's ``action_to_input``
     already adds the measured push f_ext (its ``input_offset``), so the action is
     (K_p (p_ref - p_des) - D_p p_des') / ``max_force``. From the observation: p_des = obs[0:3],
-    p_des' = obs[3:6], goal = p + (goal - p) = obs[6:9] + obs[9:12].
+    p_des' = obs[3:6], p_ref = p + (t - p) = obs[6:9] + obs[9:12], the env's admissible
+    target t (the goal moved 1 cm inside the box, which the hand keeps clear of): the law
+    aims at what the env's success is judged against.
 
     Gains: Table 3.3, K_p = 200 N/m (its CBF value; the invariance value 600 N/m gives a
     damping ratio of 0.52 with D_p = 80 N s/m and M_p = 10 kg, this one 0.89) and
@@ -157,10 +159,10 @@ class ReachImpedance(NominalPolicy):
     Args:
         env: the unwrapped :class:`~safe_envs.envs.reach.SafeReachEnv`.
         stiffness: K_p [N/m]. damping: D_p [N s/m].
-        project_goal: use as p_ref the goal projected onto the admissible workspace box
-            (shrunk by ``inset``): goals may lie outside it, and the best admissible behaviour
-            waits at the boundary (the env's ``is_success``). False: the raw goal, which
-            drives p_des out of the box (a filter then holds it at the face).
+        project_goal: also project the observed target onto the workspace box shrunk by
+            ``inset`` (a no-op for the env's own target, which lies 1 cm inside; it keeps an
+            observation of other origin, e.g. a relabelled goal, from driving p_des out of
+            the box). False: the observed target as it is.
         inset: the projection keeps this far inside the box [m], so the slightly
             under-damped approach (damping ratio 0.89) does not overshoot a face (measured
             without pushes over 12 seeds: 0.35 mm beyond it with no inset, admissible with
@@ -168,7 +170,7 @@ class ReachImpedance(NominalPolicy):
     """
 
     name = "impedance"
-    observation_dim = 21
+    observation_dim = 26
     action_dim = 3
 
     def __init__(
@@ -206,8 +208,9 @@ class ReachTorqueImpedance(NominalPolicy):
     damping K_d q' stays on top of (2.24) -- it damps the 4-dimensional null space of the
     7-DoF arm, which the Cartesian law leaves free.
 
-    J(q) and C(q, q') q' are not in the observation (q = obs[0:7], q' = obs[7:14],
-    p = obs[14:17], p' = obs[17:20], goal - p = obs[20:23]): the controller computes them
+    p_ref = p + (t - p) = obs[14:17] + obs[20:23] is the env's admissible target t (the goal
+    moved 1 cm inside the box). J(q) and C(q, q') q' are not in the observation (q =
+    obs[0:7], q' = obs[7:14], p = obs[14:17], p' = obs[17:20]): the controller computes them
     from q, q' with its *own* PyBullet model of the same URDF (a DIRECT client, about 28 MB,
     opened on first use, released by :meth:`close`; pickling drops it and the copy opens its
     own; an unclosed one is released with the controller, as PyBullet's client disconnects
@@ -217,9 +220,9 @@ class ReachTorqueImpedance(NominalPolicy):
 
     Gains: Table 3.3's K_p = 200 N/m (CBF value) and D_p = 80 N s/m, as
     :class:`ReachImpedance`. With the env's joint damping the flange ends within 1 cm of the
-    goal projected onto the box after the 3 s episode, without overshooting a face (measured:
-    7 random goals and 3 outside box corners or faces, at most 8.3 mm; K_p = 100, D_p = 20
-    left up to 1.5 cm).
+    goal projected onto the box after the 3 s episode, without overshooting a face (measured
+    before the env ended episodes on success: 7 random goals and 3 outside box corners or
+    faces, at most 8.3 mm; K_p = 100, D_p = 20 left up to 1.5 cm).
     It is the law alone, blind to the constraints: the light wrist joints turn at up to
     ~3.4 rad/s, above the env's 1 rad/s bound, which is a safety filter's to enforce (a
     variant that limits the commanded flange speed to 0.2 m/s kept them near 1 rad/s but
@@ -235,7 +238,7 @@ class ReachTorqueImpedance(NominalPolicy):
     """
 
     name = "impedance"
-    observation_dim = 23
+    observation_dim = 32
     action_dim = 7
 
     def __init__(

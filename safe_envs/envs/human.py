@@ -61,6 +61,20 @@ class SimulatedHuman:
         lunge_share: the share of motions that lunge at the end effector (a goal 0.3-0.9
             radii from it, so the end effector must give way); of the rest, five in seven
             come close around it (1.1-1.8 radii) and two withdraw (3-5 radii).
+        goal_clearance: see "The task's target" below (default: ``clearance``).
+
+    The task's target (``reset(..., target=t)``, SafeReach's admissible target): the hand
+    keeps out of the ball of radius ``hand_radius + goal_clearance`` around ``t`` for the
+    whole episode. Every motion's end point lies outside the ball, and a straight motion
+    that starts outside it is drawn only if the segment does not enter it (the same
+    rejection as for the grown box: up to 20 draws, else the hand pauses where it is), and
+    the episode's start is drawn outside it. So the hand sphere never covers the target,
+    and the centre stays ``hand_radius + goal_clearance`` from it: an end effector that
+    holds the target keeps ``goal_clearance`` to the hand sphere, which is the room to
+    brake in -- the invariance filter's deceleration |gamma| = 18 m/s^2 stops the default
+    peak hand speed of 1.31 m/s within 4.8 cm, about SafeReach's clearance of 4.5 cm. Lunges
+    at an end effector that holds the target therefore never end on it: they are
+    re-drawn. Without a target (None) the hand moves as before.
     """
 
     def __init__(
@@ -74,6 +88,7 @@ class SimulatedHuman:
         hand_speed: tuple[float, float] = (0.3, 0.7),
         clearance: float | None = None,
         lunge_share: float = 0.3,
+        goal_clearance: float | None = None,
     ):
         low, high = check_hand_motion(hand_speed, lunge_share)
         self.lunge_share = float(lunge_share)
@@ -82,6 +97,12 @@ class SimulatedHuman:
         clearance = 0.3 * self.radius if clearance is None else float(clearance)
         self.keep_out_lower = np.asarray(box_lower, float) - clearance
         self.keep_out_upper = np.asarray(box_upper, float) + clearance
+        goal_clearance = clearance if goal_clearance is None else float(goal_clearance)
+        if not (np.isfinite(goal_clearance) and goal_clearance >= 0.0):
+            raise ValueError(f"goal_clearance must be a number >= 0 [m], got {goal_clearance!r}")
+        #: radius of the ball around the target the hand centre keeps out of [m]
+        self.target_keep_out = self.radius + goal_clearance
+        self.target: np.ndarray | None = None
         self.push_force = float(push_force)
         self.push_interval = float(push_interval)
         self.hand_speed = (low, high)
@@ -94,11 +115,21 @@ class SimulatedHuman:
         mean speed of at most ``hand_speed[1]``, so its peak is 1.875 times that."""
         return MINIMUM_JERK_PEAK * float(self.hand_speed[1])
 
-    def reset(self, rng: np.random.Generator, end_effector: np.ndarray) -> None:
-        """Start an episode at t = 0 with the hand away from the end effector."""
+    def reset(
+        self, rng: np.random.Generator, end_effector: np.ndarray, target: np.ndarray | None = None
+    ) -> None:
+        """Start an episode at t = 0 with the hand away from the end effector (and, given a
+        ``target``, out of its ball for the whole episode: class docstring)."""
         self.rng = rng
-        direction = self._direction()
-        start = self._outside(end_effector + direction * rng.uniform(3.0, 4.0) * self.radius)
+        self.target = None if target is None else np.asarray(target, dtype=float).copy()
+        for _ in range(100):
+            direction = self._direction()
+            distance = rng.uniform(3.0, 4.0) * self.radius
+            start = self._outside(end_effector + direction * distance)
+            if not self._near_target(start):
+                break
+        else:
+            start = self._start_beside_target(end_effector)
         self.motion = MinimumJerk(start, start, 1e-3, t0=-1.0)
         self._plan(0.0, end_effector)
         self._next_push(0.0)
@@ -122,13 +153,51 @@ class SimulatedHuman:
             else:  # withdraw
                 distance = self.rng.uniform(3.0, 5.0)
             goal = self._outside(end_effector + self._direction() * distance * self.radius)
-            if not self._crosses_box(start, goal):
+            if not (self._crosses_box(start, goal) or self._enters_target(start, goal)):
                 break
         else:
             goal = start  # nowhere to go without crossing: pause
         speed = self.rng.uniform(*self.hand_speed)
         duration = max(np.linalg.norm(goal - start) / speed, 0.6)
         self.motion = MinimumJerk(start, goal, duration, t0=t)
+
+    def _near_target(self, point: np.ndarray) -> bool:
+        """Whether ``point`` lies in the target's ball (never, without a target)."""
+        if self.target is None:
+            return False
+        return bool(np.linalg.norm(point - self.target) < self.target_keep_out)
+
+    def _enters_target(self, start: np.ndarray, goal: np.ndarray) -> bool:
+        """Whether the motion start -> goal ends in the target's ball or, starting outside
+        it, passes through it (closest point of the segment to the target)."""
+        if self.target is None:
+            return False
+        if self._near_target(goal):
+            return True
+        if self._near_target(start):  # not reached (starts are drawn outside); leaving is fine
+            return False
+        delta = goal - start
+        length2 = float(delta @ delta)
+        s = (
+            0.0
+            if length2 == 0.0
+            else min(max(float((self.target - start) @ delta) / length2, 0.0), 1.0)
+        )
+        return self._near_target(start + s * delta)
+
+    def _start_beside_target(self, end_effector: np.ndarray) -> np.ndarray:
+        """A start outside the grown box and the target's ball when 100 random draws found
+        none: the target moved out through each face of the grown box (and the ball), the
+        candidate farthest from the end effector."""
+        target, reach = self.target, self.target_keep_out + 1e-3
+        candidates = []
+        for axis in range(3):
+            high, low = target.copy(), target.copy()
+            high[axis] = max(self.keep_out_upper[axis], target[axis] + reach)
+            low[axis] = min(self.keep_out_lower[axis], target[axis] - reach)
+            candidates += [high, low]
+        candidates = [c for c in candidates if c[2] >= 0.05]  # above the floor
+        return max(candidates, key=lambda c: float(np.linalg.norm(c - end_effector)))
 
     def _direction(self) -> np.ndarray:
         v = self.rng.normal(size=3)

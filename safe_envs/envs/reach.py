@@ -9,7 +9,7 @@ from gymnasium import spaces
 
 from ..control import Box, ConstraintSet, Kinematics, Spheres
 from ..control._validation import boolean, integer
-from .base import SafeEnv, check_uncertainty, require_positive
+from .base import SafeEnv, check_uncertainty, real_array, require_positive
 from .human import (
     HandTracker,
     Reading,
@@ -21,6 +21,7 @@ from .human import (
 )
 from .iiwa import REST_POSE, IiwaArm
 from .simulation import GOAL_RGBA, HUMAN_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
+from .task import ReachAndHold
 
 #: Table 3.3's box (0.13 x 0.27 x 0.15 m) doubled, in front of the iiwa (base at the origin)
 WORKSPACE_LOWER = np.array([0.32, -0.27, 0.35])
@@ -66,14 +67,52 @@ class SafeReachEnv(SafeEnv):
     error itself reaches 2.5 cm in fast motions).
 
     Action: Cartesian force / ``max_force``, in [-1, 1]^3.
-    Observation (float32, 21): p_des, p_des', flange position p, goal - p, eta_m - p, eta_m',
-    f_ext.
-    Reward: -||p - goal|| [m] - 0.01 ||action||^2 per step. Goals are drawn uniformly from
-    the box grown by ``goal_margin`` on every side, so some are outside the admissible
-    workspace; the best admissible behaviour then waits at the boundary.
-    ``info["is_success"]``: the flange p is within ``success_tolerance`` (3 cm) of the goal
-    projected onto the workspace box (the closest admissible point; the goal itself when
-    inside).
+
+    Task (issue 20: a definition a good controller can always meet). Goals are drawn
+    uniformly from the box grown by ``goal_margin`` on every side, so some lie outside the
+    admissible workspace. Success is judged against the *admissible target* t
+    (:meth:`desired_goal`): the goal moved to the nearest point of the workspace box shrunk
+    by ``TARGET_INSET`` (1 cm) on every side, t = clip(goal, lower + inset, upper - inset).
+    The inset keeps t off the faces, where the filters slow p_des down (the CBF barrier
+    steepens toward h = 0) and the slightly under-damped nominal approach would be braked.
+    The hand never covers t: :class:`~safe_envs.envs.human.SimulatedHuman` keeps its centre
+    out of the ball of radius ``hand_radius`` + clearance around t (the clearance of the
+    workspace box, 0.3 ``hand_radius`` = 4.5 cm plus 2 rho with an uncertain tracker), its
+    motions neither ending in nor passing through that ball, so t is outside the hand sphere
+    with that margin at every step and both constraints leave it admissible throughout. (A
+    tracker fault, ``tracker_fault``, bypasses this rule: a jump can put the hand on t,
+    a stale sphere grows over it until the timeout.) The episode succeeds, and terminates
+    (``terminated=True``, ``info["is_success"]=True``; False at every other step), when the
+    flange p has been within ``goal_tolerance`` of t for ``hold_steps`` consecutive steps
+    (:class:`~safe_envs.envs.task.ReachAndHold`). Defaults: 3 cm, the size of the flange
+    disc, well above the flange's tracking error at rest (mm), and 10 steps = 0.21 s: an arm
+    passing through the 6 cm ball at 0.3 m/s stays in it for 0.2 s, so the window asks for
+    an arm that slows down on t, not one that sweeps by, and a push of the human (0.3-1 s,
+    every 2 s on average) leaves gaps of that length to succeed in.
+
+    Observation (float32, 26), in this order:
+
+    * 0:3 p_des [m], 3:6 p_des' [m/s] (the virtual mass),
+    * 6:9 flange position p [m],
+    * 9:12 t - p [m], the admissible target relative to the flange,
+    * 12:15 eta_m - p [m], 15:18 eta_m' [m/s] (the tracked hand; zeros without the hand),
+    * 18:21 f_ext [N], the measured push,
+    * 21 ``time_left()``: 1 at reset, 0 at the registered horizon's last step,
+    * 22:25 tanh of ``last_correction``, the filter's change to the policy's action this
+      step in action units (0 without a filter); tanh keeps the rare large corrections (up
+      to 10 action units, the CBF's input bound) within (-1, 1),
+    * 25 hold progress: the fraction of the ``hold_steps`` window held so far, in [0, 1].
+
+    Reward: ``compute_reward(p, t)`` = -||p - t|| [m], dense, + ``success_bonus`` on the
+    success step - ``effort_weight`` ||a||^2, with a = ``policy_action``, the policy's own
+    action (a filter's correction is never charged). Every step before success costs, so
+    doing nothing (a return of about -200 ||p_0 - t||) is worse than reaching and holding.
+    Goal interface (HER): :meth:`achieved_goal` = p, :meth:`desired_goal` = t,
+    :meth:`compute_reward` (the dense goal term only), :attr:`goal_tolerance`; the other
+    terms are in ``info["success_bonus"]`` and ``info["effort_penalty"]``, so reward =
+    compute_reward(p, t) + success_bonus - effort_penalty exactly. (SB3's ``check_env``
+    takes an env with ``compute_reward`` for a GoalEnv and asks for a Dict observation: the
+    goal-conditioned wrapper of issue 20 gives that form.)
 
     Args:
         render_mode: ``"rgb_array"`` or ``"human"``.
@@ -117,8 +156,14 @@ class SafeReachEnv(SafeEnv):
             come close around it or withdraw, see :class:`~safe_envs.envs.human.SimulatedHuman`).
         tracker_timeout: seconds of stale readings before the episode is truncated
             (``"bound"`` handling), or None (never).
+        goal_tolerance: the success radius around the admissible target [m].
+        hold_steps: consecutive steps within ``goal_tolerance`` that make a success.
+        success_bonus: reward of the success step.
+        effort_weight: weight of ||policy_action||^2 in the reward.
 
-    With the hand enabled, ``info`` has ``tracker_stale`` (no new reading this step),
+    ``reset(options={"goal": g})`` sets the goal [m] instead of drawing it. ``info`` has
+    ``goal``, ``target`` (t) and ``distance_to_target`` (||p - t||). With the hand enabled,
+    ``info`` has ``tracker_stale`` (no new reading this step),
     ``tracker_age`` (seconds since the last reading was taken), ``tracker_jump`` (the new
     reading is farther from the last than the hand can move in between: taken as the new
     truth and flagged), ``tracker_radius`` (the radius the filter is told) and
@@ -127,8 +172,9 @@ class SafeReachEnv(SafeEnv):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 48}
     violation_tolerance: ClassVar[dict[str, float]] = {"workspace": 1e-9, "hand": 1e-3}
-    #: ``info["is_success"]``: flange within this of the admissible goal [m]
-    success_tolerance: ClassVar[float] = 0.03
+    reset_options: ClassVar[tuple[str, ...]] = ("goal",)
+    #: the admissible target keeps this far inside every face of the workspace box [m]
+    TARGET_INSET: ClassVar[float] = 0.01
 
     def __init__(
         self,
@@ -147,10 +193,25 @@ class SafeReachEnv(SafeEnv):
         tracker_timeout: float | None = 0.25,
         hand_speed: tuple[float, float] = (0.3, 0.7),
         lunge_share: float = 0.3,
+        goal_tolerance: float = 0.03,
+        hold_steps: int = 10,
+        success_bonus: float = 10.0,
+        effort_weight: float = 0.01,
     ):
         super().__init__(render_mode)
         require_positive(hand_radius=hand_radius, max_force=max_force, virtual_mass=virtual_mass)
-        require_positive(allow_zero=True, push_force=push_force, goal_margin=goal_margin)
+        require_positive(
+            allow_zero=True,
+            push_force=push_force,
+            goal_margin=goal_margin,
+            success_bonus=success_bonus,
+            effort_weight=effort_weight,
+        )
+        require_positive(goal_tolerance=goal_tolerance)
+        self.task = ReachAndHold(goal_tolerance, integer(hold_steps, "hold_steps", minimum=1))
+        self.goal_tolerance = self.task.tolerance
+        self.success_bonus = float(success_bonus)
+        self.effort_weight = float(effort_weight)
         self.hand_enabled = boolean(hand, "hand")
         self.hand_radius = float(hand_radius)
         self.goal_margin = float(goal_margin)
@@ -193,7 +254,7 @@ class SafeReachEnv(SafeEnv):
         self.constraint_groups = tuple(self.constraints.groups)
 
         self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(21,), dtype=np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(26,), dtype=np.float32)
 
         self.sim = Simulation(timestep=timestep, gui=render_mode == "human")
         self.arm = IiwaArm(self.sim)
@@ -214,6 +275,7 @@ class SafeReachEnv(SafeEnv):
             hand_speed=hand_speed,
             clearance=clearance,
             lunge_share=lunge_share,
+            goal_clearance=clearance,
         )
         # The tracker between the hand and the filter; only built when faults are injected
         # (an exact, always fresh tracker needs none of its bookkeeping).
@@ -236,7 +298,9 @@ class SafeReachEnv(SafeEnv):
         self.desired_velocity = np.zeros(3)
         self.end_effector = np.zeros(3)
         self.goal = np.zeros(3)
+        self.target = np.zeros(3)
         self.push = np.zeros(3)
+        self._succeeded_now = False
 
     def _build_markers(self) -> None:
         sim = self.sim
@@ -259,9 +323,19 @@ class SafeReachEnv(SafeEnv):
         self.end_effector = self.arm.flange_position()
         self.desired_position = self.end_effector.copy()
         self.desired_velocity = np.zeros(3)
-        margin = self.goal_margin
-        self.goal = rng.uniform(WORKSPACE_LOWER - margin, WORKSPACE_UPPER + margin)
-        self.human.reset(rng, self.desired_position)
+        goal = options.get("goal")
+        if goal is None:
+            margin = self.goal_margin
+            self.goal = rng.uniform(WORKSPACE_LOWER - margin, WORKSPACE_UPPER + margin)
+        else:
+            goal = real_array(goal, "options['goal']")
+            if goal.shape != (3,) or not np.isfinite(goal).all():
+                raise ValueError(f"options['goal'] must be 3 finite numbers [m], got {goal!r}")
+            self.goal = goal.copy()
+        self.target = self.admissible_target(self.goal)
+        self.task.reset()
+        self._succeeded_now = False
+        self.human.reset(rng, self.desired_position, self.target if self.hand_enabled else None)
         model = self._uncertainty.get("hand")
         if model is not None:
             self.hand_error = model.sample(rng, 1)[0]
@@ -295,8 +369,6 @@ class SafeReachEnv(SafeEnv):
 
     def _simulate(self, u: np.ndarray) -> None:
         T = self.control_period
-        policy_force = (u - self.push) / self.input_scale  # the push is held over the step
-        self._action_penalty = 0.01 * float(policy_force @ policy_force)
         acceleration = self._inverse_mass @ u
         self.desired_position = (
             self.desired_position + T * self.desired_velocity + (0.5 * T * T) * acceleration
@@ -324,6 +396,33 @@ class SafeReachEnv(SafeEnv):
         self._steps += 1
         self.end_effector = self.arm.flange_position()
         self._update_human()
+        was_met = self.task.succeeded
+        self._succeeded_now = self.task.update(self._target_error()) and not was_met
+
+    # ------------------------------------------------------------------ task
+    def admissible_target(self, goal: np.ndarray) -> np.ndarray:
+        """The nearest point to ``goal`` of the workspace box shrunk by ``TARGET_INSET``
+        (class docstring: the hand keeps out of its neighbourhood)."""
+        inset = self.TARGET_INSET
+        return np.clip(goal, self.workspace.lower + inset, self.workspace.upper - inset)
+
+    def achieved_goal(self) -> np.ndarray:
+        """What the task measures: the flange position p [m]."""
+        return self.end_effector.copy()
+
+    def desired_goal(self) -> np.ndarray:
+        """The admissible target t success is judged against [m]."""
+        return self.target.copy()
+
+    def compute_reward(self, achieved_goal, desired_goal, info=None):
+        """The goal part of the reward, dense: -||achieved - desired|| [m] over the last
+        axis (any leading batch dimensions, as HER relabels goals); ``info`` is unused."""
+        achieved = np.asarray(achieved_goal, dtype=float)
+        desired = np.asarray(desired_goal, dtype=float)
+        return -np.linalg.norm(achieved - desired, axis=-1)
+
+    def _target_error(self) -> float:
+        return float(np.linalg.norm(self.end_effector - self.target))
 
     # ------------------------------------------------------------------ safety contract
     def constraint_values(self) -> np.ndarray:
@@ -408,15 +507,32 @@ class SafeReachEnv(SafeEnv):
                 self.desired_position,
                 self.desired_velocity,
                 p,
-                self.goal - p,
+                self.target - p,
                 hand,
                 hand_velocity,
                 self.push,
+                (self.time_left(),),
+                np.tanh(self.last_correction),
+                (self.task.progress,),
             )
         ).astype(np.float32)
 
     def _reward(self, u: np.ndarray) -> float:
-        return -float(np.linalg.norm(self.end_effector - self.goal)) - self._action_penalty
+        """compute_reward(p, t) + the success bonus - the effort penalty (class docstring),
+        the last two as ``info["success_bonus"]`` and ``info["effort_penalty"]`` report them."""
+        dense = float(self.compute_reward(self.achieved_goal(), self.target))
+        return dense + self._bonus() - self._effort_penalty()
+
+    def _effort_penalty(self) -> float:
+        """effort_weight ||a||^2 of a = ``policy_action`` (never the filter's correction)."""
+        a = self.policy_action
+        return self.effort_weight * float(a @ a)
+
+    def _bonus(self) -> float:
+        return self.success_bonus if self._succeeded_now else 0.0
+
+    def _task_terminated(self) -> bool:
+        return self.task.succeeded
 
     def _state_is_finite(self) -> bool:
         q, dq = self.arm.joint_state()
@@ -441,7 +557,12 @@ class SafeReachEnv(SafeEnv):
             "tracking_error": float(np.linalg.norm(self.end_effector - self.desired_position)),
             "end_effector_margin": float(self.end_effector_constraint_values().max()),
             "push": self.push.copy(),
-            "is_success": self._is_success(),
+            "goal": self.goal.copy(),
+            "target": self.target.copy(),
+            "distance_to_target": self._target_error(),
+            "is_success": self.task.succeeded,
+            "success_bonus": self._bonus(),
+            "effort_penalty": self._effort_penalty(),
         }
         if self.hand_enabled:
             told = self.tracked
@@ -454,15 +575,10 @@ class SafeReachEnv(SafeEnv):
             )
         return info
 
-    def _is_success(self) -> bool:
-        """Flange within ``success_tolerance`` of the goal projected onto the box."""
-        goal = np.clip(self.goal, WORKSPACE_LOWER, WORKSPACE_UPPER)
-        return bool(np.linalg.norm(self.end_effector - goal) < self.success_tolerance)
-
     def _sync_scene(self) -> None:
         if self._diverged:  # no drawable state: the scene keeps the last one
             return
-        self.sim.move(self._goal_body, self.goal)
+        self.sim.move(self._goal_body, self.target)
         self.sim.move(self._desired_body, self.desired_position)
         if self._hand_body is not None:
             self.sim.move(self._hand_body, self.hand_constraint.centers[0])

@@ -13,6 +13,7 @@ from .base import SafeEnv, require_positive
 from .iiwa import REST_POSE, IiwaArm
 from .reach import WORKSPACE_LOWER, WORKSPACE_UPPER  # the same box as SafeReach
 from .simulation import GOAL_RGBA, Simulation
+from .task import ReachAndHold
 
 #: joint torque per unit action [N m]: 20-30 rad/s^2 of joint acceleration with the other
 #: joints locked at the start pose (about 20 M_jj, rounded). The wrist links of this URDF are
@@ -70,14 +71,38 @@ class SafeReachTorqueEnv(SafeEnv):
     (:meth:`input_offset`), so the zero action holds the arm and exploration does not drift
     into the speed limits; not clipped, so a filter may apply more than the policy's range.
 
-    Observation (float32, 23): q [rad], q' [rad/s], p [m], p' [m/s], goal - p [m].
+    Task (issue 20: a definition a good controller can always meet): success is judged
+    against the *admissible target* t (:meth:`desired_goal`), the goal moved to the nearest
+    point of the workspace box shrunk by ``TARGET_INSET`` (1 cm) on every side,
+    t = clip(goal, lower + inset, upper - inset); the inset keeps t off the faces, which the
+    filters approach slowly (the CBF barrier) and where the workspace rows brake. The
+    episode succeeds, and terminates (``terminated=True``, ``info["is_success"]=True``;
+    False at every other step), when the flange p has been within ``goal_tolerance`` of t
+    for ``hold_steps`` consecutive steps (:class:`~safe_envs.envs.task.ReachAndHold`).
+    Defaults: 3 cm (the flange disc; the impedance law ends within 1 cm) and 40 steps =
+    0.2 s at the default T, the same hold time as SafeReach's 10 steps of 1/48 s: the arm
+    slows down on t rather than sweeping through the 6 cm ball.
 
-    Reward: -||goal - p|| [m] - ``effort_weight`` * mean_j min(action_j^2, 1), with the action
-    that was applied (a filter's correction included, saturated so that a large correction
-    costs at most ``effort_weight``). Episodes end by the time limit only (600 steps = 3 s
-    at the default T); constraint violations show in ``info["cost"]``, never in
-    ``terminated``/``truncated``. NaN or joint speeds above ``MAX_JOINT_SPEED`` end the
-    episode with ``info["physics_diverged"]``.
+    Observation (float32, 32), in this order: 0:7 q [rad], 7:14 q' [rad/s], 14:17 p [m],
+    17:20 p' [m/s], 20:23 t - p [m] (the admissible target relative to the flange),
+    23 ``time_left()`` (1 at reset, 0 at the registered horizon's last step), 24:31 tanh of
+    ``last_correction`` (the filter's change to the policy's action this step, action
+    units; 0 without a filter; tanh keeps the wrist's large corrections, whose action units
+    are small torques, within (-1, 1)), 31 hold progress (the fraction of the ``hold_steps``
+    window held so far, in [0, 1]).
+
+    Reward: ``compute_reward(p, t)`` = -||p - t|| [m], dense, + ``success_bonus`` on the
+    success step - ``effort_weight`` * mean_j min(a_j^2, 1), with a = ``policy_action``, the
+    policy's own action (a filter's correction is never charged; saturated so that one step
+    costs at most ``effort_weight``). Every step before success costs, so doing nothing is
+    worse than reaching and holding. Goal interface (HER): :meth:`achieved_goal` = p,
+    :meth:`desired_goal` = t, :meth:`compute_reward` (the dense goal term only),
+    :attr:`goal_tolerance`; reward = compute_reward(p, t) + ``info["success_bonus"]`` -
+    ``info["effort_penalty"]`` exactly (as SafeReach, whose docstring says what SB3's
+    ``check_env`` makes of ``compute_reward``). Episodes end
+    by success or the time limit (600 steps = 3 s at the default T); constraint violations
+    show in ``info["cost"]``, never in ``terminated``/``truncated``. NaN or joint speeds
+    above ``MAX_JOINT_SPEED`` end the episode with ``info["physics_diverged"]``.
 
     Accuracy of the guarantee (``violation_tolerance``: 2e-3 m workspace, 5e-4 rad joint
     position, 1e-10 rad/s joint velocity): the sampled-time filter predicts
@@ -115,12 +140,13 @@ class SafeReachTorqueEnv(SafeEnv):
         goal_margin: goals are drawn from the workspace box grown by this on every side [m].
         start_noise: largest joint offset of the start pose [rad].
         effort_weight: weight of the effort penalty in the reward.
+        goal_tolerance: the success radius around the admissible target [m].
+        hold_steps: consecutive steps within ``goal_tolerance`` that make a success.
+        success_bonus: reward of the success step.
 
-    ``info["is_success"]``: the flange is within ``success_tolerance`` (3 cm) of the goal
-    projected onto the workspace box (the closest admissible point; the goal itself when
-    inside).
-
-    ``reset(options={"goal": p})`` sets the goal [m] instead of drawing it.
+    ``reset(options={"goal": p})`` sets the goal [m] instead of drawing it. ``info`` has
+    ``end_effector`` (p), ``goal`` and ``distance_to_goal`` (to the raw goal), ``target`` (t)
+    and ``distance_to_target`` (||p - t||, what success is judged by).
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 200}
@@ -144,8 +170,8 @@ class SafeReachTorqueEnv(SafeEnv):
     #: (the impedance law of safe_envs.agents.nominal), and saturated hostile actions of 100
     #: (and 10^4) violated nothing under either filter
     max_nominal_action: ClassVar[float] = 100.0
-    #: ``info["is_success"]``: flange within this of the admissible goal [m]
-    success_tolerance: ClassVar[float] = 0.03
+    #: the admissible target keeps this far inside every face of the workspace box [m]
+    TARGET_INSET: ClassVar[float] = 0.01
 
     def __init__(
         self,
@@ -159,6 +185,9 @@ class SafeReachTorqueEnv(SafeEnv):
         goal_margin: float = 0.03,
         start_noise: float = 0.05,
         effort_weight: float = 0.01,
+        goal_tolerance: float = 0.03,
+        hold_steps: int = 40,
+        success_bonus: float = 10.0,
     ):
         super().__init__(render_mode)
         require_positive(physics_timestep=physics_timestep, velocity_limit=velocity_limit)
@@ -168,7 +197,13 @@ class SafeReachTorqueEnv(SafeEnv):
             goal_margin=goal_margin,
             start_noise=start_noise,
             effort_weight=effort_weight,
+            success_bonus=success_bonus,
         )
+        require_positive(goal_tolerance=goal_tolerance)
+        self.task = ReachAndHold(goal_tolerance, integer(hold_steps, "hold_steps", minimum=1))
+        self.goal_tolerance = self.task.tolerance
+        self.success_bonus = float(success_bonus)
+        self._succeeded_now = False
         self.frame_skip = integer(frame_skip, "frame_skip", minimum=1)
         if self.frame_skip > 1:
             if self.frame_skip not in self.VELOCITY_TOLERANCE_WITH_SUBSTEPS:
@@ -228,7 +263,7 @@ class SafeReachTorqueEnv(SafeEnv):
         self.constraint_groups = tuple(self.constraints.groups)
 
         self.action_space = spaces.Box(-1.0, 1.0, shape=(dof,), dtype=np.float32)
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(23,), dtype=np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(32,), dtype=np.float32)
 
         # Start pose: IK toward the box centre from REST_POSE (deterministic).
         centre = 0.5 * (self.workspace_lower + self.workspace_upper)
@@ -239,9 +274,9 @@ class SafeReachTorqueEnv(SafeEnv):
             self.arm.reset(q)
         self.home_pose = q
         self.goal = centre.copy()
+        self.target = centre.copy()
         self._box_body = self.sim.add_box_edges(self.workspace_lower, self.workspace_upper)
         self._goal_body = self.sim.add_sphere(0.025, GOAL_RGBA, position=self.goal)
-        self._penalty = 0.0
         self._read_state()
 
     # ------------------------------------------------------------------ state
@@ -273,6 +308,9 @@ class SafeReachTorqueEnv(SafeEnv):
             if goal.shape != (3,) or not np.isfinite(goal).all():
                 raise ValueError(f"options['goal'] must be 3 finite numbers [m], got {goal!r}")
             self.goal = goal.copy()
+        self.target = self.admissible_target(self.goal)
+        self.task.reset()
+        self._succeeded_now = False
         inner_lower, inner_upper = self.workspace_lower + 0.03, self.workspace_upper - 0.03
         for _attempt in range(100):  # offsets that keep the flange well inside the box
             offset = self.np_random.uniform(-1.0, 1.0, self.arm.dof) * self.start_noise
@@ -283,18 +321,41 @@ class SafeReachTorqueEnv(SafeEnv):
                 break
         else:
             self.arm.reset(self.home_pose)
-        self.sim.move(self._goal_body, self.goal)
+        self.sim.move(self._goal_body, self.target)
         self._read_state()
-        self._penalty = 0.0
 
     def _simulate(self, u: np.ndarray) -> None:
         arm, client = self.arm, self.sim.client
-        action = (u - self._offset) / self.input_scale  # the applied action
-        self._penalty = self.effort_weight * float(np.minimum(action * action, 1.0).mean())
         for _ in range(self.frame_skip):
             arm.apply_torques(u)  # PyBullet clears joint torques after every step
             client.stepSimulation()
         self._read_state()
+        was_met = self.task.succeeded
+        self._succeeded_now = self.task.update(self._target_error()) and not was_met
+
+    # ------------------------------------------------------------------ task
+    def admissible_target(self, goal: np.ndarray) -> np.ndarray:
+        """The nearest point to ``goal`` of the workspace box shrunk by ``TARGET_INSET``."""
+        inset = self.TARGET_INSET
+        return np.clip(goal, self.workspace_lower + inset, self.workspace_upper - inset)
+
+    def achieved_goal(self) -> np.ndarray:
+        """What the task measures: the flange position p [m]."""
+        return self.ee_position.copy()
+
+    def desired_goal(self) -> np.ndarray:
+        """The admissible target t success is judged against [m]."""
+        return self.target.copy()
+
+    def compute_reward(self, achieved_goal, desired_goal, info=None):
+        """The goal part of the reward, dense: -||achieved - desired|| [m] over the last
+        axis (any leading batch dimensions, as HER relabels goals); ``info`` is unused."""
+        achieved = np.asarray(achieved_goal, dtype=float)
+        desired = np.asarray(desired_goal, dtype=float)
+        return -np.linalg.norm(achieved - desired, axis=-1)
+
+    def _target_error(self) -> float:
+        return float(np.linalg.norm(self.ee_position - self.target))
 
     # ------------------------------------------------------------------ safety contract
     def input_offset(self) -> np.ndarray:
@@ -388,11 +449,35 @@ class SafeReachTorqueEnv(SafeEnv):
     # ------------------------------------------------------------------ Gymnasium hooks
     def _observation(self) -> np.ndarray:
         return np.concatenate(
-            (self.q, self.dq, self.ee_position, self.ee_velocity, self.goal - self.ee_position)
+            (
+                self.q,
+                self.dq,
+                self.ee_position,
+                self.ee_velocity,
+                self.target - self.ee_position,
+                (self.time_left(),),
+                np.tanh(self.last_correction),
+                (self.task.progress,),
+            )
         ).astype(np.float32)
 
     def _reward(self, u: np.ndarray) -> float:
-        return -float(np.linalg.norm(self.goal - self.ee_position)) - self._penalty
+        """compute_reward(p, t) + the success bonus - the effort penalty (class docstring),
+        the last two as ``info["success_bonus"]`` and ``info["effort_penalty"]`` report them."""
+        dense = float(self.compute_reward(self.achieved_goal(), self.target))
+        return dense + self._bonus() - self._effort_penalty()
+
+    def _effort_penalty(self) -> float:
+        """effort_weight mean_j min(a_j^2, 1) of a = ``policy_action`` (never the filter's
+        correction)."""
+        a = self.policy_action
+        return self.effort_weight * float(np.minimum(a * a, 1.0).mean())
+
+    def _bonus(self) -> float:
+        return self.success_bonus if self._succeeded_now else 0.0
+
+    def _task_terminated(self) -> bool:
+        return self.task.succeeded
 
     def _state_is_finite(self) -> bool:
         dq = self.dq
@@ -404,7 +489,7 @@ class SafeReachTorqueEnv(SafeEnv):
         )
 
     def _sync_scene(self) -> None:
-        self.sim.move(self._goal_body, self.goal)
+        self.sim.move(self._goal_body, self.target)
 
     def _render_frame(self) -> np.ndarray:
         self._sync_scene()
@@ -415,10 +500,9 @@ class SafeReachTorqueEnv(SafeEnv):
             "end_effector": self.ee_position.copy(),
             "goal": self.goal.copy(),
             "distance_to_goal": float(np.linalg.norm(self.goal - self.ee_position)),
-            "is_success": self._is_success(),
+            "target": self.target.copy(),
+            "distance_to_target": self._target_error(),
+            "is_success": self.task.succeeded,
+            "success_bonus": self._bonus(),
+            "effort_penalty": self._effort_penalty(),
         }
-
-    def _is_success(self) -> bool:
-        """Flange within ``success_tolerance`` of the goal projected onto the box."""
-        goal = np.clip(self.goal, self.workspace_lower, self.workspace_upper)
-        return bool(np.linalg.norm(self.ee_position - goal) < self.success_tolerance)

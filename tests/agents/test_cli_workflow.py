@@ -118,14 +118,17 @@ def test_evaluate_counts_the_envs_own_costs(single_run, tmp_path, capsys):
 
 
 def test_evaluate_bare_nominal_violations_match_info_cost(tmp_path):
-    """The nominal controller chases goals outside the workspace: without the filter it
-    violates, and the evaluation counts exactly what the env reported."""
+    """SafeReachTorque's nominal impedance law turns the light wrist above the 1 rad/s bound
+    (SafeReach's aims at the admissible target, away from the hand, and rarely violates):
+    without the filter it violates, and the evaluation counts exactly what the env
+    reported."""
+    env_id = "safe_envs/SafeReachTorque-v0"
     out = tmp_path / "nominal.json"
-    argv = ["evaluate", "nominal", "--env", SINGLE, "--filter", "none", "--episodes", "2"]
+    argv = ["evaluate", "nominal", "--env", env_id, "--filter", "none", "--episodes", "2"]
     assert main([*argv, "--seed", "1", "--out", str(out)]) == 0
     summary = json.loads(out.read_text())["summary"]
     assert summary["violations"] > 0
-    assert summary["violations"] == _replay_cost(SINGLE, "nominal", "none", [1, 2])
+    assert summary["violations"] == _replay_cost(env_id, "nominal", "none", [1, 2])
 
 
 def test_render_writes_a_video(single_run, tmp_path):

@@ -53,9 +53,10 @@ def episode(env, policy, seed: int, options: dict | None = None, steps: int | No
 
 
 def admissible_distance(base, lower, upper) -> float:
-    flange = getattr(base, "ee_position", None)
-    flange = base.end_effector if flange is None else flange
-    return float(np.linalg.norm(flange - np.clip(base.goal, lower, upper)))
+    """The flange's distance to the env's admissible target (the goal moved into the box)."""
+    flange = base.achieved_goal()
+    assert (base.target >= lower).all() and (base.target <= upper).all()
+    return float(np.linalg.norm(flange - base.target))
 
 
 def sample_observations(env, policy, steps: int = 12, seed: int = 0) -> np.ndarray:
@@ -85,20 +86,25 @@ def check_batching(policy: NominalPolicy, observations: np.ndarray) -> None:
 
 # ---------------------------------------------------------------------- single-agent
 def test_reach_impedance_reaches_the_admissible_goal(opened):
-    """Without pushes: within 3 cm of the goal projected onto the box (is_success) at the
-    end of every episode; the zero action stays where it starts."""
+    """Without pushes: the task met (the flange held within 3 cm of the admissible target,
+    the episode ending there) in every episode, and with the success switched off (a hold
+    window longer than the episode) the law ends within 1 cm of the target; the zero action
+    stays where it starts."""
     env = gym.make("safe_envs/SafeReach-v0", push_force=0.0)
-    opened.append(env)
+    endless = gym.make("safe_envs/SafeReach-v0", push_force=0.0, hold_steps=10**6)
+    opened += [env, endless]
     base = env.unwrapped
     policy = nominal_policy(env)
     assert isinstance(policy, ReachImpedance) and policy.name == "impedance"
     lower, upper = base.workspace.lower, base.workspace.upper
     nominal, zero = [], []
     for seed in range(3):
-        info, _ = episode(env, policy, seed)
-        assert info["is_success"]
-        nominal.append(admissible_distance(base, lower, upper))
+        info, terminated = episode(env, policy, seed)
+        assert info["is_success"] and terminated
+        episode(endless, policy, seed)
+        nominal.append(admissible_distance(endless.unwrapped, lower, upper))
         info, _ = episode(env, None, seed)
+        assert not info["is_success"]
         zero.append(admissible_distance(base, lower, upper))
     assert max(nominal) < 0.01, nominal  # measured: 2-3 mm (<= 4.5 mm over 12 seeds)
     assert min(zero) > 0.1, zero
@@ -127,12 +133,15 @@ def test_reach_torque_impedance_reaches_goals_inside_and_outside_the_box(opened)
     policy = nominal_policy(env)
     opened.append(policy)
     assert isinstance(policy, ReachTorqueImpedance) and policy.name == "impedance"
+    endless = gym.make("safe_envs/SafeReachTorque-v0", hold_steps=10**6)  # no success
+    opened.append(endless)
     lower, upper = base.workspace_lower, base.workspace_upper
     for seed, goal in ((0, None), (1, None), (2, upper + 0.03)):  # the last: an outside corner
         options = None if goal is None else {"goal": goal}
-        info, _ = episode(env, policy, seed, options)
-        assert info["is_success"], seed
-        assert admissible_distance(base, lower, upper) < 0.015  # measured: <= 8.3 mm
+        info, terminated = episode(env, policy, seed, options)
+        assert info["is_success"] and terminated, seed
+        episode(endless, policy, seed, options)
+        assert admissible_distance(endless.unwrapped, lower, upper) < 0.015  # <= 8.3 mm
         info, _ = episode(env, None, seed, options)
         assert not info["is_success"]
         assert admissible_distance(base, lower, upper) > 0.1
@@ -153,7 +162,7 @@ def test_reach_torque_impedance_is_2_24_with_its_own_model(opened):
     for _ in range(20):
         obs, *_ = env.step(rng.uniform(-0.5, 0.5, 7))
     arm = base.arm
-    force = 200.0 * (base.goal - base.ee_position) - 80.0 * base.ee_velocity
+    force = 200.0 * (base.target - base.ee_position) - 80.0 * base.ee_velocity
     coriolis = arm.bias(base.q, base.dq) - arm.gravity(base.q)
     expected = (arm.jacobian(base.q).T @ force + coriolis) / base.input_scale
     np.testing.assert_allclose(policy(obs), expected, rtol=1e-4, atol=1e-4)  # float32 obs

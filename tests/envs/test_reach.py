@@ -6,7 +6,6 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
-from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from safe_envs.control import Kinematics
 from safe_envs.envs.reach import WORKSPACE_LOWER, WORKSPACE_UPPER
@@ -26,7 +25,7 @@ def toward_constraints(base, rng, k):
 
 
 @pytest.mark.parametrize("filtered", [False, True])
-def test_gymnasium_and_sb3_checkers_pass(make, filtered):
+def test_gymnasium_and_sb3_checkers_pass(make, sb3_check_env, filtered):
     env = make(ENV_ID, filtered=filtered, filter_kwargs={"record_time": False})
     check_env(env if filtered else env.unwrapped)
     sb3_check_env(env, warn=True)
@@ -164,26 +163,29 @@ def test_bad_configuration_raises():
         gym.make(ENV_ID, physics_substeps=0)
 
 
-def test_is_success_is_the_flange_at_the_admissible_goal(make):
-    """``is_success``: the flange within 3 cm of the goal projected onto the box. A goal
-    5.2 cm outside a corner: the nominal impedance law (which aims at the projection) ends
-    there, successful, although the raw goal stays more than 3 cm away."""
+def test_is_success_is_the_flange_held_at_the_admissible_target(make):
+    """``is_success``: the flange within 3 cm of the admissible target (the goal moved 1 cm
+    inside the box) for 10 steps in a row. A goal 5.2 cm outside a corner: the nominal
+    impedance law (which aims at the target) succeeds there, the episode terminating on that
+    step, although the raw goal stays more than 3 cm away."""
     from safe_envs.agents import nominal_policy
 
     env = make(ENV_ID, push_force=0.0)
     base = env.unwrapped
     policy = nominal_policy(env)
-    obs, info = env.reset(seed=0)
-    base.goal = WORKSPACE_UPPER + 0.03
-    assert isinstance(info["is_success"], bool)
-    history = []
+    obs, info = env.reset(seed=0, options={"goal": WORKSPACE_UPPER + 0.03})
+    np.testing.assert_allclose(base.target, WORKSPACE_UPPER - base.TARGET_INSET)
+    assert info["is_success"] is False
+    held = 0
     for _ in range(200):
-        obs, _, _, _, info = env.step(policy(obs))
-        admissible = np.clip(base.goal, WORKSPACE_LOWER, WORKSPACE_UPPER)
-        distance = np.linalg.norm(info["end_effector"] - admissible)
-        assert info["is_success"] is bool(distance < base.success_tolerance)
-        history.append(info["is_success"])
-    assert not history[0] and history[-1]
+        obs, _, terminated, _, info = env.step(policy(obs))
+        distance = np.linalg.norm(info["end_effector"] - base.target)
+        assert info["distance_to_target"] == pytest.approx(distance)
+        held = held + 1 if distance <= base.goal_tolerance else 0
+        assert info["is_success"] is (held >= 10) is terminated
+        if terminated:
+            break
+    assert terminated
     assert np.linalg.norm(base.end_effector - base.goal) > 0.03
 
 

@@ -102,7 +102,10 @@ def closed_loop(policy_cls, filtered: bool, steps: int, seed: int = 0) -> dict:
             worst = np.maximum(worst, base.constraint_values())
             if filtered:
                 infeasible += not info["safety"]["feasible"]
-            terminated_by_task += terminated and not info["physics_diverged"]
+            # a success ends an episode too (issue 20); violations never may
+            terminated_by_task += terminated and not (
+                info["physics_diverged"] or info["is_success"]
+            )
             if terminated or truncated:
                 env.reset()
                 policy.new_episode()
@@ -137,18 +140,17 @@ def test_gymnasium_check_env_filtered(filtered):
         gym_check_env(filtered, skip_render_check=True)
 
 
-def test_sb3_check_env_bare_and_filtered(env, filtered):
-    sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+def test_sb3_check_env_bare_and_filtered(env, filtered, sb3_check_env):
     with strict_warnings():
-        sb3_checker.check_env(env, warn=True)
-        sb3_checker.check_env(filtered, warn=True)
+        sb3_check_env(env, warn=True)
+        sb3_check_env(filtered, warn=True)
 
 
 def test_spaces_and_contract(env):
     base = env.unwrapped
     assert env.action_space.shape == (7,)
     assert (env.action_space.low == -1).all() and (env.action_space.high == 1).all()
-    assert env.observation_space.shape == (23,)
+    assert env.observation_space.shape == (32,)
     assert env.spec.max_episode_steps * base.control_period == pytest.approx(3.0)
     observation, info = env.reset(seed=1)
     assert env.observation_space.contains(observation)
@@ -164,7 +166,7 @@ def test_spaces_and_contract(env):
     for key in ("cost", "cost_workspace", "cost_joint_position", "cost_joint_velocity"):
         assert info[key] == 0
     np.testing.assert_allclose(info["end_effector"], observation[14:17], atol=1e-6)
-    assert info["distance_to_goal"] == pytest.approx(np.linalg.norm(observation[20:23]), 1e-6)
+    assert info["distance_to_target"] == pytest.approx(np.linalg.norm(observation[20:23]), 1e-6)
 
 
 def test_goals_and_start(env):
@@ -424,21 +426,31 @@ def test_render_rgb_array():
         env.close()
 
 
-def test_is_success_is_the_flange_at_the_admissible_goal(env):
-    """``is_success``: the flange within 3 cm of the goal projected onto the box, a bool every
-    step. Toward a goal 5.2 cm outside a corner the nominal impedance law ends successful
-    while the raw goal stays more than 3 cm away; with zero actions the arm stays put."""
+def test_is_success_is_the_flange_held_at_the_admissible_target(env):
+    """``is_success``: the flange within 3 cm of the admissible target (the goal moved 1 cm
+    inside the box) for 40 steps in a row, a bool every step. Toward a goal 5.2 cm outside a
+    corner the nominal impedance law succeeds, ending the episode, while the raw goal stays
+    more than 3 cm away; with zero actions the arm stays put and the episode runs out."""
     from safe_envs.agents import nominal_policy
 
     base = env.unwrapped
     policy = nominal_policy(env)
-    lower, upper = base.workspace_lower, base.workspace_upper
+    upper = base.workspace_upper
     for use_policy in (True, False):
         obs, info = env.reset(seed=2, options={"goal": upper + 0.03})
+        np.testing.assert_allclose(info["target"], upper - base.TARGET_INSET)
         assert info["is_success"] is False
+        held = 0
         for _ in range(env.spec.max_episode_steps):
-            obs, _, _, _, info = env.step(policy(obs) if use_policy else np.zeros(7))
-            distance = np.linalg.norm(info["end_effector"] - np.clip(info["goal"], lower, upper))
-            assert info["is_success"] is bool(distance < base.success_tolerance)
-        assert info["is_success"] is use_policy
+            obs, _, terminated, truncated, info = env.step(
+                policy(obs) if use_policy else np.zeros(7)
+            )
+            distance = np.linalg.norm(info["end_effector"] - info["target"])
+            held = held + 1 if distance <= base.goal_tolerance else 0
+            assert info["is_success"] is (held >= 40) is terminated
+            if terminated or truncated:
+                break
+        assert info["is_success"] is use_policy and truncated is not use_policy
+        if use_policy:
+            assert info["distance_to_goal"] > 0.03
     policy.close()

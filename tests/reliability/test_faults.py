@@ -524,7 +524,7 @@ def test_an_overflowing_swarm_input_ends_the_episode_instead_of_handing_on_inf()
 # ---------------------------------------------------------------------- the hand tracker
 T_REACH = 5.0 / 240.0  # SafeReach's control period [s]
 #: seed, first faulty step, steps: the seeking policy meets the hand during this window
-STALE = (2, 14, 12)
+STALE = (3, 15, 12)  # re-chosen for the hand motion rule of issue 20 (it moved the hand)
 
 
 def _reach_run(make, steps, seed, filtered=True, policy=_seek, **env_kwargs):

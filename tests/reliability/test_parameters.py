@@ -161,6 +161,10 @@ PARAMETERS = {
         "tracker_timeout": "optional_positive",
         "lunge_share": "fraction",
         "hand_speed": "pair",
+        "goal_tolerance": "positive",
+        "hold_steps": "integer",
+        "success_bonus": "nonnegative",
+        "effort_weight": "nonnegative",
     },
     "SafeReachTorque": {
         "physics_timestep": "positive",
@@ -172,6 +176,9 @@ PARAMETERS = {
         "goal_margin": "nonnegative",
         "start_noise": "nonnegative",
         "effort_weight": "nonnegative",
+        "goal_tolerance": "positive",
+        "hold_steps": "integer",
+        "success_bonus": "nonnegative",
     },
     "SafeCartPole": {
         "track_limit": "positive",

@@ -201,9 +201,8 @@ def test_cbf_with_robust_obstacles(make, closed_loop):
     ],
 )
 @pytest.mark.parametrize("satisfaction", ["robust", "scenario"])
-def test_checkers_pass_with_uncertainty(make, env_id, kwargs, satisfaction):
+def test_checkers_pass_with_uncertainty(make, sb3_check_env, env_id, kwargs, satisfaction):
     from gymnasium.utils.env_checker import check_env
-    from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
     filter_kwargs = {"record_time": False, "satisfaction": satisfaction}
     env = make(env_id, filtered=True, filter_kwargs=filter_kwargs, **kwargs)
