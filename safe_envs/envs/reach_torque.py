@@ -435,7 +435,10 @@ class SafeReachTorqueEnv(SafeEnv):
         units). CBF (3.71)/(3.72): mu = 10 1/s; zeta_a = 100, zeta_b = 10 (Table 3.3's box
         values) for the workspace and joint position rows; with zeta_a = zeta_b = 1 on the
         joint rows, joint position and velocity rows of the same joint conflicted (~5% of the
-        steps of the constraint-driving policy infeasible, none with these values)."""
+        steps of the constraint-driving policy infeasible, none with these values). The price:
+        these values slow every approach to a face or joint limit, so the nominal impedance
+        law meets the task in 18 % of episodes behind CBF (100 % behind invariance control;
+        docs/envs.md, "Task ceilings", with the softer values measured there)."""
         gamma = {"workspace": -5.0, "joint_position": -10.0, "joint_velocity": -5.0}
         defaults: dict[str, Any] = {"gamma": gamma, "weights": np.diag(self.input_scale)}
         if method == "cbf":

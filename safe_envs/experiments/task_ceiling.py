@@ -67,7 +67,7 @@ class Ceiling:
         low, high = self.interval
         return {
             **asdict(self),
-            "success": self.success,
+            "success": f"{self.success:.2f} ({self.successes}/{self.episodes})",
             "interval": f"{low:.2f}-{high:.2f}",
             "target": f">= {TARGET_SUCCESS:.2f}",
         }
