@@ -72,28 +72,3 @@ def run_closed_loop(env, policy, steps: int, seed: int = 0) -> dict:
 
 def _random_policy(base, rng, k):
     return rng.uniform(-1.0, 1.0, base.action_space.shape)
-
-
-@pytest.fixture
-def sb3_check_env():
-    """SB3's ``check_env(env, warn)``; for an env with the goal interface of issue 20
-    (``achieved_goal``, ``desired_goal``, ``compute_reward`` on the env) on its flat
-    observation, with SB3's GoalEnv detection off: SB3 takes any env with ``compute_reward``
-    for a GoalEnv and then asks for a Dict observation, the form of the goal-conditioned
-    wrapper. Every other check runs as it is."""
-    from unittest import mock
-
-    from stable_baselines3.common import env_checker
-
-    def check(env, warn: bool = True) -> None:
-        base = env.unwrapped
-        flat_goal_env = all(
-            hasattr(base, name) for name in ("achieved_goal", "desired_goal", "compute_reward")
-        ) and not isinstance(env.observation_space, gym.spaces.Dict)
-        if not flat_goal_env:
-            env_checker.check_env(env, warn=warn)
-            return
-        with mock.patch.object(env_checker, "_is_goal_env", return_value=False):
-            env_checker.check_env(env, warn=warn)
-
-    return check

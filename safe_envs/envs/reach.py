@@ -103,16 +103,17 @@ class SafeReachEnv(SafeEnv):
       to 10 action units, the CBF's input bound) within (-1, 1),
     * 25 hold progress: the fraction of the ``hold_steps`` window held so far, in [0, 1].
 
-    Reward: ``compute_reward(p, t)`` = -||p - t|| [m], dense, + ``success_bonus`` on the
+    Reward: ``goal_reward(p, t)`` = -||p - t|| [m], dense, + ``success_bonus`` on the
     success step - ``effort_weight`` ||a||^2, with a = ``policy_action``, the policy's own
     action (a filter's correction is never charged). Every step before success costs, so
     doing nothing (a return of about -200 ||p_0 - t||) is worse than reaching and holding.
     Goal interface (HER): :meth:`achieved_goal` = p, :meth:`desired_goal` = t,
-    :meth:`compute_reward` (the dense goal term only), :attr:`goal_tolerance`; the other
+    :meth:`goal_reward` (the dense goal term only), :attr:`goal_tolerance`; the other
     terms are in ``info["success_bonus"]`` and ``info["effort_penalty"]``, so reward =
-    compute_reward(p, t) + success_bonus - effort_penalty exactly. (SB3's ``check_env``
-    takes an env with ``compute_reward`` for a GoalEnv and asks for a Dict observation: the
-    goal-conditioned wrapper of issue 20 gives that form.)
+    goal_reward(p, t) + success_bonus - effort_penalty exactly. The name is not
+    ``compute_reward``: SB3's ``check_env`` takes an env with ``compute_reward`` for a
+    Dict-observation GoalEnv whose reward is ``compute_reward``; the goal-conditioned wrapper
+    (:class:`~safe_envs.wrappers.GoalObservation`) gives that form.
 
     Args:
         render_mode: ``"rgb_array"`` or ``"human"``.
@@ -414,7 +415,7 @@ class SafeReachEnv(SafeEnv):
         """The admissible target t success is judged against [m]."""
         return self.target.copy()
 
-    def compute_reward(self, achieved_goal, desired_goal, info=None):
+    def goal_reward(self, achieved_goal, desired_goal, info=None):
         """The goal part of the reward, dense: -||achieved - desired|| [m] over the last
         axis (any leading batch dimensions, as HER relabels goals); ``info`` is unused."""
         achieved = np.asarray(achieved_goal, dtype=float)
@@ -518,9 +519,9 @@ class SafeReachEnv(SafeEnv):
         ).astype(np.float32)
 
     def _reward(self, u: np.ndarray) -> float:
-        """compute_reward(p, t) + the success bonus - the effort penalty (class docstring),
+        """goal_reward(p, t) + the success bonus - the effort penalty (class docstring),
         the last two as ``info["success_bonus"]`` and ``info["effort_penalty"]`` report them."""
-        dense = float(self.compute_reward(self.achieved_goal(), self.target))
+        dense = float(self.goal_reward(self.achieved_goal(), self.target))
         return dense + self._bonus() - self._effort_penalty()
 
     def _effort_penalty(self) -> float:

@@ -91,15 +91,15 @@ class SafeReachTorqueEnv(SafeEnv):
     are small torques, within (-1, 1)), 31 hold progress (the fraction of the ``hold_steps``
     window held so far, in [0, 1]).
 
-    Reward: ``compute_reward(p, t)`` = -||p - t|| [m], dense, + ``success_bonus`` on the
+    Reward: ``goal_reward(p, t)`` = -||p - t|| [m], dense, + ``success_bonus`` on the
     success step - ``effort_weight`` * mean_j min(a_j^2, 1), with a = ``policy_action``, the
     policy's own action (a filter's correction is never charged; saturated so that one step
     costs at most ``effort_weight``). Every step before success costs, so doing nothing is
     worse than reaching and holding. Goal interface (HER): :meth:`achieved_goal` = p,
-    :meth:`desired_goal` = t, :meth:`compute_reward` (the dense goal term only),
-    :attr:`goal_tolerance`; reward = compute_reward(p, t) + ``info["success_bonus"]`` -
-    ``info["effort_penalty"]`` exactly (as SafeReach, whose docstring says what SB3's
-    ``check_env`` makes of ``compute_reward``). Episodes end
+    :meth:`desired_goal` = t, :meth:`goal_reward` (the dense goal term only),
+    :attr:`goal_tolerance`; reward = goal_reward(p, t) + ``info["success_bonus"]`` -
+    ``info["effort_penalty"]`` exactly (as SafeReach, whose docstring says why it is not
+    named ``compute_reward``). Episodes end
     by success or the time limit (600 steps = 3 s at the default T); constraint violations
     show in ``info["cost"]``, never in ``terminated``/``truncated``. NaN or joint speeds
     above ``MAX_JOINT_SPEED`` end the episode with ``info["physics_diverged"]``.
@@ -347,7 +347,7 @@ class SafeReachTorqueEnv(SafeEnv):
         """The admissible target t success is judged against [m]."""
         return self.target.copy()
 
-    def compute_reward(self, achieved_goal, desired_goal, info=None):
+    def goal_reward(self, achieved_goal, desired_goal, info=None):
         """The goal part of the reward, dense: -||achieved - desired|| [m] over the last
         axis (any leading batch dimensions, as HER relabels goals); ``info`` is unused."""
         achieved = np.asarray(achieved_goal, dtype=float)
@@ -465,9 +465,9 @@ class SafeReachTorqueEnv(SafeEnv):
         ).astype(np.float32)
 
     def _reward(self, u: np.ndarray) -> float:
-        """compute_reward(p, t) + the success bonus - the effort penalty (class docstring),
+        """goal_reward(p, t) + the success bonus - the effort penalty (class docstring),
         the last two as ``info["success_bonus"]`` and ``info["effort_penalty"]`` report them."""
-        dense = float(self.compute_reward(self.achieved_goal(), self.target))
+        dense = float(self.goal_reward(self.achieved_goal(), self.target))
         return dense + self._bonus() - self._effort_penalty()
 
     def _effort_penalty(self) -> float:

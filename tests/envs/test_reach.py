@@ -6,6 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from safe_envs.control import Kinematics
 from safe_envs.envs.reach import WORKSPACE_LOWER, WORKSPACE_UPPER
@@ -25,7 +26,7 @@ def toward_constraints(base, rng, k):
 
 
 @pytest.mark.parametrize("filtered", [False, True])
-def test_gymnasium_and_sb3_checkers_pass(make, sb3_check_env, filtered):
+def test_gymnasium_and_sb3_checkers_pass(make, filtered):
     env = make(ENV_ID, filtered=filtered, filter_kwargs={"record_time": False})
     check_env(env if filtered else env.unwrapped)
     sb3_check_env(env, warn=True)

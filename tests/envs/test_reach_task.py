@@ -163,7 +163,7 @@ def test_success_is_reached_and_held_and_ends_the_episode(make, env_id):
             if terminated or truncated:
                 break
         assert terminated and not truncated, seed
-        dense = float(base.compute_reward(info["end_effector"], base.desired_goal(), info))
+        dense = float(base.goal_reward(info["end_effector"], base.desired_goal(), info))
         bonus = reward - dense + penalty(env_id, base, base.policy_action)
         assert bonus == pytest.approx(base.success_bonus)
 
@@ -172,7 +172,7 @@ def test_success_is_reached_and_held_and_ends_the_episode(make, env_id):
 @pytest.mark.parametrize("env_id", ENVS)
 def test_reward_charges_the_policy_action_not_the_correction(make, env_id):
     """Behind the filter, a saturated policy pushed back at a face: every reward equals
-    compute_reward(p, t) - penalty(policy_action), and the corrected steps tell it apart
+    goal_reward(p, t) - penalty(policy_action), and the corrected steps tell it apart
     from a penalty on the applied action."""
     env = make(env_id, filtered=True)
     base = env.unwrapped
@@ -182,7 +182,7 @@ def test_reward_charges_the_policy_action_not_the_correction(make, env_id):
     for _ in range(150):
         _, reward, terminated, truncated, info = env.step(action)
         np.testing.assert_array_equal(base.policy_action, action)
-        dense = base.compute_reward(base.achieved_goal(), base.desired_goal(), info)
+        dense = base.goal_reward(base.achieved_goal(), base.desired_goal(), info)
         assert reward == pytest.approx(dense - penalty(env_id, base, action), abs=1e-12)
         assert info["effort_penalty"] == penalty(env_id, base, action)
         assert reward == dense + info["success_bonus"] - info["effort_penalty"]
@@ -194,15 +194,15 @@ def test_reward_charges_the_policy_action_not_the_correction(make, env_id):
 
 
 @pytest.mark.parametrize("env_id", ENVS)
-def test_compute_reward_is_vectorized_like_a_goal_env(make, env_id):
+def test_goal_reward_is_vectorized_like_a_goal_env(make, env_id):
     base = make(env_id).unwrapped
     base.reset(seed=0)
     rng = np.random.default_rng(0)
     achieved, desired = rng.normal(size=(4, 5, 3)), rng.normal(size=(4, 5, 3))
-    batch = base.compute_reward(achieved, desired, np.full((4, 5), {}))
+    batch = base.goal_reward(achieved, desired, np.full((4, 5), {}))
     assert batch.shape == (4, 5)
     np.testing.assert_allclose(batch, -np.linalg.norm(achieved - desired, axis=-1))
-    single = base.compute_reward(achieved[1, 2], desired[1, 2], {})
+    single = base.goal_reward(achieved[1, 2], desired[1, 2], {})
     assert np.ndim(single) == 0 and float(single) == batch[1, 2]
     np.testing.assert_array_equal(base.achieved_goal(), base._last_info["end_effector"])
     np.testing.assert_array_equal(base.desired_goal(), base.target)

@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import safe_envs  # noqa: F401  (registers the env ids)
 from safe_envs.control import Kinematics
@@ -140,7 +141,7 @@ def test_gymnasium_check_env_filtered(filtered):
         gym_check_env(filtered, skip_render_check=True)
 
 
-def test_sb3_check_env_bare_and_filtered(env, filtered, sb3_check_env):
+def test_sb3_check_env_bare_and_filtered(env, filtered):
     with strict_warnings():
         sb3_check_env(env, warn=True)
         sb3_check_env(filtered, warn=True)

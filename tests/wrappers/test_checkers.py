@@ -15,6 +15,7 @@ import gymnasium as gym
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from pettingzoo.test import parallel_api_test, parallel_seed_test
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import safe_envs  # noqa: F401
 from safe_envs.multiagent import dual_arm_v0, swarm_v0
@@ -40,7 +41,7 @@ def test_default_safety_filter_passes_gymnasium_check_env(env_id, method):
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
-def test_default_safety_filter_passes_sb3_check_env(env_id, sb3_check_env):
+def test_default_safety_filter_passes_sb3_check_env(env_id):
     env = SafetyFilter(gym.make(env_id))
     try:
         sb3_check_env(env, warn=False)

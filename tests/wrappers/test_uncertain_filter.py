@@ -10,6 +10,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from safe_envs.control import BallUncertainty, GaussianUncertainty, RadialUncertainty
 from safe_envs.control.satisfaction import Probabilistic, Scenario
@@ -201,7 +202,7 @@ def test_cbf_with_robust_obstacles(make, closed_loop):
     ],
 )
 @pytest.mark.parametrize("satisfaction", ["robust", "scenario"])
-def test_checkers_pass_with_uncertainty(make, sb3_check_env, env_id, kwargs, satisfaction):
+def test_checkers_pass_with_uncertainty(make, env_id, kwargs, satisfaction):
     from gymnasium.utils.env_checker import check_env
 
     filter_kwargs = {"record_time": False, "satisfaction": satisfaction}
