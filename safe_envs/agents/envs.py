@@ -65,6 +65,8 @@ def make_env(
     env_kwargs: Mapping[str, Any] | None = None,
     filter_kwargs: Mapping[str, Any] | None = None,
     render_mode: str | None = None,
+    goal_observation: bool = False,
+    goal_reward: bool = False,
 ):
     """The env ``env_id`` behind the filter ``filter_name``: a Gymnasium env (single-agent
     ids, with their registered time limit) or a PettingZoo ParallelEnv (multi-agent ids).
@@ -72,9 +74,21 @@ def make_env(
     ``filter_kwargs`` go to :class:`~safe_envs.wrappers.SafetyFilter` /
     :class:`~safe_envs.wrappers.SharedSafetyFilter` (for the latter ``sharing`` among them);
     wall-clock filter times are left out of the infos so that a seed fixes them exactly.
+    ``goal_observation``: a :class:`~safe_envs.wrappers.GoalObservation` outside the filter
+    (Dict observations for goal-conditioned policies and HER; single-agent envs with the goal
+    interface), with ``goal_reward`` its ``reward="goal"`` (the reward HER relabels with).
     """
     env_id = check_env_id(env_id)
     check_filter(filter_name)
+    if not isinstance(goal_observation, bool) or not isinstance(goal_reward, bool):
+        raise ValueError("goal_observation and goal_reward must be true or false")
+    if goal_reward and not goal_observation:
+        raise ValueError("goal_reward needs goal_observation")
+    if goal_observation and env_id in MULTIAGENT_ENVS:
+        raise ValueError(
+            f"goal-conditioned observations (GoalObservation, HER) are for single-agent envs, "
+            f"not {env_id}"
+        )
     kwargs = dict(env_kwargs or {})
     if render_mode is not None:
         kwargs["render_mode"] = render_mode
@@ -95,12 +109,20 @@ def make_env(
         options.update(method=filter_name, sharing=sharing)
         return _construct("SharedSafetyFilter", SharedSafetyFilter, options, env, is_filter=True)
     env = _construct(env_id, gym.make, kwargs, env_id)
-    if filter_name == "none":
-        return env
-    from ..wrappers import SafetyFilter
+    if filter_name != "none":
+        from ..wrappers import SafetyFilter
 
-    options["method"] = filter_name
-    return _construct("SafetyFilter", SafetyFilter, options, env, is_filter=True)
+        options["method"] = filter_name
+        env = _construct("SafetyFilter", SafetyFilter, options, env, is_filter=True)
+    if not goal_observation:
+        return env
+    from ..wrappers import GoalObservation
+
+    try:
+        return GoalObservation(env, reward="goal" if goal_reward else "env")
+    except ValueError as error:
+        env.close()
+        raise ValueError(f"{env_id}: {error}") from None
 
 
 def _construct(name: str, factory, kwargs: dict, *args, is_filter: bool = False):

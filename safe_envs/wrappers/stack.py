@@ -120,6 +120,7 @@ PASSES_ACTIONS = frozenset(
         "gymnasium.wrappers.stateful_reward.NormalizeReward.step",
         "stable_baselines3.common.monitor.Monitor.step",
         "sb3_contrib.common.wrappers.time_feature.TimeFeatureWrapper.step",
+        "safe_envs.wrappers.goal.GoalObservation.step",
         "rl_zoo3.gym_patches.PatchedTimeLimit.step",
         "pettingzoo.utils.wrappers.base.BaseWrapper.step",
         "pettingzoo.utils.wrappers.base_parallel.BaseParallelWrapper.step",
