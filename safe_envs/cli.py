@@ -17,7 +17,7 @@ from typing import Any, NoReturn
 
 from .agents.envs import FILTERS, check_env_id, env_ids, env_name
 from .agents.extras import MissingExtra
-from .agents.hyperparams import ALGORITHMS
+from .agents.hyperparams import ALGORITHMS, VEC_ENVS
 
 EPILOG = "envs: " + ", ".join(env_ids())
 
@@ -96,6 +96,27 @@ def _add_training_options(p: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="override a hyperparameter, e.g. --set learning_rate=1e-3 --set n_envs=2",
     )
+    p.add_argument(
+        "--n-envs",
+        type=_positive,
+        default=None,
+        metavar="N",
+        help="env copies (default: the TOML's n_envs; changes the data, so the result)",
+    )
+    p.add_argument(
+        "--vec",
+        choices=VEC_ENVS,
+        default=None,
+        help="where the copies run: subproc (worker processes, one per core, at most one "
+        "per copy), dummy (this process), auto (subproc if that gives > 1 worker; default); "
+        "the result does not depend on it",
+    )
+    p.add_argument(
+        "--her",
+        action="store_true",
+        help="SAC / TD3 with hindsight experience replay on goal-conditioned observations "
+        "(envs with the goal interface)",
+    )
 
 
 def _add_env_options(p: argparse.ArgumentParser) -> None:
@@ -149,7 +170,12 @@ def build_parser() -> Parser:
     p.add_argument("env", type=_env_id, metavar="ENV", help="env id, e.g. safe_envs/SafeReach-v0")
     p.add_argument("--algo", choices=ALGORITHMS, default="ppo")
     p.add_argument("--filter", choices=FILTERS, default="invariance", help="filter while training")
-    p.add_argument("--timesteps", type=_positive, default=20_000)
+    p.add_argument(
+        "--timesteps",
+        type=_positive,
+        default=None,
+        help="default: the env's budget, total_timesteps in the TOML",
+    )
     p.add_argument("--seed", type=_seed, default=0)
     p.add_argument(
         "--run-dir", type=_output_dir, default=None, help="default runs/<env>-<algo>-..."
@@ -264,13 +290,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
+def _overrides(args) -> dict[str, Any]:
+    """``--set`` assignments, then ``--n-envs``, ``--vec`` and ``--her``."""
+    from .agents.hyperparams import parse_assignments
+
+    out = parse_assignments(args.set)
+    if args.n_envs is not None:
+        out["n_envs"] = args.n_envs
+    if args.vec is not None:
+        out["vec_env"] = args.vec
+    if args.her:
+        out["her"] = True
+    return out
+
+
 def _train(args) -> int:
-    from .agents.hyperparams import load_hyperparams, parse_assignments
+    from .agents.hyperparams import load_hyperparams
     from .agents.training import TrainConfig, train
 
-    hyperparams = load_hyperparams(
-        args.algo, args.env, args.hyperparams, parse_assignments(args.set)
-    )
+    hyperparams = load_hyperparams(args.algo, args.env, args.hyperparams, _overrides(args))
     config = TrainConfig(
         args.env,
         args.algo,
@@ -354,12 +392,10 @@ def _render(args) -> int:
 
 def _compare(args) -> int:
     from .agents.compare import compare
-    from .agents.hyperparams import load_hyperparams, parse_assignments
+    from .agents.hyperparams import load_hyperparams
 
     out = args.out or Path("reports") / env_name(args.env)
-    hyperparams = load_hyperparams(
-        args.algo, args.env, args.hyperparams, parse_assignments(args.set)
-    )
+    hyperparams = load_hyperparams(args.algo, args.env, args.hyperparams, _overrides(args))
     compare(
         args.env,
         out,
@@ -423,7 +459,6 @@ def _program_name(name: str):
 
 
 def _sweep(args) -> int:
-    from .agents.hyperparams import parse_assignments
     from .agents.sweep import SweepSpec, run_sweep
 
     spec = SweepSpec(
@@ -434,7 +469,7 @@ def _sweep(args) -> int:
         timesteps=args.timesteps,
         episodes=args.episodes,
         policy=args.policy,
-        overrides=parse_assignments(args.set),
+        overrides=_overrides(args),
         hyperparams_file=str(args.hyperparams) if args.hyperparams else None,
         env_kwargs=args.env_kwargs or {},
         filter_kwargs=args.filter_kwargs or {},

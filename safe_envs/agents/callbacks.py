@@ -24,6 +24,8 @@ class SafetyMetricsCallback(BaseCallback):
     CSV).
 
     In a multi-agent run (one vectorized slot per agent) every agent's episode is a row.
+    Returns are the env's own rewards (``info["env_reward"]`` where
+    :class:`~safe_envs.wrappers.GoalObservation` replaced the reward by the goal reward).
 
     rl-baselines3-zoo builds callbacks from its config file with fixed keyword arguments, so a
     fixed ``path`` there would be shared by every run; its configs leave ``path`` out and
@@ -51,13 +53,14 @@ class SafetyMetricsCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         env = self.training_env
-        # The env's own rewards, not VecNormalize's scaled ones.
+        # The env's own rewards: not VecNormalize's scaled ones, nor the goal reward that
+        # GoalObservation(reward="goal") hands the learner (it keeps the env's in the info).
         raw = env.get_original_reward() if isinstance(env, VecNormalize) else self.locals["rewards"]
         rewards = np.asarray(raw).reshape(-1)
         dones = np.asarray(self.locals["dones"]).reshape(-1)
         for i, info in enumerate(self.locals["infos"]):
             tally = self._tallies[i]
-            tally.add(rewards[i], info)
+            tally.add(info.get("env_reward", rewards[i]), info)
             if dones[i]:
                 self._write(tally.finish())
         return True

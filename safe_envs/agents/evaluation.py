@@ -140,7 +140,15 @@ def evaluate(
     filter_name, env_kwargs, filter_kwargs = source.deployment(
         filter_name, env_kwargs, filter_kwargs
     )
-    env = make_env(source.env_id, filter_name, env_kwargs, filter_kwargs)
+    # A goal-conditioned policy observes goals; the env keeps its own reward (the return
+    # column is the same reward for every policy).
+    env = make_env(
+        source.env_id,
+        filter_name,
+        env_kwargs,
+        filter_kwargs,
+        goal_observation=source.goal_observation,
+    )
     try:
         policy = source.bind(env, seed)
         base = env.unwrapped

@@ -1,14 +1,19 @@
 """Hyperparameters per algorithm and env, read from the TOML files in ``hyperparams/``.
 
-Each file (``ppo.toml``, ``sac.toml``, ``td3.toml``) has a ``[default]`` table and one table
-per env id that overrides it key by key. The trainer takes out what is not an argument of the
-SB3 algorithm (``TRAINER_KEYS``) and passes the rest on.
+Each file (``ppo.toml``, ``sac.toml``, ``td3.toml``; ``<algo>.toml`` for every algorithm of
+:data:`ALGORITHM_SPECS`) has a ``[default]`` table and one table per env id that overrides it
+key by key. A file may start with ``extends = "ppo"``: it then holds only what differs from
+that algorithm's file (its ``[default]`` over the other's ``[default]``, its env tables over
+the other's env tables, and an env table of either over both defaults). The trainer takes out
+what is not an argument of the algorithm's class (:data:`TRAINER_KEYS`) and passes the rest
+on.
 """
 
 from __future__ import annotations
 
 import sys
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -19,10 +24,42 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-ALGORITHMS = ("ppo", "sac", "td3")
-#: keys the trainer reads itself: vectorized copies, the policy class, TD3's noise, and
-#: ``normalize`` (observations and rewards scaled by running statistics, SB3's VecNormalize)
-TRAINER_KEYS = ("n_envs", "policy", "action_noise_std", "normalize")
+
+@dataclass(frozen=True)
+class AlgorithmSpec:
+    """Where an algorithm's class lives (``"module:Class"``, imported when it is used) and
+    whether it learns off-policy from a replay buffer (SAC, TD3: HER applies, rewards are
+    not normalized by default)."""
+
+    target: str
+    off_policy: bool
+
+
+#: every algorithm the workflow trains; another one is a line here and a TOML file
+ALGORITHM_SPECS: dict[str, AlgorithmSpec] = {
+    "ppo": AlgorithmSpec("stable_baselines3:PPO", off_policy=False),
+    "sac": AlgorithmSpec("stable_baselines3:SAC", off_policy=True),
+    "td3": AlgorithmSpec("stable_baselines3:TD3", off_policy=True),
+}
+ALGORITHMS = tuple(ALGORITHM_SPECS)
+#: keys the trainer reads itself (docs/workflow.md): ``total_timesteps`` (the budget when no
+#: timesteps are given), ``n_envs`` (vectorized copies), ``vec_env`` (``auto`` / ``dummy`` /
+#: ``subproc``), ``torch_threads`` (the learner's), ``policy``, ``normalize`` and
+#: ``normalize_reward`` (SB3's VecNormalize), ``goal_observation`` and ``her``
+#: (goal-conditioned Dict observations, HER's replay buffer), TD3's ``action_noise_std``
+TRAINER_KEYS = (
+    "total_timesteps",
+    "n_envs",
+    "vec_env",
+    "torch_threads",
+    "policy",
+    "normalize",
+    "normalize_reward",
+    "goal_observation",
+    "her",
+    "action_noise_std",
+)
+VEC_ENVS = ("auto", "dummy", "subproc")
 DATA = Path(__file__).with_name("hyperparams")
 
 
@@ -34,6 +71,11 @@ def check_algorithm(algo: str) -> str:
     return name
 
 
+def algorithm_spec(algo: str) -> AlgorithmSpec:
+    """The :class:`AlgorithmSpec` of ``algo`` (ValueError for an unknown one)."""
+    return ALGORITHM_SPECS[check_algorithm(algo)]
+
+
 def load_hyperparams(
     algo: str,
     env_id: str,
@@ -41,10 +83,20 @@ def load_hyperparams(
     overrides: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The hyperparameters of ``algo`` for ``env_id``: ``[default]``, then the env's table,
-    then ``overrides``. ``path``: a TOML file of the same layout instead of the packaged one.
+    then ``overrides``. ``path``: a TOML file of the same layout instead of the packaged one
+    (its ``extends`` names a packaged file).
     """
     algo = check_algorithm(algo)
     file = Path(path) if path is not None else DATA / f"{algo}.toml"
+    default, own = _tables(file, env_id, seen=())
+    params = {**default, **own}
+    params.update(overrides or {})
+    return params
+
+
+def _tables(file: Path, env_id: str, seen: tuple[str, ...]) -> tuple[dict, dict]:
+    """The ``[default]`` table and ``env_id``'s table of ``file``, merged over those of the
+    file it ``extends``."""
     try:
         with file.open("rb") as handle:
             tables = tomllib.load(handle)
@@ -52,16 +104,25 @@ def load_hyperparams(
         raise ValueError(f"hyperparameter file {str(file)!r} does not exist") from None
     except tomllib.TOMLDecodeError as error:
         raise ValueError(f"hyperparameter file {str(file)!r} is not valid TOML: {error}") from None
+    base = tables.pop("extends", None)
     unknown = sorted(set(tables) - {"default", *env_ids()})
     if unknown:
         raise ValueError(
             f"hyperparameter file {str(file)!r} has tables {unknown} that name no env; "
             f"tables are [default] and env ids: {', '.join(env_ids())}"
         )
-    params = dict(tables.get("default", {}))
-    params.update(tables.get(env_id, {}))
-    params.update(overrides or {})
-    return params
+    default, own = dict(tables.get("default", {})), dict(tables.get(env_id, {}))
+    if base is None:
+        return default, own
+    if not isinstance(base, str) or base not in ALGORITHMS:
+        raise ValueError(
+            f"hyperparameter file {str(file)!r}: extends must name an algorithm "
+            f"({', '.join(ALGORITHMS)}), got {base!r}"
+        )
+    if base in seen:
+        raise ValueError(f"hyperparameter files extend each other in a loop: {(*seen, base)}")
+    base_default, base_own = _tables(DATA / f"{base}.toml", env_id, (*seen, base))
+    return {**base_default, **default}, {**base_own, **own}
 
 
 def parse_assignments(items: list[str] | None) -> dict[str, Any]:

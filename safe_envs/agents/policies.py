@@ -17,10 +17,12 @@ from typing import Any
 import numpy as np
 
 from .envs import check_env_id
-from .hyperparams import ALGORITHMS, check_algorithm
+from .hyperparams import ALGORITHMS, algorithm_spec, check_algorithm
 from .training import CONFIG, MODEL, NORMALIZATION, TrainConfig, algorithm_class, load_config
 
 POLICY_NAMES = ("nominal", "random", "zero")
+#: the keys of a goal-conditioned observation (:class:`~safe_envs.wrappers.GoalObservation`)
+GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
 
 
 class RandomPolicy:
@@ -53,7 +55,8 @@ class ZeroPolicy:
 class NormalizedPolicy:
     """A model trained on normalized observations (``normalize = true``), acting on the
     env's own ones with the statistics saved at training: ``normalization.npz`` of a run, or
-    SB3's VecNormalize pickle of a checkpoint."""
+    SB3's VecNormalize pickle of a checkpoint. For Dict observations (goal-conditioned runs)
+    every key that VecNormalize scaled is scaled with its own statistics."""
 
     def __init__(self, model, path: str | Path):
         self.model = model
@@ -62,18 +65,48 @@ class NormalizedPolicy:
 
             with open(path, "rb") as handle:
                 saved = pickle.load(handle)
-            mean, var = saved.obs_rms.mean, saved.obs_rms.var
+            rms = saved.obs_rms
+            if isinstance(rms, dict):
+                mean = {key: r.mean for key, r in rms.items()}
+                var = {key: r.var for key, r in rms.items()}
+            else:
+                mean, var = rms.mean, rms.var
             clip, epsilon = saved.clip_obs, saved.epsilon
         else:
             data = np.load(path)
-            mean, var, clip, epsilon = data["mean"], data["var"], data["clip"], data["epsilon"]
-        self.mean, self.var = np.asarray(mean), np.asarray(var)
+            clip, epsilon = data["clip"], data["epsilon"]
+            if "mean" in data:
+                mean, var = data["mean"], data["var"]
+            else:
+                keys = [name.split(".", 1)[1] for name in data.files if name.startswith("mean.")]
+                mean = {key: data[f"mean.{key}"] for key in keys}
+                var = {key: data[f"var.{key}"] for key in keys}
+        if isinstance(mean, dict):
+            self.mean = {key: np.asarray(value) for key, value in mean.items()}
+            self.var = {key: np.asarray(value) for key, value in var.items()}
+        else:
+            self.mean, self.var = np.asarray(mean), np.asarray(var)
         self.clip, self.epsilon = float(clip), float(epsilon)
 
-    def normalize(self, observation) -> np.ndarray:
-        """VecNormalize's observation scaling, (x - mean) / sqrt(var + epsilon), clipped."""
-        scaled = (np.asarray(observation) - self.mean) / np.sqrt(self.var + self.epsilon)
+    def _scale(self, value, mean, var) -> np.ndarray:
+        scaled = (np.asarray(value) - mean) / np.sqrt(var + self.epsilon)
         return np.clip(scaled, -self.clip, self.clip).astype(np.float32)
+
+    def normalize(self, observation):
+        """VecNormalize's observation scaling, (x - mean) / sqrt(var + epsilon), clipped
+        (per key of a Dict observation; keys without statistics are handed on)."""
+        if isinstance(self.mean, dict):
+            return {
+                key: self._scale(value, self.mean[key], self.var[key])
+                if key in self.mean
+                else value
+                for key, value in observation.items()
+            }
+        return self._scale(observation, self.mean, self.var)
+
+    @property
+    def observation_space(self):
+        return self.model.observation_space
 
     def predict(self, observation, state=None, episode_start=None, deterministic=True):
         return self.model.predict(self.normalize(observation), state, episode_start, deterministic)
@@ -114,6 +147,9 @@ class PolicySource:
         trained_filter: the filter a run was trained with (None for named policies).
         config: the run's :class:`TrainConfig` (None unless from a run directory).
         model: the loaded SB3 model (None for named policies, built by :meth:`bind`).
+        goal_observation: whether it acts on goal-conditioned Dict observations
+            (:class:`~safe_envs.wrappers.GoalObservation`; read from the model's observation
+            space), so that its env is built with them.
     """
 
     label: str
@@ -122,6 +158,11 @@ class PolicySource:
     config: TrainConfig | None = None
     model: Any = None
     run_dir: Path | None = None
+    goal_observation: bool = False
+
+    def __post_init__(self) -> None:
+        if self.model is not None:
+            self.goal_observation = observes_goals(self.model.observation_space)
 
     def deployment(
         self,
@@ -194,16 +235,32 @@ def load_policy(spec: str | Path, env_id: str | None = None, algo: str | None = 
 def _load(algo: str, model_file: Path):
     """The SB3 model in ``model_file``, with its observation statistics if it has them."""
     stats = normalization_for(model_file)
+    # A policy that acts needs no replay buffer; HER's cannot be rebuilt without the env it
+    # was trained in, so an off-policy model is loaded with SB3's default buffer instead.
+    custom = (
+        {"replay_buffer_class": None, "replay_buffer_kwargs": {}}
+        if algorithm_spec(algo).off_policy
+        else None
+    )
     try:
-        model = algorithm_class(algo).load(model_file, device="cpu")
+        model = algorithm_class(algo).load(model_file, device="cpu", custom_objects=custom)
     except (ValueError, KeyError, RuntimeError) as error:
         raise ValueError(f"cannot load {str(model_file)!r} as a {algo} model: {error}") from None
     return model if stats is None else NormalizedPolicy(model, stats)
 
 
+def observes_goals(space) -> bool:
+    """Whether ``space`` is :class:`~safe_envs.wrappers.GoalObservation`'s Dict space."""
+    from gymnasium import spaces
+
+    return isinstance(space, spaces.Dict) and set(space.spaces) == set(GOAL_KEYS)
+
+
 def act(policy, observation, deterministic: bool = True) -> np.ndarray:
-    """One action of ``policy`` for one observation."""
-    action, _ = policy.predict(np.asarray(observation), deterministic=deterministic)
+    """One action of ``policy`` for one observation (an array, or a dict of arrays)."""
+    if not isinstance(observation, dict):
+        observation = np.asarray(observation)
+    action, _ = policy.predict(observation, deterministic=deterministic)
     return np.asarray(action)
 
 

@@ -7,6 +7,12 @@ filtered at deployment (``evaluate --filter``). Multi-agent envs are trained wit
 sharing: SuperSuit turns the (filtered) ParallelEnv into a vector env with one slot per agent,
 so one policy acts for every agent.
 
+Single-agent envs run as ``n_envs`` copies (a hyperparameter, fixed per env in the TOML
+files) in ``min(n_envs, usable cores)`` worker processes, each copy behind its own filter in
+its worker (:mod:`safe_envs.agents.vector`). What a run computes depends on the seed, the
+hyperparameters (``n_envs`` among them), ``torch_threads`` and the installed versions, not on
+the number of cores or workers (docs/workflow.md, "Same seed, same run").
+
 A run directory holds ``config.json`` (everything needed to rebuild env and policy, and the
 run's status), ``model.zip``, ``episodes.csv`` (one row per training episode, see
 :mod:`safe_envs.agents.episodes`), ``metrics.json`` (their summary), ``tb/`` (TensorBoard)
@@ -29,7 +35,13 @@ import numpy as np
 from .envs import check_env_id, check_filter, env_name, is_multiagent, make_env
 from .episodes import aggregate
 from .extras import require
-from .hyperparams import TRAINER_KEYS, check_algorithm, load_hyperparams
+from .hyperparams import (
+    TRAINER_KEYS,
+    VEC_ENVS,
+    algorithm_spec,
+    check_algorithm,
+    load_hyperparams,
+)
 
 CONFIG = "config.json"
 MODEL = "model.zip"
@@ -37,6 +49,8 @@ EPISODES = "episodes.csv"
 METRICS = "metrics.json"
 #: running mean / variance of the observations of a ``normalize = true`` run
 NORMALIZATION = "normalization.npz"
+#: timesteps of a run whose hyperparameters state no ``total_timesteps`` budget
+DEFAULT_TIMESTEPS = 20_000
 
 
 @dataclass
@@ -47,7 +61,8 @@ class TrainConfig:
         env_id: a safe_envs id (:func:`~safe_envs.agents.envs.env_ids`).
         algo: ``"ppo"``, ``"sac"`` or ``"td3"``.
         filter: ``"none"``, ``"invariance"`` or ``"cbf"`` during training.
-        timesteps: environment steps to train (in multi-agent envs: agent-steps).
+        timesteps: environment steps to train (in multi-agent envs: agent-steps); None: the
+            budget ``total_timesteps`` of the hyperparameters (else ``DEFAULT_TIMESTEPS``).
         seed: seeds the learner, the env resets and the filter.
         env_kwargs, filter_kwargs: passed to :func:`~safe_envs.agents.envs.make_env`.
         hyperparams: the resolved hyperparameters (:func:`load_hyperparams` by default).
@@ -57,7 +72,7 @@ class TrainConfig:
     env_id: str
     algo: str = "ppo"
     filter: str = "invariance"
-    timesteps: int = 20_000
+    timesteps: int | None = None
     seed: int = 0
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     filter_kwargs: dict[str, Any] = field(default_factory=dict)
@@ -68,18 +83,31 @@ class TrainConfig:
         self.env_id = check_env_id(self.env_id)
         self.algo = check_algorithm(self.algo)
         check_filter(self.filter)
-        if int(self.timesteps) != self.timesteps or self.timesteps < 1:
+        if self.hyperparams is None:
+            self.hyperparams = load_hyperparams(self.algo, self.env_id)
+        check_trainer_keys(self.hyperparams, self.algo)
+        if self.timesteps is None:
+            self.timesteps = self.hyperparams.get("total_timesteps", DEFAULT_TIMESTEPS)
+        if _not_positive_int(self.timesteps):
             raise ValueError(f"timesteps must be a positive integer, got {self.timesteps!r}")
         self.timesteps = int(self.timesteps)
-        if int(self.seed) != self.seed or self.seed < 0:
+        if is_multiagent(self.env_id):
+            params = self.hyperparams
+            if params.get("goal_observation", False) or params.get("her", False):
+                raise ValueError(
+                    f"goal_observation and her are for single-agent envs, not {self.env_id}"
+                )
+            if params.get("vec_env", "auto") == "subproc":
+                raise ValueError(
+                    f"{self.env_id} runs its teams in one process (parameter sharing); "
+                    "vec_env must be auto or dummy"
+                )
+        if isinstance(self.seed, bool) or int(self.seed) != self.seed or self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
         if int(self.checkpoint_every) != self.checkpoint_every or self.checkpoint_every < 0:
             raise ValueError(
                 f"checkpoint_every must be a non-negative integer, got {self.checkpoint_every!r}"
             )
-        if self.hyperparams is None:
-            self.hyperparams = load_hyperparams(self.algo, self.env_id)
-        check_trainer_keys(self.hyperparams, self.algo)
 
     def default_run_dir(self, root: str | Path = "runs") -> Path:
         name = env_name(self.env_id)
@@ -87,19 +115,44 @@ class TrainConfig:
         return Path(root) / f"{name}-{self.algo}-{self.filter}-s{self.seed}-{stamp}"
 
 
+def _not_positive_int(value: Any) -> bool:
+    return isinstance(value, bool) or not isinstance(value, int) or value < 1
+
+
 def check_trainer_keys(params: Mapping[str, Any], algo: str) -> None:
-    """ValueError naming a trainer key (:data:`TRAINER_KEYS`) of the wrong type."""
-    n_envs = params.get("n_envs", 1)
-    if isinstance(n_envs, bool) or not isinstance(n_envs, int) or n_envs < 1:
-        raise ValueError(f"n_envs must be a positive integer, got {n_envs!r}")
-    normalize = params.get("normalize", False)
-    if not isinstance(normalize, bool):
-        raise ValueError(f"normalize must be true or false, got {normalize!r}")
+    """ValueError naming a trainer key (:data:`TRAINER_KEYS`) of the wrong type or one that
+    does not apply to ``algo``."""
+    for key in ("n_envs", "torch_threads", "total_timesteps"):
+        if key in params and _not_positive_int(params[key]):
+            raise ValueError(f"{key} must be a positive integer, got {params[key]!r}")
+    for key in ("normalize", "normalize_reward", "goal_observation", "her"):
+        if key in params and not isinstance(params[key], bool):
+            raise ValueError(f"{key} must be true or false, got {params[key]!r}")
+    vec_env = params.get("vec_env", "auto")
+    if vec_env not in VEC_ENVS:
+        raise ValueError(f"vec_env must be one of {', '.join(VEC_ENVS)}, got {vec_env!r}")
+    if params.get("her", False) and not algorithm_spec(algo).off_policy:
+        raise ValueError(f"her needs an off-policy algorithm (sac, td3), not {algo}")
     if "action_noise_std" in params and algo != "td3":
         raise ValueError(f"action_noise_std is a TD3 hyperparameter, not one of {algo}")
     std = params.get("action_noise_std", 0.1)
     if isinstance(std, bool) or not isinstance(std, int | float) or std < 0:
         raise ValueError(f"action_noise_std must be a non-negative number, got {std!r}")
+
+
+def observes_goals(params: Mapping[str, Any]) -> bool:
+    """Whether a run with ``params`` observes Dict goals (``goal_observation`` or ``her``)."""
+    return bool(params.get("goal_observation", False) or params.get("her", False))
+
+
+def normalization_flags(params: Mapping[str, Any], algo: str) -> tuple[bool, bool]:
+    """(observations, rewards) that VecNormalize scales: ``normalize`` and
+    ``normalize_reward``, the latter by default as ``normalize`` for on-policy algorithms
+    and off for off-policy ones (their replay buffer keeps the raw rewards, scaled with the
+    statistics of the moment they are sampled)."""
+    obs = bool(params.get("normalize", False))
+    reward = params.get("normalize_reward", obs and not algorithm_spec(algo).off_policy)
+    return obs, bool(reward)
 
 
 @dataclass(frozen=True)
@@ -120,10 +173,11 @@ def one_torch_thread() -> None:
 
 
 def algorithm_class(algo: str):
-    """The stable-baselines3 class of ``algo``."""
-    from stable_baselines3 import PPO, SAC, TD3
+    """The class of ``algo`` (:data:`~safe_envs.agents.hyperparams.ALGORITHM_SPECS`)."""
+    import importlib
 
-    return {"ppo": PPO, "sac": SAC, "td3": TD3}[check_algorithm(algo)]
+    module, _, name = algorithm_spec(algo).target.partition(":")
+    return getattr(importlib.import_module(module), name)
 
 
 def make_vec_env(
@@ -133,20 +187,56 @@ def make_vec_env(
     seed: int,
     env_kwargs: Mapping[str, Any] | None = None,
     filter_kwargs: Mapping[str, Any] | None = None,
+    vec_env: str = "auto",
+    workers: int | None = None,
+    goal_observation: bool = False,
+    goal_reward: bool = False,
 ):
     """An SB3 VecEnv of ``n_envs`` copies (multi-agent: ``n_envs`` teams, one slot per
-    agent), each behind ``filter_name``, with episode statistics (Monitor)."""
-    from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
+    agent), each behind ``filter_name``, with episode statistics (VecMonitor), seeded with
+    ``seed`` (env ``i`` of a single-agent env: :func:`~safe_envs.agents.vector.env_seeds`).
+
+    Single-agent: ``vec_env="subproc"`` steps the copies in ``workers`` processes (default
+    :func:`~safe_envs.agents.vector.worker_count`: one per usable core, at most ``n_envs``),
+    each copy and its filter built inside its worker; ``"dummy"`` steps them in this process;
+    ``"auto"`` is ``subproc`` when that gives more than one worker. The same seed gives the
+    same transitions with any of them. ``goal_observation`` / ``goal_reward``: see
+    :func:`~safe_envs.agents.envs.make_env`."""
     from stable_baselines3.common.vec_env import VecMonitor
 
-    def build():
-        return make_env(env_id, filter_name, env_kwargs, filter_kwargs)
+    if vec_env not in VEC_ENVS:
+        raise ValueError(f"vec_env must be one of {', '.join(VEC_ENVS)}, got {vec_env!r}")
 
     if not is_multiagent(env_id):
-        return sb3_make_vec_env(build, n_envs=n_envs, seed=seed)
+        from .vector import ProcessVecEnv, SeededDummyVecEnv, worker_count
+
+        env_kwargs, filter_kwargs = dict(env_kwargs or {}), dict(filter_kwargs or {})
+
+        def build():
+            return make_env(
+                env_id,
+                filter_name,
+                env_kwargs,
+                filter_kwargs,
+                goal_observation=goal_observation,
+                goal_reward=goal_reward,
+            )
+
+        processes = worker_count(n_envs) if workers is None else int(workers)
+        kind = vec_env if vec_env != "auto" else ("subproc" if processes > 1 else "dummy")
+        if kind == "subproc":
+            vec = ProcessVecEnv([build] * n_envs, workers=processes)
+        else:
+            vec = SeededDummyVecEnv([build] * n_envs)
+        vec = VecMonitor(vec)
+        vec.seed(seed)
+        return vec
     from .parameter_sharing import shared_policy_vec_env
 
-    vec = VecMonitor(shared_policy_vec_env(build, n_envs))
+    def build_team():
+        return make_env(env_id, filter_name, env_kwargs, filter_kwargs)
+
+    vec = VecMonitor(shared_policy_vec_env(build_team, n_envs))
     vec.seed(seed)
     return vec
 
@@ -155,6 +245,12 @@ def build_model(config: TrainConfig, vec, tensorboard_log: str | None):
     """The SB3 model for ``config`` on ``vec``."""
     params = {k: v for k, v in config.hyperparams.items() if k not in TRAINER_KEYS}
     policy = config.hyperparams.get("policy", "MlpPolicy")
+    if observes_goals(config.hyperparams) and policy == "MlpPolicy":
+        policy = "MultiInputPolicy"  # the Dict observation's keys, concatenated
+    if config.hyperparams.get("her", False):
+        from stable_baselines3 import HerReplayBuffer
+
+        params.setdefault("replay_buffer_class", HerReplayBuffer)
     if config.algo == "td3":
         from stable_baselines3.common.noise import NormalActionNoise
 
@@ -175,6 +271,32 @@ def build_model(config: TrainConfig, vec, tensorboard_log: str | None):
         raise ValueError(f"bad {config.algo} hyperparameters: {error}") from None
 
 
+def training_vec_env(config: TrainConfig, workers: int | None = None):
+    """The vector env ``config`` trains on: :func:`make_vec_env` with its hyperparameters,
+    behind VecNormalize when they normalize."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    params = config.hyperparams
+    her = bool(params.get("her", False))
+    vec = make_vec_env(
+        config.env_id,
+        config.filter,
+        params.get("n_envs", 1),
+        config.seed,
+        config.env_kwargs,
+        config.filter_kwargs,
+        vec_env=params.get("vec_env", "auto"),
+        workers=workers,
+        goal_observation=observes_goals(params),
+        goal_reward=her,
+    )
+    norm_obs, norm_reward = normalization_flags(params, config.algo)
+    if norm_obs or norm_reward:
+        gamma = float(params.get("gamma", 0.99))
+        vec = VecNormalize(vec, norm_obs=norm_obs, norm_reward=norm_reward, gamma=gamma)
+    return vec
+
+
 def train(
     config: TrainConfig,
     run_dir: str | Path | None = None,
@@ -192,8 +314,8 @@ def train(
     """
     require("stable_baselines3", "training")
     require("tensorboard", "TensorBoard logging")
+    import torch
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
-    from stable_baselines3.common.vec_env import VecNormalize
 
     from .callbacks import SafetyMetricsCallback
 
@@ -202,17 +324,12 @@ def train(
     start = time.perf_counter()
     metrics = SafetyMetricsCallback(run / EPISODES)
     status, error, model, vec = "interrupted", None, None, None
+    # The learner's threads are a hyperparameter, not the machine's core count: another
+    # thread count sums in another order, and the parameters drift apart (docs/workflow.md).
+    threads = torch.get_num_threads()
+    torch.set_num_threads(config.hyperparams.get("torch_threads", 1))
     try:
-        vec = make_vec_env(
-            config.env_id,
-            config.filter,
-            config.hyperparams.get("n_envs", 1),
-            config.seed,
-            config.env_kwargs,
-            config.filter_kwargs,
-        )
-        if config.hyperparams.get("normalize", False):
-            vec = VecNormalize(vec, gamma=float(config.hyperparams.get("gamma", 0.99)))
+        vec = training_vec_env(config)
         model = build_model(config, vec, tensorboard_log=str(run / "tb"))
         chain = [metrics, *(callbacks or [])]
         if config.checkpoint_every > 0:
@@ -245,8 +362,11 @@ def train(
         (run / METRICS).write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
         state = {"status": status, "timesteps_done": steps, "wall_time": wall}
         _write_config(run, config, **state, **({"error": error} if error else {}))
-        if vec is not None:
-            vec.close()
+        try:
+            if vec is not None:
+                vec.close()
+        finally:
+            torch.set_num_threads(threads)
     return TrainResult(run, status, steps, len(metrics.records), metrics.cumulative_cost, wall)
 
 
@@ -269,12 +389,21 @@ def prepare_run_dir(path: str | Path, overwrite: bool = False) -> Path:
 
 
 def save_normalization(vec, path: Path) -> None:
-    """The observation statistics of a VecNormalize ``vec`` (nothing for other envs)."""
+    """The observation statistics of a VecNormalize ``vec`` that scales observations
+    (nothing otherwise): ``mean`` and ``var`` arrays, or for Dict observations
+    ``mean.<key>`` / ``var.<key>`` per scaled key; ``clip`` and ``epsilon``."""
     from stable_baselines3.common.vec_env import VecNormalize
 
-    if isinstance(vec, VecNormalize):
-        rms = vec.obs_rms
-        np.savez(path, mean=rms.mean, var=rms.var, clip=vec.clip_obs, epsilon=vec.epsilon)
+    if not isinstance(vec, VecNormalize) or not vec.norm_obs:
+        return
+    rms = vec.obs_rms
+    if isinstance(rms, dict):
+        arrays = {
+            f"{stat}.{key}": getattr(r, stat) for key, r in rms.items() for stat in ("mean", "var")
+        }
+    else:
+        arrays = {"mean": rms.mean, "var": rms.var}
+    np.savez(path, clip=vec.clip_obs, epsilon=vec.epsilon, **arrays)
 
 
 def summarize_training(records, timesteps: int, wall: float, status: str) -> dict[str, Any]:

@@ -44,7 +44,14 @@ def record_video(
     filter_name, env_kwargs, filter_kwargs = source.deployment(
         filter_name, env_kwargs, filter_kwargs
     )
-    env = make_env(source.env_id, filter_name, env_kwargs, filter_kwargs, render_mode="rgb_array")
+    env = make_env(
+        source.env_id,
+        filter_name,
+        env_kwargs,
+        filter_kwargs,
+        render_mode="rgb_array",
+        goal_observation=source.goal_observation,
+    )
     frames: list[np.ndarray] = []
     try:
         policy = source.bind(env, seed)

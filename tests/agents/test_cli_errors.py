@@ -50,6 +50,12 @@ def _error_line(capsys, argv) -> str:
         (["train", "SafeCartPole-v0", "--set", "n_envs=0"], "n_envs must be a positive"),
         (["train", "SafeCartPole-v0", "--set", "normalize=no"], "normalize must be true or false"),
         (["train", "SafeCartPole-v0", "--set", "action_noise_std=0.1"], "TD3 hyperparameter"),
+        (["train", "SafeCartPole-v0", "--her"], "her needs an off-policy algorithm"),
+        (["train", "SafeCartPole-v0", "--vec", "threads"], "'auto', 'dummy', 'subproc'"),
+        (["train", "SafeCartPole-v0", "--set", "vec_env=ray"], "vec_env must be one of"),
+        (["train", "SafeCartPole-v0", "--set", "torch_threads=0"], "torch_threads must be a"),
+        (["train", "SafeCartPole-v0", "--n-envs", "0"], "positive integer"),
+        (["train", "swarm_v0", "--vec", "subproc"], "parameter sharing"),
         (["train", "SafeCartPole-v0", "--checkpoint-every", "-5"], "positive integer"),
         (["evaluate", "zero", "--env", "SafeCartPole-v0", "--out", "."], "is a directory"),
         (
@@ -90,6 +96,12 @@ def test_bad_hyperparameter_names_the_algorithm(capsys, tmp_path):
     argv = ["train", "SafeCartPole-v0", "--set", "no_such_option=1", "--timesteps", "10"]
     line = _error_line(capsys, [*argv, "--run-dir", str(tmp_path / "r"), "--no-progress"])
     assert "bad ppo hyperparameters" in line and "no_such_option" in line
+
+
+def test_her_on_an_env_without_the_goal_interface(capsys, tmp_path):
+    argv = ["train", "SafeCartPole-v0", "--algo", "sac", "--her", "--timesteps", "10"]
+    line = _error_line(capsys, [*argv, "--run-dir", str(tmp_path / "r"), "--no-progress"])
+    assert "SafeCartPole-v0: GoalObservation: SafeCartPoleEnv has no achieved_goal" in line
 
 
 def test_a_hyperparameter_file_with_a_table_for_no_env(capsys, tmp_path):

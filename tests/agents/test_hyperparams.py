@@ -43,3 +43,50 @@ def test_command_line_assignments_are_toml_values():
     assert parsed == {"lr": 1e-3, "n": 4, "flag": True, "arch": [32, 32], "name": "tanh"}
     with pytest.raises(ValueError, match="key=value"):
         parse_assignments(["oops"])
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_every_env_states_its_budget(algo):
+    for env_id in env_ids():
+        budget = load_hyperparams(algo, env_id)["total_timesteps"]
+        assert isinstance(budget, int) and budget > 0
+
+
+def test_ppo_starts_with_the_action_std_of_the_measured_runs():
+    for env_id in env_ids():
+        assert load_hyperparams("ppo", env_id)["policy_kwargs"]["log_std_init"] == -1.0
+
+
+def test_a_file_extends_another_algorithms(tmp_path, monkeypatch):
+    """``extends``: the other file's tables under this one's, level by level; an env table of
+    either beats both defaults (how ppo_lagrangian.toml can hold only what differs)."""
+    import safe_envs.agents.hyperparams as hyperparams
+
+    file = tmp_path / "mine.toml"
+    file.write_text(
+        'extends = "ppo"\n[default]\ncost_limit = 0.0\nlearning_rate = 1e-4\n'
+        '["safe_envs/SafeReach-v0"]\nn_epochs = 3\n'
+    )
+    ppo = load_hyperparams("ppo", "safe_envs/SafeReach-v0")
+    mine = load_hyperparams("ppo", "safe_envs/SafeReach-v0", path=file)
+    assert mine["cost_limit"] == 0.0 and mine["n_epochs"] == 3
+    assert mine["learning_rate"] == ppo["learning_rate"] == 1e-3  # ppo's env table wins
+    assert mine["n_steps"] == ppo["n_steps"] == 200
+    cart = load_hyperparams("ppo", "safe_envs/SafeCartPole-v0", path=file)
+    assert cart["learning_rate"] == 1e-4 and cart["n_steps"] == 500
+    file.write_text('extends = "a2c"\n')
+    with pytest.raises(ValueError, match="extends must name an algorithm"):
+        load_hyperparams("ppo", "safe_envs/SafeReach-v0", path=file)
+    (tmp_path / "ppo.toml").write_text('extends = "ppo"\n')
+    monkeypatch.setattr(hyperparams, "DATA", tmp_path)
+    with pytest.raises(ValueError, match="in a loop"):
+        load_hyperparams("ppo", "safe_envs/SafeReach-v0")
+
+
+def test_algorithms_are_named_by_their_class():
+    from safe_envs.agents.hyperparams import ALGORITHM_SPECS
+    from safe_envs.agents.training import algorithm_class
+
+    for algo, spec in ALGORITHM_SPECS.items():
+        assert algorithm_class(algo).__name__ == spec.target.split(":")[1]
+    assert [a for a, s in ALGORITHM_SPECS.items() if s.off_policy] == ["sac", "td3"]

@@ -1,6 +1,7 @@
 """Training runs record what the env reported: the episode file against the env's own infos,
-single-agent and multi-agent (parameter sharing), copies of a team, time limits, seeds,
-run directories, normalization and checkpoints."""
+single-agent and multi-agent (parameter sharing), copies of a team, time limits, seeds (the
+same parameters in worker processes or not), the learner's threads, budgets, run
+directories, normalization, checkpoints, and SAC + HER on goal observations."""
 
 from __future__ import annotations
 
@@ -11,14 +12,19 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from pettingzoo.utils.wrappers import BaseParallelWrapper
+from stable_baselines3.common.callbacks import BaseCallback
 
+import safe_envs.agents.evaluation as evaluation
 import safe_envs.agents.training as training
 from safe_envs.agents.envs import make_env
 from safe_envs.agents.parameter_sharing import shared_policy_vec_env
 from safe_envs.agents.policies import load_policy
 from safe_envs.agents.training import TrainConfig, train
 from safe_envs.cli import main
+from safe_envs.envs.point_mass import SafePointMassEnv
+from safe_envs.wrappers import GoalObservation, SafetyFilter
 
 
 def _rows(run) -> list[dict]:
@@ -183,12 +189,55 @@ def _train_cli(run, *extra):
     )
 
 
+def _parameters(run) -> dict:
+    from stable_baselines3 import PPO
+
+    return PPO.load(run / "model.zip", device="cpu").policy.state_dict()
+
+
 def test_same_seed_same_run_other_seed_other_run(tmp_path):
-    for name, seed in (("a", "7"), ("b", "7"), ("c", "8")):
-        assert _train_cli(tmp_path / name, "--seed", seed) == 0
-    a, b, c = ((tmp_path / n / "episodes.csv").read_text() for n in "abc")
-    assert a == b and a.count("\n") > 2
+    """Same seed and n_envs: the same episodes and bit-identical parameters, whether the two
+    copies run in two worker processes or in this one; another seed: another run."""
+    runs = (("a", "7", "subproc"), ("b", "7", "subproc"), ("d", "7", "dummy"), ("c", "8", "auto"))
+    for name, seed, vec in runs:
+        assert _train_cli(tmp_path / name, "--seed", seed, "--vec", vec) == 0
+    a, b, d, c = ((tmp_path / n / "episodes.csv").read_text() for n in "abdc")
+    assert a == b == d and a.count("\n") > 2
     assert a != c
+    reference = _parameters(tmp_path / "a")
+    for name in "bd":
+        other = _parameters(tmp_path / name)
+        assert all(torch.equal(reference[k], other[k]) for k in reference)
+    changed = _parameters(tmp_path / "c")
+    assert not all(torch.equal(reference[k], changed[k]) for k in reference)
+
+
+def test_the_learner_thread_count_is_pinned_and_restored(tmp_path):
+    before = torch.get_num_threads()
+    seen = []
+
+    class Probe(BaseCallback):
+        def _on_step(self) -> bool:
+            seen.append(torch.get_num_threads())
+            return True
+
+    config = TrainConfig(
+        "safe_envs/SafeCartPole-v0",
+        timesteps=64,
+        hyperparams={"n_envs": 1, "n_steps": 64, "batch_size": 64, "torch_threads": 1},
+    )
+    train(config, tmp_path / "run", callbacks=[Probe()])
+    assert seen and set(seen) == {1}
+    assert torch.get_num_threads() == before
+
+
+def test_the_budget_is_the_tomls_unless_timesteps_are_given():
+    from safe_envs.agents.hyperparams import load_hyperparams
+
+    config = TrainConfig("safe_envs/SafeReach-v0")
+    assert config.timesteps == load_hyperparams("ppo", "safe_envs/SafeReach-v0")["total_timesteps"]
+    assert TrainConfig("safe_envs/SafeReach-v0", timesteps=123).timesteps == 123
+    assert TrainConfig("safe_envs/SafeReach-v0", hyperparams={}).timesteps == 20_000
 
 
 def test_multiagent_same_seed_same_run(tmp_path):
@@ -266,3 +315,116 @@ def test_a_failing_run_says_failed(tmp_path, capsys):
     status = json.loads((run / "config.json").read_text())
     assert status["status"] == "failed" and "learning" in status["error"]
     assert not math.isnan(status["wall_time"])
+
+
+class GoalPointMass(SafePointMassEnv):
+    """SafePointMass-v0 with the goal interface (sparse goal reward)."""
+
+    def achieved_goal(self):
+        return self.position.copy()
+
+    def desired_goal(self):
+        return self.goal.copy()
+
+    def compute_reward(self, achieved_goal, desired_goal, info):
+        distance = np.linalg.norm(np.asarray(achieved_goal) - desired_goal, axis=-1)
+        return -(distance > self.goal_tolerance).astype(np.float32)
+
+
+def _goal_point_mass(monkeypatch):
+    """Training and evaluation build GoalPointMass (50-step episodes) for every env id."""
+
+    def make(env_id, filter_name="none", env_kwargs=None, filter_kwargs=None, **kw):
+        env = gym.wrappers.TimeLimit(GoalPointMass(obstacles=1), 50)
+        if filter_name != "none":
+            env = SafetyFilter(env, method=filter_name, record_time=False)
+        if kw.get("goal_observation", False):
+            env = GoalObservation(env, reward="goal" if kw.get("goal_reward") else "env")
+        return env
+
+    monkeypatch.setattr(training, "make_env", make)
+    monkeypatch.setattr(evaluation, "make_env", make)
+
+
+def test_sac_with_her_trains_saves_and_evaluates_on_goal_observations(monkeypatch, tmp_path):
+    """her = true: Dict observations (GoalObservation outside the filter), HerReplayBuffer,
+    normalized observations per key; the episode file holds the env's own returns (not the
+    goal reward the learner got); the run loads as a goal-conditioned policy whose saved
+    statistics scale each key exactly as VecNormalize did, and it evaluates."""
+    from stable_baselines3 import HerReplayBuffer
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    _goal_point_mass(monkeypatch)
+    hyperparams = {
+        "n_envs": 2,
+        "vec_env": "dummy",
+        "her": True,
+        "normalize": True,
+        "learning_starts": 100,
+        "batch_size": 64,
+        "policy_kwargs": {"net_arch": [32, 32]},
+    }
+    config = TrainConfig(
+        "safe_envs/SafePointMass-v0", "sac", "invariance", 300, 0, hyperparams=hyperparams
+    )
+    run = tmp_path / "run"
+    seen = {}
+
+    class Probe(BaseCallback):
+        def _on_training_start(self) -> None:
+            seen["buffer"] = type(self.model.replay_buffer)
+            seen["policy"] = type(self.model.policy).__name__
+
+        def _on_step(self) -> bool:
+            return True
+
+    result = train(config, run, callbacks=[Probe()])
+    assert result.status == "complete" and result.cost == 0 and result.episodes == 6
+    assert seen == {"buffer": HerReplayBuffer, "policy": "MultiInputPolicy"}
+    returns = [float(r["episode_return"]) for r in _rows(run)]
+    assert not all(r.is_integer() for r in returns)  # the goal reward sums to integers
+    stats = np.load(run / "normalization.npz")
+    assert {"mean.achieved_goal", "mean.desired_goal", "mean.observation"} <= set(stats.files)
+    source = load_policy(run)
+    assert source.goal_observation and type(source.model).__name__ == "NormalizedPolicy"
+    env = GoalObservation(SafetyFilter(gym.wrappers.TimeLimit(GoalPointMass(obstacles=1), 50)))
+    reference = VecNormalize(DummyVecEnv([lambda: env]))
+    try:
+        for key in ("observation", "achieved_goal", "desired_goal"):
+            reference.obs_rms[key].mean = stats[f"mean.{key}"]
+            reference.obs_rms[key].var = stats[f"var.{key}"]
+        observation, _ = env.reset(seed=3)
+        observation, *_ = env.step(np.ones(2, dtype=np.float32))
+        scaled = source.model.normalize(observation)
+        expected = reference.normalize_obs(observation)
+        for key in scaled:
+            np.testing.assert_allclose(scaled[key], expected[key], rtol=1e-6)
+            assert not np.allclose(scaled[key], observation[key])
+    finally:
+        reference.close()
+    summary = evaluation.evaluate(source, episodes=1).summary()
+    assert summary["episodes"] == 1 and summary["violations"] == 0
+
+
+def test_her_needs_an_off_policy_algorithm_and_a_goal_env(tmp_path):
+    with pytest.raises(ValueError, match="her needs an off-policy algorithm"):
+        TrainConfig("safe_envs/SafeReach-v0", "ppo", hyperparams={"her": True})
+    with pytest.raises(ValueError, match="single-agent"):
+        TrainConfig("safe_envs/swarm_v0", "sac", hyperparams={"her": True})
+    config = TrainConfig(
+        "safe_envs/SafeCartPole-v0", "sac", timesteps=10, hyperparams={"her": True}
+    )
+    with pytest.raises(ValueError, match=r"SafeCartPole-v0: GoalObservation: .* has no"):
+        train(config, tmp_path / "run")
+
+
+def test_normalized_rewards_are_for_on_policy_learners_by_default():
+    from safe_envs.agents.training import normalization_flags
+
+    assert normalization_flags({"normalize": True}, "ppo") == (True, True)
+    assert normalization_flags({"normalize": True}, "sac") == (True, False)
+    assert normalization_flags({"normalize": True, "normalize_reward": True}, "td3") == (
+        True,
+        True,
+    )
+    assert normalization_flags({}, "ppo") == (False, False)
