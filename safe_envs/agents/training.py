@@ -199,16 +199,18 @@ def make_vec_env(
     Single-agent: ``vec_env="subproc"`` steps the copies in ``workers`` processes (default
     :func:`~safe_envs.agents.vector.worker_count`: one per usable core, at most ``n_envs``),
     each copy and its filter built inside its worker; ``"dummy"`` steps them in this process;
-    ``"auto"`` is ``subproc`` when that gives more than one worker. The same seed gives the
-    same transitions with any of them. ``goal_observation`` / ``goal_reward``: see
-    :func:`~safe_envs.agents.envs.make_env`."""
+    ``"auto"`` is ``subproc`` with one worker per idle core
+    (:func:`~safe_envs.agents.vector.spare_cores`) when there are at least two, else
+    ``dummy`` (on a machine that is already busy, worker processes slow training down). The
+    same seed gives the same transitions with any of them. ``goal_observation`` /
+    ``goal_reward``: see :func:`~safe_envs.agents.envs.make_env`."""
     from stable_baselines3.common.vec_env import VecMonitor
 
     if vec_env not in VEC_ENVS:
         raise ValueError(f"vec_env must be one of {', '.join(VEC_ENVS)}, got {vec_env!r}")
 
     if not is_multiagent(env_id):
-        from .vector import ProcessVecEnv, SeededDummyVecEnv, worker_count
+        from .vector import ProcessVecEnv, SeededDummyVecEnv, spare_cores, worker_count
 
         env_kwargs, filter_kwargs = dict(env_kwargs or {}), dict(filter_kwargs or {})
 
@@ -222,7 +224,10 @@ def make_vec_env(
                 goal_reward=goal_reward,
             )
 
-        processes = worker_count(n_envs) if workers is None else int(workers)
+        if workers is not None:
+            processes = int(workers)
+        else:
+            processes = worker_count(n_envs, spare_cores() if vec_env == "auto" else None)
         kind = vec_env if vec_env != "auto" else ("subproc" if processes > 1 else "dummy")
         if kind == "subproc":
             vec = ProcessVecEnv([build] * n_envs, workers=processes)
@@ -303,8 +308,12 @@ def train(
     progress_bar: bool = False,
     callbacks: list | None = None,
     overwrite: bool = False,
+    workers: int | None = None,
 ) -> TrainResult:
     """Train ``config`` into ``run_dir`` (default ``runs/<env>-<algo>-<filter>-s<seed>-<time>``).
+
+    ``workers``: processes for a ``subproc`` vector env (default one per usable core, at most
+    ``n_envs``); it changes the speed, never the result.
 
     A directory that already holds a run is refused unless ``overwrite`` (then it is emptied
     first: a run directory is one run). Ctrl-C (KeyboardInterrupt) ends training early: the
@@ -329,7 +338,7 @@ def train(
     threads = torch.get_num_threads()
     torch.set_num_threads(config.hyperparams.get("torch_threads", 1))
     try:
-        vec = training_vec_env(config)
+        vec = training_vec_env(config, workers)
         model = build_model(config, vec, tensorboard_log=str(run / "tb"))
         chain = [metrics, *(callbacks or [])]
         if config.checkpoint_every > 0:

@@ -65,6 +65,22 @@ def usable_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def spare_cores() -> int:
+    """Usable cores that other processes leave idle: :func:`usable_cores` minus the 1-minute
+    load average beyond this process's own 1 (``os.getloadavg``), rounded, at least 1.
+
+    Measured on 2 shared cores at a load of 4-7 (docs/workflow.md): stepping envs in worker
+    processes costs about 0.3 ms more CPU per env step than in this one (pipes, pickled infos,
+    wake-ups), and when no core is idle each round trip also waits for the scheduler, so two
+    workers stepped SafeReach-v0 at 0.4-0.85x the rate of this process alone."""
+    cores = usable_cores()
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):  # pragma: no cover - no load average on this OS
+        return cores
+    return max(1, min(cores, round(cores - max(0.0, load - 1.0))))
+
+
 def worker_count(n_envs: int, cores: int | None = None) -> int:
     """Worker processes for ``n_envs`` envs: one per usable core, at most one per env."""
     return max(1, min(int(n_envs), usable_cores() if cores is None else int(cores)))
@@ -173,7 +189,7 @@ class ProcessVecEnv(DerivedSeeds, VecEnv):
             raise WorkerError(
                 f"worker {worker} exited (code {process.exitcode}) without replying; with the "
                 "'spawn' or 'forkserver' start method the script that builds the vector env "
-                "needs `if __name__ == \"__main__\":` around it"
+                'needs `if __name__ == "__main__":` around it'
             ) from None
         self._pending.discard(worker)
         if not ok:
@@ -329,6 +345,7 @@ __all__ = [
     "SeededDummyVecEnv",
     "WorkerError",
     "env_seeds",
+    "spare_cores",
     "usable_cores",
     "worker_count",
 ]

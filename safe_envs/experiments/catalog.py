@@ -90,6 +90,12 @@ BENCHMARKS: dict[str, Entry] = {
         "trap test of Theorem 5.2 (Farkas LP) vs scipy's HiGHS (about 20 s)",
         ("--quick",),
     ),
+    "training": Entry(
+        "safe_envs.benchmarks.training",
+        "training steps per second, PPO on SafeReach-v0 behind the invariance filter, in "
+        "this process (DummyVecEnv, 1 env) vs worker processes (2 envs) (about 5 min)",
+        ("--quick",),
+    ),
     "uncertainty": Entry(
         "safe_envs.benchmarks.uncertainty",
         "per-step cost of robust / probabilistic / scenario filters of sec. 4.5 vs the exact "

@@ -131,11 +131,14 @@ def test_installed_entry_point_runs():
     assert "train" in done.stdout and "sweep" in done.stdout
 
 
-def test_interrupted_training_keeps_what_it_saved(tmp_path):
+@pytest.mark.parametrize("vec", ["dummy", "subproc"])
+def test_interrupted_training_keeps_what_it_saved(tmp_path, vec):
     """Ctrl-C in the middle of a long run: the model, the finished episodes and the metrics
-    are on disk, the status says interrupted, and the saved model evaluates."""
+    are on disk, the status says interrupted, and the saved model evaluates (with the envs in
+    this process, and in worker processes, which the interrupted parent stops)."""
     run = tmp_path / "run"
     argv = ["train", "SafeCartPole-v0", "--timesteps", "1000000", "--run-dir", str(run)]
+    argv += ["--vec", vec]
     process = subprocess.Popen(
         [sys.executable, "-m", "safe_envs.cli", *argv, "--no-progress"],
         stdout=subprocess.PIPE,

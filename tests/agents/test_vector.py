@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from stable_baselines3.common.monitor import Monitor
 
+import safe_envs.agents.vector as vector
 from safe_envs.agents.envs import make_env
 from safe_envs.agents.vector import (
     ProcessVecEnv,
@@ -54,6 +55,28 @@ def test_one_worker_per_core_at_most_one_per_env():
     assert worker_count(1, cores=16) == 1
     assert worker_count(3, cores=16) == 3
     assert worker_count(4) >= 1
+
+
+@pytest.mark.parametrize(("load", "spare"), [(0.2, 4), (1.0, 4), (2.4, 3), (3.6, 1), (9.0, 1)])
+def test_spare_cores_are_the_idle_ones(monkeypatch, load, spare):
+    monkeypatch.setattr(vector, "usable_cores", lambda: 4)
+    monkeypatch.setattr(vector.os, "getloadavg", lambda: (load, load, load))
+    assert vector.spare_cores() == spare
+
+
+@pytest.mark.parametrize(("load", "kind"), [(9.0, SeededDummyVecEnv), (0.0, ProcessVecEnv)])
+def test_auto_uses_worker_processes_only_on_idle_cores(monkeypatch, load, kind):
+    from safe_envs.agents.training import make_vec_env
+
+    monkeypatch.setattr(vector, "usable_cores", lambda: 2)
+    monkeypatch.setattr(vector.os, "getloadavg", lambda: (load, load, load))
+    vec = make_vec_env(ENV_ID, "none", 3, 0, vec_env="auto")
+    try:
+        assert type(vec.venv) is kind
+        if kind is ProcessVecEnv:
+            assert len(vec.venv.processes) == 2
+    finally:
+        vec.close()
 
 
 @pytest.mark.parametrize("workers", [1, 3])

@@ -30,7 +30,7 @@ ENTRIES = {
 
 def test_names():
     assert set(REPRODUCTIONS) == {"chattering", "pendulum", "examples", "uncertainty", "multiagent"}
-    assert set(BENCHMARKS) == {"filter", "envs", "swarm", "traps", "uncertainty"}
+    assert set(BENCHMARKS) == {"filter", "envs", "swarm", "traps", "training", "uncertainty"}
 
 
 @pytest.mark.parametrize("entry", ENTRIES.values(), ids=ENTRIES.keys())
