@@ -8,8 +8,9 @@ sharing: SuperSuit turns the (filtered) ParallelEnv into a vector env with one s
 so one policy acts for every agent.
 
 Single-agent envs run as ``n_envs`` copies (a hyperparameter, fixed per env in the TOML
-files) in ``min(n_envs, usable cores)`` worker processes, each copy behind its own filter in
-its worker (:mod:`safe_envs.agents.vector`). What a run computes depends on the seed, the
+files), each behind its own filter, in worker processes (at most one per usable core and per
+copy; ``vec_env = "auto"``: one per idle core, none when fewer than two are idle) or in
+this process (:mod:`safe_envs.agents.vector`). What a run computes depends on the seed, the
 hyperparameters (``n_envs`` among them), ``torch_threads`` and the installed versions, not on
 the number of cores or workers (docs/workflow.md, "Same seed, same run").
 

@@ -6,7 +6,8 @@ SB3's ``SubprocVecEnv`` gives every env its own process. :class:`ProcessVecEnv` 
 one env after another; the parent sends one message per worker and vector step. The number
 of envs is a hyperparameter (it changes the data the learner sees: how many episodes run in
 parallel, what a rollout holds); the number of workers is a property of the machine
-(:func:`worker_count`: ``min(n_envs, usable cores)``) and changes nothing but the speed,
+(:func:`worker_count`: ``min(n_envs, usable cores)``; the training workflow's ``auto``
+counts only idle cores, :func:`spare_cores`) and changes nothing but the speed,
 because every env is stepped with the same actions from the same seed wherever it runs
 (``tests/agents/test_vector.py`` checks this bit for bit against ``DummyVecEnv``).
 
