@@ -50,6 +50,12 @@ def _error_line(capsys, argv) -> str:
         (["train", "SafeCartPole-v0", "--set", "n_envs=0"], "n_envs must be a positive"),
         (["train", "SafeCartPole-v0", "--set", "normalize=no"], "normalize must be true or false"),
         (["train", "SafeCartPole-v0", "--set", "action_noise_std=0.1"], "TD3 hyperparameter"),
+        (["train", "SafeCartPole-v0", "--her"], "her needs an off-policy algorithm"),
+        (["train", "SafeCartPole-v0", "--vec", "threads"], "'auto', 'dummy', 'subproc'"),
+        (["train", "SafeCartPole-v0", "--set", "vec_env=ray"], "vec_env must be one of"),
+        (["train", "SafeCartPole-v0", "--set", "torch_threads=0"], "torch_threads must be a"),
+        (["train", "SafeCartPole-v0", "--n-envs", "0"], "positive integer"),
+        (["train", "swarm_v0", "--vec", "subproc"], "parameter sharing"),
         (["train", "SafeCartPole-v0", "--checkpoint-every", "-5"], "positive integer"),
         (["evaluate", "zero", "--env", "SafeCartPole-v0", "--out", "."], "is a directory"),
         (
@@ -92,6 +98,12 @@ def test_bad_hyperparameter_names_the_algorithm(capsys, tmp_path):
     assert "bad ppo hyperparameters" in line and "no_such_option" in line
 
 
+def test_her_with_an_on_policy_algorithm(capsys, tmp_path):
+    argv = ["train", "SafeCartPole-v0", "--algo", "ppo", "--her", "--timesteps", "10"]
+    line = _error_line(capsys, [*argv, "--run-dir", str(tmp_path / "r"), "--no-progress"])
+    assert "her needs an off-policy algorithm" in line
+
+
 def test_a_hyperparameter_file_with_a_table_for_no_env(capsys, tmp_path):
     file = tmp_path / "hp.toml"
     file.write_text('[default]\npolicy = "MlpPolicy"\n["SafeReach-v0"]\nn_steps = 8\n')
@@ -119,11 +131,14 @@ def test_installed_entry_point_runs():
     assert "train" in done.stdout and "sweep" in done.stdout
 
 
-def test_interrupted_training_keeps_what_it_saved(tmp_path):
+@pytest.mark.parametrize("vec", ["dummy", "subproc"])
+def test_interrupted_training_keeps_what_it_saved(tmp_path, vec):
     """Ctrl-C in the middle of a long run: the model, the finished episodes and the metrics
-    are on disk, the status says interrupted, and the saved model evaluates."""
+    are on disk, the status says interrupted, and the saved model evaluates (with the envs in
+    this process, and in worker processes, which the interrupted parent stops)."""
     run = tmp_path / "run"
     argv = ["train", "SafeCartPole-v0", "--timesteps", "1000000", "--run-dir", str(run)]
+    argv += ["--vec", vec]
     process = subprocess.Popen(
         [sys.executable, "-m", "safe_envs.cli", *argv, "--no-progress"],
         stdout=subprocess.PIPE,
