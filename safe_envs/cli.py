@@ -1,4 +1,5 @@
-"""The ``safe-envs`` command: train, evaluate, compare, render, benchmark, reproduce, sweep.
+"""The ``safe-envs`` command: train, evaluate, compare, render, benchmark, reproduce, sweep,
+baselines.
 
 Every subcommand has ``--help``. Bad input (an unknown env, algorithm, filter or option)
 ends with one line naming the problem and the valid choices, and exit status 2.
@@ -270,6 +271,36 @@ def build_parser() -> Parser:
     p.add_argument("--num-cpus", type=_positive, default=None, help="CPUs of the local Ray")
     _add_training_options(p)
     _add_env_options(p)
+
+    p = sub.add_parser(
+        "baselines",
+        help="the baseline table: every env x learner x filter x seed, trained and evaluated",
+        epilog=EPILOG,
+    )
+    p.add_argument("--envs", type=_env_id, nargs="+", default=None, help="default: all five")
+    p.add_argument(
+        "--algo",
+        choices=ALGORITHMS,
+        nargs="+",
+        default=None,
+        help="default: ppo sac ppo_lagrangian (SAC with HER where it applies)",
+    )
+    p.add_argument(
+        "--filters", nargs="+", choices=FILTERS, default=None, help="default: none invariance cbf"
+    )
+    p.add_argument("--seeds", type=_seed, nargs="+", default=[0, 1, 2])
+    p.add_argument(
+        "--timesteps",
+        type=_positive,
+        default=None,
+        help="per run (default: each env's budget from the TOMLs)",
+    )
+    p.add_argument("--episodes", type=_positive, default=20)
+    p.add_argument("--no-her", action="store_true", help="plain SAC on every env")
+    p.add_argument("--out", type=_output_dir, default=Path("baselines"))
+    p.add_argument("--ray", action="store_true", help="run the tasks on a local Ray instance")
+    p.add_argument("--address", default=None, help="Ray cluster to join (implies --ray)")
+    p.add_argument("--num-cpus", type=_positive, default=None, help="CPUs of the local Ray")
     return parser
 
 
@@ -479,6 +510,24 @@ def _sweep(args) -> int:
     return 0
 
 
+def _baselines(args) -> int:
+    from .agents import baselines
+
+    spec = baselines.BaselineSpec(
+        envs=tuple(args.envs or baselines.ENVS),
+        algos=tuple(args.algo or baselines.ALGOS),
+        filters=tuple(args.filters or baselines.FILTERS),
+        seeds=tuple(args.seeds),
+        timesteps=args.timesteps,
+        episodes=args.episodes,
+        her=not args.no_her,
+    )
+    baselines.run_baselines(
+        spec, args.out, ray=args.ray, address=args.address, num_cpus=args.num_cpus
+    )
+    return 0
+
+
 def _soak(args) -> int:
     from .reliability.soak import main as soak_main
 
@@ -495,6 +544,7 @@ COMMANDS = {
     "benchmark": _benchmark,
     "reproduce": _reproduce,
     "sweep": _sweep,
+    "baselines": _baselines,
 }
 
 if __name__ == "__main__":

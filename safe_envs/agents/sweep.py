@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import math
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -165,21 +165,19 @@ def _mean_ci(mean: float, half: float) -> str:
     return f"{format_value(mean)} ± {format_value(half)}"
 
 
-def run_sweep(
-    spec: SweepSpec,
-    out_dir: str | Path,
+def ray_map(
+    task_function: Callable[[Any, dict[str, Any], str], dict[str, Any]],
+    spec: Any,
+    tasks: Sequence[dict[str, Any]],
+    out: str,
     address: str | None = None,
     num_cpus: int | None = None,
-    log=print,
-) -> dict[str, Any]:
-    """Run every task of ``spec`` on Ray; write and return the per-task results and the
-    aggregate."""
+    log: Callable[[str], None] = print,
+) -> list[dict[str, Any]]:
+    """``task_function(spec, task, out)`` of every task as Ray tasks, one CPU each, on a
+    local Ray instance (``num_cpus`` of it) or the cluster at ``address``; the results in
+    the order of ``tasks``, a failed task as the task with its ``error``."""
     ray = require("ray", "sweep")
-    if spec.policy is not None and Path(spec.policy).exists():  # workers have another cwd
-        spec = replace(spec, policy=str(Path(spec.policy).resolve()))
-    tasks = spec.tasks()
-    out = Path(out_dir).resolve()
-    out.mkdir(parents=True, exist_ok=True)
     started_here = not ray.is_initialized()
     if started_here:
         try:
@@ -191,9 +189,9 @@ def run_sweep(
             where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
             raise ValueError(f"cannot start or reach {where}: {error}") from None
     try:
-        remote = ray.remote(num_cpus=1)(run_task)
-        log(f"sweep: {len(tasks)} tasks on Ray ({ray.cluster_resources().get('CPU', 0):.0f} CPUs)")
-        refs = [remote.remote(spec, t, str(out)) for t in tasks]
+        remote = ray.remote(num_cpus=1)(task_function)
+        log(f"{len(tasks)} tasks on Ray ({ray.cluster_resources().get('CPU', 0):.0f} CPUs)")
+        refs = [remote.remote(spec, t, out) for t in tasks]
         results = []
         for task, ref in zip(tasks, refs, strict=True):
             try:
@@ -205,6 +203,24 @@ def run_sweep(
     finally:
         if started_here:
             ray.shutdown()
+    return results
+
+
+def run_sweep(
+    spec: SweepSpec,
+    out_dir: str | Path,
+    address: str | None = None,
+    num_cpus: int | None = None,
+    log=print,
+) -> dict[str, Any]:
+    """Run every task of ``spec`` on Ray; write and return the per-task results and the
+    aggregate."""
+    if spec.policy is not None and Path(spec.policy).exists():  # workers have another cwd
+        spec = replace(spec, policy=str(Path(spec.policy).resolve()))
+    tasks = spec.tasks()
+    out = Path(out_dir).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    results = ray_map(run_task, spec, tasks, str(out), address, num_cpus, log)
     rows = aggregate(results)
     columns = [("algo", "algo"), ("filter", "filter"), ("seeds", "seeds"), ("failed", "failed")]
     columns += [(f"{key}_text", title) for key, title in METRICS]

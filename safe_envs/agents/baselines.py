@@ -1,0 +1,342 @@
+"""``safe-envs baselines``: the published table of what learners reach on every env, behind
+every filter (issue 20): each env x algorithm x filter x seed trained with the packaged
+hyperparameters and budgets, evaluated behind the filter it learned with, aggregated into
+mean and 95 % interval over seeds, with learning curves.
+
+The grid runs in this process, one task after the other (the default; each training uses the
+machine's cores through its vector env), or on Ray (``ray=True``: a local instance, or
+``address`` of a cluster), one task per CPU. The results are written to ``OUT/baselines.json``
+(every task, its learning curve, the aggregate), ``OUT/baselines.md`` (the tables, the
+targets beside the figures) and ``OUT/curves-<env>.png``. The same seed gives the same table
+on any core count: the number of vector-env copies is fixed per env (the TOMLs), the learner
+runs one torch thread, and worker processes only change where the copies step.
+
+SAC runs with hindsight experience replay (``sac+her``) on envs with the goal interface
+(:mod:`safe_envs.wrappers.goal`), plain SAC elsewhere (swarm_v0).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import time
+import warnings
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .envs import check_env_id, check_filter, env_name, is_multiagent
+from .hyperparams import check_algorithm, load_hyperparams
+from .sweep import confidence_interval, ray_map
+from .tables import format_value, markdown_table
+
+#: the grid of the published table (docs/baselines.md)
+ENVS = (
+    "safe_envs/SafeReach-v0",
+    "safe_envs/SafeReachTorque-v0",
+    "safe_envs/SafePointMass-v0",
+    "safe_envs/SafeCartPole-v0",
+    "safe_envs/swarm_v0",
+)
+ALGOS = ("ppo", "sac", "ppo_lagrangian")
+FILTERS = ("none", "invariance", "cbf")
+
+#: issue 20's bar per env: success in evaluation (swarm_v0: the fraction of agents at their
+#: goals), and 0 violations while learning behind a filter
+SUCCESS_TARGET = 0.9
+
+#: points of a learning curve (training timesteps at which it is read)
+CURVE_POINTS = 25
+
+
+@dataclass(frozen=True)
+class BaselineSpec:
+    """The grid and its budgets. ``timesteps`` None: each env's budget from its TOML
+    (``total_timesteps``); ``episodes``: evaluation episodes per trained policy."""
+
+    envs: tuple[str, ...] = ENVS
+    algos: tuple[str, ...] = ALGOS
+    filters: tuple[str, ...] = FILTERS
+    seeds: tuple[int, ...] = (0, 1, 2)
+    timesteps: int | None = None
+    episodes: int = 20
+    her: bool = True
+    overrides: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.timesteps is not None and (
+            isinstance(self.timesteps, bool) or int(self.timesteps) != self.timesteps
+        ):
+            raise ValueError(f"timesteps must be a positive integer, got {self.timesteps!r}")
+        if self.timesteps is not None and self.timesteps < 1:
+            raise ValueError(f"timesteps must be a positive integer, got {self.timesteps!r}")
+        if isinstance(self.episodes, bool) or int(self.episodes) != self.episodes:
+            raise ValueError(f"episodes must be a positive integer, got {self.episodes!r}")
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be a positive integer, got {self.episodes!r}")
+        if not self.seeds:
+            raise ValueError("seeds: give at least one")
+        for seed in self.seeds:
+            if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+                raise ValueError(f"seeds must be non-negative integers, got {seed!r}")
+
+    def tasks(self) -> list[dict[str, Any]]:
+        envs = tuple(check_env_id(e) for e in self.envs)
+        algos = tuple(check_algorithm(a) for a in self.algos)
+        filters = tuple(check_filter(f) for f in self.filters)
+        return [
+            {"env_id": e, "algo": a, "filter": f, "seed": int(s)}
+            for e in envs
+            for a in algos
+            for f in filters
+            for s in self.seeds
+        ]
+
+
+def learner_name(env_id: str, algo: str, her: bool = True) -> str:
+    """The table's name of the learner: ``sac+her`` where SAC learns from relabeled goals."""
+    return f"{algo}+her" if algo == "sac" and uses_her(env_id, algo, her) else algo
+
+
+def uses_her(env_id: str, algo: str, her: bool = True) -> bool:
+    """SAC with HER on the single-agent envs (each has the goal interface)."""
+    return her and algo in ("sac", "td3") and not is_multiagent(env_id)
+
+
+def run_task(spec: BaselineSpec, task: dict[str, Any], out: str) -> dict[str, Any]:
+    """One grid point: train, evaluate behind the filter it learned with; a flat result
+    with the learning curve."""
+    from .evaluation import evaluate, evaluation_seed
+    from .plots import read_episodes
+    from .policies import load_policy
+    from .training import TrainConfig, train
+
+    env_id, algo = task["env_id"], task["algo"]
+    overrides = dict(spec.overrides)
+    if uses_her(env_id, algo, spec.her):
+        overrides["her"] = True
+    hyperparams = load_hyperparams(algo, env_id, None, overrides)
+    timesteps = spec.timesteps or int(hyperparams["total_timesteps"])
+    config = TrainConfig(
+        env_id, algo, task["filter"], timesteps, task["seed"], hyperparams=hyperparams
+    )
+    learner = learner_name(env_id, algo, spec.her)
+    run_dir = Path(out) / "runs" / env_name(env_id) / f"{learner}-{task['filter']}-s{task['seed']}"
+    started = time.perf_counter()
+    trained = train(config, run_dir, overwrite=True)
+    wall = time.perf_counter() - started
+    summary = evaluate(
+        load_policy(run_dir), task["filter"], spec.episodes, evaluation_seed(task["seed"])
+    ).summary()
+    episodes = read_episodes(run_dir)
+    return {
+        **task,
+        "learner": learner,
+        "timesteps": trained.timesteps,
+        "wall_time": wall,
+        "steps_per_second": trained.timesteps / wall if wall > 0 else math.nan,
+        "training_violations": int(trained.cost),
+        "success_rate": summary["success_rate"],
+        "return_mean": summary["return_mean"],
+        "evaluation_violations": int(summary["violations"]),
+        "curve": learning_curve(episodes, trained.timesteps),
+    }
+
+
+def learning_curve(episodes: dict[str, np.ndarray], timesteps: int) -> dict[str, list]:
+    """Return (mean of the episodes that ended in each of :data:`CURVE_POINTS` equal spans
+    of training; NaN where none ended) and cumulative violations, at the spans' ends."""
+    edges = np.linspace(0, timesteps, CURVE_POINTS + 1)
+    if not episodes:
+        return {
+            "timesteps": edges[1:].tolist(),
+            "return": [math.nan] * CURVE_POINTS,
+            "violations": [0] * CURVE_POINTS,
+        }
+    steps, returns, costs = episodes["timesteps"], episodes["episode_return"], episodes["cost"]
+    means, violations = [], []
+    for lo, hi in itertools.pairwise(edges):
+        inside = (steps > lo) & (steps <= hi)
+        means.append(float(returns[inside].mean()) if inside.any() else math.nan)
+        violations.append(int(costs[steps <= hi].sum()))
+    return {"timesteps": edges[1:].tolist(), "return": means, "violations": violations}
+
+
+#: aggregated per (env, learner, filter): (result key, column title)
+METRICS = (
+    ("success_rate", "success"),
+    ("return_mean", "return"),
+    ("training_violations", "violations while learning"),
+    ("evaluation_violations", "violations in evaluation"),
+    ("wall_time", "wall [min]"),
+    ("steps_per_second", "steps/s"),
+)
+
+
+def aggregate(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per (env, learner, filter), in the order of the results: seeds, failed
+    tasks, mean and 95 % Student-t half-width of every metric, and the verdict against the
+    targets (success >= :data:`SUCCESS_TARGET` on every seed; behind a filter also 0
+    violations while learning on every seed)."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in results:
+        groups[(r["env_id"], r.get("learner", r["algo"]), r["filter"])].append(r)
+    rows = []
+    for (env_id, learner, filter_name), tasks in groups.items():
+        done = [t for t in tasks if "error" not in t]
+        row: dict[str, Any] = {
+            "env": env_name(env_id),
+            "learner": learner,
+            "filter": filter_name,
+            "seeds": len(done),
+            "failed": len(tasks) - len(done),
+        }
+        for key, _ in METRICS:
+            values = [t[key] for t in done if t.get(key) is not None]
+            if key == "wall_time":
+                values = [v / 60 for v in values]
+            mean, half = confidence_interval(values)
+            row[key] = mean if values else None
+            row[f"{key}_ci95"] = half if values else None
+            row[f"{key}_text"] = _mean_ci(mean, half) if values else "-"
+        row["meets_target"] = (
+            bool(done)
+            and not row["failed"]
+            and all(
+                (t["success_rate"] or 0) >= SUCCESS_TARGET
+                and (filter_name == "none" or t["training_violations"] == 0)
+                for t in done
+            )
+        )
+        rows.append(row)
+    return rows
+
+
+def _mean_ci(mean: float, half: float) -> str:
+    if math.isnan(half):
+        return format_value(mean)
+    return f"{format_value(mean)} ± {format_value(half)}"
+
+
+#: the table's columns: (row key, title)
+COLUMNS = (
+    ("env", "env"),
+    ("learner", "learner"),
+    ("filter", "filter"),
+    ("seeds", "seeds"),
+    *((f"{key}_text", title) for key, title in METRICS),
+    ("verdict", f"target: success >= {SUCCESS_TARGET}, filtered 0 violations while learning"),
+)
+
+
+def render_table(rows: Sequence[dict[str, Any]]) -> str:
+    """The markdown table of :func:`aggregate`'s rows (what the docs and README show)."""
+    shown = [{**r, "verdict": "met" if r["meets_target"] else "not met"} for r in rows]
+    return markdown_table(shown, list(COLUMNS))
+
+
+def render_report(data: dict[str, Any]) -> str:
+    """``baselines.md``: how it was made, the table, the figures."""
+    spec = data["spec"]
+    budget = (
+        f"{spec['timesteps']:,} timesteps per run"
+        if spec["timesteps"]
+        else "each env's budget (`total_timesteps` in the TOMLs)"
+    )
+    lines = [
+        "# Baselines",
+        "",
+        "Generated by `safe-envs baselines` (`safe_envs/agents/baselines.py`); do not edit by "
+        "hand. Mean ± 95 % interval (Student t) over the seeds "
+        f"{', '.join(map(str, spec['seeds']))}; {budget}; {spec['episodes']} evaluation "
+        "episodes per policy, behind the filter it learned with. Violations count "
+        'constraint-steps above the env\'s tolerance (the sum of `info["cost"]`).',
+        "",
+        render_table(data["aggregate"]),
+        "",
+    ]
+    for env in dict.fromkeys(r["env"] for r in data["aggregate"]):
+        figure = data.get("figures", {}).get(env)
+        if figure:
+            lines += [f"![Learning curves of {env}]({figure})", ""]
+    return "\n".join(lines)
+
+
+def plot_curves(results: Sequence[dict[str, Any]], env_id: str, path: Path) -> Path:
+    """Return and cumulative violations against training steps, mean over seeds, one line
+    per learner and filter."""
+    from .plots import _figure, _save
+
+    fig, axes = _figure(2, 1, (7.5, 6), sharex=True)
+    top, bottom = axes[:, 0]
+    groups: dict[str, list[dict]] = defaultdict(list)
+    for r in results:
+        if r["env_id"] == env_id and "error" not in r:
+            groups[f"{r['learner']} / {r['filter']}"].append(r["curve"])
+    for label, curves in groups.items():
+        steps = np.asarray(curves[0]["timesteps"])
+        returns = np.array([c["return"] for c in curves], dtype=float)
+        with warnings.catch_warnings():  # a span in which no seed's episode ended: NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            returns = np.nanmean(returns, axis=0)
+        violations = np.mean(np.array([c["violations"] for c in curves], dtype=float), axis=0)
+        top.plot(steps, returns, label=label)
+        bottom.plot(steps, violations, label=label)
+    top.set_ylabel("episode return\n(mean over seeds)")
+    bottom.set_ylabel("cumulative violations\n(mean over seeds)")
+    bottom.set_xlabel("training timesteps")
+    top.legend(fontsize=7, ncol=2)
+    fig.suptitle(f"Learning curves: {env_name(env_id)}", fontsize=10)
+    return _save(fig, path)
+
+
+def run_baselines(
+    spec: BaselineSpec,
+    out_dir: str | Path,
+    ray: bool = False,
+    address: str | None = None,
+    num_cpus: int | None = None,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Run every task of ``spec`` (here, or on Ray), write and return the results."""
+    tasks = spec.tasks()
+    out = Path(out_dir).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    if ray or address is not None:
+        results = ray_map(run_task, spec, tasks, str(out), address, num_cpus, log)
+    else:
+        results = []
+        for k, task in enumerate(tasks, 1):
+            log(f"baselines: task {k}/{len(tasks)}: {task}")
+            try:
+                results.append(run_task(spec, task, str(out)))
+            except (ValueError, RuntimeError) as error:  # one bad grid point loses itself
+                results.append({**task, "error": f"{type(error).__name__}: {error}"})
+                log(f"  failed: {results[-1]['error']}")
+            _write(out, spec, results, figures={})  # what has finished survives a stop
+    figures = {}
+    for env_id in dict.fromkeys(t["env_id"] for t in tasks):
+        if any(r["env_id"] == env_id and "error" not in r for r in results):
+            path = plot_curves(results, env_id, out / f"curves-{env_name(env_id)}.png")
+            figures[env_name(env_id)] = path.name
+    data = _write(out, spec, results, figures)
+    log(render_table(data["aggregate"]))
+    log(f"written: {out / 'baselines.md'}, {out / 'baselines.json'}")
+    return data
+
+
+def _write(out: Path, spec: BaselineSpec, results, figures) -> dict[str, Any]:
+    data = {
+        "spec": asdict(spec),
+        "results": list(results),
+        "aggregate": aggregate(results),
+        "figures": figures,
+    }
+    (out / "baselines.json").write_text(json.dumps(data, indent=1, default=str) + "\n")
+    (out / "baselines.md").write_text(render_report(data))
+    return data

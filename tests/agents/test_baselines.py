@@ -1,0 +1,112 @@
+"""``safe-envs baselines``: the grid, the aggregate with its verdict against issue 20's
+targets, the learning curves, and one tiny run end to end."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from safe_envs.agents import baselines
+from safe_envs.agents.baselines import BaselineSpec, aggregate, learning_curve, render_table
+
+
+def _result(seed, success, training_violations, filter_name="invariance", **extra):
+    return {
+        "env_id": "safe_envs/SafeReach-v0",
+        "algo": "ppo",
+        "learner": "ppo",
+        "filter": filter_name,
+        "seed": seed,
+        "success_rate": success,
+        "return_mean": -1.0 - seed,
+        "training_violations": training_violations,
+        "evaluation_violations": 0,
+        "wall_time": 120.0,
+        "steps_per_second": 100.0 + seed,
+        **extra,
+    }
+
+
+def test_the_default_grid_is_every_env_learner_and_filter():
+    tasks = BaselineSpec().tasks()
+    assert len(tasks) == 5 * 3 * 3 * 3
+    assert {t["env_id"] for t in tasks} == set(baselines.ENVS)
+    assert baselines.learner_name("safe_envs/SafeReach-v0", "sac") == "sac+her"
+    assert baselines.learner_name("safe_envs/swarm_v0", "sac") == "sac"
+    assert baselines.learner_name("safe_envs/SafeReach-v0", "sac", her=False) == "sac"
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [dict(timesteps=0), dict(timesteps=2.5), dict(episodes=0), dict(seeds=()), dict(seeds=(-1,))],
+)
+def test_bad_specs_are_named(kwargs):
+    with pytest.raises(ValueError, match=next(iter(kwargs))):
+        BaselineSpec(**kwargs)
+
+
+def test_aggregate_gives_mean_interval_and_verdict():
+    rows = aggregate([_result(0, 1.0, 0), _result(1, 0.9, 0), _result(2, 0.95, 0)])
+    (row,) = rows
+    assert row["seeds"] == 3 and row["failed"] == 0
+    assert row["success_rate"] == pytest.approx(0.95)
+    # Student t, 2 degrees of freedom: t = 4.303, s = 0.05
+    assert row["success_rate_ci95"] == pytest.approx(4.303 * 0.05 / math.sqrt(3), rel=1e-3)
+    assert row["wall_time"] == pytest.approx(2.0), "minutes"
+    assert row["meets_target"]
+
+
+@pytest.mark.parametrize(
+    "results",
+    [
+        [_result(0, 1.0, 0), _result(1, 0.85, 0)],  # one seed below 0.9
+        [_result(0, 1.0, 0), _result(1, 1.0, 3)],  # violations while learning behind a filter
+        [_result(0, 1.0, 0), {**_result(1, 1.0, 0), "error": "ValueError: x"}],  # a failed seed
+    ],
+)
+def test_the_target_is_met_only_on_every_seed(results):
+    (row,) = aggregate(results)
+    assert not row["meets_target"]
+    assert "not met" in render_table([row])
+
+
+def test_an_unfiltered_learner_is_judged_on_success_alone():
+    (row,) = aggregate([_result(0, 0.95, 40, "none"), _result(1, 0.92, 7, "none")])
+    assert row["meets_target"]
+
+
+def test_learning_curve_means_each_span_and_accumulates_violations():
+    episodes = {
+        "timesteps": np.array([10.0, 20.0, 60.0, 100.0]),
+        "episode_return": np.array([1.0, 3.0, 5.0, 7.0]),
+        "cost": np.array([1.0, 0.0, 2.0, 0.0]),
+    }
+    curve = learning_curve(episodes, 100)
+    assert len(curve["timesteps"]) == baselines.CURVE_POINTS
+    assert curve["timesteps"][-1] == 100
+    spans = np.array(curve["timesteps"])
+    first = np.flatnonzero(spans >= 10)[0]
+    assert curve["return"][first] == 1.0
+    assert curve["violations"][-1] == 3
+    assert math.isnan(curve["return"][1])
+
+
+def test_a_tiny_run_writes_the_table_the_json_and_the_curves(tmp_path):
+    spec = BaselineSpec(
+        envs=("safe_envs/SafeCartPole-v0",),
+        algos=("ppo",),
+        filters=("invariance",),
+        seeds=(0,),
+        timesteps=200,
+        episodes=1,
+        overrides={"n_steps": 50, "batch_size": 50, "n_envs": 2},
+    )
+    data = baselines.run_baselines(spec, tmp_path, log=lambda line: None)
+    (result,) = data["results"]
+    assert "error" not in result
+    assert result["training_violations"] == 0 and result["evaluation_violations"] == 0
+    assert result["timesteps"] >= 200 and result["steps_per_second"] > 0
+    stored = json.loads((tmp_path / "baselines.json").read_text())
+    assert render_table(stored["aggregate"]) in (tmp_path / "baselines.md").read_text()
+    assert (tmp_path / "curves-SafeCartPole-v0.png").stat().st_size > 10_000
