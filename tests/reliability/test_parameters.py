@@ -161,6 +161,10 @@ PARAMETERS = {
         "tracker_timeout": "optional_positive",
         "lunge_share": "fraction",
         "hand_speed": "pair",
+        "goal_tolerance": "positive",
+        "hold_steps": "integer",
+        "success_bonus": "nonnegative",
+        "effort_weight": "nonnegative",
     },
     "SafeReachTorque": {
         "physics_timestep": "positive",
@@ -172,6 +176,9 @@ PARAMETERS = {
         "goal_margin": "nonnegative",
         "start_noise": "nonnegative",
         "effort_weight": "nonnegative",
+        "goal_tolerance": "positive",
+        "hold_steps": "integer",
+        "success_bonus": "nonnegative",
     },
     "SafeCartPole": {
         "track_limit": "positive",
@@ -182,6 +189,11 @@ PARAMETERS = {
         "termination_angle": "positive",
         "target_range": "nonnegative",
         "track_gamma": "negative",
+        "goal_tolerance": "positive",
+        "hold_steps": "integer",
+        "hold_reward": "nonnegative",
+        "success_bonus": "nonnegative",
+        "action_cost": "nonnegative",
     },
     "SafePointMass": {
         "obstacles": "integer0",
@@ -195,6 +207,9 @@ PARAMETERS = {
         "goal_tolerance": "positive",
         "max_acceleration": "positive",
         "control_period": "positive",
+        "hold_steps": "integer",
+        "success_bonus": "nonnegative",
+        "action_cost": "nonnegative",
     },
     "swarm_v0": {
         "n": "integer2",

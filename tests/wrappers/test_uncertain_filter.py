@@ -10,6 +10,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from safe_envs.control import BallUncertainty, GaussianUncertainty, RadialUncertainty
 from safe_envs.control.satisfaction import Probabilistic, Scenario
@@ -94,7 +95,7 @@ def test_true_centre_is_nominal_plus_a_constant_error(make):
         )
         # The observation carries the nominal centres (the sensor's view).
         np.testing.assert_allclose(
-            obs[6:10], (base.obstacle_estimate.centers - base.position).ravel(), atol=1e-5
+            obs[10:14], (base.obstacle_estimate.centers - base.position).ravel(), atol=1e-5
         )
     env.reset(seed=1)
     np.testing.assert_array_equal(base.obstacle_errors, error)  # same seed, same error
@@ -203,7 +204,6 @@ def test_cbf_with_robust_obstacles(make, closed_loop):
 @pytest.mark.parametrize("satisfaction", ["robust", "scenario"])
 def test_checkers_pass_with_uncertainty(make, env_id, kwargs, satisfaction):
     from gymnasium.utils.env_checker import check_env
-    from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
     filter_kwargs = {"record_time": False, "satisfaction": satisfaction}
     env = make(env_id, filtered=True, filter_kwargs=filter_kwargs, **kwargs)
