@@ -196,9 +196,11 @@ def test_normalized_training_records_raw_returns_and_evaluates(tmp_path):
     argv = ["train", "SafeCartPole-v0", "--timesteps", "500", "--set", "normalize=true"]
     assert main([*argv, "--set", "n_envs=1", "--run-dir", str(run), "--no-progress"]) == 0
     assert (run / "normalization.npz").is_file()
-    for episode in _episodes(run):  # reward per step is 1 - 0.5 |target - s| / x_max - ...
+    for episode in _episodes(run):
+        # the env's own reward per step: 1 - |s - s*| / (2 x_max) (+ 0.5 within 5 cm of s*)
+        # - 0.01 a^2, and the success bonus once: raw, not VecNormalize's scaled rewards
         length, value = int(episode["length"]), float(episode["episode_return"])
-        assert 0.5 * length < value <= length
+        assert 0.5 * length < value <= 1.5 * length + 1.0
     out = tmp_path / "eval.json"
     assert main(["evaluate", str(run), "--episodes", "1", "--out", str(out)]) == 0
     assert json.loads(out.read_text())["summary"]["steps"] > 0
