@@ -149,10 +149,45 @@ def held_pseudo_input_limit(
         low[left] = stop[left] - scale[left]
         scale[left] *= 2.0
         found[left] = admissible(low[left], left)
-    # probes from z_0 up to z, all rows at once
-    probes = low[:, None] + (z - low)[:, None] * _FRACTIONS[None, :]
+    z_star = _limit_between(D, r, low, _power_of_two_above(z - low), mu, zeta_a, zeta_b, T)
+    # A gap of inadmissible values narrower than the probes' spacing at z can leave the
+    # row's grid's first failure above z: then the probes up to z itself decide.
+    beyond = z_star >= z
+    if beyond.any():
+        z_star[beyond] = _limit_between(
+            D[beyond],
+            r[beyond],
+            low[beyond],
+            z[beyond] - low[beyond],
+            mu[beyond],
+            zeta_a[beyond],
+            zeta_b[beyond],
+            T,
+        )
+    return z_star, found
+
+
+def _power_of_two_above(span: np.ndarray) -> np.ndarray:
+    """The least power of two >= ``span`` (0 where ``span`` is 0)."""
+    positive = span > 0
+    power = np.exp2(np.ceil(np.log2(np.where(positive, span, 1.0))))
+    return np.where(positive, power, 0.0)
+
+
+def _limit_between(D, r, low, span, mu, zeta_a, zeta_b, T: float) -> np.ndarray:
+    """The admissible z^* below the first inadmissible probe of ``low + span 2^-j``.
+
+    :func:`held_pseudo_input_limit` takes ``span`` as the power of two above z - z_0, so
+    the probes depend on the row and z_0, not on the held z the row failed with (as long
+    as z - z_0 stays between the same powers of two): the same row failing at another z,
+    when the filter's output is filtered again, gets the same limit, and the output stays
+    where it is (``--hypothesis-seed=777001``: with probes from z_0 to z, a second pass
+    found a limit 4.7e-7 lower and moved an agent by 8.7e-8)."""
+    n = low.shape[0]
+    probes = low[:, None] + span[:, None] * _FRACTIONS[None, :]
     ok = _Grid(D, r, mu, zeta_a, zeta_b, T, probes.shape[1]).admissible(probes)
-    first = np.argmin(ok, axis=1)  # the first probe that is not admissible (z is not)
+    ok[:, -1] = False  # the bracket ends at the top probe (z itself when span = z - z_0)
+    first = np.argmin(ok, axis=1)  # the first probe that is not admissible
     rows = np.arange(n)
     high = probes[rows, first]
     low = np.where(first > 0, probes[rows, np.maximum(first - 1, 0)], low)
@@ -169,7 +204,7 @@ def held_pseudo_input_limit(
             first_bad < _SPLITS, points[rows, np.minimum(first_bad, _SPLITS - 1)], high
         )
         low, high = new_low, new_high
-    return low, found
+    return low
 
 
 class _Grid:

@@ -796,3 +796,63 @@ def test_planar_projection_keeps_the_input_limit_exactly():
     u, _ = problem.run()
     assert (np.abs(u) <= problem.options["input_limit"]).all()
     _check_property(prop, problem)
+
+
+def test_a_held_input_limit_depends_on_the_row_not_on_the_input_it_failed_with():
+    """Distributed sampled-time CBF, four agents, nominal inputs ~1e8 (the long profile at
+    ``--hypothesis-seed=777001``). The first pass gives the pair row of agents 1 and 2 a
+    held-input limit z* (3.74) and leaves its pseudo input 0.03 above it (a sum of terms of
+    4e7: within the tolerance of a condition at that scale). Filtered again, the row fails
+    at that output; with probes from z_0 up to the failing z its limit came out 4.7e-7
+    lower and agent 2 moved by 8.7e-8 (|u| = 0.8). The probes now span the power of two
+    above z - z_0: the same limit, and the second pass returns the output bit for bit."""
+    import test_filter_fuzz as fuzz
+
+    problem = _shared_problem(
+        {"degree": 1, "sampled": True, "method": "cbf"},
+        [
+            [-2.0002011260780326, 0.0],
+            [-2.2252440446010135, 0.0],
+            [-2.482775686653423, 0.0],
+            [-4.04987714752809, 0.0],
+        ],
+        [
+            [[-0.6457920175305617, 0.763513372570387], [0.6457920175305617, -0.763513372570387]],
+            [[-0.934520476124394, -0.3559093700708592], [0.934520476124394, 0.3559093700708592]],
+            [[-0.3007311320531481, -0.9537089630563572], [0.3007311320531481, 0.9537089630563572]],
+            [[0.7765600788172822, 0.6300432080320338], [-0.7765600788172822, -0.6300432080320338]],
+        ],
+        [[0, 1], [0, 2], [1, 2], [0, 3]],
+        ["agents"] * 4,
+        [
+            [-47248797.54815416, 117270568.16359732],
+            [-152178088.40903175, -3135688.807790162],
+            [35734717.954887785, 91213738.79229827],
+            [31833575.48242391, 154233926.06013334],
+        ],
+        {
+            "n_agents": 4,
+            "input_dim": 2,
+            "method": "cbf",
+            "sharing": "distributed",
+            "gamma": {"agents": -4.255380778598418, "walls": -0.8512493249113592},
+            "mu": 0.1401278711841443,
+            "zeta_a": 2.3028523360178914,
+            "zeta_b": 931.3661161113789,
+            "trap_handling": False,
+            "solver": "daqp",
+            "analytic": False,
+            "sampling_time": 0.002803277558413405,
+        },
+        priorities=[3.3668799659510444, 1.8855788918564902, 8.286392839488961, 2.1026906848355997],
+    )
+    control = problem.control()
+    u, report = problem.run(control)
+    assert report.feasible.all() and np.isfinite(report.limits[2])
+    again, second = problem.run(control, u_nominal=u, communities=report.communities)
+    assert second.feasible.all()
+    assert second.limits[2] == report.limits[2]
+    np.testing.assert_array_equal(again, u)
+    _check_property(
+        fuzz.test_shared_filter_admissible_nominal_passes_and_output_is_idempotent, problem
+    )
