@@ -26,17 +26,64 @@ invariance control, wherever an admissible input breaks (3.74) for CBF), ``prior
 Table 5.2's constant accelerations).
 
 Action of each agent: acceleration / ``max_acceleration`` in [-1, 1]^2, applied as given (a
-safety filter may need more than the policy's range). Observation (float32): own p, p',
-goal - p, and for the ``neighbours`` nearest other agents their relative position and
-velocity (zero-padded). Reward: progress toward the goal [m] minus 0.01 ||action||^2, plus 1
-on arrival. An episode ends when every agent is within ``goal_tolerance`` of its goal
-(terminated) or after ``max_cycles`` steps (truncated). ``info[agent]`` (of ``reset`` and
+safety filter may need more than the policy's range).
+
+Task (issue 20), per agent i: reach and hold its *admissible goal* g*_i -- the layout's goal
+moved to the nearest point that the swarm's static constraints leave admissible at rest: the
+centre inside the walls shrunk by r_ag (|x|, |y| <= L - r_ag, where the wall rows have h = 0)
+and at least r_ag from every obstacle rectangle (:func:`~safe_envs.envs.point_mass.
+nearest_admissible`). The filters keep h <= 0 and no more (an agent at rest on h = 0 is
+admissible: Phi = h + h'^2 / (2 |gamma|) = 0, and the CBF condition holds there with h' = 0),
+so g*_i is a point a disc can rest on. In the built-in layouts no goal moves (the random ones
+are drawn inside the walls' limit already). No agent can make another's goal permanently
+unreachable by holding its own: the admissible goals lie at least 2 r_ag + ``goal_tolerance``
+apart (checked when the env is built and at every reset: ValueError otherwise; the random
+layouts draw goals 4 r_ag apart, so ``goal_tolerance`` <= 2 r_ag = 0.4 m always passes), so
+an agent anywhere within ``goal_tolerance`` of its own goal is at least 2 r_ag from every
+other goal, and leaves it free. The other agents move and cover goals only while passing.
+Agent i meets its task once ||p_i - g*_i|| <= ``goal_tolerance`` for ``hold_steps``
+consecutive steps (:class:`~safe_envs.envs.task.ReachAndHold`, one per agent); from then on
+``info[agent]["is_success"]`` stays True for the rest of the episode (the task was met,
+"once held"). A succeeded agent stays in the episode and keeps acting (its policy still
+controls it, and the filter may move it aside for others); ``at_goal`` says whether it is
+within ``goal_tolerance`` now. The fraction of agents at their goals of an episode is the
+mean of ``is_success`` over the agents at its last step
+(``python -m safe_envs.experiments.task_ceiling_swarm`` measures it, and ``at_goal`` there
+too). The episode ends (terminated) when every agent has met its task, or is truncated after
+``max_cycles`` steps. Table 5.2's push scenarios (``"trap"``, ``"corners"``) have no goals
+(their layout's goal of each agent is its start, an anchor), no success, and run until
+truncation.
+
+Observation of each agent (float32), in this order:
+
+======  ========================================================================
+0:2     p_i, the agent's position [m]
+2:4     p_i', its velocity [m/s]
+4:6     g*_i - p_i, its admissible goal relative to it [m] (the push scenarios' anchor)
+6:8     its last correction: the applied action minus its own (proposed) action of the
+        last step, action units (zeros at reset and without a filter)
+8       time left: 1 - steps / ``max_cycles`` (1 at reset, 0 at the last step; swarm_v0
+        has no registered Gymnasium horizon, ``max_cycles`` is its episode length)
+9       hold progress: the consecutive steps within ``goal_tolerance`` of g*_i over
+        ``hold_steps``, in [0, 1] (0 in the push scenarios)
+10:     for each of the ``neighbours`` nearest other agents (nearest first) its relative
+        position p_j - p_i, then relative velocity p_j' - p_i' [m, m/s] (4 numbers each)
+======  ========================================================================
+
+Reward of agent i per step: -||p_i - g*_i|| / ``distance_scale`` (the dense goal part;
+``distance_scale`` the arena's side 2 L) + ``success_bonus`` on the step its task is met -
+``action_cost`` ||a_pi,i||^2, where a_pi,i is the agent's *own* action (behind
+:class:`~safe_envs.wrappers.SharedSafetyFilter` the one it proposed, never the filter's
+correction; without a filter the applied one). Every step away from the goal costs, so doing
+nothing is never optimal: an agent that stays at its start pays ||start - g*|| / 2L per step
+for the whole episode. The push scenarios have the same reward toward their anchors without
+the bonus. ``info[agent]`` (of ``reset`` and
 of every step: the same keys) has ``cost`` (the violated constraints involving the agent),
 ``episode_cost`` (the sum of the agent's ``cost`` over the steps since reset, 0 at reset: on
 the last step its episode's cost), ``constraint_margin`` (the largest h of those
-constraints), ``at_goal``, ``is_success`` (the same: within
-``goal_tolerance`` of the goal) and ``distance_to_goal`` (not in ``"trap"`` and
-``"corners"``, whose agents have constant pushes instead of goals, so no success either), and
+constraints), ``at_goal`` (within ``goal_tolerance`` of g*_i now), ``is_success`` (its task
+met, see above), ``distance_to_goal`` (||p_i - g*_i||) and ``admissible_goal`` (g*_i) (the
+last four not in ``"trap"`` and ``"corners"``), and
 ``physics_diverged``. A state that is no longer representable (not finite, too large for
 the float32 observations, or h or a reward no longer finite: an input so large that the
 integration overflows), and an input that itself overflows (not simulated), end the episode
@@ -55,13 +102,15 @@ from gymnasium import spaces
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import pdist, squareform
 
-from ..control._validation import integer
+from ..control._validation import integer, nonnegative
 from ..control.agent_rows import AgentRows
 from ..control.constraints import sphere_rate_terms
 from ..control.culling import BarrierCulling, barrier_cannot_bind
 from ..control.sharing import check_priorities
 from ..envs.base import check_render_mode, require_positive
+from ..envs.point_mass import nearest_admissible
 from ..envs.simulation import GOAL_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
+from ..envs.task import ReachAndHold
 from ._constructors import pettingzoo_constructors
 from .base import SafeParallelEnv
 from .scenarios import SCENARIOS, layout
@@ -85,7 +134,12 @@ class SwarmParallelEnv(SafeParallelEnv):
         control_period: T_A [s].
         max_cycles: steps until truncation.
         neighbours: how many nearest agents each observation describes.
-        goal_tolerance: distance at which an agent counts as arrived [m].
+        goal_tolerance: largest ||p_i - g*_i|| [m] of a step that counts toward agent i's
+            hold.
+        hold_steps: consecutive steps within ``goal_tolerance`` that meet an agent's task
+            (50: 0.5 s at the default control period).
+        success_bonus: reward on the step an agent's task is met.
+        action_cost: weight of ||a_pi||^2 (the agent's own action) in its reward.
         render_mode: ``"rgb_array"`` or ``"human"``.
     """
 
@@ -120,6 +174,9 @@ class SwarmParallelEnv(SafeParallelEnv):
         max_cycles: int = 1000,
         neighbours: int = 4,
         goal_tolerance: float = 0.05,
+        hold_steps: int = 50,
+        success_bonus: float = 1.0,
+        action_cost: float = 0.01,
         render_mode: str | None = None,
     ):
         if scenario not in SCENARIOS:
@@ -133,6 +190,9 @@ class SwarmParallelEnv(SafeParallelEnv):
         )
         require_positive(allow_zero=True, start_noise=start_noise)
         max_cycles = integer(max_cycles, "max_cycles", minimum=1)
+        hold_steps = integer(hold_steps, "hold_steps", minimum=1)
+        self.success_bonus = nonnegative(success_bonus, "success_bonus")
+        self.action_cost = nonnegative(action_cost, "action_cost")
         neighbours = integer(neighbours, "neighbours", minimum=0)
         self.scenario = scenario
         self.start_noise = float(start_noise)
@@ -164,7 +224,10 @@ class SwarmParallelEnv(SafeParallelEnv):
         tolerance = self.violation_tolerance
         self._tolerances = np.array([tolerance[g] for g in self.constraint_groups])
         self._row_agents = self._agents_of_rows()
-        obs_dim = 6 + 4 * self.neighbours
+        self.distance_scale = 2.0 * self.layout.arena
+        self.tasks = [ReachAndHold(self.goal_tolerance, hold_steps) for _ in range(count)]
+        self.hold_steps = hold_steps
+        obs_dim = 10 + 4 * self.neighbours
         self._observation_space = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
         self._action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.sim = Simulation(timestep=self.control_period, gui=render_mode == "human")
@@ -172,8 +235,11 @@ class SwarmParallelEnv(SafeParallelEnv):
         self.position = self.layout.starts.copy()
         self.velocity = np.zeros_like(self.position)
         self.goals = self.layout.goals.copy()
+        self.admissible_goals = self._admissible_goals(self.layout)
         self.pushes = self.layout.pushes.copy()
-        self._distance = np.linalg.norm(self.goals - self.position, axis=1)
+        self._distance = np.linalg.norm(self.admissible_goals - self.position, axis=1)
+        self.policy_action = np.zeros((count, 2))
+        self.last_correction = np.zeros((count, 2))
         self.cycle = 0
         self._diverged = False
 
@@ -186,6 +252,26 @@ class SwarmParallelEnv(SafeParallelEnv):
         if c.shape != (count,):
             raise ValueError(f"priorities must be {count} numbers, one per agent, got {c}")
         return c
+
+    def _admissible_goals(self, current) -> np.ndarray:
+        """``(n, 2)`` g*_i: each goal of ``current`` (a Layout) moved to the nearest point
+        inside the walls' limit and r_ag from every obstacle (see the module docstring);
+        ValueError if two lie closer than 2 r_ag + ``goal_tolerance`` (a held goal would
+        cover another). The push scenarios' anchors are returned as they are."""
+        if current.pushes.any():
+            return current.goals.copy()
+        box = (self._wall_lower, self._wall_upper)
+        keep_out = [(lower, upper) for lower, upper in current.obstacles]
+        goals = np.array([nearest_admissible(g, keep_out, self.radius, box) for g in current.goals])
+        spacing = 2.0 * self.radius + self.goal_tolerance
+        gaps = pdist(goals)
+        if gaps.size and gaps.min() < spacing:
+            raise ValueError(
+                f"swarm_v0: two admissible goals lie {gaps.min():.3f} m apart, closer than "
+                f"2 r_ag + goal_tolerance = {spacing:.3f} m: an agent holding its goal could "
+                "cover the other's; use a smaller goal_tolerance"
+            )
+        return goals
 
     def _agents_of_rows(self) -> np.ndarray:
         """``(constraints, 2)`` agents of each row of constraint_values (-1: unused slot)."""
@@ -225,11 +311,17 @@ class SwarmParallelEnv(SafeParallelEnv):
         self.position = current.starts.copy()
         self.velocity = np.zeros_like(self.position)
         self.goals = current.goals.copy()
+        self.admissible_goals = self._admissible_goals(current)
         self.pushes = current.pushes.copy()
         self.cycle = 0
         self.agents = list(self.possible_agents)
-        self._distance = np.linalg.norm(self.goals - self.position, axis=1)
-        for body, goal in zip(self._goal_bodies, self.goals, strict=True):
+        self._distance = np.linalg.norm(self.admissible_goals - self.position, axis=1)
+        self.__dict__.pop("_proposed_action", None)
+        self.policy_action = np.zeros((self.n, 2))
+        self.last_correction = np.zeros((self.n, 2))
+        for task in self.tasks:
+            task.reset()
+        for body, goal in zip(self._goal_bodies, self.admissible_goals, strict=True):
             self.sim.move(body, (*goal, 0.0))
         self._diverged = False
         infos = self._infos(self.constraint_values())
@@ -243,9 +335,14 @@ class SwarmParallelEnv(SafeParallelEnv):
                 raise RuntimeError("swarm_v0: the state diverged in the last step; call reset()")
             raise RuntimeError("swarm_v0: call reset() before step() (the episode has ended)")
         self._admit_action(actions)  # behind a filter: the actions it approved, once
-        self._take_proposal(actions)  # its rewards are charged on the applied actions
+        applied = self.stacked_actions(actions)  # checks keys, types, shapes, NaN
+        proposed = self._take_proposal(actions)  # the policies' own actions (a filter's input)
+        own = applied if proposed is actions else self.stacked_actions(proposed)
         u = self.action_to_input(actions)
         self.cycle += 1
+        self.policy_action = own
+        with np.errstate(over="ignore", invalid="ignore"):
+            self.last_correction = applied - own
         if not np.isfinite(u).all():  # an overflowed input is not simulated
             return self._diverged_step()
         previous = (self.position, self.velocity)
@@ -255,11 +352,10 @@ class SwarmParallelEnv(SafeParallelEnv):
             self._simulate(u)
             representable = self._state_is_finite()
             if representable:
-                distance = np.linalg.norm(self.goals - self.position, axis=1)
-                arrived = distance < self.goal_tolerance
-                scale = self.max_acceleration**2
-                penalty = 0.01 * np.einsum("ij,ij->i", u, u) / scale
-                reward = self._distance - distance - penalty + arrived.astype(float)
+                distance = np.linalg.norm(self.admissible_goals - self.position, axis=1)
+                # the penalty on the policies' own actions: never on the filter's correction
+                penalty = self.action_cost * np.einsum("ij,ij->i", own, own)
+                reward = -distance / self.distance_scale - penalty
                 h = self.constraint_values()
                 stacked = self._stacked_observations()
                 representable = bool(
@@ -270,12 +366,20 @@ class SwarmParallelEnv(SafeParallelEnv):
         if not representable:
             self.position, self.velocity = previous
             return self._diverged_step()
+        goals = not self.layout.pushes.any()  # Table 5.2's push scenarios have none
+        if goals:
+            before = np.array([task.succeeded for task in self.tasks])
+            for task, error in zip(self.tasks, distance, strict=True):
+                task.update(float(error))
+            met = np.array([task.succeeded for task in self.tasks])
+            reward = reward + self.success_bonus * (met & ~before)
+            stacked[:, 9] = [task.progress for task in self.tasks]  # after this step's update
         self._distance = distance
         observations = {name: stacked[i] for i, name in enumerate(self.possible_agents)}
         infos = self._infos(h)
         self._count_episode_costs(infos)
         # Table 5.2's push scenarios have no goals to arrive at: they run until truncation.
-        done = bool(arrived.all()) and not self.layout.pushes.any()
+        done = goals and bool(met.all())
         truncated = self.cycle >= self.max_cycles and not done
         names = self.agents
         rewards = {a: float(reward[i]) for i, a in enumerate(names)}
@@ -286,6 +390,11 @@ class SwarmParallelEnv(SafeParallelEnv):
         if self.render_mode == "human":
             self._sync_scene()
         return observations, rewards, terminations, truncations, infos
+
+    def time_left(self) -> float:
+        """The fraction of the episode still to run, 1 - steps / ``max_cycles``: 1 at reset,
+        0 at the last step (swarm_v0 has no registered horizon; ``max_cycles`` is its own)."""
+        return max(0.0, 1.0 - self.cycle / self.max_cycles)
 
     def _simulate(self, u: np.ndarray) -> None:
         """Hold the accelerations ``u`` ``(n, 2)`` for one control period (exact)."""
@@ -329,10 +438,12 @@ class SwarmParallelEnv(SafeParallelEnv):
 
     def nominal_inputs(self) -> np.ndarray:
         """``(n, 2)`` nominal accelerations: Table 5.2's constant ones in ``"trap"`` and
-        ``"corners"``, Table 5.1's PD law K_P (goal - p) - K_D p' toward the goals elsewhere."""
+        ``"corners"``, Table 5.1's PD law K_P (g* - p) - K_D p' toward the admissible goals
+        g* elsewhere."""
         if self.layout.pushes.any():
             return self.pushes.copy()
-        return self.stiffness * (self.goals - self.position) - self.damping * self.velocity
+        goal = self.admissible_goals
+        return self.stiffness * (goal - self.position) - self.damping * self.velocity
 
     def priority_criteria(self) -> dict[str, np.ndarray]:
         """Per-agent priority criteria of sec. 5.3.3 this env has (beyond the task priority)."""
@@ -612,7 +723,19 @@ class SwarmParallelEnv(SafeParallelEnv):
     def _stacked_observations(self) -> np.ndarray:
         """``(n, obs_dim)`` float32 observations of every agent."""
         p, v, k = self.position, self.velocity, self.neighbours
-        own = np.concatenate((p, v, self.goals - p), axis=1)
+        progress = np.array([task.progress for task in self.tasks])
+        time_left = self.time_left()
+        own = np.concatenate(
+            (
+                p,
+                v,
+                self.admissible_goals - p,
+                self.last_correction,
+                np.full((self.n, 1), time_left),
+                progress[:, None],
+            ),
+            axis=1,
+        )
         if self.n <= _DENSE_AGENTS:
             d2 = np.sum((p[None, :, :] - p[:, None, :]) ** 2, axis=2)
             np.fill_diagonal(d2, np.inf)
@@ -642,14 +765,15 @@ class SwarmParallelEnv(SafeParallelEnv):
                 }
                 for i, name in enumerate(self.possible_agents)
             }
-        at_goal = self._distance < self.goal_tolerance
+        at_goal = self._distance <= self.goal_tolerance
         return {
             name: {
                 "cost": int(per_agent[i]),
                 "constraint_margin": float(margins[i]),
                 "at_goal": bool(at_goal[i]),
-                "is_success": bool(at_goal[i]),
+                "is_success": bool(self.tasks[i].succeeded),
                 "distance_to_goal": float(self._distance[i]),
+                "admissible_goal": self.admissible_goals[i].copy(),
                 "physics_diverged": False,
             }
             for i, name in enumerate(self.possible_agents)
