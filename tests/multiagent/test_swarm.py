@@ -158,14 +158,13 @@ def test_render_shows_the_scene(make):
     assert frame.std() > 5  # not a blank image
 
 
-def test_is_success_is_at_goal_and_absent_without_goals(make):
+def test_every_agent_succeeds_and_success_is_absent_without_goals(make):
+    # reached and held per agent: tests/multiagent/test_swarm_task.py
     env = make(scenario="swap", max_cycles=2000)
     _, infos = env.reset(seed=0)
     assert not any(info["is_success"] for info in infos.values())
     for _ in range(2000):
         _, _, terminations, truncations, infos = env.step(pd_actions(env))
-        for info in infos.values():
-            assert info["is_success"] is info["at_goal"]
         if any(terminations.values()) or any(truncations.values()):
             break
     assert all(info["is_success"] for info in infos.values())
