@@ -220,6 +220,9 @@ PARAMETERS = {
         "max_cycles": "integer",
         "neighbours": "integer0",
         "goal_tolerance": "positive",
+        "hold_steps": "integer",
+        "success_bonus": "nonnegative",
+        "action_cost": "nonnegative",
     },
     "dual_arm_v0": {
         "priorities": "priorities",
