@@ -438,10 +438,11 @@ class PointMassPD(NominalPolicy):
 
 # ---------------------------------------------------------------------- multi-agent
 class SwarmPD(NominalPolicy):
-    """Table 5.1's PD law of one swarm agent toward its goal: u = K_P (goal - p) - K_D p'.
+    """Table 5.1's PD law of one swarm agent toward its admissible goal g*: u = K_P (g* - p)
+    - K_D p'.
 
     The same law as ``nominal_inputs()`` (the env's ``stiffness``, ``damping``, Table 5.1:
-    10 1/s^2, 7 1/s), from the agent's observation: p' = obs[2:4], goal - p = obs[4:6];
+    10 1/s^2, 7 1/s), from the agent's observation: p' = obs[2:4], g* - p = obs[4:6];
     action = u / ``max_acceleration``. It equals ``input_to_action(nominal_inputs())`` up to
     the float32 rounding of the observation.
     """
