@@ -82,8 +82,8 @@ of every step: the same keys) has ``cost`` (the violated constraints involving t
 ``episode_cost`` (the sum of the agent's ``cost`` over the steps since reset, 0 at reset: on
 the last step its episode's cost), ``constraint_margin`` (the largest h of those
 constraints), ``at_goal`` (within ``goal_tolerance`` of g*_i now), ``is_success`` (its task
-met, see above), ``distance_to_goal`` (||p_i - g*_i||) and ``admissible_goal`` (g*_i) (the
-last four not in ``"trap"`` and ``"corners"``), and
+met, see above) and ``distance_to_goal`` (||p_i - g*_i||; g*_i itself is the env's
+``admissible_goals[i]``) (the last three not in ``"trap"`` and ``"corners"``), and
 ``physics_diverged``. A state that is no longer representable (not finite, too large for
 the float32 observations, or h or a reward no longer finite: an input so large that the
 integration overflows), and an input that itself overflows (not simulated), end the episode
@@ -773,7 +773,6 @@ class SwarmParallelEnv(SafeParallelEnv):
                 "at_goal": bool(at_goal[i]),
                 "is_success": bool(self.tasks[i].succeeded),
                 "distance_to_goal": float(self._distance[i]),
-                "admissible_goal": self.admissible_goals[i].copy(),
                 "physics_diverged": False,
             }
             for i, name in enumerate(self.possible_agents)
