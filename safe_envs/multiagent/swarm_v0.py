@@ -242,6 +242,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         self.last_correction = np.zeros((count, 2))
         self.cycle = 0
         self._diverged = False
+        self._last_observations: np.ndarray | None = None  # of the last reset / step
 
     # ------------------------------------------------------------------ set-up
     @staticmethod
@@ -326,7 +327,8 @@ class SwarmParallelEnv(SafeParallelEnv):
         self._diverged = False
         infos = self._infos(self.constraint_values())
         self._start_episode_costs(infos)
-        return self._observations(), infos
+        self._last_observations = self._stacked_observations()
+        return self._split(self._last_observations), infos
 
     def step(self, actions: dict):
         self._check_open()
@@ -375,7 +377,8 @@ class SwarmParallelEnv(SafeParallelEnv):
             reward = reward + self.success_bonus * (met & ~before)
             stacked[:, 9] = [task.progress for task in self.tasks]  # after this step's update
         self._distance = distance
-        observations = {name: stacked[i] for i, name in enumerate(self.possible_agents)}
+        self._last_observations = stacked
+        observations = self._split(stacked)
         infos = self._infos(h)
         self._count_episode_costs(infos)
         # Table 5.2's push scenarios have no goals to arrive at: they run until truncation.
@@ -416,7 +419,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         names = self.agents
         self.agents = []
         return (
-            self._observations(),
+            self._split(self._last_observations),  # the last finite state's, as returned
             dict.fromkeys(names, 0.0),
             dict.fromkeys(names, True),
             dict.fromkeys(names, False),
@@ -717,8 +720,11 @@ class SwarmParallelEnv(SafeParallelEnv):
 
     # ------------------------------------------------------------------ helpers
     def _observations(self) -> dict[str, np.ndarray]:
-        obs = self._stacked_observations()
-        return {name: obs[i] for i, name in enumerate(self.possible_agents)}
+        return self._split(self._stacked_observations())
+
+    def _split(self, stacked: np.ndarray) -> dict[str, np.ndarray]:
+        """Agent name -> its row of ``stacked`` (copies: a policy may change them)."""
+        return {name: stacked[i].copy() for i, name in enumerate(self.possible_agents)}
 
     def _stacked_observations(self) -> np.ndarray:
         """``(n, obs_dim)`` float32 observations of every agent."""
