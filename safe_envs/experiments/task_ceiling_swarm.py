@@ -21,7 +21,7 @@ tolerance for pairs, 1 mm) and its target 0; ``other violations`` (walls, obstac
 changed).
 
 Usage: ``python -m safe_envs.experiments.task_ceiling_swarm [--episodes 20] [--first-seed
-1000] [--n 10] [--scenario random] [--out DIR]`` (about 20 s on one core at the defaults).
+1000] [--n 10] [--scenario random] [--out DIR]`` (about 30 s on one core at the defaults).
 Exit status 0 when the judged row meets both targets, 1 otherwise.
 """
 
