@@ -32,8 +32,8 @@ import numpy as np
 
 from .envs import check_env_id, check_filter, env_name, is_multiagent
 from .hyperparams import check_algorithm, load_hyperparams
-from .sweep import confidence_interval, ray_map
-from .tables import format_value, markdown_table
+from .sweep import confidence_interval, mean_ci_text, ray_map
+from .tables import markdown_table
 
 #: the grid of the published table (docs/baselines.md)
 ENVS = (
@@ -99,8 +99,9 @@ class BaselineSpec:
 
 
 def learner_name(env_id: str, algo: str, her: bool = True) -> str:
-    """The table's name of the learner: ``sac+her`` where SAC learns from relabeled goals."""
-    return f"{algo}+her" if algo == "sac" and uses_her(env_id, algo, her) else algo
+    """The table's name of the learner: ``sac+her`` (``td3+her``) where it learns from
+    relabeled goals."""
+    return f"{algo}+her" if uses_her(env_id, algo, her) else algo
 
 
 def uses_her(env_id: str, algo: str, her: bool = True) -> bool:
@@ -203,7 +204,7 @@ def aggregate(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             mean, half = confidence_interval(values)
             row[key] = mean if values else None
             row[f"{key}_ci95"] = half if values else None
-            row[f"{key}_text"] = _mean_ci(mean, half) if values else "-"
+            row[f"{key}_text"] = mean_ci_text(mean, half) if values else "-"
         row["meets_target"] = (
             bool(done)
             and not row["failed"]
@@ -215,12 +216,6 @@ def aggregate(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         )
         rows.append(row)
     return rows
-
-
-def _mean_ci(mean: float, half: float) -> str:
-    if math.isnan(half):
-        return format_value(mean)
-    return f"{format_value(mean)} ± {format_value(half)}"
 
 
 #: the table's columns: (row key, title)

@@ -152,12 +152,12 @@ def aggregate(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             mean, half = confidence_interval(values)
             row[key] = mean if values else None
             row[f"{key}_ci95"] = half if values else None
-            row[f"{key}_text"] = _mean_ci(mean, half) if values else "-"
+            row[f"{key}_text"] = mean_ci_text(mean, half) if values else "-"
         rows.append(row)
     return rows
 
 
-def _mean_ci(mean: float, half: float) -> str:
+def mean_ci_text(mean: float, half: float) -> str:
     from .tables import format_value
 
     if math.isnan(half):
