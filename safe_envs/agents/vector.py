@@ -308,24 +308,22 @@ class ProcessVecEnv(DerivedSeeds, VecEnv):
         self._shutdown()
 
     def _shutdown(self) -> None:
-        """Drain what the workers still owe (a step interrupted by Ctrl-C), ask each to close
-        its envs, and wait; a worker that does not exit in CLOSE_TIMEOUT is terminated."""
+        """Ask each worker to close its envs, and wait; a worker that does not exit in
+        CLOSE_TIMEOUT is terminated. A pipe whose reply was still owed (a step interrupted by
+        Ctrl-C) is not read again: the interrupt may have cut a message in half, and a read
+        after that takes the rest for a length header and blocks."""
         self.closed = True
         deadline = time.monotonic() + CLOSE_TIMEOUT
-        for w in sorted(self._pending):
-            remote = self.remotes[w]
-            try:
-                if remote.poll(max(0.0, deadline - time.monotonic())):
-                    remote.recv()
-            except Exception:  # a reply cut by Ctrl-C: the worker goes anyway
-                pass
+        cut = set(self._pending)
         self._pending.clear()
         for remote in self.remotes:
             try:
                 remote.send(("close", None))
             except (BrokenPipeError, OSError):
                 pass
-        for remote in self.remotes:
+        for w, remote in enumerate(self.remotes):
+            if w in cut:
+                continue
             try:
                 if remote.poll(max(0.0, deadline - time.monotonic())):
                     remote.recv()
