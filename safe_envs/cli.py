@@ -143,7 +143,8 @@ def _add_policy_source(p: argparse.ArgumentParser) -> None:
         "policy",
         metavar="RUN_OR_POLICY",
         help="a run directory (from `safe-envs train`), an SB3 model .zip (with --env and "
-        "--algo), or nominal / random / zero (with --env)",
+        "--algo), nominal / random / zero (with --env), or pretrained:<env> (the packaged "
+        "policy trained with --filter)",
     )
     p.add_argument("--env", type=_env_id, default=None, help="the env (default: the run's)")
     p.add_argument("--algo", choices=ALGORITHMS, default=None, help="algorithm of a model .zip")
@@ -301,6 +302,20 @@ def build_parser() -> Parser:
     p.add_argument("--ray", action="store_true", help="run the tasks on a local Ray instance")
     p.add_argument("--address", default=None, help="Ray cluster to join (implies --ray)")
     p.add_argument("--num-cpus", type=_positive, default=None, help="CPUs of the local Ray")
+    p.add_argument(
+        "--fresh",
+        action="store_true",
+        help="train every task again (default: reuse the results OUT already holds at the "
+        "same budget and hyperparameters)",
+    )
+    p.add_argument(
+        "--export-pretrained",
+        type=_output_dir,
+        default=None,
+        metavar="DIR",
+        help="copy the best policy per env and filter to DIR/<env>/<filter>/ (the package's "
+        "own: safe_envs/agents/pretrained)",
+    )
     return parser
 
 
@@ -374,7 +389,7 @@ def _raise_interrupt(signum, frame):
 def _source(args):
     from .agents.policies import load_policy
 
-    return load_policy(args.policy, env_id=args.env, algo=args.algo)
+    return load_policy(args.policy, env_id=args.env, algo=args.algo, filter_name=args.filter)
 
 
 def _evaluate(args) -> int:
@@ -522,9 +537,17 @@ def _baselines(args) -> int:
         episodes=args.episodes,
         her=not args.no_her,
     )
-    baselines.run_baselines(
-        spec, args.out, ray=args.ray, address=args.address, num_cpus=args.num_cpus
+    data = baselines.run_baselines(
+        spec,
+        args.out,
+        ray=args.ray,
+        address=args.address,
+        num_cpus=args.num_cpus,
+        fresh=args.fresh,
     )
+    if args.export_pretrained is not None:
+        for path in baselines.export_best(data, args.out, args.export_pretrained):
+            print(f"pretrained: {path}")
     return 0
 
 

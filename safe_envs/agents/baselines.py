@@ -17,6 +17,7 @@ SAC runs with hindsight experience replay (``sac+her``) on envs with the goal in
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import json
 import math
@@ -49,6 +50,9 @@ FILTERS = ("none", "invariance", "cbf")
 #: issue 20's bar per env: success in evaluation (swarm_v0: the fraction of agents at their
 #: goals), and 0 violations while learning behind a filter
 SUCCESS_TARGET = 0.9
+
+#: issue 20's wall-clock bar per env [min] (SafeReach-v0: >= 90 % within 20 min)
+WALL_LIMIT_MINUTES = {"SafeReach-v0": 20.0}
 
 #: points of a learning curve (training timesteps at which it is read)
 CURVE_POINTS = 25
@@ -118,16 +122,12 @@ def run_task(spec: BaselineSpec, task: dict[str, Any], out: str) -> dict[str, An
     from .training import TrainConfig, train
 
     env_id, algo = task["env_id"], task["algo"]
-    overrides = dict(spec.overrides)
-    if uses_her(env_id, algo, spec.her):
-        overrides["her"] = True
-    hyperparams = load_hyperparams(algo, env_id, None, overrides)
-    timesteps = spec.timesteps or int(hyperparams["total_timesteps"])
+    hyperparams, timesteps = task_hyperparams(spec, task)
     config = TrainConfig(
         env_id, algo, task["filter"], timesteps, task["seed"], hyperparams=hyperparams
     )
     learner = learner_name(env_id, algo, spec.her)
-    run_dir = Path(out) / "runs" / env_name(env_id) / f"{learner}-{task['filter']}-s{task['seed']}"
+    run_dir = task_run_dir(out, task, learner)
     started = time.perf_counter()
     trained = train(config, run_dir, overwrite=True)
     wall = time.perf_counter() - started
@@ -138,6 +138,7 @@ def run_task(spec: BaselineSpec, task: dict[str, Any], out: str) -> dict[str, An
     return {
         **task,
         "learner": learner,
+        "budget": task_budget(spec, task),
         "timesteps": trained.timesteps,
         "wall_time": wall,
         "steps_per_second": trained.timesteps / wall if wall > 0 else math.nan,
@@ -147,6 +148,58 @@ def run_task(spec: BaselineSpec, task: dict[str, Any], out: str) -> dict[str, An
         "evaluation_violations": int(summary["violations"]),
         "curve": learning_curve(episodes, trained.timesteps),
     }
+
+
+def task_run_dir(out: str | Path, task: dict[str, Any], learner: str) -> Path:
+    return (
+        Path(out)
+        / "runs"
+        / env_name(task["env_id"])
+        / (f"{learner}-{task['filter']}-s{task['seed']}")
+    )
+
+
+def task_hyperparams(spec: BaselineSpec, task: dict[str, Any]) -> tuple[dict[str, Any], int]:
+    """The hyperparameters a task trains with (the TOMLs', HER where it applies, the spec's
+    overrides) and its training budget."""
+    env_id, algo = task["env_id"], task["algo"]
+    overrides = dict(spec.overrides)
+    if uses_her(env_id, algo, spec.her):
+        overrides["her"] = True
+    hyperparams = load_hyperparams(algo, env_id, None, overrides)
+    return hyperparams, spec.timesteps or int(hyperparams["total_timesteps"])
+
+
+def task_budget(spec: BaselineSpec, task: dict[str, Any]) -> dict[str, Any]:
+    """What fixes a task's result besides its grid point: the hyperparameters it trains
+    with (budget included) and the evaluation episodes. A result is reused by a later run
+    into the same directory only if its budget is this one."""
+    hyperparams, timesteps = task_hyperparams(spec, task)
+    digest = hashlib.sha256(
+        json.dumps(hyperparams, sort_keys=True, default=str).encode()
+    ).hexdigest()[:16]
+    return {"timesteps": timesteps, "episodes": spec.episodes, "hyperparams": digest}
+
+
+def reusable(previous: Sequence[dict[str, Any]], spec: BaselineSpec) -> dict[tuple, dict]:
+    """The finished results of an earlier run into the same directory that this ``spec``
+    would compute again unchanged (same grid point, same :func:`task_budget`)."""
+    found = {}
+    for r in previous:
+        if "error" in r or "budget" not in r:
+            continue
+        task = {k: r[k] for k in ("env_id", "algo", "filter", "seed")}
+        try:
+            same = r["budget"] == task_budget(spec, task)
+        except ValueError:
+            continue
+        if same:
+            found[_key(task)] = r
+    return found
+
+
+def _key(task: dict[str, Any]) -> tuple:
+    return (task["env_id"], task["algo"], task["filter"], int(task["seed"]))
 
 
 def learning_curve(episodes: dict[str, np.ndarray], timesteps: int) -> dict[str, list]:
@@ -183,7 +236,8 @@ def aggregate(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """One row per (env, learner, filter), in the order of the results: seeds, failed
     tasks, mean and 95 % Student-t half-width of every metric, and the verdict against the
     targets (success >= :data:`SUCCESS_TARGET` on every seed; behind a filter also 0
-    violations while learning on every seed)."""
+    violations while learning and, where :data:`WALL_LIMIT_MINUTES` names the env, a
+    training within that wall time, on every seed)."""
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in results:
         groups[(r["env_id"], r.get("learner", r["algo"]), r["filter"])].append(r)
@@ -205,12 +259,14 @@ def aggregate(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             row[key] = mean if values else None
             row[f"{key}_ci95"] = half if values else None
             row[f"{key}_text"] = mean_ci_text(mean, half) if values else "-"
+        limit = WALL_LIMIT_MINUTES.get(row["env"])
         row["meets_target"] = (
             bool(done)
             and not row["failed"]
             and all(
                 (t["success_rate"] or 0) >= SUCCESS_TARGET
                 and (filter_name == "none" or t["training_violations"] == 0)
+                and (limit is None or filter_name == "none" or t["wall_time"] <= 60 * limit)
                 for t in done
             )
         )
@@ -225,7 +281,11 @@ COLUMNS = (
     ("filter", "filter"),
     ("seeds", "seeds"),
     *((f"{key}_text", title) for key, title in METRICS),
-    ("verdict", f"target: success >= {SUCCESS_TARGET}, filtered 0 violations while learning"),
+    (
+        "verdict",
+        f"target: success >= {SUCCESS_TARGET}, filtered 0 violations while learning"
+        + "".join(f", {env} <= {m:g} min" for env, m in WALL_LIMIT_MINUTES.items()),
+    ),
 )
 
 
@@ -297,25 +357,41 @@ def run_baselines(
     address: str | None = None,
     num_cpus: int | None = None,
     log: Callable[[str], None] = print,
+    fresh: bool = False,
 ) -> dict[str, Any]:
-    """Run every task of ``spec`` (here, or on Ray), write and return the results."""
+    """Run every task of ``spec`` (here, or on Ray), write and return the results.
+
+    A task whose result ``out_dir/baselines.json`` already holds at the same budget
+    (:func:`reusable`) is not trained again unless ``fresh``, so a grid stopped midway (or
+    grown by more envs or seeds) goes on where it was; results there of tasks outside
+    ``spec`` are kept in the file and the table.
+    """
     tasks = spec.tasks()
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
+    previous = [] if fresh else _previous_results(out)
+    done = reusable(previous, spec)
+    wanted = {_key(t) for t in tasks}
+    others = [r for r in previous if "error" not in r and _key(r) not in wanted]
+    todo = [t for t in tasks if _key(t) not in done]
+    if len(todo) < len(tasks):
+        log(f"baselines: {len(tasks) - len(todo)} of {len(tasks)} tasks already done in {out}")
+    kept = [*others, *(done[_key(t)] for t in tasks if _key(t) in done)]
     if ray or address is not None:
-        results = ray_map(run_task, spec, tasks, str(out), address, num_cpus, log)
+        results = [*kept, *ray_map(run_task, spec, todo, str(out), address, num_cpus, log)]
     else:
-        results = []
-        for k, task in enumerate(tasks, 1):
-            log(f"baselines: task {k}/{len(tasks)}: {task}")
+        results = list(kept)
+        for k, task in enumerate(todo, 1):
+            log(f"baselines: task {k}/{len(todo)}: {task}")
             try:
                 results.append(run_task(spec, task, str(out)))
             except (ValueError, RuntimeError) as error:  # one bad grid point loses itself
                 results.append({**task, "error": f"{type(error).__name__}: {error}"})
                 log(f"  failed: {results[-1]['error']}")
             _write(out, spec, results, figures={})  # what has finished survives a stop
+    results = sorted(results, key=_order)
     figures = {}
-    for env_id in dict.fromkeys(t["env_id"] for t in tasks):
+    for env_id in dict.fromkeys(r["env_id"] for r in results):
         if any(r["env_id"] == env_id and "error" not in r for r in results):
             path = plot_curves(results, env_id, out / f"curves-{env_name(env_id)}.png")
             figures[env_name(env_id)] = path.name
@@ -323,6 +399,56 @@ def run_baselines(
     log(render_table(data["aggregate"]))
     log(f"written: {out / 'baselines.md'}, {out / 'baselines.json'}")
     return data
+
+
+def _previous_results(out: Path) -> list[dict[str, Any]]:
+    path = out / "baselines.json"
+    if not path.is_file():
+        return []
+    return list(json.loads(path.read_text()).get("results", []))
+
+
+def _order(result: dict[str, Any]) -> tuple:
+    """The grid's order: env, algorithm, filter as the module's tuples list them, seed."""
+
+    def rank(values: tuple, value: str) -> int:
+        return values.index(value) if value in values else len(values)
+
+    return (
+        rank(ENVS, result["env_id"]),
+        result["env_id"],
+        rank(ALGOS, result["algo"]),
+        result["algo"],
+        rank(FILTERS, result["filter"]),
+        int(result["seed"]),
+    )
+
+
+def best_runs(results: Sequence[dict[str, Any]]) -> dict[tuple[str, str], dict[str, Any]]:
+    """Per (env, filter) the finished result to ship as the pretrained policy: the highest
+    evaluation success, then the fewest violations while learning, then the highest return."""
+    best: dict[tuple[str, str], tuple] = {}
+    for r in results:
+        if "error" in r:
+            continue
+        rank = (r["success_rate"] or 0.0, -r["training_violations"], r["return_mean"] or -math.inf)
+        key = (r["env_id"], r["filter"])
+        if key not in best or rank > best[key][0]:
+            best[key] = (rank, r)
+    return {key: r for key, (_, r) in best.items()}
+
+
+def export_best(data: dict[str, Any], out_dir: str | Path, dest_root: str | Path) -> list[Path]:
+    """Copy the :func:`best_runs` policies of a baseline run in ``out_dir`` to
+    ``dest_root`` (the package's ``pretrained`` folder) with what the table measured."""
+    from .pretrained import export_pretrained
+
+    written = []
+    for r in best_runs(data["results"]).values():
+        record = {k: v for k, v in r.items() if k != "curve"}
+        run = task_run_dir(out_dir, r, r["learner"])
+        written.append(export_pretrained(run, dest_root, record))
+    return written
 
 
 def _write(out: Path, spec: BaselineSpec, results, figures) -> dict[str, Any]:

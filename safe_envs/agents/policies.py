@@ -18,6 +18,7 @@ import numpy as np
 
 from .envs import check_env_id
 from .hyperparams import ALGORITHMS, algorithm_spec, check_algorithm
+from .pretrained import PREFIX, is_pretrained, pretrained_dir
 from .training import CONFIG, MODEL, NORMALIZATION, TrainConfig, algorithm_class, load_config
 
 POLICY_NAMES = ("nominal", "random", "zero")
@@ -201,10 +202,23 @@ class PolicySource:
         return ZeroPolicy(space)
 
 
-def load_policy(spec: str | Path, env_id: str | None = None, algo: str | None = None):
-    """A :class:`PolicySource` for ``spec`` (run directory, SB3 ``.zip``, or a name of
-    ``POLICY_NAMES``); ValueError with the valid forms otherwise."""
+def load_policy(
+    spec: str | Path,
+    env_id: str | None = None,
+    algo: str | None = None,
+    filter_name: str | None = None,
+):
+    """A :class:`PolicySource` for ``spec`` (run directory, SB3 ``.zip``, a name of
+    ``POLICY_NAMES``, or ``pretrained:<env>``: the packaged policy of that env trained with
+    ``filter_name``, :mod:`safe_envs.agents.pretrained`); ValueError with the valid forms
+    otherwise."""
     text = str(spec)
+    if is_pretrained(text):
+        run = pretrained_dir(text, filter_name)
+        source = load_policy(run, env_id=env_id)
+        # The package's directory is not the user's to write in (evaluation.json).
+        source.run_dir = None
+        return source
     if text in POLICY_NAMES:
         if env_id is None:
             raise ValueError(f"policy {text!r} needs an env (--env ENV)")
@@ -227,8 +241,8 @@ def load_policy(spec: str | Path, env_id: str | None = None, algo: str | None = 
         return PolicySource(check_algorithm(algo), check_env_id(env_id), model=model)
     raise ValueError(
         f"{text!r} is neither a run directory (with {CONFIG}), an SB3 model .zip "
-        f"(with --algo from {', '.join(ALGORITHMS)}), nor a policy name "
-        f"({', '.join(POLICY_NAMES)})"
+        f"(with --algo from {', '.join(ALGORITHMS)}), a policy name "
+        f"({', '.join(POLICY_NAMES)}), nor {PREFIX}<env>"
     )
 
 

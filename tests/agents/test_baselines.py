@@ -110,3 +110,94 @@ def test_a_tiny_run_writes_the_table_the_json_and_the_curves(tmp_path):
     stored = json.loads((tmp_path / "baselines.json").read_text())
     assert render_table(stored["aggregate"]) in (tmp_path / "baselines.md").read_text()
     assert (tmp_path / "curves-SafeCartPole-v0.png").stat().st_size > 10_000
+
+
+def _tiny_spec(**changes):
+    spec = dict(
+        envs=("safe_envs/SafeCartPole-v0",),
+        algos=("ppo",),
+        filters=("invariance",),
+        seeds=(0,),
+        timesteps=200,
+        episodes=1,
+        overrides={"n_steps": 50, "batch_size": 50, "n_envs": 2},
+    )
+    return BaselineSpec(**{**spec, **changes})
+
+
+def test_a_second_run_reuses_what_is_done_and_trains_what_changed(tmp_path, monkeypatch):
+    first = baselines.run_baselines(_tiny_spec(), tmp_path, log=lambda line: None)
+    trained = []
+    real = baselines.run_task
+
+    def counting(spec, task, out):
+        trained.append((task["seed"], spec.timesteps))
+        return real(spec, task, out)
+
+    monkeypatch.setattr(baselines, "run_task", counting)
+    lines = []
+    again = baselines.run_baselines(_tiny_spec(), tmp_path, log=lines.append)
+    assert trained == [] and "1 of 1 tasks already done" in lines[0]
+    assert again["results"] == json.loads(json.dumps(first["results"]))
+    # A second seed is trained; the first is kept.
+    grown = baselines.run_baselines(_tiny_spec(seeds=(0, 1)), tmp_path, log=lambda line: None)
+    assert trained == [(1, 200)] and [r["seed"] for r in grown["results"]] == [0, 1]
+    # Another budget is another result: trained again.
+    baselines.run_baselines(_tiny_spec(timesteps=250), tmp_path, log=lambda line: None)
+    assert trained[1:] == [(0, 250)]
+    # fresh: every task again.
+    baselines.run_baselines(_tiny_spec(), tmp_path, log=lambda line: None, fresh=True)
+    assert trained[2:] == [(0, 200)]
+
+
+def test_the_best_run_per_env_and_filter_is_the_pretrained_one():
+    results = [
+        _result(0, 0.8, 0),
+        _result(1, 0.95, 4),
+        _result(2, 0.95, 0),
+        _result(3, 1.0, 0, "none"),
+        {**_result(4, 1.0, 0), "error": "ValueError: x"},
+    ]
+    best = baselines.best_runs(results)
+    assert best[("safe_envs/SafeReach-v0", "invariance")]["seed"] == 2
+    assert best[("safe_envs/SafeReach-v0", "none")]["seed"] == 3
+
+
+def test_safereach_is_judged_on_its_wall_time_too():
+    (fast,) = aggregate([_result(0, 1.0, 0, wall_time=19 * 60.0)])
+    (slow,) = aggregate([_result(0, 1.0, 0, wall_time=21 * 60.0)])
+    assert fast["meets_target"] and not slow["meets_target"]
+    assert "SafeReach-v0 <= 20 min" in render_table([slow])
+
+
+def test_an_exported_policy_loads_as_pretrained(tmp_path, monkeypatch, capsys):
+    from safe_envs.agents import pretrained
+    from safe_envs.agents.policies import load_policy
+    from safe_envs.cli import main
+
+    data = baselines.run_baselines(_tiny_spec(), tmp_path / "out", log=lambda line: None)
+    (path,) = baselines.export_best(data, tmp_path / "out", tmp_path / "pretrained")
+    assert path == tmp_path / "pretrained" / "SafeCartPole-v0" / "invariance"
+    assert sorted(p.name for p in path.iterdir()) == [
+        "config.json",
+        "model.zip",
+        "provenance.json",
+    ]
+    assert pretrained.provenance(path)["success_rate"] == data["results"][0]["success_rate"]
+    monkeypatch.setattr(pretrained, "ROOT", tmp_path / "pretrained")
+    source = load_policy("pretrained:SafeCartPole-v0", filter_name="invariance")
+    assert source.trained_filter == "invariance" and source.run_dir is None
+    assert load_policy("pretrained:SafeCartPole-v0").trained_filter == "invariance"
+    with pytest.raises(
+        ValueError,
+        match=r"no pretrained policy for SafeCartPole-v0 trained "
+        r"with filter cbf; pretrained policies: pretrained:SafeCartPole-v0 "
+        r"\(invariance\)",
+    ):
+        load_policy("pretrained:SafeCartPole-v0", filter_name="cbf")
+    with pytest.raises(ValueError, match="no pretrained policy for SafePointMass-v0"):
+        load_policy("pretrained:SafePointMass-v0")
+    monkeypatch.chdir(tmp_path)
+    argv = ["evaluate", "pretrained:SafeCartPole-v0", "--filter", "invariance", "--episodes", "1"]
+    assert main(argv) == 0
+    assert (tmp_path / "evaluation.json").is_file(), "written here, not into the package"

@@ -1,0 +1,100 @@
+"""Pretrained policies shipped in the package (issue 20): per env and filter the best policy
+of the baseline table (:mod:`safe_envs.agents.baselines`), so that
+``safe-envs evaluate pretrained:SafeReach-v0 --filter invariance`` and ``safe-envs render``
+work offline, without training first.
+
+Each one is a trimmed run directory, ``pretrained/<EnvName>/<filter>/``: the run's
+``config.json``, ``model.zip`` and (if it normalized observations) ``normalization.npz``,
+plus ``provenance.json`` saying where it came from and what it measured (algorithm, seed,
+budget, evaluation success). :func:`export_pretrained` writes them from a baseline run;
+:func:`pretrained_dir` finds one.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+from .envs import check_env_id, check_filter, env_name
+from .training import CONFIG, MODEL, NORMALIZATION
+
+#: the spec prefix: ``pretrained:<env>``
+PREFIX = "pretrained:"
+#: where the packaged policies live
+ROOT = Path(__file__).with_name("pretrained")
+PROVENANCE = "provenance.json"
+#: the filter a spec without one picks, in this order of preference
+PREFERENCE = ("invariance", "cbf", "none")
+
+
+def is_pretrained(spec: str | Path) -> bool:
+    return str(spec).startswith(PREFIX)
+
+
+def available(root: Path | None = None) -> dict[str, tuple[str, ...]]:
+    """Env name -> the filters a pretrained policy exists for (in ``root``, default
+    :data:`ROOT`)."""
+    root = ROOT if root is None else Path(root)
+    if not root.is_dir():
+        return {}
+    found = {}
+    for env_dir in sorted(p for p in root.iterdir() if p.is_dir()):
+        filters = tuple(f for f in PREFERENCE if (env_dir / f / MODEL).is_file())
+        if filters:
+            found[env_dir.name] = filters
+    return found
+
+
+def _listing(root: Path | None) -> str:
+    found = available(root)
+    if not found:
+        return "no pretrained policies are installed"
+    return "pretrained policies: " + "; ".join(
+        f"{PREFIX}{name} ({', '.join(filters)})" for name, filters in found.items()
+    )
+
+
+def pretrained_dir(spec: str, filter_name: str | None = None, root: Path | None = None) -> Path:
+    """The packaged run directory of ``pretrained:<env>`` trained with ``filter_name``
+    (None: the first of invariance, cbf, none that exists). ValueError naming what exists
+    when there is none."""
+    if not is_pretrained(spec):
+        raise ValueError(f"{spec!r} does not start with {PREFIX!r}")
+    name = env_name(check_env_id(str(spec)[len(PREFIX) :]))
+    if filter_name is not None:
+        check_filter(filter_name)
+    filters = available(root).get(name, ())
+    if filter_name is None and filters:
+        filter_name = filters[0]
+    if filter_name not in filters:
+        wanted = f" trained with filter {filter_name}" if filter_name else ""
+        raise ValueError(f"no pretrained policy for {name}{wanted}; {_listing(root)}")
+    return (ROOT if root is None else Path(root)) / name / filter_name
+
+
+def provenance(run_dir: Path) -> dict[str, Any]:
+    path = Path(run_dir) / PROVENANCE
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def export_pretrained(run_dir: str | Path, dest_root: str | Path, record: dict[str, Any]) -> Path:
+    """Copy the policy of the run in ``run_dir`` to ``dest_root/<EnvName>/<filter>/`` with
+    ``record`` (what the baseline table measured for it) as its provenance; the run's
+    episodes, TensorBoard logs and checkpoints stay behind. Returns the new directory."""
+    run = Path(run_dir)
+    config = json.loads((run / CONFIG).read_text())
+    env_id, filter_name = config["config"]["env_id"], config["config"]["filter"]
+    dest = Path(dest_root) / env_name(env_id) / filter_name
+    if dest.exists():
+        shutil.rmtree(dest)
+    dest.mkdir(parents=True)
+    for name in (CONFIG, MODEL, NORMALIZATION):
+        if (run / name).is_file():
+            shutil.copy2(run / name, dest / name)
+    (dest / PROVENANCE).write_text(json.dumps(record, indent=2, default=str) + "\n")
+    return dest
+
+
+__all__ = ["PREFIX", "available", "export_pretrained", "is_pretrained", "pretrained_dir"]
