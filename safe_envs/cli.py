@@ -289,16 +289,31 @@ def build_parser() -> Parser:
     p.add_argument(
         "--filters", nargs="+", choices=FILTERS, default=None, help="default: none invariance cbf"
     )
-    p.add_argument("--seeds", type=_seed, nargs="+", default=[0, 1, 2])
+    p.add_argument("--seeds", type=_seed, nargs="+", default=None, help="default: 0 1 2")
     p.add_argument(
         "--timesteps",
         type=_positive,
         default=None,
         help="per run (default: each env's budget from the TOMLs)",
     )
-    p.add_argument("--episodes", type=_positive, default=20)
+    p.add_argument("--episodes", type=_positive, default=None, help="default: 20")
+    p.add_argument(
+        "--quickstart",
+        action="store_true",
+        help="the README's quickstart: PPO on SafeReach-v0 without a filter and with "
+        "invariance control, seed 0, 250k steps each (--timesteps, --episodes, --seeds change "
+        "it); default --out reports/quickstart",
+    )
+    p.add_argument(
+        "--readme",
+        type=Path,
+        default=None,
+        metavar="README",
+        help="with --quickstart: write its table into README (between the quickstart "
+        "markers) and its results to docs/quickstart.json beside it",
+    )
     p.add_argument("--no-her", action="store_true", help="plain SAC on every env")
-    p.add_argument("--out", type=_output_dir, default=Path("baselines"))
+    p.add_argument("--out", type=_output_dir, default=None, help="default: baselines")
     p.add_argument("--ray", action="store_true", help="run the tasks on a local Ray instance")
     p.add_argument("--address", default=None, help="Ray cluster to join (implies --ray)")
     p.add_argument("--num-cpus", type=_positive, default=None, help="CPUs of the local Ray")
@@ -526,27 +541,53 @@ def _sweep(args) -> int:
 
 
 def _baselines(args) -> int:
-    from .agents import baselines
+    from dataclasses import replace
 
-    spec = baselines.BaselineSpec(
-        envs=tuple(args.envs or baselines.ENVS),
-        algos=tuple(args.algo or baselines.ALGOS),
-        filters=tuple(args.filters or baselines.FILTERS),
-        seeds=tuple(args.seeds),
-        timesteps=args.timesteps,
-        episodes=args.episodes,
-        her=not args.no_her,
-    )
+    from .agents import baselines, quickstart
+
+    if args.quickstart:
+        chosen = [name for name in ("envs", "algo", "filters") if getattr(args, name)]
+        if chosen:
+            raise ValueError(
+                f"--quickstart fixes its grid; drop --{', --'.join(chosen)} (or --quickstart)"
+            )
+        spec = quickstart.QUICKSTART
+        out = args.out or Path("reports/quickstart")
+    else:
+        if args.readme is not None:
+            raise ValueError("--readme writes the quickstart's table: it needs --quickstart")
+        spec = baselines.BaselineSpec(
+            envs=tuple(args.envs or baselines.ENVS),
+            algos=tuple(args.algo or baselines.ALGOS),
+            filters=tuple(args.filters or baselines.FILTERS),
+            her=not args.no_her,
+        )
+        out = args.out or Path("baselines")
+    changes = {
+        name: value
+        for name, value in (
+            ("seeds", tuple(args.seeds) if args.seeds else None),
+            ("timesteps", args.timesteps),
+            ("episodes", args.episodes),
+        )
+        if value is not None
+    }
+    if args.readme is not None and changes:
+        raise ValueError(
+            "--readme records the quickstart at its own settings; drop "
+            + ", ".join(f"--{name}" for name in changes)
+        )
+    spec = replace(spec, **changes)
     data = baselines.run_baselines(
-        spec,
-        args.out,
-        ray=args.ray,
-        address=args.address,
-        num_cpus=args.num_cpus,
-        fresh=args.fresh,
+        spec, out, ray=args.ray, address=args.address, num_cpus=args.num_cpus, fresh=args.fresh
     )
+    if args.quickstart:
+        print(quickstart.render_quickstart(data["results"]))
+        if args.readme is not None:
+            record = quickstart.write_record(args.readme, data, out)
+            print(f"written: {args.readme}, {record}")
     if args.export_pretrained is not None:
-        for path in baselines.export_best(data, args.out, args.export_pretrained):
+        for path in baselines.export_best(data, out, args.export_pretrained):
             print(f"pretrained: {path}")
     return 0
 

@@ -1,0 +1,112 @@
+"""The README's quickstart (issue 20): one command, ``safe-envs baselines --quickstart``,
+that learns SafeReach-v0 with PPO twice -- without a filter and with invariance control in
+the loop -- on the baseline table's code (:mod:`safe_envs.agents.baselines`), and prints the
+table the README shows.
+
+``safe-envs baselines --quickstart --readme README.md`` also writes that table into the
+README between the :data:`BEGIN` and :data:`END` markers, and ``docs/quickstart.json`` keeps
+the results it came from. Tests hold the README to the code: the table must be what
+:func:`render_quickstart` makes of the stored results, a run at a small budget must print
+the stored small table, and (``-m slow``) a run at the README's budget must print the
+README's numbers.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any
+
+from .baselines import BaselineSpec
+from .tables import markdown_table
+
+#: what the README's command runs
+QUICKSTART = BaselineSpec(
+    envs=("safe_envs/SafeReach-v0",),
+    algos=("ppo",),
+    filters=("none", "invariance"),
+    seeds=(0,),
+    timesteps=250_000,
+    episodes=20,
+)
+COMMAND = "safe-envs baselines --quickstart"
+#: the budget of the default suite's check that the code still prints the stored small table
+SMALL = replace(QUICKSTART, timesteps=2_000, episodes=2)
+
+BEGIN = "<!-- quickstart table: written by `safe-envs baselines --quickstart --readme` -->"
+END = "<!-- end of quickstart table -->"
+
+#: the README table's columns; the wall-clock ones vary from run to run and machine to
+#: machine, the others are fixed by the seed (:data:`SEEDED`)
+COLUMNS = (
+    ("learner", "learner"),
+    ("filter", "filter"),
+    ("timesteps", "timesteps"),
+    ("training_violations", "violations while learning"),
+    ("success_rate", "success (20 episodes)"),
+    ("return_mean", "return"),
+    ("evaluation_violations", "violations in evaluation"),
+    ("wall_minutes", "wall [min]"),
+    ("steps_per_second", "steps/s"),
+)
+SEEDED = tuple(key for key, _ in COLUMNS if key not in ("wall_minutes", "steps_per_second"))
+
+
+def rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [{**r, "wall_minutes": r["wall_time"] / 60} for r in results if "error" not in r]
+
+
+def render_quickstart(results: list[dict[str, Any]], columns=COLUMNS) -> str:
+    """The README's table of the quickstart's results (one row per training run)."""
+    return markdown_table(rows(results), list(columns))
+
+
+def seeded_table(results: list[dict[str, Any]]) -> str:
+    """The columns a seed fixes (no wall clock): what the drift tests compare."""
+    return render_quickstart(results, [c for c in COLUMNS if c[0] in SEEDED])
+
+
+def readme_block(text: str) -> str:
+    """The table between the markers of a README's ``text``; ValueError without them."""
+    match = re.search(re.escape(BEGIN) + r"\n(.*?)\n" + re.escape(END), text, re.DOTALL)
+    if match is None:
+        raise ValueError(f"no quickstart table markers ({BEGIN!r} ... {END!r})")
+    return match.group(1)
+
+
+def write_readme(path: str | Path, results: list[dict[str, Any]]) -> None:
+    """Replace the table between the README's markers with the one of ``results``."""
+    path = Path(path)
+    text = path.read_text()
+    old = readme_block(text)
+    path.write_text(
+        text.replace(f"{BEGIN}\n{old}\n{END}", f"{BEGIN}\n{render_quickstart(results)}\n{END}")
+    )
+
+
+def stored_results(data: dict[str, Any]) -> list[dict[str, Any]]:
+    """The results of a baseline run without their learning curves."""
+    return [{k: v for k, v in r.items() if k != "curve"} for r in data["results"]]
+
+
+def write_record(readme: str | Path, data: dict[str, Any], out: str | Path) -> Path:
+    """Write the quickstart's table into ``readme`` and its record, ``docs/quickstart.json``
+    beside it: the results (without curves) and those of a run at the :data:`SMALL` budget
+    (made here, into ``out/small``), which the default test suite repeats."""
+    from .baselines import run_baselines
+
+    small = run_baselines(SMALL, Path(out) / "small", log=lambda line: None, fresh=True)
+    write_readme(readme, data["results"])
+    record = Path(readme).resolve().parent / "docs" / "quickstart.json"
+    content = {
+        "command": COMMAND,
+        "results": stored_results(data),
+        "small": {"spec": asdict(SMALL), "results": stored_results(small)},
+    }
+    record.write_text(json.dumps(content, indent=1, default=str) + "\n")
+    return record
+
+
+__all__ = ["COMMAND", "QUICKSTART", "render_quickstart", "seeded_table", "write_readme"]
