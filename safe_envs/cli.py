@@ -324,6 +324,14 @@ def build_parser() -> Parser:
         "same budget and hyperparameters)",
     )
     p.add_argument(
+        "--report",
+        type=Path,
+        default=None,
+        metavar="MD",
+        help="also publish the table: MD (docs/baselines.md), its record MD.json and the "
+        "learning curves in img/ beside it",
+    )
+    p.add_argument(
         "--export-pretrained",
         type=_output_dir,
         default=None,
@@ -586,6 +594,9 @@ def _baselines(args) -> int:
         if args.readme is not None:
             record = quickstart.write_record(args.readme, data, out)
             print(f"written: {args.readme}, {record}")
+    if args.report is not None:
+        record = baselines.write_report(data, args.report)
+        print(f"written: {args.report}, {record}")
     if args.export_pretrained is not None:
         for path in baselines.export_best(data, out, args.export_pretrained):
             print(f"pretrained: {path}")

@@ -314,12 +314,44 @@ def render_report(data: dict[str, Any]) -> str:
         "",
         render_table(data["aggregate"]),
         "",
+        "What success means per env (each env's docstring, docs/envs.md): SafeReach-v0 and "
+        "SafeReachTorque-v0 the flange held within 3 cm of the admissible goal for 10 steps; "
+        "SafePointMass-v0 the disc held within 0.5 m of its admissible goal for 50 steps; "
+        "SafeCartPole-v0 the pole balanced for the full episode and the cart held at its "
+        "target for the last 50 steps; swarm_v0 the fraction of agents that held their "
+        "goals (parameter sharing, 10 agents).",
+        "",
+        *_missing_lines(data["results"]),
     ]
     for env in dict.fromkeys(r["env"] for r in data["aggregate"]):
         figure = data.get("figures", {}).get(env)
         if figure:
             lines += [f"![Learning curves of {env}]({figure})", ""]
     return "\n".join(lines)
+
+
+def _missing_lines(results: Sequence[dict[str, Any]]) -> list[str]:
+    """The points of the full grid (:class:`BaselineSpec`'s defaults) without a finished
+    result, per env, learner and filter."""
+    have = {_key(r) for r in results if "error" not in r}
+    missing: dict[tuple, list[int]] = defaultdict(list)
+    full = BaselineSpec()
+    for task in full.tasks():
+        if _key(task) not in have:
+            learner = learner_name(task["env_id"], task["algo"], full.her)
+            missing[(env_name(task["env_id"]), learner, task["filter"])].append(task["seed"])
+    if not missing:
+        return []
+    count = sum(len(seeds) for seeds in missing.values())
+    lines = [
+        f"Not yet run: {count} of {len(full.tasks())} points of the full grid (every env x "
+        f"{', '.join(ALGOS)} x {', '.join(FILTERS)} x seeds "
+        f"{', '.join(map(str, full.seeds))}):",
+        "",
+    ]
+    for (env, learner, filter_name), seeds in missing.items():
+        lines.append(f"- {env} / {learner} / {filter_name}: seeds {', '.join(map(str, seeds))}")
+    return [*lines, ""]
 
 
 def plot_curves(results: Sequence[dict[str, Any]], env_id: str, path: Path) -> Path:
@@ -399,6 +431,26 @@ def run_baselines(
     log(render_table(data["aggregate"]))
     log(f"written: {out / 'baselines.md'}, {out / 'baselines.json'}")
     return data
+
+
+def write_report(data: dict[str, Any], report: str | Path) -> Path:
+    """The published copy of a baseline run: ``report`` (e.g. ``docs/baselines.md``), its
+    record ``report`` with suffix ``.json`` (what the drift test renders again) and the
+    learning curves in ``img/`` beside it. Returns the record's path."""
+    report = Path(report)
+    images = report.parent / "img"
+    images.mkdir(parents=True, exist_ok=True)
+    figures = {}
+    for env_id in dict.fromkeys(r["env_id"] for r in data["results"]):
+        if any(r["env_id"] == env_id and "error" not in r for r in data["results"]):
+            name = f"baselines-{env_name(env_id)}.png"
+            plot_curves(data["results"], env_id, images / name)
+            figures[env_name(env_id)] = f"img/{name}"
+    published = {**data, "figures": figures}
+    record = report.with_suffix(".json")
+    record.write_text(json.dumps(published, indent=1, default=str) + "\n")
+    report.write_text(render_report(published))
+    return record
 
 
 def _previous_results(out: Path) -> list[dict[str, Any]]:

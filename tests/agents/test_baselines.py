@@ -201,3 +201,32 @@ def test_an_exported_policy_loads_as_pretrained(tmp_path, monkeypatch, capsys):
     argv = ["evaluate", "pretrained:SafeCartPole-v0", "--filter", "invariance", "--episodes", "1"]
     assert main(argv) == 0
     assert (tmp_path / "evaluation.json").is_file(), "written here, not into the package"
+
+
+def test_the_report_lists_what_the_full_grid_still_lacks(tmp_path):
+    results = [{**_result(0, 1.0, 0), "curve": learning_curve({}, 100)}]
+    data = {
+        "spec": {"seeds": [0], "timesteps": None, "episodes": 20},
+        "results": results,
+        "aggregate": aggregate(results),
+        "figures": {},
+    }
+    record = baselines.write_report(data, tmp_path / "baselines.md")
+    text = (tmp_path / "baselines.md").read_text()
+    assert f"Not yet run: {5 * 3 * 3 * 3 - 1} of 135 points" in text
+    assert "- SafeReach-v0 / ppo / invariance: seeds 1, 2" in text
+    assert "- SafeReach-v0 / ppo / none: seeds 0, 1, 2" in text
+    assert "![Learning curves of SafeReach-v0](img/baselines-SafeReach-v0.png)" in text
+    assert (tmp_path / "img" / "baselines-SafeReach-v0.png").is_file()
+    assert baselines.render_report(json.loads(record.read_text())) == text
+
+
+def test_the_published_table_is_the_rendering_of_its_record():
+    from pathlib import Path
+
+    docs = Path(__file__).resolve().parents[2] / "docs"
+    record = json.loads((docs / "baselines.json").read_text())
+    assert (docs / "baselines.md").read_text() == baselines.render_report(record)
+    assert render_table(aggregate(record["results"])) in (docs / "baselines.md").read_text()
+    for figure in record["figures"].values():
+        assert (docs / figure).is_file()
