@@ -11,6 +11,7 @@ import argparse
 import json
 import signal
 import sys
+import time
 from collections.abc import Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -270,6 +271,14 @@ def build_parser() -> Parser:
     p.add_argument("--out", type=_output_dir, default=None, help="default sweeps/<env>")
     p.add_argument("--address", default=None, help="Ray cluster to join (default: a local one)")
     p.add_argument("--num-cpus", type=_positive, default=None, help="CPUs of the local Ray")
+    p.add_argument(
+        "--parallel",
+        type=_positive,
+        default=None,
+        metavar="N",
+        help="train N tasks at a time here, one process each (default 1; --quickstart 2); "
+        "the results do not change",
+    )
     _add_training_options(p)
     _add_env_options(p)
 
@@ -301,22 +310,31 @@ def build_parser() -> Parser:
         "--quickstart",
         action="store_true",
         help="the README's quickstart: PPO on SafeReach-v0 without a filter and with "
-        "invariance control, seed 0, 250k steps each (--timesteps, --episodes, --seeds change "
-        "it); default --out reports/quickstart",
+        "invariance control side by side, seed 0, 250k steps each (--timesteps, --episodes, "
+        "--seeds change it); default --out reports/quickstart",
     )
     p.add_argument(
         "--readme",
         type=Path,
         default=None,
         metavar="README",
-        help="with --quickstart: write its table into README (between the quickstart "
-        "markers) and its results to docs/quickstart.json beside it",
+        help="with --quickstart: train both runs afresh, write their table into README "
+        "(between the quickstart markers) and the results, with the command's wall time, to "
+        "docs/quickstart.json beside it",
     )
     p.add_argument("--no-her", action="store_true", help="plain SAC on every env")
     p.add_argument("--out", type=_output_dir, default=None, help="default: baselines")
     p.add_argument("--ray", action="store_true", help="run the tasks on a local Ray instance")
     p.add_argument("--address", default=None, help="Ray cluster to join (implies --ray)")
     p.add_argument("--num-cpus", type=_positive, default=None, help="CPUs of the local Ray")
+    p.add_argument(
+        "--parallel",
+        type=_positive,
+        default=None,
+        metavar="N",
+        help="train N tasks at a time here, one process each (default 1; --quickstart 2); "
+        "the results do not change",
+    )
     p.add_argument(
         "--fresh",
         action="store_true",
@@ -586,13 +604,24 @@ def _baselines(args) -> int:
             + ", ".join(f"--{name}" for name in changes)
         )
     spec = replace(spec, **changes)
+    parallel = args.parallel or (quickstart.PARALLEL if args.quickstart else 1)
+    started = time.perf_counter()
     data = baselines.run_baselines(
-        spec, out, ray=args.ray, address=args.address, num_cpus=args.num_cpus, fresh=args.fresh
+        spec,
+        out,
+        ray=args.ray,
+        address=args.address,
+        num_cpus=args.num_cpus,
+        # The README's record is a whole timed run: nothing reused from earlier ones.
+        fresh=args.fresh or args.readme is not None,
+        parallel=parallel,
     )
     if args.quickstart:
         print(quickstart.render_quickstart(data["results"]))
         if args.readme is not None:
-            record = quickstart.write_record(args.readme, data, out)
+            record = quickstart.write_record(
+                args.readme, data, out, wall_time=time.perf_counter() - started
+            )
             print(f"written: {args.readme}, {record}")
     if args.report is not None:
         record = baselines.write_report(data, args.report)

@@ -113,9 +113,12 @@ def uses_her(env_id: str, algo: str, her: bool = True) -> bool:
     return her and algo in ("sac", "td3") and not is_multiagent(env_id)
 
 
-def run_task(spec: BaselineSpec, task: dict[str, Any], out: str) -> dict[str, Any]:
+def run_task(
+    spec: BaselineSpec, task: dict[str, Any], out: str, workers: int | None = None
+) -> dict[str, Any]:
     """One grid point: train, evaluate behind the filter it learned with; a flat result
-    with the learning curve."""
+    with the learning curve. ``workers``: the vector env's processes (None: one per idle
+    core); it changes the speed, never the result."""
     from .evaluation import evaluate, evaluation_seed
     from .plots import read_episodes
     from .policies import load_policy
@@ -129,7 +132,7 @@ def run_task(spec: BaselineSpec, task: dict[str, Any], out: str) -> dict[str, An
     learner = learner_name(env_id, algo, spec.her)
     run_dir = task_run_dir(out, task, learner)
     started = time.perf_counter()
-    trained = train(config, run_dir, overwrite=True)
+    trained = train(config, run_dir, overwrite=True, workers=workers)
     wall = time.perf_counter() - started
     summary = evaluate(
         load_policy(run_dir), task["filter"], spec.episodes, evaluation_seed(task["seed"])
@@ -390,14 +393,19 @@ def run_baselines(
     num_cpus: int | None = None,
     log: Callable[[str], None] = print,
     fresh: bool = False,
+    parallel: int = 1,
 ) -> dict[str, Any]:
     """Run every task of ``spec`` (here, or on Ray), write and return the results.
 
     A task whose result ``out_dir/baselines.json`` already holds at the same budget
     (:func:`reusable`) is not trained again unless ``fresh``, so a grid stopped midway (or
     grown by more envs or seeds) goes on where it was; results there of tasks outside
-    ``spec`` are kept in the file and the table.
+    ``spec`` are kept in the file and the table. ``parallel`` > 1 trains that many tasks at
+    a time in worker processes here, each stepping its envs in its own process (on a machine
+    with as many cores: one task per core); the results are the same.
     """
+    if isinstance(parallel, bool) or int(parallel) != parallel or parallel < 1:
+        raise ValueError(f"parallel must be a positive integer, got {parallel!r}")
     tasks = spec.tasks()
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -411,6 +419,11 @@ def run_baselines(
     kept = [*others, *(done[_key(t)] for t in tasks if _key(t) in done)]
     if ray or address is not None:
         results = [*kept, *ray_map(run_task, spec, todo, str(out), address, num_cpus, log)]
+    elif parallel > 1 and len(todo) > 1:
+        results = list(kept)
+        for result in _pooled(spec, todo, str(out), parallel, log):
+            results.append(result)
+            _write(out, spec, results, figures={})
     else:
         results = list(kept)
         for k, task in enumerate(todo, 1):
@@ -451,6 +464,32 @@ def write_report(data: dict[str, Any], report: str | Path) -> Path:
     record.write_text(json.dumps(published, indent=1, default=str) + "\n")
     report.write_text(render_report(published))
     return record
+
+
+def _pooled_task(spec: BaselineSpec, task: dict[str, Any], out: str) -> dict[str, Any]:
+    from .training import one_torch_thread
+
+    one_torch_thread()
+    try:
+        return run_task(spec, task, out, workers=1)
+    except (ValueError, RuntimeError) as error:  # one bad grid point loses itself
+        return {**task, "error": f"{type(error).__name__}: {error}"}
+
+
+def _pooled(spec, tasks, out: str, parallel: int, log: Callable[[str], None]):
+    """The results of ``tasks``, ``parallel`` at a time in worker processes, as they end."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+    with ProcessPoolExecutor(min(parallel, len(tasks)), mp_context=mp.get_context(method)) as pool:
+        futures = {pool.submit(_pooled_task, spec, t, out): t for t in tasks}
+        for k, future in enumerate(as_completed(futures), 1):
+            result = future.result()
+            log(f"baselines: finished {k}/{len(tasks)}: {futures[future]}")
+            if "error" in result:
+                log(f"  failed: {result['error']}")
+            yield result
 
 
 def _previous_results(out: Path) -> list[dict[str, Any]]:

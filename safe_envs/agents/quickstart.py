@@ -32,6 +32,8 @@ QUICKSTART = BaselineSpec(
     episodes=20,
 )
 COMMAND = "safe-envs baselines --quickstart"
+#: its two trainings run side by side, one per core (this machine has two)
+PARALLEL = 2
 #: the budget of the default suite's check that the code still prints the stored small table
 SMALL = replace(QUICKSTART, timesteps=2_000, episodes=2)
 
@@ -68,22 +70,35 @@ def seeded_table(results: list[dict[str, Any]]) -> str:
     return render_quickstart(results, [c for c in COLUMNS if c[0] in SEEDED])
 
 
-def readme_block(text: str) -> str:
-    """The table between the markers of a README's ``text``; ValueError without them."""
-    match = re.search(re.escape(BEGIN) + r"\n(.*?)\n" + re.escape(END), text, re.DOTALL)
+def _block(text: str) -> re.Match:
+    match = re.search(re.escape(BEGIN) + r"\n(.*?)\n?" + re.escape(END), text, re.DOTALL)
     if match is None:
         raise ValueError(f"no quickstart table markers ({BEGIN!r} ... {END!r})")
-    return match.group(1)
+    return match
 
 
-def write_readme(path: str | Path, results: list[dict[str, Any]]) -> None:
-    """Replace the table between the README's markers with the one of ``results``."""
+def readme_block(text: str) -> str:
+    """What stands between the markers of a README's ``text``; ValueError without them."""
+    return _block(text).group(1)
+
+
+def readme_text(record: dict[str, Any]) -> str:
+    """What the README shows between its markers for a quickstart ``record``
+    (``docs/quickstart.json``): the table and the command's wall time."""
+    minutes = record["wall_time"] / 60
+    return (
+        f"{render_quickstart(record['results'])}\n\n"
+        f"The command took {minutes:.1f} min of wall clock (both trainings side by side, "
+        "their evaluations, the report)."
+    )
+
+
+def write_readme(path: str | Path, record: dict[str, Any]) -> None:
+    """Replace what stands between the README's markers with :func:`readme_text`."""
     path = Path(path)
     text = path.read_text()
-    old = readme_block(text)
-    path.write_text(
-        text.replace(f"{BEGIN}\n{old}\n{END}", f"{BEGIN}\n{render_quickstart(results)}\n{END}")
-    )
+    start, end = _block(text).span()
+    path.write_text(f"{text[:start]}{BEGIN}\n{readme_text(record)}\n{END}{text[end:]}")
 
 
 def stored_results(data: dict[str, Any]) -> list[dict[str, Any]]:
@@ -91,22 +106,26 @@ def stored_results(data: dict[str, Any]) -> list[dict[str, Any]]:
     return [{k: v for k, v in r.items() if k != "curve"} for r in data["results"]]
 
 
-def write_record(readme: str | Path, data: dict[str, Any], out: str | Path) -> Path:
+def write_record(
+    readme: str | Path, data: dict[str, Any], out: str | Path, wall_time: float
+) -> Path:
     """Write the quickstart's table into ``readme`` and its record, ``docs/quickstart.json``
-    beside it: the results (without curves) and those of a run at the :data:`SMALL` budget
-    (made here, into ``out/small``), which the default test suite repeats."""
+    beside it: the results (without curves), the command's ``wall_time`` [s] (what the
+    README promises to keep under 10 min) and the results of a run at the :data:`SMALL`
+    budget (made here, into ``out/small``), which the default test suite repeats."""
     from .baselines import run_baselines
 
     small = run_baselines(SMALL, Path(out) / "small", log=lambda line: None, fresh=True)
-    write_readme(readme, data["results"])
-    record = Path(readme).resolve().parent / "docs" / "quickstart.json"
-    content = {
+    path = Path(readme).resolve().parent / "docs" / "quickstart.json"
+    record = {
         "command": COMMAND,
+        "wall_time": wall_time,
         "results": stored_results(data),
         "small": {"spec": asdict(SMALL), "results": stored_results(small)},
     }
-    record.write_text(json.dumps(content, indent=1, default=str) + "\n")
-    return record
+    path.write_text(json.dumps(record, indent=1, default=str) + "\n")
+    write_readme(readme, record)
+    return path
 
 
 __all__ = ["COMMAND", "QUICKSTART", "render_quickstart", "seeded_table", "write_readme"]

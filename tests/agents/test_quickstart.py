@@ -37,7 +37,7 @@ def test_the_record_shows_a_filtered_learner_succeeding_beside_a_violating_unfil
     assert filtered["success_rate"] >= 0.8
     assert filtered["training_violations"] == 0 and filtered["evaluation_violations"] == 0
     assert bare["training_violations"] > 0
-    assert sum(r["wall_time"] for r in results.values()) <= 10 * 60, "the <= 10 min promise"
+    assert _record()["wall_time"] <= 10 * 60, "the README's <= 10 min"
 
 
 def test_a_run_at_the_small_budget_prints_the_recorded_small_table(tmp_path):

@@ -1,0 +1,36 @@
+"""The packaged pretrained policies (issue 20 item 5) load offline and do what their
+provenance says the baseline table measured: the same success and return on the same
+evaluation seeds, no violation behind their filter."""
+
+import pytest
+
+from safe_envs.agents import pretrained
+from safe_envs.agents.evaluation import evaluate, evaluation_seed
+from safe_envs.agents.policies import load_policy
+
+PACKAGED = [(env, f) for env, filters in pretrained.available().items() for f in filters]
+
+
+def test_the_package_ships_a_filtered_safereach_policy():
+    assert ("SafeReach-v0", "invariance") in PACKAGED
+
+
+@pytest.mark.parametrize("env, filter_name", PACKAGED)
+def test_a_pretrained_policy_repeats_its_recorded_evaluation(env, filter_name):
+    source = load_policy(f"{pretrained.PREFIX}{env}", filter_name=filter_name)
+    record = pretrained.provenance(pretrained.pretrained_dir(f"pretrained:{env}", filter_name))
+    assert source.trained_filter == filter_name == record["filter"]
+    summary = evaluate(
+        source, filter_name, record["budget"]["episodes"], evaluation_seed(record["seed"])
+    ).summary()
+    assert summary["success_rate"] == record["success_rate"]
+    assert summary["return_mean"] == pytest.approx(record["return_mean"], rel=1e-9)
+    assert summary["violations"] == record["evaluation_violations"]
+    if filter_name != "none":
+        assert summary["violations"] == 0
+
+
+def test_pretrained_files_are_small():
+    for path in pretrained.ROOT.rglob("*"):
+        if path.is_file():
+            assert path.stat().st_size < 400_000, path
