@@ -230,3 +230,19 @@ def test_the_published_table_is_the_rendering_of_its_record():
     assert render_table(aggregate(record["results"])) in (docs / "baselines.md").read_text()
     for figure in record["figures"].values():
         assert (docs / figure).is_file()
+
+
+def test_tasks_side_by_side_give_the_results_of_tasks_in_turn(tmp_path):
+    spec = _tiny_spec(filters=("none", "invariance"))
+    seeded = ("seed", "filter", "timesteps", "success_rate", "return_mean", "curve")
+    in_turn = baselines.run_baselines(spec, tmp_path / "a", log=lambda line: None)
+    lines = []
+    pooled = baselines.run_baselines(spec, tmp_path / "b", log=lines.append, parallel=2)
+
+    def fixed(data):  # as text: the curves hold NaN where no episode ended
+        return json.dumps([{k: r[k] for k in seeded} for r in data["results"]])
+
+    assert fixed(pooled) == fixed(in_turn)
+    assert sum("finished" in line for line in lines) == 2
+    with pytest.raises(ValueError, match="parallel must be a positive integer"):
+        baselines.run_baselines(spec, tmp_path / "c", parallel=0)
