@@ -342,6 +342,11 @@ def build_parser() -> Parser:
         "same budget and hyperparameters)",
     )
     p.add_argument(
+        "--no-train",
+        action="store_true",
+        help="train nothing: the table (and --report, --export-pretrained) of what OUT holds",
+    )
+    p.add_argument(
         "--report",
         type=Path,
         default=None,
@@ -615,6 +620,7 @@ def _baselines(args) -> int:
         # The README's record is a whole timed run: nothing reused from earlier ones.
         fresh=args.fresh or args.readme is not None,
         parallel=parallel,
+        train_missing=not args.no_train,
     )
     if args.quickstart:
         print(quickstart.render_quickstart(data["results"]))

@@ -394,6 +394,7 @@ def run_baselines(
     log: Callable[[str], None] = print,
     fresh: bool = False,
     parallel: int = 1,
+    train_missing: bool = True,
 ) -> dict[str, Any]:
     """Run every task of ``spec`` (here, or on Ray), write and return the results.
 
@@ -402,7 +403,8 @@ def run_baselines(
     grown by more envs or seeds) goes on where it was; results there of tasks outside
     ``spec`` are kept in the file and the table. ``parallel`` > 1 trains that many tasks at
     a time in worker processes here, each stepping its envs in its own process (on a machine
-    with as many cores: one task per core); the results are the same.
+    with as many cores: one task per core); the results are the same. ``train_missing``
+    False trains nothing: the table of what ``out_dir`` holds.
     """
     if isinstance(parallel, bool) or int(parallel) != parallel or parallel < 1:
         raise ValueError(f"parallel must be a positive integer, got {parallel!r}")
@@ -413,9 +415,12 @@ def run_baselines(
     done = reusable(previous, spec)
     wanted = {_key(t) for t in tasks}
     others = [r for r in previous if "error" not in r and _key(r) not in wanted]
-    todo = [t for t in tasks if _key(t) not in done]
-    if len(todo) < len(tasks):
-        log(f"baselines: {len(tasks) - len(todo)} of {len(tasks)} tasks already done in {out}")
+    todo = [t for t in tasks if _key(t) not in done] if train_missing else []
+    reused = sum(_key(t) in done for t in tasks)
+    if reused:
+        log(f"baselines: {reused} of {len(tasks)} tasks already done in {out}")
+    if not train_missing and reused < len(tasks):
+        log(f"baselines: {len(tasks) - reused} tasks not trained (train_missing=False)")
     kept = [*others, *(done[_key(t)] for t in tasks if _key(t) in done)]
     if ray or address is not None:
         results = [*kept, *ray_map(run_task, spec, todo, str(out), address, num_cpus, log)]

@@ -246,3 +246,13 @@ def test_tasks_side_by_side_give_the_results_of_tasks_in_turn(tmp_path):
     assert sum("finished" in line for line in lines) == 2
     with pytest.raises(ValueError, match="parallel must be a positive integer"):
         baselines.run_baselines(spec, tmp_path / "c", parallel=0)
+
+
+def test_no_train_reports_what_is_there(tmp_path):
+    baselines.run_baselines(_tiny_spec(), tmp_path, log=lambda line: None)
+    lines = []
+    data = baselines.run_baselines(
+        _tiny_spec(seeds=(0, 1)), tmp_path, log=lines.append, train_missing=False
+    )
+    assert [r["seed"] for r in data["results"]] == [0]
+    assert "1 of 2 tasks already done" in lines[0] and "1 tasks not trained" in lines[1]
