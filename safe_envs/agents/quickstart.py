@@ -1,7 +1,7 @@
 """The README's quickstart (issue 20): one command, ``safe-envs baselines --quickstart``,
-that learns SafeReach-v0 with PPO twice -- without a filter and with invariance control in
-the loop -- on the baseline table's code (:mod:`safe_envs.agents.baselines`), and prints the
-table the README shows.
+that learns SafeReach-v0 with PPO twice, side by side -- without a filter and with invariance
+control in the loop -- on the baseline table's code (:mod:`safe_envs.agents.baselines`), and
+prints the table the README shows.
 
 ``safe-envs baselines --quickstart --readme README.md`` also writes that table into the
 README between the :data:`BEGIN` and :data:`END` markers, and ``docs/quickstart.json`` keeps
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
@@ -36,6 +37,9 @@ COMMAND = "safe-envs baselines --quickstart"
 PARALLEL = 2
 #: the budget of the default suite's check that the code still prints the stored small table
 SMALL = replace(QUICKSTART, timesteps=2_000, episodes=2)
+
+#: the learning curves the README shows, under docs/
+FIGURE = "img/quickstart_curves.png"
 
 BEGIN = "<!-- quickstart table: written by `safe-envs baselines --quickstart --readme` -->"
 END = "<!-- end of quickstart table -->"
@@ -112,11 +116,17 @@ def write_record(
     """Write the quickstart's table into ``readme`` and its record, ``docs/quickstart.json``
     beside it: the results (without curves), the command's ``wall_time`` [s] (what the
     README promises to keep under 10 min) and the results of a run at the :data:`SMALL`
-    budget (made here, into ``out/small``), which the default test suite repeats."""
+    budget (made here, into ``out/small``), which the default test suite repeats; the
+    learning curves go to ``docs/`` :data:`FIGURE`."""
     from .baselines import run_baselines
 
     small = run_baselines(SMALL, Path(out) / "small", log=lambda line: None, fresh=True)
-    path = Path(readme).resolve().parent / "docs" / "quickstart.json"
+    docs = Path(readme).resolve().parent / "docs"
+    curves = Path(out) / "curves-SafeReach-v0.png"
+    if curves.is_file():
+        (docs / "img").mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(curves, docs / FIGURE)
+    path = docs / "quickstart.json"
     record = {
         "command": COMMAND,
         "wall_time": wall_time,

@@ -21,9 +21,7 @@ def _record():
 
 
 def test_the_readme_table_is_the_rendering_of_the_record():
-    assert quickstart.readme_block(README.read_text()) == quickstart.render_quickstart(
-        _record()["results"]
-    )
+    assert quickstart.readme_block(README.read_text()) == quickstart.readme_text(_record())
     assert quickstart.COMMAND in README.read_text()
 
 
@@ -54,9 +52,18 @@ def test_the_readme_command_prints_the_readme_numbers(tmp_path):
     assert quickstart.seeded_table(data["results"]) == expected
 
 
-def test_the_readme_block_needs_its_markers():
+def test_the_readme_block_needs_its_markers_and_is_rewritten_in_place(tmp_path):
     with pytest.raises(ValueError, match="no quickstart table markers"):
         quickstart.readme_block("| a |\n|---|\n")
+    readme = tmp_path / "README.md"
+    readme.write_text(f"intro\n{quickstart.BEGIN}\n{quickstart.END}\nrest\n")
+    record = {"wall_time": 90.0, "results": []}
+    quickstart.write_readme(readme, record)
+    quickstart.write_readme(readme, record)  # again: the same text, once
+    text = readme.read_text()
+    assert text.startswith("intro\n") and text.endswith("rest\n")
+    assert text.count("The command took 1.5 min") == 1
+    assert quickstart.readme_block(text) == quickstart.readme_text(record)
 
 
 @pytest.mark.parametrize(
