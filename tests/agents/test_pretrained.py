@@ -7,12 +7,26 @@ import pytest
 from safe_envs.agents import pretrained
 from safe_envs.agents.evaluation import evaluate, evaluation_seed
 from safe_envs.agents.policies import load_policy
+from safe_envs.cli import main
 
-PACKAGED = [(env, f) for env, filters in pretrained.available().items() for f in filters]
+# A swarm_v0 episode is 1000 steps of 10 agents: its 20 recorded episodes run under -m slow.
+PACKAGED = [
+    pytest.param(env, f, marks=[pytest.mark.slow] if env.endswith("_v0") else [])
+    for env, filters in pretrained.available().items()
+    for f in filters
+]
 
 
 def test_the_package_ships_a_filtered_safereach_policy():
-    assert ("SafeReach-v0", "invariance") in PACKAGED
+    assert "invariance" in pretrained.available()["SafeReach-v0"]
+
+
+def test_a_pretrained_policy_renders_offline(tmp_path, capsys):
+    out = tmp_path / "reach.gif"
+    argv = ["render", "pretrained:SafeReach-v0", "--filter", "invariance", "--out", str(out)]
+    assert main([*argv, "--max-steps", "3"]) == 0
+    assert out.stat().st_size > 1000
+    assert "written" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("env, filter_name", PACKAGED)
