@@ -271,14 +271,6 @@ def build_parser() -> Parser:
     p.add_argument("--out", type=_output_dir, default=None, help="default sweeps/<env>")
     p.add_argument("--address", default=None, help="Ray cluster to join (default: a local one)")
     p.add_argument("--num-cpus", type=_positive, default=None, help="CPUs of the local Ray")
-    p.add_argument(
-        "--parallel",
-        type=_positive,
-        default=None,
-        metavar="N",
-        help="train N tasks at a time here, one process each (default 1; --quickstart 2); "
-        "the results do not change",
-    )
     _add_training_options(p)
     _add_env_options(p)
 

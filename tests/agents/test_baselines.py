@@ -93,16 +93,7 @@ def test_learning_curve_means_each_span_and_accumulates_violations():
 
 
 def test_a_tiny_run_writes_the_table_the_json_and_the_curves(tmp_path):
-    spec = BaselineSpec(
-        envs=("safe_envs/SafeCartPole-v0",),
-        algos=("ppo",),
-        filters=("invariance",),
-        seeds=(0,),
-        timesteps=200,
-        episodes=1,
-        overrides={"n_steps": 50, "batch_size": 50, "n_envs": 2},
-    )
-    data = baselines.run_baselines(spec, tmp_path, log=lambda line: None)
+    data = baselines.run_baselines(_tiny_spec(), tmp_path, log=lambda line: None)
     (result,) = data["results"]
     assert "error" not in result
     assert result["training_violations"] == 0 and result["evaluation_violations"] == 0
