@@ -324,7 +324,7 @@ def build_parser() -> Parser:
         type=_positive,
         default=None,
         metavar="N",
-        help="train N tasks at a time here, one process each (default 1; --quickstart 2); "
+        help="train N tasks at a time here, one process each (default: one per usable core); "
         "the results do not change",
     )
     p.add_argument(
@@ -567,6 +567,7 @@ def _baselines(args) -> int:
     from dataclasses import replace
 
     from .agents import baselines, quickstart
+    from .agents.vector import usable_cores
 
     if args.quickstart:
         chosen = [name for name in ("envs", "algo", "filters") if getattr(args, name)]
@@ -601,7 +602,9 @@ def _baselines(args) -> int:
             + ", ".join(f"--{name}" for name in changes)
         )
     spec = replace(spec, **changes)
-    parallel = args.parallel or (quickstart.PARALLEL if args.quickstart else 1)
+    # One training per core, each stepping its envs in its own process: on the measured
+    # 2-core machine this beats one training with worker processes (docs/benchmark.md).
+    parallel = args.parallel or usable_cores()
     started = time.perf_counter()
     data = baselines.run_baselines(
         spec,

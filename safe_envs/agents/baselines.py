@@ -3,9 +3,10 @@ every filter (issue 20): each env x algorithm x filter x seed trained with the p
 hyperparameters and budgets, evaluated behind the filter it learned with, aggregated into
 mean and 95 % interval over seeds, with learning curves.
 
-The grid runs in this process, one task after the other (the default; each training uses the
-machine's cores through its vector env), or on Ray (``ray=True``: a local instance, or
-``address`` of a cluster), one task per CPU. The results are written to ``OUT/baselines.json``
+The grid runs here, one task after the other (each training using the idle cores through
+its vector env) or ``parallel`` tasks at a time in worker processes (``safe-envs baselines``:
+one per usable core), or on Ray (``ray=True``: a local instance, or ``address`` of a
+cluster), one task per CPU. The results are written to ``OUT/baselines.json``
 (every task, its learning curve, the aggregate), ``OUT/baselines.md`` (the tables, the
 targets beside the figures) and ``OUT/curves-<env>.png``. The same seed gives the same table
 on any core count: the number of vector-env copies is fixed per env (the TOMLs), the learner

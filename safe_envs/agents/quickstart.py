@@ -33,8 +33,6 @@ QUICKSTART = BaselineSpec(
     episodes=20,
 )
 COMMAND = "safe-envs baselines --quickstart"
-#: its two trainings run side by side, one per core (this machine has two)
-PARALLEL = 2
 #: the budget of the default suite's check that the code still prints the stored small table
 SMALL = replace(QUICKSTART, timesteps=2_000, episodes=2)
 
