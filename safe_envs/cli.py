@@ -596,6 +596,8 @@ def _baselines(args) -> int:
         )
         if value is not None
     }
+    if args.readme is not None and args.no_train:
+        raise ValueError("--readme records a whole timed run of the quickstart; drop --no-train")
     if args.readme is not None and changes:
         raise ValueError(
             "--readme records the quickstart at its own settings; drop "

@@ -143,7 +143,8 @@ def test_render_writes_a_video(single_run, tmp_path):
 def multi_run(tmp_path_factory):
     run = tmp_path_factory.mktemp("multi") / "run"
     argv = ["train", MULTI, "--env-kwargs", SWARM_KWARGS, "--timesteps", "480", "--seed", "1"]
-    argv += ["--set", "n_steps=120", "--set", "batch_size=120"]  # one rollout = one episode
+    # one team, one rollout = one episode
+    argv += ["--n-envs", "1", "--set", "n_steps=120", "--set", "batch_size=120"]
     assert main([*argv, "--run-dir", str(run), "--no-progress"]) == 0
     return run
 

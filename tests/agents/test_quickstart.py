@@ -75,6 +75,10 @@ def test_the_readme_block_needs_its_markers_and_is_rewritten_in_place(tmp_path):
             "--readme writes the quickstart's table: it needs --quickstart",
         ),
         (
+            ["--quickstart", "--readme", "README.md", "--no-train"],
+            "--readme records a whole timed run of the quickstart; drop --no-train",
+        ),
+        (
             ["--quickstart", "--readme", "README.md", "--timesteps", "10"],
             "--readme records the quickstart at its own settings; drop --timesteps",
         ),
