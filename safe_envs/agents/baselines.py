@@ -528,7 +528,12 @@ def best_runs(results: Sequence[dict[str, Any]]) -> dict[tuple[str, str], dict[s
     for r in results:
         if "error" in r:
             continue
-        rank = (r["success_rate"] or 0.0, -r["training_violations"], r["return_mean"] or -math.inf)
+        ret = r["return_mean"]
+        rank = (
+            r["success_rate"] or 0.0,
+            -r["training_violations"],
+            -math.inf if ret is None else ret,
+        )
         key = (r["env_id"], r["filter"])
         if key not in best or rank > best[key][0]:
             best[key] = (rank, r)
