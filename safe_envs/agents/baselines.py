@@ -314,7 +314,10 @@ def render_report(data: dict[str, Any]) -> str:
         "hand. Mean ± 95 % interval (Student t) over the seeds "
         f"{', '.join(map(str, spec['seeds']))}; {budget}; {spec['episodes']} evaluation "
         "episodes per policy, behind the filter it learned with. Violations count "
-        'constraint-steps above the env\'s tolerance (the sum of `info["cost"]`).',
+        'constraint-steps above the env\'s tolerance (the sum of `info["cost"]`). The seed '
+        "fixes every column but wall time and steps/s, which are the training's alone and "
+        "depend on the machine and its load (`--parallel`: trainings side by side, one per "
+        "core).",
         "",
         render_table(data["aggregate"]),
         "",
