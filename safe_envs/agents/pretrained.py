@@ -84,6 +84,8 @@ def export_pretrained(run_dir: str | Path, dest_root: str | Path, record: dict[s
     ``record`` (what the baseline table measured for it) as its provenance; the run's
     episodes, TensorBoard logs and checkpoints stay behind. Returns the new directory."""
     run = Path(run_dir)
+    if not (run / CONFIG).is_file() or not (run / MODEL).is_file():
+        raise ValueError(f"{str(run)!r} holds no finished run ({CONFIG} and {MODEL})")
     config = json.loads((run / CONFIG).read_text())
     env_id, filter_name = config["config"]["env_id"], config["config"]["filter"]
     dest = Path(dest_root) / env_name(env_id) / filter_name
