@@ -150,26 +150,34 @@ def evaluate(
         goal_observation=source.goal_observation,
     )
     try:
-        policy = source.bind(env, seed)
-        base = env.unwrapped
-        agents = list(getattr(env, "possible_agents", [None]))
-        records: list[EpisodeRecord] = []
-        kept = None
-        for k in range(int(episodes)):
-            tallies = {agent: EpisodeTally() for agent in agents}
-            recorder = _Recorder(base) if trace and k == 0 else None
-            record = (lambda r=recorder: r.add(base)) if recorder is not None else None
-            steps = episode_steps(env, policy, seed + k, deterministic, max_steps, record)
-            for rewards, infos in steps:
-                for agent, reward in rewards.items():
-                    tallies[agent].add(reward, infos[agent])
-                if recorder is not None:
-                    recorder.add(base)
-            records.extend(t.finish() for t in tallies.values())
-            if recorder is not None:
-                kept = recorder.trace()
+        with source.acting():
+            return _evaluate(
+                source, env, filter_name, episodes, seed, deterministic, trace, max_steps
+            )
     finally:
         env.close()
+
+
+def _evaluate(source, env, filter_name, episodes, seed, deterministic, trace, max_steps):
+    """The episodes of :func:`evaluate` in the built ``env``."""
+    policy = source.bind(env, seed)
+    base = env.unwrapped
+    agents = list(getattr(env, "possible_agents", [None]))
+    records: list[EpisodeRecord] = []
+    kept = None
+    for k in range(int(episodes)):
+        tallies = {agent: EpisodeTally() for agent in agents}
+        recorder = _Recorder(base) if trace and k == 0 else None
+        record = (lambda r=recorder: r.add(base)) if recorder is not None else None
+        steps = episode_steps(env, policy, seed + k, deterministic, max_steps, record)
+        for rewards, infos in steps:
+            for agent, reward in rewards.items():
+                tallies[agent].add(reward, infos[agent])
+            if recorder is not None:
+                recorder.add(base)
+        records.extend(t.finish() for t in tallies.values())
+        if recorder is not None:
+            kept = recorder.trace()
     return Evaluation(
         source.label, source.env_id, filter_name, records, int(episodes), seed, kept, len(agents)
     )

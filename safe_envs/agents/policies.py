@@ -10,6 +10,8 @@ env one policy acts for every agent (parameter sharing), on the agents' stacked 
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -184,6 +186,26 @@ class PolicySource:
         if filter_name == "none":
             own = {}
         return filter_name, env, {**own, **(filter_kwargs or {})}
+
+    @contextmanager
+    def acting(self) -> Iterator[None]:
+        """While the policy acts: torch with the threads it was trained with (the run's
+        ``torch_threads``, default 1). Another thread count sums a batch's matrix products
+        in another order; in a multi-agent episode (one batch of all agents per step) the
+        last bits differ and the trajectory drifts apart, so the same seed would not give
+        the same evaluation."""
+        if self.model is None:
+            yield
+            return
+        import torch
+
+        params = self.config.hyperparams if self.config is not None else {}
+        before = torch.get_num_threads()
+        torch.set_num_threads(int(params.get("torch_threads", 1)))
+        try:
+            yield
+        finally:
+            torch.set_num_threads(before)
 
     def bind(self, env, seed: int | None = None):
         """The object with ``predict`` that acts in ``env`` (a model -- its sampling seeded

@@ -60,9 +60,10 @@ def record_video(
         def frame() -> None:
             frames.append(np.asarray(env.render()))
 
-        for k in range(int(episodes)):
-            for _ in episode_steps(env, policy, seed + k, deterministic, max_steps, frame):
-                frame()
+        with source.acting():
+            for k in range(int(episodes)):
+                for _ in episode_steps(env, policy, seed + k, deterministic, max_steps, frame):
+                    frame()
     finally:
         env.close()
     write_video(frames, out, fps)

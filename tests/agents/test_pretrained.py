@@ -48,3 +48,22 @@ def test_pretrained_files_are_small():
     for path in pretrained.ROOT.rglob("*"):
         if path.is_file():
             assert path.stat().st_size < 400_000, path
+
+
+def test_an_evaluation_does_not_depend_on_the_callers_torch_threads():
+    """The policy acts with its run's torch_threads: without that, 2 threads summed the
+    swarm's batched matrix products in another order and its recorded return drifted."""
+    import torch
+
+    source = load_policy("pretrained:swarm_v0", filter_name="invariance")
+    before = torch.get_num_threads()
+    returns = []
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            summary = evaluate(source, "invariance", 1, 11, max_steps=300).summary()
+            returns.append(summary["return_mean"])
+            assert torch.get_num_threads() == threads, "the caller's threads are restored"
+    finally:
+        torch.set_num_threads(before)
+    assert returns[0] == returns[1]
