@@ -21,7 +21,15 @@ import numpy as np
 from .envs import check_env_id
 from .hyperparams import ALGORITHMS, algorithm_spec, check_algorithm
 from .pretrained import PREFIX, is_pretrained, pretrained_dir
-from .training import CONFIG, MODEL, NORMALIZATION, TrainConfig, algorithm_class, load_config
+from .training import (
+    CONFIG,
+    MODEL,
+    NORMALIZATION,
+    TrainConfig,
+    algorithm_class,
+    load_config,
+    torch_threads,
+)
 
 POLICY_NAMES = ("nominal", "random", "zero")
 #: the keys of a goal-conditioned observation (:class:`~safe_envs.wrappers.GoalObservation`)
@@ -197,15 +205,9 @@ class PolicySource:
         if self.model is None:
             yield
             return
-        import torch
-
         params = self.config.hyperparams if self.config is not None else {}
-        before = torch.get_num_threads()
-        torch.set_num_threads(int(params.get("torch_threads", 1)))
-        try:
+        with torch_threads(params.get("torch_threads", 1)):
             yield
-        finally:
-            torch.set_num_threads(before)
 
     def bind(self, env, seed: int | None = None):
         """The object with ``predict`` that acts in ``env`` (a model -- its sampling seeded

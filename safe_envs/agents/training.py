@@ -25,7 +25,8 @@ from __future__ import annotations
 import json
 import shutil
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -164,6 +165,19 @@ class TrainResult:
     episodes: int
     cost: int
     wall_time: float
+
+
+@contextmanager
+def torch_threads(count: int) -> Iterator[None]:
+    """torch with ``count`` threads inside the block, the caller's count again after it."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(int(count))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def one_torch_thread() -> None:
@@ -324,7 +338,6 @@ def train(
     """
     require("stable_baselines3", "training")
     require("tensorboard", "TensorBoard logging")
-    import torch
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
 
     from .callbacks import SafetyMetricsCallback
@@ -336,47 +349,43 @@ def train(
     status, error, model, vec = "interrupted", None, None, None
     # The learner's threads are a hyperparameter, not the machine's core count: another
     # thread count sums in another order, and the parameters drift apart (docs/workflow.md).
-    threads = torch.get_num_threads()
-    torch.set_num_threads(config.hyperparams.get("torch_threads", 1))
-    try:
-        vec = training_vec_env(config, workers)
-        model = build_model(config, vec, tensorboard_log=str(run / "tb"))
-        chain = [metrics, *(callbacks or [])]
-        if config.checkpoint_every > 0:
-            every = max(1, config.checkpoint_every // vec.num_envs)
-            chain.append(
-                CheckpointCallback(
-                    every, str(run / "checkpoints"), name_prefix="model", save_vecnormalize=True
-                )
-            )
-        model.learn(
-            config.timesteps,
-            callback=CallbackList(chain),
-            tb_log_name=config.algo,
-            progress_bar=progress_bar,
-        )
-        status = "complete"
-    except KeyboardInterrupt:
-        status = "interrupted"
-    except BaseException as exc:
-        status, error = "failed", f"{type(exc).__name__}: {exc}"
-        raise
-    finally:
-        metrics.close()
-        wall = time.perf_counter() - start
-        steps = int(model.num_timesteps) if model is not None else 0
-        if model is not None:
-            model.save(run / MODEL)
-            save_normalization(vec, run / NORMALIZATION)
-        summary = summarize_training(metrics.records, steps, wall, status)
-        (run / METRICS).write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
-        state = {"status": status, "timesteps_done": steps, "wall_time": wall}
-        _write_config(run, config, **state, **({"error": error} if error else {}))
+    with torch_threads(config.hyperparams.get("torch_threads", 1)):
         try:
+            vec = training_vec_env(config, workers)
+            model = build_model(config, vec, tensorboard_log=str(run / "tb"))
+            chain = [metrics, *(callbacks or [])]
+            if config.checkpoint_every > 0:
+                every = max(1, config.checkpoint_every // vec.num_envs)
+                chain.append(
+                    CheckpointCallback(
+                        every, str(run / "checkpoints"), name_prefix="model", save_vecnormalize=True
+                    )
+                )
+            model.learn(
+                config.timesteps,
+                callback=CallbackList(chain),
+                tb_log_name=config.algo,
+                progress_bar=progress_bar,
+            )
+            status = "complete"
+        except KeyboardInterrupt:
+            status = "interrupted"
+        except BaseException as exc:
+            status, error = "failed", f"{type(exc).__name__}: {exc}"
+            raise
+        finally:
+            metrics.close()
+            wall = time.perf_counter() - start
+            steps = int(model.num_timesteps) if model is not None else 0
+            if model is not None:
+                model.save(run / MODEL)
+                save_normalization(vec, run / NORMALIZATION)
+            summary = summarize_training(metrics.records, steps, wall, status)
+            (run / METRICS).write_text(json.dumps(summary, indent=2, allow_nan=True) + "\n")
+            state = {"status": status, "timesteps_done": steps, "wall_time": wall}
+            _write_config(run, config, **state, **({"error": error} if error else {}))
             if vec is not None:
                 vec.close()
-        finally:
-            torch.set_num_threads(threads)
     return TrainResult(run, status, steps, len(metrics.records), metrics.cumulative_cost, wall)
 
 
