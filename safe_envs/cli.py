@@ -302,7 +302,7 @@ def build_parser() -> Parser:
         "--quickstart",
         action="store_true",
         help="the README's quickstart: PPO on SafeReach-v0 without a filter and with "
-        "invariance control side by side, seed 0, 250k steps each (--timesteps, --episodes, "
+        "invariance control side by side, seed 0, 300k steps each (--timesteps, --episodes, "
         "--seeds change it); default --out reports/quickstart",
     )
     p.add_argument(
@@ -331,7 +331,7 @@ def build_parser() -> Parser:
         "--fresh",
         action="store_true",
         help="train every task again (default: reuse the results OUT already holds at the "
-        "same budget and hyperparameters)",
+        "same budget, hyperparameters and task definition)",
     )
     p.add_argument(
         "--no-train",

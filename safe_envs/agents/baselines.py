@@ -176,13 +176,23 @@ def task_hyperparams(spec: BaselineSpec, task: dict[str, Any]) -> tuple[dict[str
 
 def task_budget(spec: BaselineSpec, task: dict[str, Any]) -> dict[str, Any]:
     """What fixes a task's result besides its grid point: the hyperparameters it trains
-    with (budget included) and the evaluation episodes. A result is reused by a later run
-    into the same directory only if its budget is this one."""
+    with (budget included), the evaluation episodes and the env's task definition
+    (:func:`~safe_envs.agents.envs.task_definition`: a new reward weight or tolerance is a
+    new task). A result is reused by a later run into the same directory only if its
+    budget is this one."""
+    from .envs import task_definition
+
     hyperparams, timesteps = task_hyperparams(spec, task)
-    digest = hashlib.sha256(
-        json.dumps(hyperparams, sort_keys=True, default=str).encode()
-    ).hexdigest()[:16]
-    return {"timesteps": timesteps, "episodes": spec.episodes, "hyperparams": digest}
+    return {
+        "timesteps": timesteps,
+        "episodes": spec.episodes,
+        "hyperparams": _digest(hyperparams),
+        "task": _digest(task_definition(task["env_id"])),
+    }
+
+
+def _digest(value: Any) -> str:
+    return hashlib.sha256(json.dumps(value, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 def reusable(previous: Sequence[dict[str, Any]], spec: BaselineSpec) -> dict[tuple, dict]:

@@ -54,6 +54,33 @@ def check_filter(name: str) -> str:
     return name
 
 
+def task_definition(env_id: str) -> dict[str, Any]:
+    """What defines the task of ``env_id`` when it is built with no keywords: its class,
+    the keyword defaults of its constructor (reward weights, tolerances, ...) and, for a
+    Gymnasium env, the registration's keywords and horizon. A change to any of them can
+    change what a learner reaches, so a recorded result names the definition it ran on."""
+    import inspect
+
+    env_id = check_env_id(env_id)
+    if env_id in MULTIAGENT_ENVS:
+        env_class = importlib.import_module(MULTIAGENT_ENVS[env_id]).parallel_env.env_class
+        registered: dict[str, Any] = {}
+    else:
+        spec = gym.spec(env_id)
+        env_class = gym.envs.registration.load_env_creator(spec.entry_point)
+        registered = {"kwargs": dict(spec.kwargs), "max_episode_steps": spec.max_episode_steps}
+    defaults = {
+        name: parameter.default
+        for name, parameter in inspect.signature(env_class).parameters.items()
+        if parameter.default is not inspect.Parameter.empty and name != "render_mode"
+    }
+    return {
+        "class": f"{env_class.__module__}.{env_class.__qualname__}",
+        **registered,
+        "defaults": defaults,
+    }
+
+
 def is_multiagent(env_id: str) -> bool:
     """Whether ``env_id`` is a PettingZoo env (trained with parameter sharing)."""
     return check_env_id(env_id) in MULTIAGENT_ENVS

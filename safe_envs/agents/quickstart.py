@@ -29,7 +29,7 @@ QUICKSTART = BaselineSpec(
     algos=("ppo",),
     filters=("none", "invariance"),
     seeds=(0,),
-    timesteps=250_000,
+    timesteps=300_000,
     episodes=20,
 )
 COMMAND = "safe-envs baselines --quickstart"

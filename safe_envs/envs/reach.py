@@ -103,12 +103,17 @@ class SafeReachEnv(SafeEnv):
       to 10 action units, the CBF's input bound) within (-1, 1),
     * 25 hold progress: the fraction of the ``hold_steps`` window held so far, in [0, 1].
 
-    Reward: ``goal_reward(p, t)`` = -||p - t|| [m], dense, + ``success_bonus`` on the
-    success step - ``effort_weight`` ||a||^2, with a = ``policy_action``, the policy's own
-    action (a filter's correction is never charged). Every step before success costs, so
-    doing nothing (a return of about -200 ||p_0 - t||) is worse than reaching and holding.
+    Reward: ``goal_reward(p, t)`` = -||p - t|| [m] + ``hold_reward`` [||p - t|| <=
+    ``goal_tolerance``], + ``success_bonus`` on the success step - ``effort_weight``
+    ||a||^2, with a = ``policy_action``, the policy's own action (a filter's correction is
+    never charged). Every step outside the tolerance costs, so doing nothing (a return of
+    about -200 ||p_0 - t||) is worse than reaching and holding. The hold term marks the
+    tolerance ball, where -||p - t|| alone hardly tells 2 cm from 6 cm; it cannot be farmed:
+    ``hold_steps`` steps in the ball end the episode, so a policy that kept leaving it to
+    collect the term would earn less than ``hold_reward`` x 200 steps (10 at the defaults),
+    no more than the ``success_bonus`` it forgoes.
     Goal interface (HER): :meth:`achieved_goal` = p, :meth:`desired_goal` = t,
-    :meth:`goal_reward` (the dense goal term only), :attr:`goal_tolerance`; the other
+    :meth:`goal_reward` (the distance and hold terms), :attr:`goal_tolerance`; the other
     terms are in ``info["success_bonus"]`` and ``info["effort_penalty"]``, so reward =
     goal_reward(p, t) + success_bonus - effort_penalty exactly. The name is not
     ``compute_reward``: SB3's ``check_env`` takes an env with ``compute_reward`` for a
@@ -161,6 +166,8 @@ class SafeReachEnv(SafeEnv):
         hold_steps: consecutive steps within ``goal_tolerance`` that make a success.
         success_bonus: reward of the success step.
         effort_weight: weight of ||policy_action||^2 in the reward.
+        hold_reward: reward of a step within ``goal_tolerance`` (part of
+            :meth:`goal_reward`).
 
     ``reset(options={"goal": g})`` sets the goal [m] instead of drawing it. ``info`` has
     ``goal``, ``target`` (t) and ``distance_to_target`` (||p - t||). With the hand enabled,
@@ -198,6 +205,7 @@ class SafeReachEnv(SafeEnv):
         hold_steps: int = 10,
         success_bonus: float = 10.0,
         effort_weight: float = 0.01,
+        hold_reward: float = 0.05,
     ):
         super().__init__(render_mode)
         require_positive(hand_radius=hand_radius, max_force=max_force, virtual_mass=virtual_mass)
@@ -207,10 +215,12 @@ class SafeReachEnv(SafeEnv):
             goal_margin=goal_margin,
             success_bonus=success_bonus,
             effort_weight=effort_weight,
+            hold_reward=hold_reward,
         )
         require_positive(goal_tolerance=goal_tolerance)
         self.task = ReachAndHold(goal_tolerance, integer(hold_steps, "hold_steps", minimum=1))
         self.goal_tolerance = self.task.tolerance
+        self.hold_reward = float(hold_reward)
         self.success_bonus = float(success_bonus)
         self.effort_weight = float(effort_weight)
         self.hand_enabled = boolean(hand, "hand")
@@ -416,11 +426,13 @@ class SafeReachEnv(SafeEnv):
         return self.target.copy()
 
     def goal_reward(self, achieved_goal, desired_goal, info=None):
-        """The goal part of the reward, dense: -||achieved - desired|| [m] over the last
-        axis (any leading batch dimensions, as HER relabels goals); ``info`` is unused."""
+        """The goal part of the reward: -||achieved - desired|| [m] + ``hold_reward`` where
+        that distance is within ``goal_tolerance``, over the last axis (any leading batch
+        dimensions, as HER relabels goals); ``info`` is unused."""
         achieved = np.asarray(achieved_goal, dtype=float)
         desired = np.asarray(desired_goal, dtype=float)
-        return -np.linalg.norm(achieved - desired, axis=-1)
+        distance = np.linalg.norm(achieved - desired, axis=-1)
+        return -distance + self.hold_reward * (distance <= self.goal_tolerance)
 
     def _target_error(self) -> float:
         return float(np.linalg.norm(self.end_effector - self.target))

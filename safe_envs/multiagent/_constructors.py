@@ -25,4 +25,5 @@ def pettingzoo_constructors(env_class: type[ParallelEnv]) -> tuple[Callable, Cal
     parallel_env.__doc__ = f"{name} as a PettingZoo ParallelEnv (keyword arguments: the class's)."
     raw_env.__doc__ = f"{name} in AEC form, without PettingZoo's checking wrappers."
     env.__doc__ = f"{name} in AEC form with PettingZoo's usual wrappers (order enforcing)."
+    parallel_env.env_class = env_class  # what the workflow reads the task's defaults from
     return parallel_env, raw_env, env

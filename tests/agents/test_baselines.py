@@ -139,6 +139,18 @@ def test_a_second_run_reuses_what_is_done_and_trains_what_changed(tmp_path, monk
     # fresh: every task again.
     baselines.run_baselines(_tiny_spec(), tmp_path, log=lambda line: None, fresh=True)
     assert trained[2:] == [(0, 200)]
+    # A new task definition (here: another default hold reward) is another result too.
+    from safe_envs.envs.cart_pole import SafeCartPoleEnv
+
+    init = SafeCartPoleEnv.__init__
+    names = init.__code__.co_varnames[: init.__code__.co_argcount][-len(init.__defaults__) :]
+    changed = [
+        0.25 if n == "hold_reward" else d for n, d in zip(names, init.__defaults__, strict=True)
+    ]
+    assert changed != list(init.__defaults__)
+    monkeypatch.setattr(init, "__defaults__", tuple(changed))
+    baselines.run_baselines(_tiny_spec(), tmp_path, log=lambda line: None)
+    assert trained[3:] == [(0, 200)]
 
 
 def test_the_best_run_per_env_and_filter_is_the_pretrained_one():

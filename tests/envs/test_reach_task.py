@@ -199,9 +199,14 @@ def test_goal_reward_is_vectorized_like_a_goal_env(make, env_id):
     base.reset(seed=0)
     rng = np.random.default_rng(0)
     achieved, desired = rng.normal(size=(4, 5, 3)), rng.normal(size=(4, 5, 3))
+    desired[0, :3] = achieved[0, :3] + [[0.0, 0.0, 0.01], [0.0, 0.029, 0.0], [0.031, 0.0, 0.0]]
     batch = base.goal_reward(achieved, desired, np.full((4, 5), {}))
     assert batch.shape == (4, 5)
-    np.testing.assert_allclose(batch, -np.linalg.norm(achieved - desired, axis=-1))
+    distance = np.linalg.norm(achieved - desired, axis=-1)
+    hold = getattr(base, "hold_reward", 0.0)
+    np.testing.assert_allclose(batch, -distance + hold * (distance <= base.goal_tolerance))
+    if env_id == REACH:  # within the tolerance, and just outside it
+        np.testing.assert_allclose(batch[0, :3], [-0.01 + 0.05, -0.029 + 0.05, -0.031])
     single = base.goal_reward(achieved[1, 2], desired[1, 2], {})
     assert np.ndim(single) == 0 and float(single) == batch[1, 2]
     np.testing.assert_array_equal(base.achieved_goal(), base._last_info["end_effector"])
@@ -281,3 +286,38 @@ def test_ceiling_script_prints_the_table_with_its_target(capsys):
     row = lines[2].split("|")
     assert row[1].strip() == "SafeReach-v0" and row[2].strip() == "invariance"
     assert f">= {TARGET_SUCCESS:.2f}" in lines[2]
+
+
+def published_ceiling_rows() -> dict[tuple[str, str], str]:
+    """The rows of docs/envs.md's "Task ceilings" table, by (env, filter)."""
+    from pathlib import Path
+
+    text = (Path(__file__).parents[2] / "docs" / "envs.md").read_text()
+    section = text.split("## Task ceilings (measured)", 1)[1].split("\n## ", 1)[0]
+    rows = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if line.startswith("| SafeReach"):
+            rows[cells[0], cells[1]] = line
+    return rows
+
+
+@pytest.mark.parametrize(
+    ("env_id", "method", "zero_episodes"),
+    [
+        (REACH, "invariance", 50),
+        pytest.param(REACH, "cbf", 50, marks=pytest.mark.slow),
+        pytest.param(TORQUE, "invariance", 50, marks=pytest.mark.slow),
+        pytest.param(TORQUE, "cbf", 10, marks=pytest.mark.slow),
+    ],
+)
+def test_the_published_ceiling_is_what_the_code_prints(env_id, method, zero_episodes):
+    """docs/envs.md's ceiling rows are the script's output at their settings (50 episodes,
+    seeds 0-49; the zero action on as many, 10 for the last row): a change of the task, the
+    reward or the filter that moves a figure fails here until the table is regenerated."""
+    from safe_envs.agents.tables import markdown_table
+    from safe_envs.experiments.task_ceiling import COLUMNS
+
+    result = measure_ceiling(env_id, method, episodes=50, zero_episodes=zero_episodes)
+    printed = markdown_table([result.row()], COLUMNS).splitlines()[-1]
+    assert published_ceiling_rows()[result.env, method] == printed

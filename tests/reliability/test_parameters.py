@@ -165,6 +165,7 @@ PARAMETERS = {
         "hold_steps": "integer",
         "success_bonus": "nonnegative",
         "effort_weight": "nonnegative",
+        "hold_reward": "nonnegative",
     },
     "SafeReachTorque": {
         "physics_timestep": "positive",
