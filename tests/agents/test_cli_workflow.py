@@ -84,7 +84,8 @@ def test_train_writes_model_logs_and_metrics(single_run, capsys):
     assert config["config"]["filter"] == "invariance" and config["config"]["seed"] == 3
     episodes = _episodes(single_run)
     metrics = json.loads((single_run / "metrics.json").read_text())
-    assert metrics["episodes"] == len(episodes) == 4  # 4 envs x one 200-step episode
+    # one rollout of 4 envs x 512 steps: two 200-step episodes per env
+    assert metrics["episodes"] == len(episodes) == 8
     assert metrics["total_cost"] == sum(int(e["cost"]) for e in episodes)
 
 

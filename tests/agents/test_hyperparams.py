@@ -18,7 +18,7 @@ def test_every_env_has_hyperparameters(algo):
 def test_env_table_overrides_the_default_and_overrides_win():
     default = load_hyperparams("ppo", "safe_envs/SafeCartPole-v0")
     reach = load_hyperparams("ppo", "safe_envs/SafeReach-v0")
-    assert default["n_steps"] == 500 and reach["n_steps"] == 200
+    assert default["n_steps"] == 500 and reach["n_steps"] == 512
     assert reach["gamma"] == 0.98 and default["gamma"] == 0.99
     tuned = load_hyperparams("ppo", "safe_envs/SafeReach-v0", overrides={"n_steps": 64})
     assert tuned["n_steps"] == 64 and tuned["gamma"] == 0.98
@@ -71,7 +71,7 @@ def test_a_file_extends_another_algorithms(tmp_path, monkeypatch):
     mine = load_hyperparams("ppo", "safe_envs/SafeReach-v0", path=file)
     assert mine["cost_limit"] == 0.0 and mine["n_epochs"] == 3
     assert mine["learning_rate"] == ppo["learning_rate"] == 1e-3  # ppo's env table wins
-    assert mine["n_steps"] == ppo["n_steps"] == 200
+    assert mine["n_steps"] == ppo["n_steps"] == 512
     cart = load_hyperparams("ppo", "safe_envs/SafeCartPole-v0", path=file)
     assert cart["learning_rate"] == 1e-4 and cart["n_steps"] == 500
     file.write_text('extends = "a2c"\n')
