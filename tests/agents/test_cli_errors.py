@@ -146,6 +146,9 @@ def test_interrupted_training_keeps_what_it_saved(tmp_path, vec):
         text=True,
         # faulthandler: SIGABRT dumps every thread's stack, should the run not stop
         env={**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONFAULTHANDLER": "1"},
+        # Ctrl-C as a terminal delivers it: a shell's background job (as pytest may be run)
+        # ignores SIGINT, and a child inherits that, so Python would not raise on it.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         deadline = time.monotonic() + 120
