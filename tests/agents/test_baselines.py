@@ -259,3 +259,23 @@ def test_no_train_reports_what_is_there(tmp_path):
     )
     assert [r["seed"] for r in data["results"]] == [0]
     assert "1 of 2 tasks already done" in lines[0] and "1 tasks not trained" in lines[1]
+
+
+def test_the_task_digest_is_the_same_in_another_process():
+    """A recorded result is reused only at the same task digest: a default whose text held a
+    memory address (an object without a value repr) would differ in every process, and each
+    grid run would silently train everything again."""
+    import subprocess
+    import sys
+
+    from safe_envs.agents.envs import env_ids, task_definition
+
+    here = {env_id: baselines._digest(task_definition(env_id)) for env_id in env_ids()}
+    code = (
+        "import json; from safe_envs.agents import baselines; "
+        "from safe_envs.agents.envs import env_ids, task_definition; "
+        "print(json.dumps({e: baselines._digest(task_definition(e)) for e in env_ids()}))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == here
+    assert len(set(here.values())) == len(here)  # every env a task of its own
