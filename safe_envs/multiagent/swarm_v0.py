@@ -66,9 +66,17 @@ Observation of each agent (float32), in this order:
         has no registered Gymnasium horizon, ``max_cycles`` is its episode length)
 9       hold progress: the consecutive steps within ``goal_tolerance`` of g*_i over
         ``hold_steps``, in [0, 1] (0 in the push scenarios)
-10:     for each of the ``neighbours`` nearest other agents (nearest first) its relative
+10:-2   for each of the ``neighbours`` nearest other agents (nearest first) its relative
         position p_j - p_i, then relative velocity p_j' - p_i' [m, m/s] (4 numbers each)
+-2:     tanh((g*_i - p_i) / ``goal_scale``): the goal offset once more, bent at
+        ``goal_scale`` (0.25 m, five tolerances, by default), where 4:6 spans the arena
 ======  ========================================================================
+
+Why the offset twice: with 4:6 alone (metres, in an arena 5 m wide) the learnt policies
+stopped 5-13 cm from goals they had to reach within 5 cm (an output near zero for an input
+of 8 cm), and 0.72-0.78 of the agents reached their goals after 3M agent-steps; the bent
+offset gives the last centimetres the weight of the first metre (docs/baselines.md has what
+policies reach with it).
 
 Reward of agent i per step: -||p_i - g*_i|| / ``distance_scale`` (the dense goal part;
 ``distance_scale`` the arena's side 2 L) + ``success_bonus`` on the step its task is met -
@@ -140,6 +148,8 @@ class SwarmParallelEnv(SafeParallelEnv):
             (50: 0.5 s at the default control period).
         success_bonus: reward on the step an agent's task is met.
         action_cost: weight of ||a_pi||^2 (the agent's own action) in its reward.
+        goal_scale: length [m] at which the observation's saturated goal offset
+            tanh((g*_i - p_i) / goal_scale) bends (its last two entries).
         render_mode: ``"rgb_array"`` or ``"human"``.
     """
 
@@ -177,6 +187,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         hold_steps: int = 50,
         success_bonus: float = 1.0,
         action_cost: float = 0.01,
+        goal_scale: float = 0.25,
         render_mode: str | None = None,
     ):
         if scenario not in SCENARIOS:
@@ -187,6 +198,7 @@ class SwarmParallelEnv(SafeParallelEnv):
             max_acceleration=max_acceleration,
             control_period=control_period,
             goal_tolerance=goal_tolerance,
+            goal_scale=goal_scale,
         )
         require_positive(allow_zero=True, start_noise=start_noise)
         max_cycles = integer(max_cycles, "max_cycles", minimum=1)
@@ -200,6 +212,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         self.control_period = float(control_period)
         self.max_cycles = int(max_cycles)
         self.goal_tolerance = float(goal_tolerance)
+        self.goal_scale = float(goal_scale)
         self.render_mode = check_render_mode(render_mode, self.metadata["render_modes"])
         self._rng = np.random.default_rng()
         self.layout = layout(scenario, n, np.random.default_rng(0), 0.0)
@@ -227,7 +240,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         self.distance_scale = 2.0 * self.layout.arena
         self.tasks = [ReachAndHold(self.goal_tolerance, hold_steps) for _ in range(count)]
         self.hold_steps = hold_steps
-        obs_dim = 10 + 4 * self.neighbours
+        obs_dim = 10 + 4 * self.neighbours + 2
         self._observation_space = spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
         self._action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.sim = Simulation(timestep=self.control_period, gui=render_mode == "human")
@@ -755,7 +768,10 @@ class SwarmParallelEnv(SafeParallelEnv):
                 row = nearest[i][nearest[i] != i]
                 others[i] = row[:k]
         rel = np.concatenate((p[others] - p[:, None], v[others] - v[:, None]), axis=2)
-        return np.concatenate((own, rel.reshape(self.n, -1)), axis=1).astype(np.float32)
+        near_goal = np.tanh((self.admissible_goals - p) / self.goal_scale)
+        return np.concatenate((own, rel.reshape(self.n, -1), near_goal), axis=1).astype(
+            np.float32
+        )
 
     def _infos(self, h: np.ndarray) -> dict[str, dict]:
         violated = np.flatnonzero(h > self._tolerances)

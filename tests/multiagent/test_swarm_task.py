@@ -30,17 +30,33 @@ def test_observation_has_goal_correction_time_left_and_hold_progress(opened):
     env = swarm_v0.parallel_env(scenario="random", n=5, neighbours=3, max_cycles=200)
     opened.append(env)
     space = env.observation_space("agent_0")
-    assert space.shape == (10 + 4 * 3,)
+    assert space.shape == (10 + 4 * 3 + 2,)
     observations, _ = env.reset(seed=3)
     for i, name in enumerate(env.possible_agents):
         obs = observations[name]
-        np.testing.assert_allclose(obs[4:6], env.admissible_goals[i] - env.position[i], atol=1e-6)
+        offset = env.admissible_goals[i] - env.position[i]
+        np.testing.assert_allclose(obs[4:6], offset, atol=1e-6)
+        np.testing.assert_allclose(obs[-2:], np.tanh(offset / env.goal_scale), atol=1e-6)
         np.testing.assert_array_equal(obs[6:8], 0.0)  # no step, no correction
         assert obs[8] == 1.0 and obs[9] == 0.0
     for step in range(1, 11):
         observations, *_ = env.step(pd(env))
         assert observations["agent_0"][8] == pytest.approx(1.0 - step / 200)
         np.testing.assert_array_equal(observations["agent_0"][6:8], 0.0)  # no filter
+
+
+def test_the_bent_goal_offset_resolves_the_tolerance_where_the_plain_one_does_not(opened):
+    """obs[-2:] = tanh((g* - p) / goal_scale): near the goal it changes by the offset over
+    goal_scale (4 per metre at 0.25 m), far away it saturates at +-1; 4:6 stays in metres."""
+    env = swarm_v0.parallel_env(scenario="random", n=3, goal_scale=0.1)
+    opened.append(env)
+    env.reset(seed=0)
+    goal = env.admissible_goals[0]
+    for offset, expected in ((0.08, np.tanh(0.8)), (0.01, np.tanh(0.1)), (3.0, np.tanh(30.0))):
+        env.position[0] = goal - np.array([offset, 0.0])
+        obs = env._stacked_observations()[0]
+        assert obs[4] == pytest.approx(offset, abs=1e-6)
+        assert obs[-2] == pytest.approx(expected, abs=1e-6) and obs[-1] == pytest.approx(0.0)
 
 
 def test_success_is_reached_and_held_once_and_latched(opened):

@@ -224,6 +224,7 @@ PARAMETERS = {
         "hold_steps": "integer",
         "success_bonus": "nonnegative",
         "action_cost": "nonnegative",
+        "goal_scale": "positive",
     },
     "dual_arm_v0": {
         "priorities": "priorities",
