@@ -32,13 +32,13 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ._validation import as_vector, bound_vector, integer, per_row, positive
+from .algorithm1 import grow_maximum_active_set
 from .barrier import barrier_conditions, uncertain_barrier_conditions
 from .boundedness import BoundednessCondition, LyapunovRate
 from .invariance import corrective_pseudo_input, invariance_function
 from .projection import Projection, Projector
 from .report import FilterReport
 from .rows import ConstraintRows
-from .sampled import adapted_gamma, max_invariance_over_interval
 from .sampled_barrier import HeldBarrierRows
 
 METHODS = ("invariance", "cbf")
@@ -366,73 +366,63 @@ class CorrectiveControl:
         CBF rows among them (Remark 3.15) keep their limits of :mod:`.sampled_barrier`
         (``ends``) through every projection.
         """
-        fixed_G = fixed[0]
-        D, r, a, b = rows.derivatives, rows.relative_degree, rows.a, rows.b
-        T = self.sampling_time
+        a, b, T = rows.a, rows.b, self.sampling_time
         rate_a, rate_b = rows.rate_a, rows.rate_b
         moving = None
         if rate_a is not None:
             moving = (rate_a != 0).any(axis=1) | (rate_b != 0)
             if not moving.any():
                 moving = None
-        if fixed_G or not self.projector.within_bounds(u_no):
+        if fixed[0] or not self.projector.within_bounds(u_no):
             none = ([], [], None if C is None else [])
-            proj, conditions_owner, iterations = self._project(
+            proj, conditions_owner, spent = self._project(
                 u_no, none, fixed, rows, p, barrier_owner, ends
             )
+            start = _Round(proj, conditions_owner)
         else:
-            proj = Projection(u_no.copy(), "nominal", True)
-            iterations, conditions_owner = 0, barrier_owner
-        grown = False
-        b_max = np.zeros(rows.a.shape[0], dtype=bool)
-        z_c = np.empty(rows.a.shape[0])
-        owner = None  # condition -> row of the invariance conditions, when not one each
-        while True:
-            z = a @ proj.u + b
+            start, spent = _Round(Projection(u_no.copy(), "nominal", True), barrier_owner), 0
+
+        def pseudo_input(round_: _Round) -> np.ndarray:
+            u = round_.projection.u
+            z = a @ u + b
             if C is not None:
-                z = z + C @ np.abs(proj.u)
+                z = z + C @ np.abs(u)
             if moving is not None:  # the larger of z at t_k and at t_k + T
-                z = np.maximum(z, z + T * (rate_a @ proj.u + rate_b))
-            phi_max = max_invariance_over_interval(D, r, p.gamma, z, self.sampling_time, phi)
-            if p.any_barrier:
-                phi_max[p.barrier] = -np.inf
-            if grown:
-                phi_max[b_max] = -np.inf
-            top = phi_max.max() if phi_max.shape[0] else -np.inf
-            if math.isnan(top) or top == math.inf:  # NaN/inf in a or b shows up here
-                if np.isfinite(D).all() and np.isfinite(a).all() and np.isfinite(b).all():
-                    # Finite rows: it is the input whose pseudo input a u + b overflowed.
-                    raise ValueError(
-                        f"u_nominal {u_no} is too large for the filter: the pseudo input "
-                        "a u + b (or the invariance function over the step) overflows, "
-                        "while the constraint rows are finite"
-                    )
-                _require_finite(top)
-            if top < 0:
-                break
-            new = phi_max >= 0
-            b_max |= new
-            grown = True
-            z_c[new] = _sampled_pseudo_input(
-                phi[new], D[new], r[new], p.gamma[new], self.sampling_time
-            )
+                z = np.maximum(z, z + T * (rate_a @ u + rate_b))
+            return z
+
+        def project(b_max: np.ndarray, z_c: np.ndarray) -> _Round:
+            nonlocal spent
             G_rows, g_rows = [a[b_max]], [z_c[b_max] - b[b_max]]
             C_rows = None if C is None else [C[b_max]]
             end = None if moving is None else b_max & moving
+            owner = None
             if end is not None and end.any():  # the same conditions at t_k + T
                 G_rows.append(a[end] + T * rate_a[end])
                 g_rows.append(z_c[end] - b[end] - T * rate_b[end])
                 if C_rows is not None:
                     C_rows.append(C[end])
                 owner = np.concatenate((np.flatnonzero(b_max), np.flatnonzero(end)))
-            else:
-                owner = None
             proj, conditions_owner, count = self._project(
                 u_no, (G_rows, g_rows, C_rows), fixed, rows, p, barrier_owner, ends
             )
-            iterations += count
+            spent += count
+            return _Round(proj, conditions_owner, owner)
+
+        last, b_max, _ = grow_maximum_active_set(
+            rows,
+            phi,
+            p.gamma,
+            T,
+            start,
+            pseudo_input,
+            project,
+            u_no,
+            excluded=p.barrier if p.any_barrier else None,
+        )
+        proj, conditions_owner, owner = last.projection, last.barrier_owner, last.owner
         report = self._report(
-            u_no, proj, b_max, values, rows, outside, iterations, p, conditions_owner, owner
+            u_no, proj, b_max, values, rows, outside, spent, p, conditions_owner, owner
         )
         return proj.u, _with_limits(report, p, ends)
 
@@ -502,6 +492,17 @@ class CorrectiveControl:
         )
 
 
+@dataclass(frozen=True, slots=True)
+class _Round:
+    """One round of Algorithm 1: the projection, the row of each CBF condition in it (None:
+    one each), and the row of each invariance condition (None: one per row of B_max, in
+    order)."""
+
+    projection: Projection
+    barrier_owner: np.ndarray | None
+    owner: np.ndarray | None = None
+
+
 @dataclass(frozen=True)
 class _RowParameters:
     gamma: np.ndarray
@@ -535,21 +536,6 @@ def _scatter(base: np.ndarray, mask: np.ndarray, values: np.ndarray) -> np.ndarr
     out = base.copy()
     out[mask] = values
     return out
-
-
-def _sampled_pseudo_input(phi, D, r, gamma, T) -> np.ndarray:
-    """z_c,i[k] of (3.53): (3.16) where Phi_i[k] >= 0, the adapted gamma_hat_i elsewhere.
-
-    Rows enter B_max only once they are (or would become) active; a row in B_max with
-    Phi_i[k] < 0 keeps gamma_hat_i for the rest of Algorithm 1, which keeps Phi_i^max <= 0.
-    """
-    below = phi < 0
-    if below.all():  # the usual case: rows about to become active during the step (3.54)
-        return adapted_gamma(D, r, gamma, T)
-    z_c = corrective_pseudo_input(phi, D, r, gamma)
-    if below.any():
-        z_c[below] = adapted_gamma(D[below], r[below], gamma[below], T)
-    return z_c
 
 
 def _stack(G_parts, g_parts, m: int, C_parts=None):

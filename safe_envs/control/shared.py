@@ -55,12 +55,12 @@ from numpy.typing import ArrayLike
 
 from ._validation import boolean, integer, nearly_active_threshold, negative, positive
 from .agent_rows import AgentRows, agent_inputs
+from .algorithm1 import grow_maximum_active_set
 from .barrier import barrier_conditions
-from .corrective import METHODS, _sampled_pseudo_input
+from .corrective import METHODS
 from .invariance import corrective_pseudo_input, invariance_function
 from .planar import project_polygons
 from .projection import Projector
-from .sampled import max_invariance_over_interval
 from .sampled_barrier import HeldBarrierRows
 from .sharing import affected_blocks, check_priorities
 from .traps import (
@@ -74,7 +74,6 @@ from .traps import (
 SHARING = ("distributed", "centralized", "independent")
 _BIG = np.iinfo(np.int64).max
 #: Algorithm 1 (sampled time) stops growing B_max after this many projections
-_MAX_SAMPLED_ITERATIONS = 50
 
 
 @dataclass(slots=True)
@@ -392,48 +391,37 @@ class SharedCorrectiveControl:
         2.2 cm with every step feasible; with the rates, none did).
         """
         rows, T = state.rows, self.sampling_time
-        D, r, b = rows.derivatives, rows.relative_degree, rows.b
-        solution = state.nominal()
-        b_max = np.zeros(rows.count, dtype=bool)
-        z_c = np.empty(rows.count)
         moving = (
             np.zeros(rows.count, dtype=bool)
             if rows.rate_a is None
             else (rows.rate_a != 0).any(axis=(1, 2)) | (rows.rate_b != 0)
         )
-        iterations = 0
-        while iterations < _MAX_SAMPLED_ITERATIONS:
-            z = _interval_pseudo_input(rows, solution.u, T)
-            phi_max = max_invariance_over_interval(D, r, gamma, z, T, phi)
-            phi_max[b_max] = -np.inf
-            top = phi_max.max() if phi_max.shape[0] else -np.inf
-            if not math.isfinite(top) and top != -math.inf:
-                raise ValueError("constraint rows contain NaN or inf (check the state)")
-            if top < 0:
-                break
-            new = phi_max >= 0
-            b_max |= new
-            z_c[new] = _sampled_pseudo_input(phi[new], D[new], r[new], gamma[new], T)
+
+        def project(b_max: np.ndarray, z_c: np.ndarray) -> _Solution:
             index = np.flatnonzero(b_max)
             conditions = _Conditions(
-                rows.a[b_max], rows.agents[b_max], z_c[b_max] - b[b_max], index
+                rows.a[b_max], rows.agents[b_max], z_c[b_max] - rows.b[b_max], index
             )
             end = b_max & moving
             if end.any():  # the same conditions at t_k + T
                 conditions = _Conditions(
                     np.concatenate((conditions.blocks, rows.a[end] + T * rows.rate_a[end])),
                     np.concatenate((conditions.agents, rows.agents[end])),
-                    np.concatenate((conditions.g, z_c[end] - b[end] - T * rows.rate_b[end])),
+                    np.concatenate((conditions.g, z_c[end] - rows.b[end] - T * rows.rate_b[end])),
                     np.concatenate((index, np.flatnonzero(end))),
                 )
-            solution = state.solve(conditions)
-            iterations += 1
-        else:  # stopped by the cap: rows that can still become active are not handled
-            z = _interval_pseudo_input(rows, solution.u, T)
-            phi_max = max_invariance_over_interval(D, r, gamma, z, T, phi)
-            phi_max[b_max] = -np.inf
-            left = rows.involved()[phi_max >= 0].any(axis=0)
-            _flag(solution, left, f"Algorithm 1 stopped after {iterations} projections")
+            return state.solve(conditions)
+
+        solution, b_max, iterations = grow_maximum_active_set(
+            rows,
+            phi,
+            gamma,
+            T,
+            state.nominal(),
+            lambda solution: _interval_pseudo_input(rows, solution.u, T),
+            project,
+            state.u_no,
+        )
         return solution.u, state.report(solution, phi, b_max, iterations)
 
     def reset(self) -> None:
