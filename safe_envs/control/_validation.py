@@ -48,6 +48,14 @@ def positive(value, name: str) -> float:
     return number
 
 
+def sampling_time(value, required: bool = False) -> float | None:
+    """T_A [s] of the sampled-time method (sec. 3.2.2): a finite number > 0; None
+    (continuous time, sec. 3.1) unless ``required``."""
+    if value is None and not required:
+        return None
+    return positive(value, "sampling_time")
+
+
 def positive_bound(value, name: str) -> float:
     """A real number > 0, where inf means "no bound" (NaN is refused)."""
     if isinstance(value, (int, float, np.floating)) and value == math.inf:

@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ._validation import as_vector, boolean, per_row, positive
+from ._validation import sampling_time as check_sampling_time
 from .corrective import CorrectiveControl
 from .report import FilterReport
 from .rows import ConstraintRows
@@ -251,7 +252,7 @@ class AugmentedInvarianceControl:
         **kwargs,
     ):
         k0 = positive(k0, "k0 (Lemma 3.5: s + k0 Hurwitz)")
-        sampling_time = positive(sampling_time, "sampling_time")
+        sampling_time = check_sampling_time(sampling_time, required=True)
         sampled = boolean(sampled, "sampled")
         held = boolean(held, "held")
         for key in ("method", "boundedness", "sampling_time"):

@@ -31,7 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._validation import as_vector, bound_vector, integer, per_row, positive
+from ._validation import as_vector, bound_vector, integer, per_row
+from ._validation import sampling_time as check_sampling_time
 from .algorithm1 import grow_maximum_active_set
 from .barrier import barrier_conditions, uncertain_barrier_conditions
 from .boundedness import BoundednessCondition, LyapunovRate
@@ -92,9 +93,7 @@ class CorrectiveControl:
                 raise ValueError(f"method entries must be one of {METHODS}, got {bad}")
         self.method = method
         self._gamma, self._mu, self._zeta_a, self._zeta_b = gamma, mu, zeta_a, zeta_b
-        self.sampling_time = (
-            None if sampling_time is None else positive(sampling_time, "sampling_time")
-        )
+        self.sampling_time = check_sampling_time(sampling_time)
         if boundedness is not None and not isinstance(boundedness, BoundednessCondition):
             raise ValueError("boundedness must be a BoundednessCondition")
         self.boundedness = boundedness

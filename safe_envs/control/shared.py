@@ -54,6 +54,7 @@ import scipy.sparse.csgraph
 from numpy.typing import ArrayLike
 
 from ._validation import boolean, integer, nearly_active_threshold, negative, positive
+from ._validation import sampling_time as check_sampling_time
 from .agent_rows import AgentRows, agent_inputs
 from .algorithm1 import grow_maximum_active_set
 from .barrier import barrier_conditions
@@ -234,8 +235,7 @@ class SharedCorrectiveControl:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         if sharing not in SHARING:
             raise ValueError(f"sharing must be one of {SHARING}, got {sharing!r}")
-        if sampling_time is not None:
-            sampling_time = positive(sampling_time, "sampling_time")
+        sampling_time = check_sampling_time(sampling_time)
         threshold = nearly_active_threshold(threshold)
         self.input_limit = None if input_limit is None else positive(input_limit, "input_limit")
         trap_handling = boolean(trap_handling, "trap_handling")
@@ -245,7 +245,7 @@ class SharedCorrectiveControl:
         self.m = int(input_dim)
         self.method = method
         self.sharing = sharing
-        self.sampling_time = None if sampling_time is None else float(sampling_time)
+        self.sampling_time = sampling_time
         self.trap_handling = bool(trap_handling) and sharing == "distributed"
         self.hold = bool(hold_communities)
         self.joint_fallback = bool(joint_fallback)
