@@ -94,7 +94,7 @@ def grow_maximum_active_set(
     """
     derivatives, relative_degree = rows.derivatives, rows.relative_degree
     count = phi.shape[0]
-    b_max = np.zeros(count, dtype=bool)
+    in_b_max = np.zeros(count, dtype=bool)
     z_c = np.empty(count)
     solution, rounds = start, 0
     while True:
@@ -104,18 +104,18 @@ def grow_maximum_active_set(
         )
         if excluded is not None:
             phi_max[excluded] = -np.inf
-        phi_max[b_max] = -np.inf
+        phi_max[in_b_max] = -np.inf
         top = phi_max.max() if count else -np.inf
         if math.isnan(top) or top == math.inf:
             raise not_finite_error(rows, u_nominal)
         if top < 0:
-            return solution, b_max, rounds
+            return solution, in_b_max, rounds
         new = phi_max >= 0
-        b_max |= new
+        in_b_max |= new
         z_c[new] = sampled_pseudo_input(
             phi[new], derivatives[new], relative_degree[new], gamma[new], sampling_time
         )
-        solution = project(b_max, z_c)
+        solution = project(in_b_max, z_c)
         rounds += 1
 
 

@@ -154,10 +154,46 @@ class CorrectiveControl:
     ) -> tuple[np.ndarray, FilterReport]:
         """Return the safe input u_safe and a :class:`FilterReport`.
 
+        The steps: the rows' worst instance (robust and probabilistic rows, (4.15), (4.17)),
+        the conditions that hold whatever the active set (CBF rows (3.74) / (4.18) / (4.25)
+        and Theorem 3.3's (3.39)), the invariance functions, then the invariance conditions
+        of the active set (3.29) (continuous time) or of Algorithm 1's B_max (sampled time),
+        and the projection (3.31) onto all of them.
+
         Raises ValueError for bad input (NaN/inf, wrong shapes, missing Lyapunov rate); a
         problem that cannot be solved is not an error: it gets a fallback input and
         ``report.feasible = False``.
         """
+        u_no = self._checked_call(u_nominal, rows, lyapunov)
+        params = self._params(rows.a.shape[0])
+        worst, abs_gain = _worst_instance(rows)
+        fixed, barrier_owner, outside, barrier_values = self._fixed_conditions(
+            u_no, rows, worst, params, lyapunov
+        )
+        phi, values = _invariance_values(worst, params, barrier_values)
+        if self._nominal_stands(u_no, phi, params, abs_gain, lyapunov):
+            # Most steps: nothing active, the nominal input passes unchanged (cheapest path).
+            return u_no.copy(), _nominal_report(params, values, worst.h)
+        call = _Call(
+            u_no=u_no,
+            rows=worst,
+            abs_gain=abs_gain,
+            params=params,
+            fixed=fixed,
+            barrier_owner=barrier_owner,
+            outside=outside,
+            values=values,
+            phi=phi,
+            ends=self._held_barrier_rows(worst, params, rows.uncertainty),
+        )
+        if self.sampling_time is not None and phi is not None:
+            u, report = self._sampled(call)
+        else:
+            u, report = self._continuous(call)
+        return u, _with_limits(report, params, call.ends)
+
+    def _checked_call(self, u_nominal, rows, lyapunov) -> np.ndarray:
+        """The nominal input as a vector, after checking the call's arguments."""
         u_no = as_vector(u_nominal, "u_nominal", self.input_dim)
         if not isinstance(rows, ConstraintRows):
             raise ValueError(f"rows must be ConstraintRows, got {type(rows).__name__}")
@@ -169,182 +205,163 @@ class CorrectiveControl:
             raise ValueError(
                 "pass a LyapunovRate exactly when the filter has a boundedness condition"
             )
-        p = self._params(rows.a.shape[0])
-        D, r, a, b = rows.derivatives, rows.relative_degree, rows.a, rows.b
-        U = rows.uncertainty
-        C = None  # |Delta_a|^max of (4.17): the gain of |u| in each row's condition
-        rows_nominal = rows
-        if U is not None:
-            # Worst instance of the chain (4.15) and of b (4.17); a keeps its nominal value.
-            D = D + U.derivative_max
-            b = b + U.b_max
-            C = U.a_abs_max
-            rows = ConstraintRows.trusted(D, a, b, r, rows.groups, None, rows.rate_a, rows.rate_b)
+        return u_no
 
-        # Conditions that hold regardless of the invariance active set: CBF rows (3.74) and
-        # the boundedness condition (3.39).
-        fixed_G: list[np.ndarray] = []
-        fixed_g: list[np.ndarray] = []
-        fixed_C: list[np.ndarray] = []
-        barrier_owner = None  # condition -> row among the CBF rows, when not one each
-        outside = p.none
-        barrier_values = None
-        if p.any_barrier:
-            sel = slice(None) if p.all_barrier else p.barrier
-            if U is None:
-                barrier_G, barrier_g, barrier_values, out = barrier_conditions(
-                    D[sel],
-                    r[sel],
-                    a[sel],
-                    b[sel],
-                    p.mu[sel],
-                    p.zeta_a[sel],
-                    p.zeta_b[sel],
-                    p.gamma[sel],
+    def _fixed_conditions(self, u_no, rows, worst, params, lyapunov):
+        """The conditions that hold regardless of the invariance active set: the CBF rows'
+        (3.74) (uncertain rows: (4.18) / (4.25)) first, then the boundedness condition (3.39).
+
+        Returns ``(conditions, barrier_owner, outside, barrier_values)``: the row among the
+        CBF rows of each CBF condition (None: one each), the mask of CBF rows outside the
+        admissible set, and their barrier values (None without CBF rows).
+        """
+        fixed: list[Conditions] = []
+        barrier_owner, outside, barrier_values = None, params.none, None
+        if params.any_barrier:
+            sel = slice(None) if params.all_barrier else params.barrier
+            parameters = (params.mu[sel], params.zeta_a[sel], params.zeta_b[sel])
+            bounds = rows.uncertainty
+            if bounds is None:
+                G, g, barrier_values, out = barrier_conditions(
+                    rows.derivatives[sel],
+                    rows.relative_degree[sel],
+                    rows.a[sel],
+                    rows.b[sel],
+                    *parameters,
+                    params.gamma[sel],
                 )
-                barrier_C = None
-            else:
-                conditions = uncertain_barrier_conditions(
-                    rows_nominal.derivatives[sel],
-                    r[sel],
-                    a[sel],
-                    rows_nominal.b[sel],
-                    U.subset(sel),
-                    p.mu[sel],
-                    p.zeta_a[sel],
-                    p.zeta_b[sel],
-                    p.gamma[sel],
+                G_abs = None
+            else:  # the nominal chain and its bounds; a keeps its nominal value
+                G, G_abs, g, barrier_values, out, barrier_owner = uncertain_barrier_conditions(
+                    rows.derivatives[sel],
+                    rows.relative_degree[sel],
+                    rows.a[sel],
+                    rows.b[sel],
+                    bounds.subset(sel),
+                    *parameters,
+                    params.gamma[sel],
                 )
-                barrier_G, barrier_C, barrier_g, barrier_values, out, barrier_owner = conditions
             if out is not None:
-                outside = out if p.all_barrier else _scatter(p.none, p.barrier, out)
-            fixed_G.append(barrier_G)
-            fixed_g.append(barrier_g)
-            fixed_C.append(barrier_C)
+                outside = out if params.all_barrier else _scatter(params.none, params.barrier, out)
+            fixed.append(Conditions(G, g, G_abs))
         if lyapunov is not None:
             row, bound = self.boundedness.row(lyapunov, u_no)
-            fixed_G.append(row[None, :])
-            fixed_g.append(np.array([bound]))
-            fixed_C.append(None)
+            fixed.append(Conditions(row[None, :], np.array([bound])))
+        return fixed, barrier_owner, outside, barrier_values
 
-        if p.all_barrier:
-            phi = None
-            values = barrier_values
-        else:
-            phi = invariance_function(D, r, p.gamma)
-            peak = phi.max() if phi.shape[0] else -np.inf
-            if math.isnan(peak) or peak == math.inf:  # NaN would read as "inactive"
-                _require_finite(peak)
-            if p.any_barrier:
-                values = phi.copy()
-                values[p.barrier] = barrier_values
-            else:
-                values = phi
-                if (
-                    peak < 0
-                    and C is None
-                    and self.sampling_time is None
-                    and lyapunov is None
-                    and self.projector.within_bounds(u_no)
-                ):
-                    # Most steps: nothing active, nominal passes unchanged (cheapest path).
-                    return u_no.copy(), FilterReport(
-                        p.none,
-                        values,
-                        rows.h,
-                        False,
-                        0.0,
-                        True,
-                        "nominal",
-                        None,
-                        "not called",
-                        None,
-                        _EMPTY_INT,
-                        p.none,
-                        0,
-                    )
+    def _nominal_stands(self, u_no, phi, params, abs_gain, lyapunov) -> bool:
+        """Whether the nominal input is the answer without a projection: continuous time,
+        exact invariance rows only, none active (every Phi_i < 0), no boundedness condition,
+        and the input within its bounds."""
+        if (
+            phi is None
+            or params.any_barrier
+            or abs_gain is not None
+            or self.sampling_time is not None
+            or lyapunov is not None
+        ):
+            return False
+        peak = phi.max() if phi.shape[0] else -np.inf
+        return bool(peak < 0) and self.projector.within_bounds(u_no)
 
-        ends = None
-        if self.sampling_time is not None and p.any_barrier:
-            # Exact CBF rows hold (3.74) at t_k + T too; robust / probabilistic ones keep
-            # (4.18) / (4.25) at t_k (their worst instances are not one chain to propagate).
-            sel = slice(None) if p.all_barrier else p.barrier
-            skip = None if U is None else U.uncertain()[sel]
-            ends = HeldBarrierRows(
-                D[sel], r[sel], p.mu[sel], p.zeta_a[sel], p.zeta_b[sel], self.sampling_time, skip
-            )
-        fixed = (fixed_G, fixed_g, fixed_C)
-        if self.sampling_time is not None and phi is not None:
-            return self._sampled(u_no, rows, C, phi, p, fixed, values, outside, barrier_owner, ends)
+    def _held_barrier_rows(self, worst, params, bounds) -> HeldBarrierRows | None:
+        """In sampled time, the CBF rows that hold (3.74) at t_k + T too (:mod:`.sampled_barrier`):
+        the exact ones; robust / probabilistic rows keep (4.18) / (4.25) at t_k (their worst
+        instances are not one chain to propagate). None without CBF rows or in continuous
+        time."""
+        if self.sampling_time is None or not params.any_barrier:
+            return None
+        sel = slice(None) if params.all_barrier else params.barrier
+        skip = None if bounds is None else bounds.uncertain()[sel]
+        return HeldBarrierRows(
+            worst.derivatives[sel],
+            worst.relative_degree[sel],
+            params.mu[sel],
+            params.zeta_a[sel],
+            params.zeta_b[sel],
+            self.sampling_time,
+            skip,
+        )
 
+    def _continuous(self, call: _Call) -> tuple[np.ndarray, FilterReport]:
+        """Continuous-time invariance control (sec. 3.1): z_i <= z_c,i (3.16) for the rows of
+        the active set (3.29), Phi_i >= 0."""
+        rows, params, phi = call.rows, call.params, call.phi
         if phi is None:
-            active = p.none
+            active = params.none
         else:
             active = phi >= 0
-            if p.any_barrier:
-                active &= ~p.barrier
+            if params.any_barrier:
+                active &= ~params.barrier
+        own = []
         if active.any():
-            z_c = corrective_pseudo_input(phi[active], D[active], r[active], p.gamma[active])
-            own = ([a[active]], [z_c - b[active]], None if C is None else [C[active]])
-        else:
-            own = ([], [], None if C is None else [])
-        proj, barrier_owner, count = self._project(u_no, own, fixed, rows, p, barrier_owner, ends)
-        report = self._report(u_no, proj, active, values, rows, outside, count, p, barrier_owner)
-        return proj.u, _with_limits(report, p, ends)
+            z_c = corrective_pseudo_input(
+                phi[active],
+                rows.derivatives[active],
+                rows.relative_degree[active],
+                params.gamma[active],
+            )
+            gain = None if call.abs_gain is None else call.abs_gain[active]
+            own.append(Conditions(rows.a[active], z_c - rows.b[active], gain))
+        proj, barrier_owner, projections = self._project(call, own)
+        return proj.u, self._report(call, proj, active, projections, barrier_owner)
 
-    def _project(self, u_no, own, fixed, rows, p, barrier_owner, ends):
-        """Project onto the invariance conditions ``own`` and the ``fixed`` ones.
+    def _project(self, call: _Call, own: list[Conditions]):
+        """Project onto the invariance conditions ``own`` and the fixed ones.
 
-        With ``ends`` (:class:`~.sampled_barrier.HeldBarrierRows`, CBF rows in sampled time)
-        the projection is repeated while the held input of a CBF row breaks (3.74) at
-        t_k + T, each time with the new limits z_i <= z^*_i after that row's own
-        conditions. Returns ``(projection, barrier_owner, projections)``.
+        With held CBF rows (sampled time, ``call.ends``) the projection is repeated while the
+        held input of a CBF row breaks (3.74) at t_k + T, each time with the new limits
+        z_i <= z^*_i after that row's own conditions. Returns ``(projection, barrier_owner,
+        projections)``.
         """
-        fixed_G, fixed_g, fixed_C = fixed
-        G_own, g_own, C_own = own
-        count = 0
+        ends, fixed = call.ends, call.fixed
+        projections = 0
         while True:
             if ends is not None and ends.limited.any():
-                extra_G, extra_g, extra_owner = self._limit_conditions(rows, p, ends)
-                G_parts = [*G_own, fixed_G[0], extra_G, *fixed_G[1:]]
-                g_parts = [*g_own, fixed_g[0], extra_g, *fixed_g[1:]]
-                C_parts = None if C_own is None else [*C_own, fixed_C[0], None, *fixed_C[1:]]
-                base = np.arange(p.barrier_count) if barrier_owner is None else barrier_owner
-                owner = np.concatenate((base, extra_owner))
+                limits, limit_owner = self._limit_conditions(call)
+                parts = [*own, fixed[0], limits, *fixed[1:]]
+                base = (
+                    np.arange(call.params.barrier_count)
+                    if call.barrier_owner is None
+                    else call.barrier_owner
+                )
+                owner = np.concatenate((base, limit_owner))
             else:
-                G_parts, g_parts = [*G_own, *fixed_G], [*g_own, *fixed_g]
-                C_parts = None if C_own is None else [*C_own, *fixed_C]
-                owner = barrier_owner
-            G, g, G_abs = _stack(G_parts, g_parts, self.input_dim, C_parts)
-            proj = self.projector.project(u_no, G, g, G_abs)
-            count += 1
-            if ends is None or not ends.grow(self._held_pseudo_input(rows, p, proj.u)):
-                return proj, owner, count
+                parts, owner = [*own, *fixed], call.barrier_owner
+            G, g, G_abs = _stack(parts, self.input_dim)
+            proj = self.projector.project(call.u_no, G, g, G_abs)
+            projections += 1
+            if ends is None or not ends.grow(self._held_pseudo_input(call, proj.u)):
+                return proj, owner, projections
 
-    def _held_pseudo_input(self, rows, p, u) -> np.ndarray:
+    def _held_pseudo_input(self, call: _Call, u) -> np.ndarray:
         """z of the CBF rows under u, the larger of t_k and t_k + T for rows with rates."""
-        sel = slice(None) if p.all_barrier else p.barrier
+        rows, params = call.rows, call.params
+        sel = slice(None) if params.all_barrier else params.barrier
         z = rows.a[sel] @ u + rows.b[sel]
         if rows.rate_a is not None:
             z = np.maximum(z, z + self.sampling_time * (rows.rate_a[sel] @ u + rows.rate_b[sel]))
         return z
 
-    def _limit_conditions(self, rows, p, ends):
-        """z_i <= z^*_i for the limited CBF rows, at t_k and (rows with rates) t_k + T."""
-        sel = slice(None) if p.all_barrier else p.barrier
+    def _limit_conditions(self, call: _Call) -> tuple[Conditions, np.ndarray]:
+        """z_i <= z^*_i for the limited CBF rows, at t_k and (rows with rates) t_k + T;
+        with the row among the CBF rows of each condition."""
+        rows, params, ends = call.rows, call.params, call.ends
+        sel = slice(None) if params.all_barrier else params.barrier
         index = np.flatnonzero(ends.limited)
         a, b, limit = rows.a[sel][index], rows.b[sel][index], ends.limit[index]
         if rows.rate_a is None:
-            return a, limit - b, index
+            return Conditions(a, limit - b), index
         T = self.sampling_time
         rate_a, rate_b = rows.rate_a[sel][index], rows.rate_b[sel][index]
         moving = (rate_a != 0).any(axis=1) | (rate_b != 0)
         G = np.concatenate((a, a[moving] + T * rate_a[moving]))
         g = np.concatenate((limit - b, limit[moving] - b[moving] - T * rate_b[moving]))
-        return G, g, np.concatenate((index, index[moving]))
+        return Conditions(G, g), np.concatenate((index, index[moving]))
 
-    def _sampled(self, u_no, rows, C, phi, p, fixed, values, outside, barrier_owner, ends):
-        """Algorithm 1: grow B_max until the extended active set (3.52) stops changing.
+    def _sampled(self, call: _Call) -> tuple[np.ndarray, FilterReport]:
+        """Sampled-time invariance control (sec. 3.2.2): Algorithm 1 (:mod:`.algorithm1`)
+        grows B_max until the extended active set (3.52) stops changing.
 
         With uncertainty bounds the chain is the worst instance and z its worst pseudo input
         a u + |Delta_a|^max^T |u| + b + Delta_b^max; Phi^max is monotone in both, so the
@@ -365,141 +382,134 @@ class CorrectiveControl:
         CBF rows among them (Remark 3.15) keep their limits of :mod:`.sampled_barrier`
         (``ends``) through every projection.
         """
-        a, b, T = rows.a, rows.b, self.sampling_time
-        rate_a, rate_b = rows.rate_a, rows.rate_b
+        rows, params, gain, T = call.rows, call.params, call.abs_gain, self.sampling_time
+        a, b, rate_a, rate_b = rows.a, rows.b, rows.rate_a, rows.rate_b
         moving = None
         if rate_a is not None:
             moving = (rate_a != 0).any(axis=1) | (rate_b != 0)
             if not moving.any():
                 moving = None
-        if fixed[0] or not self.projector.within_bounds(u_no):
-            none = ([], [], None if C is None else [])
-            proj, conditions_owner, spent = self._project(
-                u_no, none, fixed, rows, p, barrier_owner, ends
-            )
-            start = _Round(proj, conditions_owner)
+        if call.fixed or not self.projector.within_bounds(call.u_no):
+            proj, barrier_owner, projections = self._project(call, [])
+            start = _Round(proj, barrier_owner)
         else:
-            start, spent = _Round(Projection(u_no.copy(), "nominal", True), barrier_owner), 0
+            start = _Round(Projection(call.u_no.copy(), "nominal", True), call.barrier_owner)
+            projections = 0
 
         def pseudo_input(round_: _Round) -> np.ndarray:
             u = round_.projection.u
             z = a @ u + b
-            if C is not None:
-                z = z + C @ np.abs(u)
+            if gain is not None:
+                z = z + gain @ np.abs(u)
             if moving is not None:  # the larger of z at t_k and at t_k + T
                 z = np.maximum(z, z + T * (rate_a @ u + rate_b))
             return z
 
-        def project(b_max: np.ndarray, z_c: np.ndarray) -> _Round:
-            nonlocal spent
-            G_rows, g_rows = [a[b_max]], [z_c[b_max] - b[b_max]]
-            C_rows = None if C is None else [C[b_max]]
-            end = None if moving is None else b_max & moving
+        def project(in_b_max: np.ndarray, z_c: np.ndarray) -> _Round:
+            nonlocal projections
+            own = [Conditions(a[in_b_max], z_c[in_b_max] - b[in_b_max], _rows_of(gain, in_b_max))]
             owner = None
+            end = None if moving is None else in_b_max & moving
             if end is not None and end.any():  # the same conditions at t_k + T
-                G_rows.append(a[end] + T * rate_a[end])
-                g_rows.append(z_c[end] - b[end] - T * rate_b[end])
-                if C_rows is not None:
-                    C_rows.append(C[end])
-                owner = np.concatenate((np.flatnonzero(b_max), np.flatnonzero(end)))
-            proj, conditions_owner, count = self._project(
-                u_no, (G_rows, g_rows, C_rows), fixed, rows, p, barrier_owner, ends
-            )
-            spent += count
-            return _Round(proj, conditions_owner, owner)
+                own.append(
+                    Conditions(
+                        a[end] + T * rate_a[end],
+                        z_c[end] - b[end] - T * rate_b[end],
+                        _rows_of(gain, end),
+                    )
+                )
+                owner = np.concatenate((np.flatnonzero(in_b_max), np.flatnonzero(end)))
+            proj, barrier_owner, count = self._project(call, own)
+            projections += count
+            return _Round(proj, barrier_owner, owner)
 
-        last, b_max, _ = grow_maximum_active_set(
+        last, in_b_max, _ = grow_maximum_active_set(
             rows,
-            phi,
-            p.gamma,
+            call.phi,
+            params.gamma,
             T,
             start,
             pseudo_input,
             project,
-            u_no,
-            excluded=p.barrier if p.any_barrier else None,
+            call.u_no,
+            excluded=params.barrier if params.any_barrier else None,
         )
-        proj, conditions_owner, owner = last.projection, last.barrier_owner, last.owner
         report = self._report(
-            u_no, proj, b_max, values, rows, outside, spent, p, conditions_owner, owner
+            call, last.projection, in_b_max, projections, last.barrier_owner, last.owner
         )
-        return proj.u, _with_limits(report, p, ends)
+        return last.projection.u, report
 
     def _report(
         self,
-        u_no,
-        proj,
-        active,
-        values,
-        rows,
-        outside,
-        iterations,
-        p: _RowParameters,
+        call: _Call,
+        proj: Projection,
+        active: np.ndarray,
+        projections: int,
         barrier_owner: np.ndarray | None = None,
         invariance_owner: np.ndarray | None = None,
     ) -> FilterReport:
         """The report; ``invariance_owner`` names the row of each invariance condition where
         rows have more than one (the sampled-time conditions at both ends of the interval),
         None when each row in ``active`` has one, in order."""
-        u = proj.u
+        params, u = call.params, proj.u
         if invariance_owner is None:
             invariance_owner = np.flatnonzero(active)
         if proj.path == "nominal":
             correction = 0.0
         else:
-            diff = u - u_no
+            diff = u - call.u_no
             correction = float(np.sqrt(diff @ diff))
-        if p.any_barrier and proj.nominal_violated is not None:
+        outside = call.outside
+        if params.any_barrier and proj.nominal_violated is not None:
             # A CBF row counts as active when the nominal input violated its condition (so it
             # shaped the correction) or it is outside and carries the recovery condition. Its
             # conditions follow the invariance rows' conditions in the projection.
             offset = int(invariance_owner.shape[0])
             if barrier_owner is None:
-                shaped = proj.nominal_violated[offset : offset + p.barrier_count]
+                shaped = proj.nominal_violated[offset : offset + params.barrier_count]
             else:  # several conditions per CBF row (uncertain r = 2 rows): any of them
                 conditions = proj.nominal_violated[offset : offset + barrier_owner.shape[0]]
-                shaped = np.zeros(p.barrier_count, dtype=bool)
+                shaped = np.zeros(params.barrier_count, dtype=bool)
                 np.logical_or.at(shaped, barrier_owner, conditions)
             if shaped.any() or outside.any():
                 active = active.copy()
-                active[p.barrier] = shaped | outside[p.barrier]
+                active[params.barrier] = shaped | outside[params.barrier]
         violated = proj.violated
         if violated.size:
             # Positions in the stacked conditions -> constraint indices (-1: boundedness row).
             owners = [invariance_owner]
-            if p.any_barrier:
-                barrier_rows = np.flatnonzero(p.barrier)
+            if params.any_barrier:
+                barrier_rows = np.flatnonzero(params.barrier)
                 owners.append(
                     barrier_rows if barrier_owner is None else barrier_rows[barrier_owner]
                 )
             owners.append(np.array([-1]))
             violated = np.unique(np.concatenate(owners)[violated])
         return FilterReport(
-            active,
-            values,
-            rows.h,
-            correction > 0.0,
-            correction,
-            proj.feasible,
-            proj.path,
-            proj.solver,
-            proj.solver_status,
-            proj.fallback,
-            violated,
-            outside,
-            iterations,
+            active=active,
+            values=call.values,
+            h=call.rows.h,
+            intervened=correction > 0.0,
+            correction=correction,
+            feasible=proj.feasible,
+            path=proj.path,
+            solver=proj.solver,
+            solver_status=proj.solver_status,
+            fallback=proj.fallback,
+            violated=violated,
+            outside=outside,
+            iterations=projections,
         )
 
 
 @dataclass(frozen=True, slots=True)
-class _Round:
-    """One round of Algorithm 1: the projection, the row of each CBF condition in it (None:
-    one each), and the row of each invariance condition (None: one per row of B_max, in
-    order)."""
+class Conditions:
+    """Linear conditions G u + G_abs |u| <= g on the input (G_abs: the |u| gain of the
+    robust conditions (4.17) / (4.24); None where they have none)."""
 
-    projection: Projection
-    barrier_owner: np.ndarray | None
-    owner: np.ndarray | None = None
+    G: np.ndarray
+    g: np.ndarray
+    G_abs: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -515,14 +525,100 @@ class _RowParameters:
     none: np.ndarray  # read-only all-False mask, shared by reports
 
 
-def _with_limits(report: FilterReport, p: _RowParameters, ends) -> FilterReport:
+@dataclass(slots=True)
+class _Call:
+    """What the steps of one :meth:`CorrectiveControl.filter` call share."""
+
+    u_no: np.ndarray
+    rows: ConstraintRows  # for uncertain rows their worst instance, (4.15) and (4.17)
+    abs_gain: np.ndarray | None  # |Delta_a|^max of (4.17); None without uncertainty
+    params: _RowParameters
+    fixed: list[Conditions]  # CBF conditions first, then the boundedness condition
+    barrier_owner: np.ndarray | None  # row among the CBF rows of each CBF condition
+    outside: np.ndarray  # CBF rows outside the admissible set
+    values: np.ndarray  # the report's values: Phi_i, or B_i for CBF rows
+    phi: np.ndarray | None  # Phi_i; None when every row is a CBF row
+    ends: HeldBarrierRows | None  # sampled-time CBF rows held to t_k + T
+
+
+@dataclass(frozen=True, slots=True)
+class _Round:
+    """One round of Algorithm 1: the projection, the row of each CBF condition in it (None:
+    one each), and the row of each invariance condition (None: one per row of B_max, in
+    order)."""
+
+    projection: Projection
+    barrier_owner: np.ndarray | None
+    owner: np.ndarray | None = None
+
+
+def _worst_instance(rows: ConstraintRows) -> tuple[ConstraintRows, np.ndarray | None]:
+    """The rows' worst instance and the |u| gain of their conditions: for rows with
+    uncertainty bounds the chain h^(k) + Delta_h^(k),max (4.15) and b + Delta_b^max (4.17),
+    a kept at its nominal value, and |Delta_a|^max; the rows themselves and None without."""
+    bounds = rows.uncertainty
+    if bounds is None:
+        return rows, None
+    worst = ConstraintRows.trusted(
+        rows.derivatives + bounds.derivative_max,
+        rows.a,
+        rows.b + bounds.b_max,
+        rows.relative_degree,
+        rows.groups,
+        None,
+        rows.rate_a,
+        rows.rate_b,
+    )
+    return worst, bounds.a_abs_max
+
+
+def _invariance_values(rows, params, barrier_values):
+    """Phi_i of the rows (None when every row is a CBF row) and the report's values (Phi_i,
+    B_i in the CBF rows). A NaN / +inf Phi is an error: NaN would read as "inactive"."""
+    if params.all_barrier:
+        return None, barrier_values
+    phi = invariance_function(rows.derivatives, rows.relative_degree, params.gamma)
+    peak = phi.max() if phi.shape[0] else -np.inf
+    if math.isnan(peak) or peak == math.inf:
+        _require_finite(peak)
+    if not params.any_barrier:
+        return phi, phi
+    values = phi.copy()
+    values[params.barrier] = barrier_values
+    return phi, values
+
+
+def _nominal_report(params: _RowParameters, values, h) -> FilterReport:
+    """The report of a call whose nominal input stands (no projection)."""
+    return FilterReport(
+        active=params.none,
+        values=values,
+        h=h,
+        intervened=False,
+        correction=0.0,
+        feasible=True,
+        path="nominal",
+        solver=None,
+        solver_status="not called",
+        fallback=None,
+        violated=_EMPTY_INT,
+        outside=params.none,
+        iterations=0,
+    )
+
+
+def _rows_of(gain: np.ndarray | None, mask: np.ndarray) -> np.ndarray | None:
+    return None if gain is None else gain[mask]
+
+
+def _with_limits(report: FilterReport, params: _RowParameters, ends) -> FilterReport:
     """The report with the sampled-time CBF limits of ``ends`` per row (if any)."""
     if ends is not None:
-        if p.all_barrier:
+        if params.all_barrier:
             report.limits = ends.limit
         else:
-            report.limits = np.full(p.barrier.shape[0], np.inf)
-            report.limits[p.barrier] = ends.limit
+            report.limits = np.full(params.barrier.shape[0], np.inf)
+            report.limits[params.barrier] = ends.limit
     return report
 
 
@@ -537,18 +633,18 @@ def _scatter(base: np.ndarray, mask: np.ndarray, values: np.ndarray) -> np.ndarr
     return out
 
 
-def _stack(G_parts, g_parts, m: int, C_parts=None):
-    """Stacked conditions G u (+ C |u|) <= g; C is None when no part has a |u| term."""
-    if C_parts is not None and all(c is None for c in C_parts):
-        C_parts = None
-    if C_parts is not None:
-        pairs = zip(G_parts, C_parts, strict=True)
-        C_parts = [np.zeros_like(G) if c is None else c for G, c in pairs if G.shape[0]]
-    G_parts = [p for p in G_parts if p.shape[0]]
-    g_parts = [p for p in g_parts if p.shape[0]]
-    if not G_parts:
+def _stack(parts: list[Conditions], m: int):
+    """``(G, g, G_abs)`` of the stacked conditions; G_abs None unless a part has a |u| term
+    (then zeros for the parts without)."""
+    robust = any(c.G_abs is not None for c in parts)
+    parts = [c for c in parts if c.G.shape[0]]
+    if not parts:
         return np.zeros((0, m)), np.zeros(0), None
-    if len(G_parts) == 1:
-        return G_parts[0], g_parts[0], None if C_parts is None else C_parts[0]
-    C = None if C_parts is None else np.concatenate(C_parts)
-    return np.concatenate(G_parts), np.concatenate(g_parts), C
+    gains = None
+    if robust:
+        gains = [np.zeros_like(c.G) if c.G_abs is None else c.G_abs for c in parts]
+    if len(parts) == 1:
+        return parts[0].G, parts[0].g, None if gains is None else gains[0]
+    G = np.concatenate([c.G for c in parts])
+    g = np.concatenate([c.g for c in parts])
+    return G, g, None if gains is None else np.concatenate(gains)

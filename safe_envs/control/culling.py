@@ -105,8 +105,8 @@ def barrier_excess_bound(y_lo, y_hi, dy_lo, dy_hi, z_lo, z_hi, mu, zeta_a, zeta_
     k_lo, k_hi = np.minimum.reduce(values), np.maximum.reduce(values)
     gain = np.maximum.reduce([-k_lo * z_lo, -k_lo * z_hi, -k_hi * z_lo, -k_hi * z_hi])
     q = np.maximum(dy_lo * dy_lo, dy_hi * dy_hi)
-    b_max = np.log1p(1.0 / y_lo) + zeta_a * zeta_b * q / (1.0 + zeta_b * q)
-    allowed = mu / b_max
+    barrier_max = np.log1p(1.0 / y_lo) + zeta_a * zeta_b * q / (1.0 + zeta_b * q)
+    allowed = mu / barrier_max
     slack = _MARGIN * (1.0 + np.abs(drift) + np.abs(gain) + allowed)
     return drift + gain - allowed + slack
 

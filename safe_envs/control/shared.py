@@ -397,12 +397,12 @@ class SharedCorrectiveControl:
             else (rows.rate_a != 0).any(axis=(1, 2)) | (rows.rate_b != 0)
         )
 
-        def project(b_max: np.ndarray, z_c: np.ndarray) -> _Solution:
-            index = np.flatnonzero(b_max)
+        def project(in_b_max: np.ndarray, z_c: np.ndarray) -> _Solution:
+            index = np.flatnonzero(in_b_max)
             conditions = _Conditions(
-                rows.a[b_max], rows.agents[b_max], z_c[b_max] - rows.b[b_max], index
+                rows.a[in_b_max], rows.agents[in_b_max], z_c[in_b_max] - rows.b[in_b_max], index
             )
-            end = b_max & moving
+            end = in_b_max & moving
             if end.any():  # the same conditions at t_k + T
                 conditions = _Conditions(
                     np.concatenate((conditions.blocks, rows.a[end] + T * rows.rate_a[end])),
@@ -412,7 +412,7 @@ class SharedCorrectiveControl:
                 )
             return state.solve(conditions)
 
-        solution, b_max, iterations = grow_maximum_active_set(
+        solution, in_b_max, iterations = grow_maximum_active_set(
             rows,
             phi,
             gamma,
@@ -422,7 +422,7 @@ class SharedCorrectiveControl:
             project,
             state.u_no,
         )
-        return solution.u, state.report(solution, phi, b_max, iterations)
+        return solution.u, state.report(solution, phi, in_b_max, iterations)
 
     def reset(self) -> None:
         """Forget the communities held from earlier steps (a new episode)."""
