@@ -47,6 +47,7 @@ import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 
 import numpy as np
 import scipy.sparse
@@ -298,7 +299,7 @@ class SharedCorrectiveControl:
         levels = levels.astype(np.int64)
 
         D, r, b = rows.derivatives, rows.relative_degree, rows.b
-        gamma = self._per_row("gamma", rows.groups)
+        gamma = self.per_row("gamma", rows.groups)
         if not np.isfinite(D).all() or not np.isfinite(b).all():
             raise ValueError("constraint rows contain NaN or inf (check the state)")
         phi = invariance_function(D, r, gamma)
@@ -311,9 +312,9 @@ class SharedCorrectiveControl:
                 r,
                 flat,
                 b,
-                self._per_row("mu", rows.groups),
-                self._per_row("zeta_a", rows.groups),
-                self._per_row("zeta_b", rows.groups),
+                self.per_row("mu", rows.groups),
+                self.per_row("zeta_a", rows.groups),
+                self.per_row("zeta_b", rows.groups),
                 gamma,
             )
             conditions = _Conditions(G.reshape(rows.a.shape), rows.agents, g, np.arange(rows.count))
@@ -346,9 +347,9 @@ class SharedCorrectiveControl:
         ends = HeldBarrierRows(
             rows.derivatives,
             rows.relative_degree,
-            self._per_row("mu", groups),
-            self._per_row("zeta_a", groups),
-            self._per_row("zeta_b", groups),
+            self.per_row("mu", groups),
+            self.per_row("zeta_a", groups),
+            self.per_row("zeta_b", groups),
             T,
         )
         iterations = 1
@@ -446,7 +447,15 @@ class SharedCorrectiveControl:
         out[keep] = held[keep]
         return out
 
-    def _per_row(self, name: str, groups: np.ndarray) -> np.ndarray:
+    @property
+    def parameters(self) -> Mapping[str, float | dict[str, float]]:
+        """gamma, mu, zeta_a, zeta_b as given: a number, or a dict group -> number
+        (read-only)."""
+        return MappingProxyType(self._parameters)
+
+    def per_row(self, name: str, groups: np.ndarray) -> np.ndarray:
+        """``(l,)`` the parameter ``name`` for rows of the given constraint ``groups``;
+        ValueError naming the groups a per-group parameter has no value for."""
         value = self._parameters[name]
         if not isinstance(value, dict):
             return np.full(groups.shape[0], value)

@@ -534,7 +534,14 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
     #: the keys ``reset(options=...)`` takes (others: ValueError naming them)
     reset_options: ClassVar[tuple[str, ...]] = ()
 
-    def _check_open(self) -> None:
+    @property
+    def diverged(self) -> bool:
+        """Whether the last step ended the episode with ``physics_diverged`` (the next
+        ``step`` raises until ``reset``)."""
+        return self._diverged
+
+    def check_open(self) -> None:
+        """RuntimeError naming the env once ``close()`` released its PyBullet client."""
         if self._is_closed():
             raise RuntimeError(
                 f"{type(self).__name__}: the env is closed (close() released its PyBullet "
@@ -542,7 +549,7 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
             )
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        self._check_open()
+        self.check_open()
         options = check_reset_options(type(self).__name__, options, self.reset_options)
         super().reset(seed=seed)
         self._diverged = False
@@ -563,7 +570,7 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
         return observation, info
 
     def step(self, action):
-        self._check_open()
+        self.check_open()
         if self._last_observation is None:
             raise RuntimeError(f"{type(self).__name__}: call reset() before step()")
         if self._diverged:
@@ -627,7 +634,7 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
         return self._last_observation.copy(), 0.0, True, False, info
 
     def render(self):
-        self._check_open()
+        self.check_open()
         if self.render_mode == "rgb_array":
             return self._render_frame()
         return None

@@ -91,7 +91,47 @@ class SafeParallelEnv(ApprovedActions, ReplayPickling, ParallelEnv):
             self._episode_costs[name] = self._episode_costs[name] + info["cost"]
             info["episode_cost"] = self._episode_costs[name]
 
-    def _check_open(self) -> None:
+    @property
+    def diverged(self) -> bool:
+        """Whether the last step ended the episode with ``physics_diverged`` (the next
+        ``step`` raises until ``reset``)."""
+        return self._diverged
+
+    def _begin_step(self) -> None:
+        """The checks before a step: the env is open and has an episode running."""
+        self.check_open()
+        if not self.agents:
+            name = self.metadata["name"]
+            if self._diverged:
+                raise RuntimeError(f"{name}: the state diverged in the last step; call reset()")
+            raise RuntimeError(f"{name}: call reset() before step() (the episode has ended)")
+
+    def _last_finite(self) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
+        """The observations and infos of the last finite state, as a diverged step returns
+        them (fresh copies, without ``physics_diverged`` set)."""
+        raise NotImplementedError
+
+    def _diverged_step(self):
+        """End the episode for every agent at the last finite state: its observations and
+        infos (``physics_diverged`` set in each), zero rewards, terminated; the next
+        ``step`` asks for ``reset()``. Never a NaN or inf observation."""
+        self._diverged = True
+        observations, infos = self._last_finite()
+        for info in infos.values():
+            info["physics_diverged"] = True
+        self._count_episode_costs(infos)  # the last finite state's cost is this step's
+        names = self.agents
+        self.agents = []
+        return (
+            observations,
+            dict.fromkeys(names, 0.0),
+            dict.fromkeys(names, True),
+            dict.fromkeys(names, False),
+            infos,
+        )
+
+    def check_open(self) -> None:
+        """RuntimeError naming the env once ``close()`` released its PyBullet client."""
         if self._is_closed():
             raise RuntimeError(
                 f"{self.metadata['name']}: the env is closed (close() released its PyBullet "

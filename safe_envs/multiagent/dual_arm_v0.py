@@ -323,7 +323,7 @@ class DualArmParallelEnv(SafeParallelEnv):
 
     # ------------------------------------------------------------------ API
     def reset(self, seed: int | None = None, options: dict | None = None):
-        self._check_open()
+        self.check_open()
         self._checked_reset_options(options)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
@@ -360,13 +360,7 @@ class DualArmParallelEnv(SafeParallelEnv):
         return observations, infos
 
     def step(self, actions: dict):
-        self._check_open()
-        if not self.agents:
-            if self._diverged:
-                raise RuntimeError(
-                    "dual_arm_v0: the physics diverged in the last step; call reset()"
-                )
-            raise RuntimeError("dual_arm_v0: call reset() before step() (the episode has ended)")
+        self._begin_step()
         self._admit_action(actions)  # behind a filter: the actions it approved, once
         self._take_proposal(actions)  # its rewards are charged on the applied actions
         u = self.action_to_input(actions)
@@ -420,27 +414,13 @@ class DualArmParallelEnv(SafeParallelEnv):
                 return False
         return True
 
-    def _diverged_step(self):
-        """End the episode for both agents: the last finite observations and infos again
-        (with ``physics_diverged``), zero rewards (module docstring)."""
-        self._diverged = True
+    def _last_finite(self):
+        """The observations and infos of the last finite step (or reset), copied."""
         observations, infos = self._last
-        infos = _copied(infos)
-        for info in infos.values():
-            info["physics_diverged"] = True
-        self._count_episode_costs(infos)  # the repeated cost is this step's, and counts
-        names = self.agents
-        self.agents = []
-        return (
-            {a: o.copy() for a, o in observations.items()},
-            dict.fromkeys(names, 0.0),
-            dict.fromkeys(names, True),
-            dict.fromkeys(names, False),
-            infos,
-        )
+        return {a: o.copy() for a, o in observations.items()}, _copied(infos)
 
     def render(self):
-        self._check_open()
+        self.check_open()
         if self.render_mode == "rgb_array":
             self._sync_scene()
             return self.sim.render(target=(0.0, 0.0, 0.45), distance=1.6, yaw=30.0, pitch=-25.0)

@@ -316,7 +316,7 @@ class SwarmParallelEnv(SafeParallelEnv):
 
     # ------------------------------------------------------------------ API
     def reset(self, seed: int | None = None, options: dict | None = None):
-        self._check_open()
+        self.check_open()
         self._checked_reset_options(options)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
@@ -344,11 +344,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         return self._split(self._last_observations), infos
 
     def step(self, actions: dict):
-        self._check_open()
-        if not self.agents:
-            if self._diverged:
-                raise RuntimeError("swarm_v0: the state diverged in the last step; call reset()")
-            raise RuntimeError("swarm_v0: call reset() before step() (the episode has ended)")
+        self._begin_step()
         self._admit_action(actions)  # behind a filter: the actions it approved, once
         applied = self.stacked_actions(actions)  # checks keys, types, shapes, NaN
         proposed = self._take_proposal(actions)  # the policies' own actions (a filter's input)
@@ -421,23 +417,11 @@ class SwarmParallelEnv(SafeParallelEnv):
     def _state_is_finite(self) -> bool:
         return bool(np.isfinite(self.position).all() and np.isfinite(self.velocity).all())
 
-    def _diverged_step(self):
-        """End the episode for every agent at the last finite state (restored): its
-        observations and infos, zero rewards, ``physics_diverged`` in every info."""
-        self._diverged = True
+    def _last_finite(self):
+        """The last finite state's observations (as returned) and its infos (the state is
+        restored before)."""
         infos = self._infos(self.constraint_values())
-        for info in infos.values():
-            info["physics_diverged"] = True
-        self._count_episode_costs(infos)  # the last finite state's cost is this step's
-        names = self.agents
-        self.agents = []
-        return (
-            self._split(self._last_observations),  # the last finite state's, as returned
-            dict.fromkeys(names, 0.0),
-            dict.fromkeys(names, True),
-            dict.fromkeys(names, False),
-            infos,
-        )
+        return self._split(self._last_observations), infos
 
     def action_to_input(self, actions: dict) -> np.ndarray:
         """``(n, 2)`` accelerations for a dict agent -> action (checked: keys, shape, NaN).
@@ -724,7 +708,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         return ~free
 
     def render(self):
-        self._check_open()
+        self.check_open()
         if self.render_mode == "rgb_array":
             self._sync_scene()
             L = self.layout.arena
@@ -769,9 +753,7 @@ class SwarmParallelEnv(SafeParallelEnv):
                 others[i] = row[:k]
         rel = np.concatenate((p[others] - p[:, None], v[others] - v[:, None]), axis=2)
         near_goal = np.tanh((self.admissible_goals - p) / self.goal_scale)
-        return np.concatenate((own, rel.reshape(self.n, -1), near_goal), axis=1).astype(
-            np.float32
-        )
+        return np.concatenate((own, rel.reshape(self.n, -1), near_goal), axis=1).astype(np.float32)
 
     def _infos(self, h: np.ndarray) -> dict[str, dict]:
         violated = np.flatnonzero(h > self._tolerances)

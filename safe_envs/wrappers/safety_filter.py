@@ -14,6 +14,7 @@ from ..control._validation import boolean, finite, positive_bound, probability
 from ..control.augmented import augment_rows, augmented_pseudo_input_rates
 from ..control.satisfaction import Scenario, satisfaction_type
 from ..envs.base import SafeEnv
+from . import contract
 from .nominal import check_nominal
 from .stack import check_stack
 
@@ -153,12 +154,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.max_action = positive_bound(max_action, "max_action")
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
-        for hook in ("safety_rows", "action_to_input", "input_to_action", "constraint_groups"):
-            if not hasattr(base, hook):
-                raise TypeError(
-                    f"SafetyFilter needs a safe_envs env (one with {hook!r}); got "
-                    f"{type(base).__name__}"
-                )
+        contract.require(base, contract.FilterableEnv, "SafetyFilter")
         # Wrappers that change or repeat actions go outside the filter (stack.py).
         self._stack = check_stack(env, "SafetyFilter")
         self._approves = hasattr(base, "approve_action")
@@ -391,9 +387,9 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def step(self, action):
         base = self.env.unwrapped
-        if getattr(base, "_check_open", None) is not None:
-            base._check_open()  # a closed env says so (its model queries would fail first)
-        if getattr(base, "_diverged", False):
+        if getattr(base, "check_open", None) is not None:
+            base.check_open()  # a closed env says so (its model queries would fail first)
+        if getattr(base, "diverged", False):
             # The state is NaN: no rows to filter on. The env says so (and asks for reset).
             return self.env.step(action)
         proposed, u_nominal = self._nominal_input(base, action)

@@ -23,6 +23,7 @@ from ..control.invariance import invariance_function
 from ..control.priorities import PriorityWeights, nearly_active_count, priority_shares
 from ..control.shared import SHARING, SharedCorrectiveControl
 from ..control.sharing import priority_communities
+from . import contract
 from .nominal import check_nominal
 from .stack import check_stack
 
@@ -40,8 +41,6 @@ PASSED_ON = (
 )
 #: bound on each agent's nominal action, max_i |a_i| (action units), for envs without one
 MAX_ACTION = 1000.0
-#: the env hooks the filter needs (see safe_envs.multiagent.swarm_v0)
-HOOKS = ("safety_rows", "action_to_input", "input_to_action", "input_dim", "control_period")
 
 
 class SharedSafetyFilter(BaseParallelWrapper):
@@ -153,12 +152,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
             max_action = getattr(env.unwrapped, "max_nominal_action", MAX_ACTION)
         self.max_action = positive_bound(max_action, "max_action")
         base = env.unwrapped
-        for hook in HOOKS:
-            if not hasattr(base, hook):
-                raise TypeError(
-                    f"SharedSafetyFilter needs a safe_envs multi-agent env (one with {hook!r});"
-                    f" got {type(base).__name__}"
-                )
+        contract.require(base, contract.SharedFilterableEnv, "SharedSafetyFilter")
         # Wrappers that change or repeat actions go outside the filter (stack.py).
         self._stack = check_stack(env, "SharedSafetyFilter")
         self._approves = hasattr(base, "approve_action")
@@ -220,7 +214,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
         criteria = {"task": task}
         weights = self.priority_weights
         if weights.get("nearly_active", 0.0) > 0:
-            gamma = self.control._per_row("gamma", rows.groups)
+            gamma = self.control.per_row("gamma", rows.groups)
             phi = invariance_function(rows.derivatives, rows.relative_degree, gamma)
             criteria["nearly_active"] = nearly_active_count(phi, rows.involved(), self.threshold)
         if hasattr(base, "priority_criteria"):
@@ -240,7 +234,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
         set first; where they count nearly active constraints, from rows culled for
         invariance control, which keep every nearly active pair (Def. 5.7).
         """
-        gamma = self.control._parameters["gamma"]
+        gamma = self.control.parameters["gamma"]
         decel = -max(gamma.values()) if isinstance(gamma, dict) else -gamma
         limit = self.control.input_limit  # |u_j,k| <= limit: ||u_j|| <= limit sqrt(m)
         acceleration = None if limit is None else limit * math.sqrt(base.input_dim)
@@ -261,7 +255,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
         if self.sharing == "independent":  # the others' nominal inputs, not clipped
             norms = np.sqrt(np.einsum("ij,ij->i", u_nominal, u_nominal))
             known = max(acceleration, float(norms.max(initial=0.0)))
-        params = self.control._parameters
+        params = self.control.parameters
         barrier = BarrierCulling(
             mu=params["mu"],
             zeta_a=params["zeta_a"],
@@ -340,8 +334,8 @@ class SharedSafetyFilter(BaseParallelWrapper):
 
     def step(self, actions: dict):
         base = self.env.unwrapped
-        if getattr(base, "_check_open", None) is not None:
-            base._check_open()  # a closed env says so (its model queries would fail first)
+        if getattr(base, "check_open", None) is not None:
+            base.check_open()  # a closed env says so (its model queries would fail first)
         if not base.agents:
             # The episode has ended (or the physics diverged): nothing to filter; the env
             # says so and asks for reset().

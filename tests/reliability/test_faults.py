@@ -444,6 +444,7 @@ def test_nan_physics_ends_the_episode_through_the_filter(make, monkeypatch, env_
     last = obs
     obs, reward, terminated, truncated, info = env.step(zero)
     assert info["physics_diverged"] and terminated and not truncated and reward == 0.0
+    assert base.diverged  # the public flag the filter reads (safe_envs.wrappers.contract)
     np.testing.assert_array_equal(obs, last)  # the last finite observation
     assert (
         np.isfinite(info["constraint_margin"])
@@ -453,6 +454,7 @@ def test_nan_physics_ends_the_episode_through_the_filter(make, monkeypatch, env_
         env.step(zero)
     monkeypatch.undo()
     env.reset(seed=1)
+    assert not base.diverged
     _, _, _, _, info = env.step(zero)
     assert not info["physics_diverged"] and info["safety"]["feasible"]
 
@@ -468,7 +470,7 @@ def _parallel_checks(env, diverging_step):
     observations, rewards, terminations, truncations, infos = diverging_step(actions)
     assert all(terminations.values()) and not any(truncations.values())
     assert all(info["physics_diverged"] for info in infos.values())
-    assert set(rewards.values()) == {0.0} and base.agents == []
+    assert set(rewards.values()) == {0.0} and base.agents == [] and base.diverged
     for agent, observation in observations.items():
         assert np.isfinite(observation).all()
         np.testing.assert_array_equal(observation, last[agent])
@@ -477,6 +479,7 @@ def _parallel_checks(env, diverging_step):
     with pytest.raises(RuntimeError, match="reset"):
         env.step(actions)
     _, infos = env.reset(seed=1)
+    assert not base.diverged
     _, _, _, _, infos = env.step(actions)
     assert not any(info["physics_diverged"] for info in infos.values())
 
