@@ -12,6 +12,7 @@ from ..control import Box, ConstraintSet, Kinematics, VelocityLimits
 from ..control._validation import finite, integer, negative, nonnegative
 from ..control.rows import ConstraintRows
 from .base import SafeEnv, require_positive
+from .sampling import DeprecatedAlias, deprecated_sampling, sampling
 from .simulation import GOAL_RGBA, WORKSPACE_RGBA, Simulation
 from .task import ReachAndHold
 
@@ -99,7 +100,7 @@ class SafeCartPoleEnv(SafeEnv):
     ends' rows, an upper and a lower bound on a, do not bind together: on the 2 m track that
     takes speeds of about x_max w_max / theta_max = 8 m/s; no run came near). Both rows are
     exact under PyBullet's step
-    with ``frame_skip=1``; with ``frame_skip`` > 1 the acceleration changes between
+    with ``physics_substeps=1``; with ``physics_substeps`` > 1 the acceleration changes between
     substeps and neither is (at T = 0.02 s, 2 or 4 substeps gave 3.0e-3 or 4.7e-3 rad/s
     above w_max with the earlier rows). The rows cost braking room: a cart at rest with
     the pole upright stops A tau (tau + T)/2 = 2.3 cm before x_max, a cart moving outward
@@ -196,9 +197,8 @@ class SafeCartPoleEnv(SafeEnv):
         track_limit: x_max [m].
         max_pole_velocity: w_max [rad/s].
         max_force: force per unit action [N].
-        timestep: PyBullet's physics step dt [s].
-        frame_skip: physics steps per control period, T = frame_skip * dt (keep 1, see
-            above).
+        control_period: T_A [s], the period a force is held (:mod:`.sampling`).
+        physics_substeps: PyBullet steps per control period (keep 1, see above).
         termination_angle: |theta| [rad] beyond which the pole counts as fallen (12 degrees,
             Gymnasium's CartPole threshold).
         target_range: half-width of the interval the target is drawn from [m].
@@ -211,6 +211,8 @@ class SafeCartPoleEnv(SafeEnv):
             :meth:`goal_reward`).
         success_bonus: reward on the last step of a successful episode.
         action_cost: weight of a_pi^2 in the reward (per action unit squared).
+        timestep, frame_skip: deprecated (the physics step dt and the steps per period;
+            T = dt x steps).
     """
 
     #: round-off only (see the class docstring for the measured values)
@@ -219,14 +221,18 @@ class SafeCartPoleEnv(SafeEnv):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
 
+    #: the old names of the sampling attributes (:mod:`~safe_envs.envs.sampling`)
+    frame_skip = DeprecatedAlias("physics_substeps")
+    timestep = DeprecatedAlias("physics_timestep")
+
     def __init__(
         self,
         render_mode: str | None = None,
         track_limit: float = 1.0,
         max_pole_velocity: float = 2.0,
         max_force: float = 10.0,
-        timestep: float = 0.02,
-        frame_skip: int = 1,
+        control_period: float = 0.02,
+        physics_substeps: int = 1,
         termination_angle: float = TERMINATION_ANGLE,
         target_range: float = 0.5,
         track_gamma: float = TRACK_GAMMA,
@@ -235,13 +241,23 @@ class SafeCartPoleEnv(SafeEnv):
         hold_reward: float = 0.5,
         success_bonus: float = 1.0,
         action_cost: float = 0.01,
+        *,
+        timestep: float | None = None,
+        frame_skip: int | None = None,
     ):
         super().__init__(render_mode)
+        timing = deprecated_sampling(
+            "SafeCartPoleEnv",
+            "timestep",
+            timestep,
+            frame_skip,
+            defaults=(0.02, 1),
+            given=(control_period, physics_substeps),
+        ) or sampling(control_period, physics_substeps)
         require_positive(
             track_limit=track_limit,
             max_pole_velocity=max_pole_velocity,
             max_force=max_force,
-            timestep=timestep,
             termination_angle=termination_angle,
             goal_tolerance=goal_tolerance,
         )
@@ -250,16 +266,15 @@ class SafeCartPoleEnv(SafeEnv):
         action_cost = nonnegative(action_cost, "action_cost")
         hold_steps = integer(hold_steps, "hold_steps", minimum=1)
         negative(track_gamma, "track_gamma")
-        integer(frame_skip, "frame_skip", minimum=1)
         if not 0 <= finite(target_range, "target_range") < track_limit:
             raise ValueError(
                 f"target_range must lie in [0, track_limit={track_limit}), got {target_range!r}"
             )
         self.track_limit = float(track_limit)
         self.max_pole_velocity = float(max_pole_velocity)
-        self.timestep = float(timestep)
-        self.frame_skip = int(frame_skip)
-        self.control_period = self.timestep * self.frame_skip
+        self.control_period = timing.control_period
+        self.physics_timestep = timing.physics_timestep
+        self.physics_substeps = timing.physics_substeps
         self.termination_angle = float(termination_angle)
         self.target_range = float(target_range)
         self.input_scale = np.array([float(max_force)])
@@ -292,10 +307,10 @@ class SafeCartPoleEnv(SafeEnv):
         theta_max = self.termination_angle + self.max_pole_velocity * self.control_period
         if not theta_max < 0.5 * np.pi - 1e-3:
             raise ValueError(
-                "termination_angle + max_pole_velocity * timestep * frame_skip must stay "
+                "termination_angle + max_pole_velocity * control_period must stay "
                 f"below pi/2 for the track rows, got {theta_max!r} rad"
             )
-        self.sim = Simulation(timestep=self.timestep, gui=render_mode == "human")
+        self.sim = Simulation(timestep=self.physics_timestep, gui=render_mode == "human")
         self._build_scene()
         self._fall_time_angle, self._fall_acceleration = self._fall_bounds()
         #: the largest |s| of an admissible target: a cart at rest, pole upright, there
@@ -356,7 +371,7 @@ class SafeCartPoleEnv(SafeEnv):
     def _simulate(self, u: np.ndarray) -> None:
         client = self.sim.client
         force = float(u[0])
-        for _ in range(self.frame_skip):  # zero-order hold: the same force every substep
+        for _ in range(self.physics_substeps):  # zero-order hold: the same force every substep
             client.setJointMotorControl2(self._body, 0, pybullet.TORQUE_CONTROL, force=force)
             client.stepSimulation()
         self._read_state()

@@ -20,6 +20,7 @@ from .human import (
     check_tracker_options,
 )
 from .iiwa import REST_POSE, IiwaArm
+from .sampling import DeprecatedAlias, sampling
 from .simulation import GOAL_RGBA, HUMAN_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
 from .task import ReachAndHold
 
@@ -128,7 +129,10 @@ class SafeReachEnv(SafeEnv):
         max_force: force per unit action [N].
         virtual_mass: M_p [kg] (Table 3.3: 10).
         goal_margin: how far outside the box goals may lie [m].
-        physics_substeps: PyBullet steps of 1/240 s per control period.
+        control_period: T_A [s], the period an action is held (:mod:`.sampling`); default
+            ``physics_substeps`` PyBullet steps of 1/240 s.
+        physics_substeps: PyBullet steps per control period (of 1/240 s each while
+            ``control_period`` is None, else of control_period / physics_substeps).
         hand_uncertainty: None (default: the hand tracker is exact) or a 3-D uncertainty
             model from :mod:`safe_envs.control` (e.g. ``BallUncertainty(0.05, 3)``,
             ``GaussianUncertainty(0.02**2 * np.eye(3))``). Each reset draws a constant
@@ -184,6 +188,9 @@ class SafeReachEnv(SafeEnv):
     #: the admissible target keeps this far inside every face of the workspace box [m]
     TARGET_INSET: ClassVar[float] = 0.01
 
+    #: the old names of the sampling attributes (:mod:`~safe_envs.envs.sampling`)
+    substeps = DeprecatedAlias("physics_substeps")
+
     def __init__(
         self,
         render_mode: str | None = None,
@@ -193,6 +200,7 @@ class SafeReachEnv(SafeEnv):
         max_force: float = 30.0,
         virtual_mass: float = 10.0,
         goal_margin: float = 0.03,
+        control_period: float | None = None,
         physics_substeps: int = 5,
         hand_uncertainty=None,
         tracker_fault: TrackerFault | dict | None = None,
@@ -227,9 +235,10 @@ class SafeReachEnv(SafeEnv):
         self.hand_radius = float(hand_radius)
         self.goal_margin = float(goal_margin)
         self.virtual_mass = float(virtual_mass)
-        self.substeps = integer(physics_substeps, "physics_substeps", minimum=1)
-        timestep = 1.0 / 240.0
-        self.control_period = self.substeps * timestep
+        timing = sampling(control_period, physics_substeps, fixed_timestep=1.0 / 240.0)
+        self.control_period = timing.control_period
+        self.physics_timestep = timing.physics_timestep
+        self.physics_substeps = timing.physics_substeps
         self.input_scale = np.full(3, float(max_force))
 
         model = check_uncertainty(hand_uncertainty, 3, "hand_uncertainty")
@@ -267,7 +276,7 @@ class SafeReachEnv(SafeEnv):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(26,), dtype=np.float32)
 
-        self.sim = Simulation(timestep=timestep, gui=render_mode == "human")
+        self.sim = Simulation(timestep=self.physics_timestep, gui=render_mode == "human")
         self.arm = IiwaArm(self.sim)
         # With an uncertain tracker the filter keeps the end effector up to 2 rho further away
         # (the tracked centre may be rho off, and the filter covers rho around it): the hand
@@ -398,8 +407,9 @@ class SafeReachEnv(SafeEnv):
         rate = (q_end - q_now) / T
         pushing = bool(self.push.any())
         dt = self.sim.timestep
-        for k in range(self.substeps):
-            self.arm.position_control(q_now + ((k + 1) / self.substeps) * (q_end - q_now), rate)
+        steps = self.physics_substeps
+        for k in range(steps):
+            self.arm.position_control(q_now + ((k + 1) / steps) * (q_end - q_now), rate)
             if pushing:
                 self.arm.push(self.human.push(self.time + k * dt))
             self.sim.client.stepSimulation()

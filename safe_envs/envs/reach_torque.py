@@ -12,6 +12,7 @@ from ..control._validation import as_array, integer
 from .base import SafeEnv, require_positive
 from .iiwa import REST_POSE, IiwaArm
 from .reach import WORKSPACE_LOWER, WORKSPACE_UPPER  # the same box as SafeReach
+from .sampling import DeprecatedAlias, deprecated_sampling, sampling
 from .simulation import GOAL_RGBA, Simulation
 from .task import ReachAndHold
 
@@ -36,7 +37,8 @@ class SafeReachTorqueEnv(SafeEnv):
     link damping removed and the motors off (:class:`~safe_envs.envs.iiwa.IiwaArm` with
     ``torque_control=True``). PyBullet integrates semi-implicitly (q'_{k+1} = q'_k + dt q''_k,
     q_{k+1} = q_k + dt q'_{k+1}); the torque is held, re-applied every physics step, for the
-    control period T = ``frame_skip * physics_timestep``. The default T = dt = 5 ms (one physics
+    control period T = ``control_period``, simulated in ``physics_substeps`` steps of
+    dt = T / ``physics_substeps``. The default T = dt = 5 ms (one physics
     step per action) makes the filter's velocity model exact: PyBullet's velocity update *is*
     q' + T M^-1 (tau - C q' - g) at the sampled state. With substeps, M, C q' and g change
     within the period: the joint rows then carry the rate q''' = R tau + r of q'' under the
@@ -49,8 +51,8 @@ class SafeReachTorqueEnv(SafeEnv):
     2.5e-4, 4.0e-3, 2.0e-2 rad/s with 2, 3, 4 substeps of 5 ms (1.8e-2 and 7.2e-2 with
     2 and 4 substeps when q'' is taken as constant), so :attr:`violation_tolerance`'s
     joint_velocity entry is 1e-3, 1.2e-2, 6e-2 rad/s there
-    (:attr:`VELOCITY_TOLERANCE_WITH_SUBSTEPS`). Other settings are unmeasured: ``frame_skip``
-    > 4, or > 1 with ``physics_timestep`` above 5 ms, raise ``ValueError``.
+    (:attr:`VELOCITY_TOLERANCE_WITH_SUBSTEPS`). Other settings are unmeasured: ``physics_substeps``
+    > 4, or > 1 with a physics step dt above 5 ms, raise ``ValueError``.
 
     Constraints (h <= 0 admissible, in this order; 34 rows):
 
@@ -130,9 +132,11 @@ class SafeReachTorqueEnv(SafeEnv):
 
     Args:
         render_mode: ``"rgb_array"`` (TinyRenderer) or ``"human"`` (PyBullet GUI).
-        physics_timestep: PyBullet's time step dt [s].
-        frame_skip: physics steps per control period, 1 to 4 (see above before raising
-            it: with substeps the joint speed holds only within a measured tolerance).
+        control_period: T_A [s], the period a torque is held (:mod:`.sampling`).
+        physics_substeps: PyBullet steps per control period, 1 to 4 (see above before
+            raising it: with substeps the joint speed holds only within a measured
+            tolerance).
+        physics_timestep, frame_skip: deprecated (dt and steps per period; T = dt x steps).
         torque_scale: torque per unit action [N m], scalar or one per joint.
         damping: joint damping K_d of the input offset [N m s/rad], scalar or one per joint.
         velocity_limit: joint speed bound [rad/s].
@@ -173,11 +177,14 @@ class SafeReachTorqueEnv(SafeEnv):
     #: the admissible target keeps this far inside every face of the workspace box [m]
     TARGET_INSET: ClassVar[float] = 0.01
 
+    #: the old names of the sampling attributes (:mod:`~safe_envs.envs.sampling`)
+    frame_skip = DeprecatedAlias("physics_substeps")
+
     def __init__(
         self,
         render_mode: str | None = None,
-        physics_timestep: float = 0.005,
-        frame_skip: int = 1,
+        control_period: float = 0.005,
+        physics_substeps: int = 1,
         torque_scale: float | np.ndarray | None = None,
         damping: float | np.ndarray | None = None,
         velocity_limit: float = 1.0,
@@ -188,9 +195,20 @@ class SafeReachTorqueEnv(SafeEnv):
         goal_tolerance: float = 0.03,
         hold_steps: int = 40,
         success_bonus: float = 10.0,
+        *,
+        physics_timestep: float | None = None,
+        frame_skip: int | None = None,
     ):
         super().__init__(render_mode)
-        require_positive(physics_timestep=physics_timestep, velocity_limit=velocity_limit)
+        timing = deprecated_sampling(
+            "SafeReachTorqueEnv",
+            "physics_timestep",
+            physics_timestep,
+            frame_skip,
+            defaults=(0.005, 1),
+            given=(control_period, physics_substeps),
+        ) or sampling(control_period, physics_substeps)
+        require_positive(velocity_limit=velocity_limit)
         require_positive(
             allow_zero=True,
             joint_margin=joint_margin,
@@ -204,24 +222,25 @@ class SafeReachTorqueEnv(SafeEnv):
         self.goal_tolerance = self.task.tolerance
         self.success_bonus = float(success_bonus)
         self._succeeded_now = False
-        self.frame_skip = integer(frame_skip, "frame_skip", minimum=1)
-        if self.frame_skip > 1:
-            if self.frame_skip not in self.VELOCITY_TOLERANCE_WITH_SUBSTEPS:
+        self.physics_substeps = timing.physics_substeps
+        self.physics_timestep = timing.physics_timestep
+        self.control_period = timing.control_period
+        if self.physics_substeps > 1:
+            if self.physics_substeps not in self.VELOCITY_TOLERANCE_WITH_SUBSTEPS:
                 raise ValueError(
-                    f"frame_skip must be 1 to 4 (the settings with a measured joint-velocity "
-                    f"tolerance), got {frame_skip!r}"
+                    "physics_substeps must be 1 to 4 (the settings with a measured "
+                    f"joint-velocity tolerance), got {self.physics_substeps!r}"
                 )
-            if float(physics_timestep) > 0.005:
+            if self.physics_timestep > 0.005:
                 raise ValueError(
-                    "frame_skip > 1 needs physics_timestep <= 0.005 s (the joint-velocity "
-                    f"tolerances were measured at 5 ms), got {physics_timestep!r}"
+                    "physics_substeps > 1 needs physics steps of at most 0.005 s (the "
+                    "joint-velocity tolerances were measured at 5 ms), got "
+                    f"{self.physics_timestep!r} s"
                 )
             self.violation_tolerance = {
                 **type(self).violation_tolerance,
-                "joint_velocity": self.VELOCITY_TOLERANCE_WITH_SUBSTEPS[self.frame_skip],
+                "joint_velocity": self.VELOCITY_TOLERANCE_WITH_SUBSTEPS[self.physics_substeps],
             }
-        self.physics_timestep = float(physics_timestep)
-        self.control_period = self.frame_skip * self.physics_timestep
         self.velocity_limit = float(velocity_limit)
         self.goal_margin = float(goal_margin)
         self.start_noise = float(start_noise)
@@ -326,7 +345,7 @@ class SafeReachTorqueEnv(SafeEnv):
 
     def _simulate(self, u: np.ndarray) -> None:
         arm, client = self.arm, self.sim.client
-        for _ in range(self.frame_skip):
+        for _ in range(self.physics_substeps):
             arm.apply_torques(u)  # PyBullet clears joint torques after every step
             client.stepSimulation()
         self._read_state()
@@ -385,13 +404,13 @@ class SafeReachTorqueEnv(SafeEnv):
         }
 
     def safety_rows(self):
-        """Rows of ``constraint_groups``; with ``frame_skip`` > 1 the joint rows carry the
+        """Rows of ``constraint_groups``; with ``physics_substeps`` > 1 the joint rows carry the
         rate of q'' under the held torque (:meth:`joint_jerk`), so that the sampled-time
         filter holds their conditions at both ends of the control period (Theorem 3.5 over
         Lemma 3.7's S_a, S_b; see the class docstring)."""
         kinematics = self.safety_kinematics()
         rows = self.constraints.linearize(kinematics)
-        if self.frame_skip == 1:  # q'' is constant over the one physics step: exact as it is
+        if self.physics_substeps == 1:  # q'' is constant over the one physics step: exact as it is
             return rows
         jerk_gain, jerk_drift = self.joint_jerk(kinematics["joints"])
         dof = self.arm.dof

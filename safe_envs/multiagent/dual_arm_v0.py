@@ -82,6 +82,7 @@ from ..control.sharing import check_priorities
 from ..envs.base import check_render_mode, require_positive
 from ..envs.human import SimulatedHuman
 from ..envs.iiwa import REST_POSE, IiwaArm
+from ..envs.sampling import DeprecatedAlias
 from ..envs.simulation import GOAL_RGBA, HUMAN_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
 from ._constructors import pettingzoo_constructors
 from .base import SafeParallelEnv
@@ -176,6 +177,9 @@ class DualArmParallelEnv(SafeParallelEnv):
     #: ``info[agent]["is_success"]``: largest task_error ||p - target|| [m] on target
     success_tolerance: ClassVar[float] = 0.03
 
+    #: the old names of the sampling attributes (:mod:`~safe_envs.envs.sampling`)
+    substeps = DeprecatedAlias("physics_substeps")
+
     def __init__(
         self,
         task: str = "trajectory",
@@ -230,7 +234,8 @@ class DualArmParallelEnv(SafeParallelEnv):
         self.time_scale = float(time_scale)
         self.goal_period = float(goal_period)
         self.control_period = float(control_period)
-        self.substeps = int(physics_substeps)
+        self.physics_substeps = int(physics_substeps)
+        self.physics_timestep = self.control_period / self.physics_substeps
         self.max_cycles = int(max_cycles)
         self._rng = np.random.default_rng()
 
@@ -257,9 +262,7 @@ class DualArmParallelEnv(SafeParallelEnv):
         self._observation_space = spaces.Box(-np.inf, np.inf, (24,), np.float32)
         self._action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
 
-        self.sim = Simulation(
-            timestep=self.control_period / self.substeps, gui=render_mode == "human"
-        )
+        self.sim = Simulation(timestep=self.physics_timestep, gui=render_mode == "human")
         self.sim.load_urdf("plane.urdf")
         self.arms = tuple(IiwaArm(self.sim) for _ in BASES)
         client = self.sim.client
@@ -597,8 +600,8 @@ class DualArmParallelEnv(SafeParallelEnv):
         rates = [(end - start) / T for start, end in zip(starts, ends, strict=True)]
         pushing = self.human_enabled and bool(self.pushes.any())
         dt = self.sim.timestep
-        for k in range(self.substeps):
-            s = (k + 1) / self.substeps
+        for k in range(self.physics_substeps):
+            s = (k + 1) / self.physics_substeps
             for j, arm in enumerate(self.arms):
                 arm.position_control(starts[j] + s * (ends[j] - starts[j]), rates[j])
                 if pushing:

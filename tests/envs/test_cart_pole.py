@@ -385,8 +385,8 @@ def test_bad_actions_raise(make, filtered, action, message):
 def test_bad_arguments_raise():
     with pytest.raises(ValueError, match="track_limit"):
         SafeCartPoleEnv(track_limit=-1.0)
-    with pytest.raises(ValueError, match="frame_skip"):
-        SafeCartPoleEnv(frame_skip=0)
+    with pytest.raises(ValueError, match="physics_substeps"):
+        SafeCartPoleEnv(physics_substeps=0)
     with pytest.raises(ValueError, match="track_gamma"):
         SafeCartPoleEnv(track_gamma=1.0)
 

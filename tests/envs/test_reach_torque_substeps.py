@@ -19,15 +19,15 @@ class WithoutRates(SafeReachTorqueEnv):
         return self.constraints.linearize(self.safety_kinematics())
 
 
-def worst_over_substeps(env_class, frame_skip: int, steps: int, seed: int) -> dict[str, float]:
+def worst_over_substeps(env_class, substeps: int, steps: int, seed: int) -> dict[str, float]:
     """Max h per group after every physics substep, hostile policies in turn, filtered."""
-    base = env_class(frame_skip=frame_skip)
+    base = env_class(control_period=substeps * 0.005, physics_substeps=substeps)
     groups = np.asarray(base.constraint_groups)
     worst = dict.fromkeys(dict.fromkeys(base.constraint_groups), -np.inf)
     original = base._simulate
 
     def simulate(u):  # the env's own step, observed after each substep
-        for _ in range(base.frame_skip):
+        for _ in range(base.physics_substeps):
             base.arm.apply_torques(u)
             base.sim.client.stepSimulation()
             base._read_state()
@@ -57,7 +57,7 @@ def worst_over_substeps(env_class, frame_skip: int, steps: int, seed: int) -> di
 def test_joint_jerk_is_the_rate_of_the_joint_acceleration():
     """q''' = R tau + r: the finite difference of PyBullet's q'' over one physics step of
     1e-4 s converges to it (first order in the step)."""
-    env = SafeReachTorqueEnv(physics_timestep=1e-4, frame_skip=2)
+    env = SafeReachTorqueEnv(control_period=2e-4, physics_substeps=2)
     try:
         rng = np.random.default_rng(0)
         for episode in range(3):
@@ -94,17 +94,17 @@ def test_without_the_rates_frame_skip_2_exceeds_its_tolerance():
     assert worst["joint_velocity"] > 3 * SafeReachTorqueEnv.VELOCITY_TOLERANCE_WITH_SUBSTEPS[2]
 
 
-def test_the_tolerance_follows_frame_skip():
-    for frame_skip, expected in ((1, 1e-10), (2, 1e-3), (4, 6e-2)):
-        env = SafeReachTorqueEnv(frame_skip=frame_skip)
+def test_the_tolerance_follows_the_substeps():
+    for substeps, expected in ((1, 1e-10), (2, 1e-3), (4, 6e-2)):
+        env = SafeReachTorqueEnv(control_period=substeps * 0.005, physics_substeps=substeps)
         try:
             assert env.violation_tolerance["joint_velocity"] == expected
             assert env.violation_tolerance["workspace"] == 2e-3
         finally:
             env.close()
     before = len(connected_clients())
-    with pytest.raises(ValueError, match="frame_skip must be 1 to 4"):
-        SafeReachTorqueEnv(frame_skip=5)
-    with pytest.raises(ValueError, match=r"physics_timestep <= 0\.005"):
-        SafeReachTorqueEnv(frame_skip=2, physics_timestep=0.01)
+    with pytest.raises(ValueError, match="physics_substeps must be 1 to 4"):
+        SafeReachTorqueEnv(control_period=0.025, physics_substeps=5)
+    with pytest.raises(ValueError, match=r"physics steps of at most 0\.005 s"):
+        SafeReachTorqueEnv(control_period=0.02, physics_substeps=2)
     assert len(connected_clients()) == before

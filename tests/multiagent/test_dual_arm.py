@@ -253,7 +253,7 @@ def test_inputs_actions_and_priority_criteria(make):
 
 def test_truncation_and_fine_control_period(make):
     env = make(control_period=0.001, max_cycles=20)
-    assert env.substeps == 1 and env.sim.timestep == pytest.approx(0.001)
+    assert env.physics_substeps == 1 and env.sim.timestep == pytest.approx(0.001)
     env.reset(seed=0)
     for k in range(20):
         _, rewards, terminations, truncations, infos = env.step(nominal_actions(env))

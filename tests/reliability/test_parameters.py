@@ -156,6 +156,7 @@ PARAMETERS = {
         "max_force": "positive",
         "virtual_mass": "positive",
         "goal_margin": "nonnegative",
+        "control_period": "optional_positive",
         "physics_substeps": "integer",
         "max_hand_speed": "optional_positive",
         "tracker_timeout": "optional_positive",
@@ -168,8 +169,10 @@ PARAMETERS = {
         "hold_reward": "nonnegative",
     },
     "SafeReachTorque": {
-        "physics_timestep": "positive",
-        "frame_skip": "integer",
+        "control_period": "positive",
+        "physics_substeps": "integer",
+        "physics_timestep": "optional_positive",  # deprecated
+        "frame_skip": "optional_integer",  # deprecated
         "torque_scale": "vector",
         "damping": "vector",
         "velocity_limit": "positive",
@@ -185,8 +188,10 @@ PARAMETERS = {
         "track_limit": "positive",
         "max_pole_velocity": "positive",
         "max_force": "positive",
-        "timestep": "positive",
-        "frame_skip": "integer",
+        "control_period": "positive",
+        "physics_substeps": "integer",
+        "timestep": "optional_positive",  # deprecated
+        "frame_skip": "optional_integer",  # deprecated
         "termination_angle": "positive",
         "target_range": "nonnegative",
         "track_gamma": "negative",

@@ -206,12 +206,12 @@ def test_pickle_before_reset_keeps_configuration_and_rng(config, clients):
     """An env never reset: the copy has the same arguments and Generator state, so the same
     unseeded reset."""
     kind, name, _ = config
-    kwargs = {"frame_skip": 3} if kind == "single" else {"n": 5, "start_noise": 0.01}
+    kwargs = {"physics_substeps": 3} if kind == "single" else {"n": 5, "start_noise": 0.01}
     env = gym.make(name, **kwargs) if kind == "single" else TEAMS[name].parallel_env(**kwargs)
     twin = pickle.loads(pickle.dumps(env))
     try:
         if kind == "single":
-            assert twin.unwrapped.frame_skip == 3
+            assert twin.unwrapped.physics_substeps == 3
         else:
             assert twin.possible_agents == env.possible_agents and twin.n == 5
         assert_same(env.reset(), twin.reset())  # no seed: from each Generator as it was
