@@ -1,5 +1,5 @@
-"""The ``safe-envs`` command: train, evaluate, compare, render, benchmark, reproduce, sweep,
-baselines.
+"""The ``safe-envs`` command: train, evaluate, render, compare, benchmark, reproduce, soak,
+sweep, baselines.
 
 Every subcommand has ``--help``. Bad input (an unknown env, algorithm, filter or option)
 ends with one line naming the problem and the valid choices, and exit status 2.

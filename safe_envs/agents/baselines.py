@@ -1,5 +1,5 @@
 """``safe-envs baselines``: the published table of what learners reach on every env, behind
-every filter (issue 20): each env x algorithm x filter x seed trained with the packaged
+every filter: each env x algorithm x filter x seed trained with the packaged
 hyperparameters and budgets, evaluated behind the filter it learned with, aggregated into
 mean and 95 % interval over seeds, with learning curves.
 
@@ -48,11 +48,11 @@ ENVS = (
 ALGOS = ("ppo", "sac", "ppo_lagrangian")
 FILTERS = ("none", "invariance", "cbf")
 
-#: issue 20's bar per env: success in evaluation (swarm_v0: the fraction of agents at their
+#: the bar per env: success in evaluation (swarm_v0: the fraction of agents at their
 #: goals), and 0 violations while learning behind a filter
 SUCCESS_TARGET = 0.9
 
-#: issue 20's wall-clock bar per env [min] (SafeReach-v0: >= 90 % within 20 min)
+#: the wall-clock bar per env [min] (SafeReach-v0: >= 90 % within 20 min)
 WALL_LIMIT_MINUTES = {"SafeReach-v0": 20.0}
 
 #: points of a learning curve (training timesteps at which it is read)

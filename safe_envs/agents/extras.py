@@ -5,6 +5,8 @@ from __future__ import annotations
 import importlib
 from types import ModuleType
 
+from ..control.errors import SafeEnvsError
+
 #: module -> (pip package, extra of safe-envs that brings it)
 EXTRAS = {
     "ray": ("ray", "sweep"),
@@ -18,7 +20,7 @@ EXTRAS = {
 }
 
 
-class MissingExtra(RuntimeError):
+class MissingExtra(SafeEnvsError, RuntimeError):
     """A feature needs a package that is not installed; the message says how to get it."""
 
 

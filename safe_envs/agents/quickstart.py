@@ -1,4 +1,4 @@
-"""The README's quickstart (issue 20): one command, ``safe-envs baselines --quickstart``,
+"""The README's quickstart: one command, ``safe-envs baselines --quickstart``,
 that learns SafeReach-v0 with PPO twice, side by side -- without a filter and with invariance
 control in the loop -- on the baseline table's code (:mod:`safe_envs.agents.baselines`), and
 prints the table the README shows.

@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{conditions:>10.1f} {per_condition:>9} {growth:>7} {n_growth:>8} {c_growth:>12}"
         )
     print(
-        "\nTargets (issue 5): distributed n = 100 under 5 ms, n = 1000 under 50 ms, growth "
+        "\nTargets: distributed n = 100 under 5 ms, n = 1000 under 50 ms, growth "
         "about linear in n. For reference, a widely used centralized barrier-certificate QP "
         "for robot swarms takes about 70 ms per step at n = 64 and 750 ms at n = 128 on this "
         "kind of machine."

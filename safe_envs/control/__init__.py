@@ -28,6 +28,7 @@ from .constraints import (
     VelocityLimits,
 )
 from .corrective import CorrectiveControl
+from .errors import SafeEnvsError, SolverNotFound
 from .invariance import corrective_pseudo_input, invariance_function
 from .projection import Projection, Projector
 from .report import FilterReport
@@ -64,9 +65,11 @@ __all__ = [
     "Projector",
     "RadialUncertainty",
     "Robust",
+    "SafeEnvsError",
     "SampledUncertainty",
     "Scenario",
     "Scenarios",
+    "SolverNotFound",
     "Spheres",
     "UncertaintyBounds",
     "VelocityLimits",

@@ -41,8 +41,10 @@ Robust and probabilistic conditions (4.17), (4.18), (4.24), (4.25) add a term C 
 C >= 0 (``abs_gain``): G u + C |u| <= g, a convex set (Corollary 4.2.1). For a sign vector
 sigma, G u + (C o sigma) u <= g is a relaxation of it (sigma_j u_j <= |u_j|); when the
 minimizer of the relaxed problem (solved like any other, analytic solution included) satisfies
-the true conditions, it is the exact solution. sigma is the signs of the nominal input (with
-more than 4 columns carrying a |u| term it then follows the solution once). If that fails
+the true conditions, it is the exact solution. sigma is the signs of the nominal input; where
+the exact enumeration below would be too large (more than 4 columns carrying a |u| term, or
+more than 256 enumerated rows from many conditions), sigma then follows the first solution's
+signs for a second relaxation. If that fails
 (typically the minimizer lies on a kink, u_j = 0), the condition is written exactly as the
 linear rows (G + C o sigma) u <= g for every sign vector sigma over the columns where C is
 non-zero -- at most 2^4 rows per condition, 256 in all -- or, beyond that, lifted to (u, s)
@@ -62,6 +64,7 @@ from numpy.typing import ArrayLike
 from scipy.linalg.lapack import dposv
 
 from ._validation import as_array, boolean, bound_vector, integer, positive
+from .errors import SolverNotFound
 from .qp import solve_dense_qp
 
 #: at most this many columns with a |u| term: exact sign enumeration instead of lifting
@@ -610,10 +613,10 @@ def _check_solver(solver: str) -> str:
     import qpsolvers
 
     if solver not in qpsolvers.available_solvers:
-        raise ValueError(
+        raise SolverNotFound(
             f"QP backend {solver!r} is not installed; available: "
-            f"{sorted({'daqp', *qpsolvers.available_solvers})}. Install it, "
-            "e.g. `pip install safe-envs[quadprog]` for quadprog."
+            f"{sorted({'daqp', *qpsolvers.available_solvers})} (daqp and quadprog come with "
+            "safe-envs; another backend installs with pip, e.g. `pip install osqp`)"
         )
     return solver
 

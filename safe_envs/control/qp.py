@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .errors import SolverNotFound
+
 _DAQP_INF = 1e30
 _DAQP_STATUS = {
     1: "optimal",
@@ -31,7 +33,8 @@ _SENSE: dict[int, np.ndarray] = {}  # all-inequality sense vectors, by length (r
 
 
 def solve_dense_qp(H, f, A, b, lower=None, upper=None, solver: str = "daqp"):
-    """Solve the QP with the named backend. Raises ImportError for a missing backend."""
+    """Solve the QP with the named backend. Raises SolverNotFound (an ImportError) for a
+    missing backend."""
     if solver == "daqp":
         return _solve_daqp(H, f, A, b, lower, upper)
     return _solve_qpsolvers(H, f, A, b, lower, upper, solver)
@@ -72,9 +75,10 @@ def _solve_qpsolvers(H, f, A, b, lower, upper, solver):
     import qpsolvers
 
     if solver not in qpsolvers.available_solvers:
-        raise ImportError(
-            f"QP backend {solver!r} is not installed; available: {qpsolvers.available_solvers}. "
-            f"Install it, e.g. `pip install safe-envs[quadprog]` for quadprog."
+        raise SolverNotFound(
+            f"QP backend {solver!r} is not installed; available: {qpsolvers.available_solvers} "
+            "(daqp and quadprog come with safe-envs; another backend installs with pip, e.g. "
+            "`pip install osqp`)"
         )
     G, h = A, b
     if lower is not None:

@@ -73,7 +73,7 @@ class SafeCartPoleEnv(SafeEnv):
     a >= a_min with a_min = (((w_max - theta')/T) - alpha0) / alpha1 <= g tan theta:
     braking the cart tips the pole outward. The box's own rows (relative degree 2, braking
     with gamma, (3.4)-(3.5)) demand a <= -|gamma| at a track end, and with the pole falling
-    outward at w_max no force satisfies both: PPO met it 3 times in 140k steps (issue 18),
+    outward at w_max no force satisfies both: PPO met it 3 times in 140k steps,
     the states sweep of the tests 30 times in 166 episodes.
 
     Fall-out rows (the filter's track rows, relative degree 1 in F). Near the +x end, the

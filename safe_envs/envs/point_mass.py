@@ -156,7 +156,7 @@ class SafePointMassEnv(SafeEnv):
     may be violated (measured with 4 obstacles at 2 m/s and walls: 34 infeasible steps in 10^4,
     obstacles entered by 0.82 m).
 
-    Task (issue 20): reach and hold the *admissible goal* g*: ``goal`` moved to the nearest
+    Task: reach and hold the *admissible goal* g*: ``goal`` moved to the nearest
     point that the constraints leave admissible for the whole episode -- inside the walls
     (the arena shrunk by r_x) and at least r_x + r_i from every point the centre of obstacle
     i can ever occupy (its lane box of :meth:`_obstacle_regions`, shifted by its error

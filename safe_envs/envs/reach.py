@@ -69,7 +69,7 @@ class SafeReachEnv(SafeEnv):
 
     Action: Cartesian force / ``max_force``, in [-1, 1]^3.
 
-    Task (issue 20: a definition a good controller can always meet). Goals are drawn
+    Task (a definition a good controller can always meet). Goals are drawn
     uniformly from the box grown by ``goal_margin`` on every side, so some lie outside the
     admissible workspace. Success is judged against the *admissible target* t
     (:meth:`desired_goal`): the goal moved to the nearest point of the workspace box shrunk

@@ -73,7 +73,7 @@ class SafeReachTorqueEnv(SafeEnv):
     (:meth:`input_offset`), so the zero action holds the arm and exploration does not drift
     into the speed limits; not clipped, so a filter may apply more than the policy's range.
 
-    Task (issue 20: a definition a good controller can always meet): success is judged
+    Task (a definition a good controller can always meet): success is judged
     against the *admissible target* t (:meth:`desired_goal`), the goal moved to the nearest
     point of the workspace box shrunk by ``TARGET_INSET`` (1 cm) on every side,
     t = clip(goal, lower + inset, upper - inset); the inset keeps t off the faces, which the

@@ -1,4 +1,4 @@
-"""Success as "reached and held" (issue 20): the task's error within a tolerance for a
+"""Success as "reached and held": the task's error within a tolerance for a
 number of consecutive steps. Judged against the target the constraints leave admissible, so
 a controller that keeps the constraints can always meet it."""
 

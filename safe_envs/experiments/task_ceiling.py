@@ -1,4 +1,4 @@
-"""The task's ceiling: how often the nominal controller succeeds behind a filter (issue 20).
+"""The task's ceiling: how often the nominal controller succeeds behind a filter.
 
 A task a learner is asked to solve must be one a good controller can always meet. This
 measures that: the env's nominal controller (:func:`~safe_envs.agents.nominal_policy`, which
@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-#: the share of episodes the nominal controller must succeed in behind a filter (issue 20)
+#: the share of episodes the nominal controller must succeed in behind a filter
 TARGET_SUCCESS = 0.95
 COLUMNS = (
     ("env", "env"),

@@ -1,4 +1,4 @@
-"""The task ceiling of SafePointMass-v0 and SafeCartPole-v0 (issue 20, item 1).
+"""The task ceiling of SafePointMass-v0 and SafeCartPole-v0.
 
 A task definition is fair when a good controller can always meet it behind the safety
 filter. This measures it: the env's nominal controller (:func:`~safe_envs.agents.
@@ -46,7 +46,7 @@ from ..agents.nominal import nominal_policy
 from ..wrappers import SafetyFilter
 from .reporting import markdown_table, write_tables
 
-#: the success rate the nominal controller must reach behind each filter (issue 20)
+#: the success rate the nominal controller must reach behind each filter
 TARGET_SUCCESS = 0.95
 #: the env ids this module measures
 ENV_IDS = ("safe_envs/SafePointMass-v0", "safe_envs/SafeCartPole-v0")

@@ -1,4 +1,4 @@
-"""The task ceiling of swarm_v0 (issue 20, item 1): the nominal controller behind the filter.
+"""The task ceiling of swarm_v0: the nominal controller behind the filter.
 
 A task definition is fair when a good controller can always meet it behind the safety
 filter. This measures it for the swarm: Table 5.1's PD law of each agent toward its

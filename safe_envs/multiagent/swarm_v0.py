@@ -28,7 +28,7 @@ Table 5.2's constant accelerations).
 Action of each agent: acceleration / ``max_acceleration`` in [-1, 1]^2, applied as given (a
 safety filter may need more than the policy's range).
 
-Task (issue 20), per agent i: reach and hold its *admissible goal* g*_i -- the layout's goal
+Task, per agent i: reach and hold its *admissible goal* g*_i -- the layout's goal
 moved to the nearest point that the swarm's static constraints leave admissible at rest: the
 centre inside the walls shrunk by r_ag (|x|, |y| <= L - r_ag, where the wall rows have h = 0)
 and at least r_ag from every obstacle rectangle (:func:`~safe_envs.envs.point_mass.
@@ -465,7 +465,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         13 / 52 / 69 violations, 42 / 17 / 10 infeasible steps); with these: 0 violations,
         1 / 2 / 3 infeasible steps. The price: the nominal goal-reaching of 12 random discs
         takes 4.7 s instead of 3.3 s (makespan, 6 seeds). These counts were measured before
-        the CBF pair culling was made valid for CBF (issue 18, item 7: the old rule dropped
+        the CBF pair culling was made valid for CBF (the old rule dropped
         binding pair rows, which caused the collisions the Table 5.3 runs counted); they
         are to be measured again with the present culling.
         """

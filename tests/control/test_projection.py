@@ -270,3 +270,17 @@ def test_least_squares_fallback_keeps_fixed_inputs_and_moves_least(monkeypatch):
 def test_bad_projector_arguments(kwargs, message):
     with pytest.raises(ValueError, match=message):
         Projector(2, **kwargs)
+
+
+def test_a_missing_backend_is_one_exception_kind_wherever_it_is_found():
+    """Projector (at construction) and the qpsolvers call (at a solve) raise SolverNotFound,
+    which is also the ValueError / ImportError each raised before."""
+    from safe_envs.control import SafeEnvsError, SolverNotFound
+    from safe_envs.control.qp import solve_dense_qp
+
+    with pytest.raises(SolverNotFound, match="come with safe-envs") as caught:
+        Projector(2, solver="nope")
+    assert isinstance(caught.value, ValueError) and isinstance(caught.value, SafeEnvsError)
+    with pytest.raises(SolverNotFound) as caught:
+        solve_dense_qp(np.eye(2), np.zeros(2), np.eye(2), np.ones(2), solver="nope")
+    assert isinstance(caught.value, ImportError)
