@@ -19,7 +19,7 @@ import argparse
 import numpy as np
 from scipy.optimize import linprog
 
-from safe_envs.control.traps import trap_certificate
+from safe_envs.control.shared.traps import trap_certificate
 from safe_envs.experiments.timing import time_rounds
 
 

@@ -23,9 +23,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ._validation import as_matrix, as_vector
-from .bounds import half_space_bounds, sphere_bounds
 from .rows import ConstraintRows, stack_bounds, stack_rates
 from .satisfaction import Bounded, Scenarios
+from .uncertainty_bounds import half_space_bounds, sphere_bounds
 
 
 class Kinematics:

@@ -19,7 +19,7 @@ h, infeasible filter calls, median filter time per step and closed-loop wall tim
 Choices the thesis leaves open: the filter is the sampled-time variant of sec. 3.2.2 at
 T_A = 1 ms (``--continuous`` for the continuous-time law evaluated at the samples, as the
 thesis's Simulink model; it chatters and may violate by < 1 mm, as the thesis reports); the
-sphere bounds are the exact cone bounds of safe_envs.control.bounds (never looser than
+sphere bounds are the exact cone bounds of safe_envs.control.uncertainty_bounds (never looser than
 (4.36)-(4.40)); CBF parameters mu = 10 1/s, zeta = 1 (Table 3.3).
 
 Usage: ``safe-envs reproduce uncertainty`` or ``python scripts/reproduce_uncertainty.py``

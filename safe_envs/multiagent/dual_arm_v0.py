@@ -77,8 +77,8 @@ from gymnasium import spaces
 
 from ..control import Box, Kinematics, Spheres
 from ..control._validation import boolean, integer
-from ..control.agent_rows import AgentRows, agent_inputs
-from ..control.sharing import check_priorities
+from ..control.shared.agent_rows import AgentRows, agent_inputs
+from ..control.shared.communities import check_priorities
 from ..envs.base import check_render_mode, require_positive
 from ..envs.human import SimulatedHuman
 from ..envs.iiwa import REST_POSE, IiwaArm
@@ -131,7 +131,7 @@ class DualArmParallelEnv(SafeParallelEnv):
 
     Multi-agent safety contract (used by ``SharedSafetyFilter``): :attr:`n` agents with
     :attr:`input_dim` inputs each, :attr:`control_period`, :meth:`action_to_input` /
-    :meth:`input_to_action`, :meth:`safety_rows` (:class:`~safe_envs.control.agent_rows.
+    :meth:`input_to_action`, :meth:`safety_rows` (:class:`~safe_envs.control.shared.agent_rows.
     AgentRows`), :meth:`constraint_values`, :attr:`constraint_groups`,
     :attr:`violation_tolerance`, :attr:`priorities`, :meth:`priority_criteria` and
     :meth:`filter_defaults`.

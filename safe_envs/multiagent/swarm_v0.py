@@ -19,7 +19,7 @@ for ``n`` agents). ``"trap"`` and ``"corners"`` come with fixed priorities (Figs
 
 For a safety filter (:class:`~safe_envs.wrappers.SharedSafetyFilter`) the env gives
 ``action_to_input`` / ``input_to_action`` (acceleration = ``max_acceleration`` * action),
-``safety_rows()`` (the :class:`~safe_envs.control.agent_rows.AgentRows` at the current state,
+``safety_rows()`` (the :class:`~safe_envs.control.shared.agent_rows.AgentRows` at the current state,
 culled to the pairs whose condition can bind this step: within the braking reach for
 invariance control, wherever an admissible input breaks (3.74) for CBF), ``priorities``,
 ``priority_criteria()`` and ``nominal_inputs()`` (Table 5.1's PD law toward the goals, or
@@ -111,10 +111,10 @@ from scipy.spatial import cKDTree
 from scipy.spatial.distance import pdist, squareform
 
 from ..control._validation import integer, nonnegative
-from ..control.agent_rows import AgentRows
 from ..control.constraints import sphere_rate_terms
 from ..control.culling import BarrierCulling, barrier_cannot_bind
-from ..control.sharing import check_priorities
+from ..control.shared.agent_rows import AgentRows
+from ..control.shared.communities import check_priorities
 from ..envs.base import check_render_mode, require_positive
 from ..envs.point_mass import nearest_admissible
 from ..envs.simulation import GOAL_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
@@ -509,7 +509,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         ``rate_b``, :func:`_sphere_rates`; walls have none): at T = 10 ms and metres per
         second of approach, h'' changes by up to ~1 m/s^2 within a step, and the sampled-time
         filter holds each condition at both ends of the step (see
-        :meth:`~safe_envs.control.shared.SharedCorrectiveControl._sampled`).
+        :meth:`~safe_envs.control.shared.control.SharedCorrectiveControl._sampled`).
 
         With ``deceleration`` given (the filter's |gamma|) and ``acceleration`` (a bound on
         every agent's ||u_j||, e.g. from the filter's input limit), only the pairs that can

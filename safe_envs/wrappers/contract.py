@@ -26,8 +26,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from ..control.agent_rows import AgentRows
 from ..control.rows import ConstraintRows
+from ..control.shared.agent_rows import AgentRows
 
 
 @runtime_checkable
@@ -61,7 +61,7 @@ class FilterableEnv(Protocol):
 @runtime_checkable
 class SharedFilterableEnv(Protocol):
     """A PettingZoo ParallelEnv that :class:`~safe_envs.wrappers.SharedSafetyFilter` can
-    filter: ``safety_rows`` gives :class:`~safe_envs.control.agent_rows.AgentRows`, the
+    filter: ``safety_rows`` gives :class:`~safe_envs.control.shared.agent_rows.AgentRows`, the
     inputs are ``(n, input_dim)`` in ``possible_agents`` order."""
 
     possible_agents: list[str]

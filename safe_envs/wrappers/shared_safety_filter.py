@@ -20,15 +20,15 @@ from ..control._validation import (
 )
 from ..control.culling import BarrierCulling
 from ..control.invariance import invariance_function
-from ..control.priorities import PriorityWeights, nearly_active_count, priority_shares
-from ..control.shared import SHARING, SharedCorrectiveControl
-from ..control.sharing import priority_communities
+from ..control.shared.communities import priority_communities
+from ..control.shared.control import SHARING, SharedCorrectiveControl
+from ..control.shared.priorities import PriorityWeights, nearly_active_count, priority_shares
 from . import contract
 from .nominal import check_nominal
 from .stack import check_stack
 
 METHODS = ("invariance", "cbf")
-#: parameters passed to :class:`~safe_envs.control.shared.SharedCorrectiveControl` unchanged
+#: parameters passed to :class:`~safe_envs.control.shared.control.SharedCorrectiveControl` unchanged
 PASSED_ON = (
     "gamma",
     "mu",
@@ -49,7 +49,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
     Each step: the agents' actions become physical nominal inputs
     (``action_to_input``), the env linearizes its environmental and inter-agent constraints
     (``safety_rows``, culled to the pairs whose condition can bind), the priorities and priority
-    communities are set (below), :class:`~safe_envs.control.shared.SharedCorrectiveControl`
+    communities are set (below), :class:`~safe_envs.control.shared.control.SharedCorrectiveControl`
     returns the safe inputs, and the env is stepped with the actions that apply them.
 
     Args:
@@ -78,7 +78,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
             for ``dual_arm_v0``, sec. 5.3.3's 1/3 : 2/3 split of c = (2, 1)), None where it
             has none (``swarm_v0``: sec. 5.3.1-5.3.2 put each agent in its own community).
         priority_weights: the weights omega of the priority shares (5.9) as a
-            :class:`~safe_envs.control.priorities.PriorityWeights` or mapping criterion ->
+            :class:`~safe_envs.control.shared.priorities.PriorityWeights` or mapping criterion ->
             weight. The criteria are the env's task priorities (``"task"``), the number of
             nearly active constraints (Def. 5.7) of each agent, and whatever the env's
             ``priority_criteria()`` gives (external force, joint limits, manipulability).
@@ -86,7 +86,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
         trap_handling: Algorithm 2 when an agent is trapped (distributed only; traps are
             detected by Farkas' lemma, Theorem 5.2, and reported either way).
         hold_communities: keep re-assigned communities while the emergency community stays
-            nearly active (see :class:`~safe_envs.control.shared.SharedCorrectiveControl`).
+            nearly active (see :class:`~safe_envs.control.shared.control.SharedCorrectiveControl`).
         joint_fallback: solve an emergency community jointly when Algorithm 2 ends with an
             agent still trapped (``info[agent]["safety"]["joint"]``; beyond the thesis).
         threshold: the margin |Phi_th| >= 0 of the nearly active constraints (Def. 5.7: nearly
@@ -109,7 +109,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
         **params: ``gamma``, ``mu``, ``zeta_a``, ``zeta_b`` (a number or a mapping from
             constraint group to number; the env's ``filter_defaults`` otherwise),
             ``input_limit`` (bound on each input component, see
-            :class:`~safe_envs.control.shared.SharedCorrectiveControl`), ``solver``,
+            :class:`~safe_envs.control.shared.control.SharedCorrectiveControl`), ``solver``,
             ``analytic``, ``tolerance``.
 
     ``infos[agent]["safety"]``: ``intervened``, ``correction_norm``, ``conditions``,
@@ -120,7 +120,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
     ``nominal_input``, ``applied_input``, ``solve_time`` (the whole filter call [s], None unless
     ``record_time=True``) and
     ``method`` / ``sharing``. ``last_report`` keeps the full
-    :class:`~safe_envs.control.shared.SharedReport`. The infos of ``reset`` have
+    :class:`~safe_envs.control.shared.control.SharedReport`. The infos of ``reset`` have
     ``"safety"`` too, with the same keys and value types and values that mean "no step yet":
     ``nominal_input`` and ``applied_input`` zeros (never NaN), ``intervened``, ``trapped``,
     ``reassigned`` and ``joint`` False, ``correction_norm`` 0.0, ``conditions`` 0,
@@ -281,7 +281,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
 
     def _reset_summaries(self, base) -> list[dict[str, Any]]:
         """Each agent's part of ``infos[agent]["safety"]`` at reset: the keys and value types
-        of :meth:`~safe_envs.control.shared.SharedReport.agent`, with values that mean "no
+        of :meth:`~safe_envs.control.shared.control.SharedReport.agent`, with values that mean "no
         step yet" -- and the priority and community the filter gives the agent at the reset
         state (class docstring)."""
         rows = priorities = None

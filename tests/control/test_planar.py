@@ -7,8 +7,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from safe_envs.control import Projector
-from safe_envs.control.planar import project_polygons
-from safe_envs.control.traps import trap_certificate
+from safe_envs.control.shared.planar import project_polygons
+from safe_envs.control.shared.traps import trap_certificate
 
 
 @given(seed=st.integers(0, 10_000), k=st.integers(1, 8), agents=st.integers(1, 6))

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from safe_envs.control import sharing
-from safe_envs.control.priorities import (
+from safe_envs.control.shared import communities
+from safe_envs.control.shared.priorities import (
     CRITERION_CAP,
     PriorityWeights,
     external_force_criterion,
@@ -43,7 +43,7 @@ def test_shares_are_linear_and_feed_the_sharing_weights(task, force, w_task, w_f
     np.testing.assert_allclose(c, w_task * task + w_force * force)
     assert (c > 0).all()
     # Higher priority -> smaller share of the evasive action (5.6).
-    weights = sharing.sharing_weights(c, np.ones((1, n), dtype=bool))[0]
+    weights = communities.sharing_weights(c, np.ones((1, n), dtype=bool))[0]
     order = np.argsort(c)
     assert (np.diff(weights[order]) <= 1e-12).all()
 

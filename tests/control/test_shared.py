@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from safe_envs.control import Projector
-from safe_envs.control.agent_rows import AgentRows
 from safe_envs.control.invariance import corrective_pseudo_input, invariance_function
+from safe_envs.control.shared.agent_rows import AgentRows
 from safe_envs.control.shared import SharedCorrectiveControl
 
 
@@ -179,8 +179,8 @@ def test_an_emergency_community_algorithm_2_leaves_trapped_is_solved_jointly(mon
     every condition, as centralized sharing does, and says so."""
     import functools
 
-    import safe_envs.control.shared as shared
-    from safe_envs.control.traps import assign_communities
+    import safe_envs.control.shared.control as shared
+    from safe_envs.control.shared.traps import assign_communities
 
     rows, u_no = fig_5_3_rows()
     communities = np.array([0, 1, 2, 3])
@@ -358,8 +358,8 @@ def test_joint_flag_describes_the_last_solve(monkeypatch):
     which hold joint agents to the stacked rows instead of their shares, skipped them)."""
     import functools
 
-    import safe_envs.control.shared as shared
-    from safe_envs.control.traps import assign_communities
+    import safe_envs.control.shared.control as shared
+    from safe_envs.control.shared.traps import assign_communities
 
     rows, u_no = fig_5_3_rows()
     communities = np.array([0, 1, 2, 3])

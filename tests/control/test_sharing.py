@@ -10,7 +10,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from safe_envs.control import Projector
-from safe_envs.control.sharing import (
+from safe_envs.control.shared.communities import (
     active_agents,
     affected_agents,
     distributed_conditions,

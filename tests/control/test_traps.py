@@ -10,9 +10,10 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog
 
-from safe_envs.control import sharing, traps
+from safe_envs.control.shared import communities
+from safe_envs.control.shared import traps
 from safe_envs.control.invariance import invariance_function
-from safe_envs.control.traps import (
+from safe_envs.control.shared.traps import (
     TrapState,
     assign_communities,
     detect_traps,
@@ -411,7 +412,7 @@ def test_algorithm_2_invariants_on_a_capacity_model(case):
 
 
 # ---------------------------------------------------------------------------------------------
-# Algorithm 2 on real conditions (5.4), built with safe_envs.control.sharing
+# Algorithm 2 on real conditions (5.4), built with safe_envs.control.shared.communities
 
 
 def shared_detect(blocks, g, environmental, u_nominal, sequential=False):
@@ -423,17 +424,17 @@ def shared_detect(blocks, g, environmental, u_nominal, sequential=False):
     (1-D agents only) the inputs the higher communities chose, solved from the top down as
     Corollary 5.1.2 requires (the nominal input clipped to the interval of conditions).
     """
-    affected = sharing.affected_agents(blocks)
+    affected = communities.affected_agents(blocks)
     n = len(blocks)
 
     def detect(levels):
-        active = sharing.active_agents(affected, levels)
-        weights = sharing.sharing_weights((levels - levels.min() + 1).astype(float), active)
+        active = communities.active_agents(affected, levels)
+        weights = communities.sharing_weights((levels - levels.min() + 1).astype(float), active)
         inputs = [np.array(u, dtype=float) for u in u_nominal]
         certificates, rows = [None] * n, [None] * n
         order = sorted(set(levels.tolist()), reverse=True) if sequential else [None]
         for level in order:
-            conditions = sharing.distributed_conditions(blocks, g, active, weights, inputs)
+            conditions = communities.distributed_conditions(blocks, g, active, weights, inputs)
             for j in range(n) if level is None else np.flatnonzero(levels == level):
                 G, beta, rows[j] = conditions[j]
                 certificates[j] = trap_certificate(G, beta)
@@ -490,10 +491,10 @@ def test_four_agent_trap_of_fig_5_3_is_resolved():
     np.testing.assert_array_equal(before.trapped, [True, False, False, False])
     np.testing.assert_array_equal(before.certificates[0].rows, [0, 1, 2])  # all three pairs
     # The outer agents' nominal inputs meet their own conditions, so they are their inputs.
-    active = sharing.active_agents(sharing.affected_agents(blocks), fixed)
-    weights = sharing.sharing_weights(fixed + 1.0, active)
+    active = communities.active_agents(communities.affected_agents(blocks), fixed)
+    weights = communities.sharing_weights(fixed + 1.0, active)
     for j, (G, beta, _) in enumerate(
-        sharing.distributed_conditions(blocks, g, active, weights, list(u_nominal))
+        communities.distributed_conditions(blocks, g, active, weights, list(u_nominal))
     ):
         if j > 0:
             assert (G @ u_nominal[j] <= beta + 1e-12).all()

@@ -42,7 +42,7 @@ from safe_envs.control import (
     Spheres,
     VelocityLimits,
 )
-from safe_envs.control.agent_rows import AgentRows
+from safe_envs.control.shared.agent_rows import AgentRows
 from safe_envs.control.shared import SharedCorrectiveControl
 
 STATES = ("deep", "inside", "near", "boundary", "outside", "far")

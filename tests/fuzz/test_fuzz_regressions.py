@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from safe_envs.control.agent_rows import AgentRows
+from safe_envs.control.shared.agent_rows import AgentRows
 from safe_envs.control.shared import SharedCorrectiveControl
-from safe_envs.control.traps import trap_certificate
+from safe_envs.control.shared.traps import trap_certificate
 
 # Normalized rows and right-hand sides one agent's CBF conditions gave in the example below:
 # rows whose input gain kappa a is ~1e-11 get beta / ||A_i|| up to -1e20. DAQP's answer fails
@@ -422,7 +422,7 @@ def test_joint_fallback_agents_are_held_to_the_stacked_rows():
     promise, docs/control-notes.md), and every other feasible agent to its shares.
 
     Since the CBF culling fix (Algorithm 2's agent graph leaves out shared conditions that
-    no input within the limit breaks, :mod:`safe_envs.control.shared`), the joint inputs of
+    no input within the limit breaks, :mod:`safe_envs.control.shared.control`), the joint inputs of
     this example keep agent 3's share too; that joint inputs can break a share is shown by
     ``test_second_pass_after_the_joint_fallback_is_not_required_to_return_it``."""
     import test_filter_fuzz as fuzz
@@ -758,7 +758,7 @@ def test_condition_far_from_the_origin_is_solved_before_the_second_opinion():
 def test_planar_projection_keeps_the_input_limit_exactly():
     """Distributed sampled-time CBF, two agents in the plane, input limit 19.6 (long profile,
     ``--hypothesis-seed=5550123``): agent 0's projection by the planar closed form
-    (:func:`~safe_envs.control.planar.project_polygons`) was the vertex of a wall row and
+    (:func:`~safe_envs.control.shared.planar.project_polygons`) was the vertex of a wall row and
     the bound line u_2 = 19.6, computed 1.9e-9 beyond the bound, and accepted within the
     conditions' relative tolerance; the input bounds hold to 1e-9 absolute. Candidates are
     now clipped onto the bounds before they are checked."""

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from pettingzoo.test import api_test, parallel_api_test
 
-from safe_envs.control.agent_rows import AgentRows
+from safe_envs.control.shared.agent_rows import AgentRows
 from safe_envs.multiagent import dual_arm_v0
 
 #: the crossing configuration: the thesis's references, five times as fast

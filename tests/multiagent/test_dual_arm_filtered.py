@@ -10,8 +10,8 @@ import pytest
 from pettingzoo.test import api_test, parallel_api_test
 from pettingzoo.utils import parallel_to_aec
 
-from safe_envs.control.priorities import PriorityWeights
 from safe_envs.control.shared import SharedCorrectiveControl
+from safe_envs.control.shared.priorities import PriorityWeights
 from safe_envs.multiagent import dual_arm_v0
 from safe_envs.wrappers.shared_safety_filter import SharedSafetyFilter
 

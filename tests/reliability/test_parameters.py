@@ -29,9 +29,9 @@ from safe_envs.control import (
 from safe_envs.control import _validation as check
 from safe_envs.control.augmented import AugmentedInvarianceControl
 from safe_envs.control.corrective import CorrectiveControl
-from safe_envs.control.priorities import PriorityWeights
 from safe_envs.control.projection import Projector
 from safe_envs.control.shared import SharedCorrectiveControl
+from safe_envs.control.shared.priorities import PriorityWeights
 from safe_envs.envs.cart_pole import SafeCartPoleEnv
 from safe_envs.envs.human import TrackerFault
 from safe_envs.envs.point_mass import SafePointMassEnv

@@ -19,7 +19,7 @@ import pytest
 
 import safe_envs  # noqa: F401  (registers the env ids)
 from safe_envs.control import BallUncertainty
-from safe_envs.control.priorities import PriorityWeights
+from safe_envs.control.shared.priorities import PriorityWeights
 from safe_envs.multiagent import dual_arm_v0, swarm_v0
 from safe_envs.wrappers import SafetyFilter, SharedSafetyFilter
 

@@ -23,8 +23,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ._validation import as_vector
-from .rows import ConstraintRows
+from .._validation import as_vector
+from ..rows import ConstraintRows
 
 
 class AgentRows:

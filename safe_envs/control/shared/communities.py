@@ -27,7 +27,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._validation import as_array
+from .._validation import as_array
 
 #: a block G_ij whose largest absolute entry exceeds this fraction of the largest block of
 #: its row counts as "affected" (alpha_ij != 0, Def. 5.3). Relative to the row: a condition

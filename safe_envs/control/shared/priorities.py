@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._validation import nonnegative
+from .._validation import nonnegative
 from .traps import nearly_active
 
 #: largest value of a reciprocal criterion (joint limits, manipulability): 1 / 1e-9

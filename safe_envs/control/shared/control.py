@@ -54,17 +54,17 @@ import scipy.sparse
 import scipy.sparse.csgraph
 from numpy.typing import ArrayLike
 
-from ._validation import boolean, integer, nearly_active_threshold, negative, positive
-from ._validation import sampling_time as check_sampling_time
+from .._validation import boolean, integer, nearly_active_threshold, negative, positive
+from .._validation import sampling_time as check_sampling_time
+from ..algorithm1 import grow_maximum_active_set
+from ..barrier import barrier_conditions
+from ..corrective import METHODS
+from ..invariance import corrective_pseudo_input, invariance_function
+from ..projection import Projector
+from ..sampled_barrier import HeldBarrierRows
 from .agent_rows import AgentRows, agent_inputs
-from .algorithm1 import grow_maximum_active_set
-from .barrier import barrier_conditions
-from .corrective import METHODS
-from .invariance import corrective_pseudo_input, invariance_function
+from .communities import affected_blocks, check_priorities
 from .planar import project_polygons
-from .projection import Projector
-from .sampled_barrier import HeldBarrierRows
-from .sharing import affected_blocks, check_priorities
 from .traps import (
     TrapState,
     assign_communities,
