@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 
 from safe_envs.control import Projector
 from safe_envs.control.invariance import corrective_pseudo_input, invariance_function
-from safe_envs.control.shared.agent_rows import AgentRows
 from safe_envs.control.shared import SharedCorrectiveControl
+from safe_envs.control.shared.agent_rows import AgentRows
 
 
 def disc_rows(p, v, radius=0.2, n=None):

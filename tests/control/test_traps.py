@@ -10,9 +10,8 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog
 
-from safe_envs.control.shared import communities
-from safe_envs.control.shared import traps
 from safe_envs.control.invariance import invariance_function
+from safe_envs.control.shared import communities, traps
 from safe_envs.control.shared.traps import (
     TrapState,
     assign_communities,

@@ -42,8 +42,8 @@ from safe_envs.control import (
     Spheres,
     VelocityLimits,
 )
-from safe_envs.control.shared.agent_rows import AgentRows
 from safe_envs.control.shared import SharedCorrectiveControl
+from safe_envs.control.shared.agent_rows import AgentRows
 
 STATES = ("deep", "inside", "near", "boundary", "outside", "far")
 #: drawing weights of the states: mostly admissible, so that most problems are feasible

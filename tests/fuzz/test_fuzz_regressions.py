@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from safe_envs.control.shared.agent_rows import AgentRows
 from safe_envs.control.shared import SharedCorrectiveControl
+from safe_envs.control.shared.agent_rows import AgentRows
 from safe_envs.control.shared.traps import trap_certificate
 
 # Normalized rows and right-hand sides one agent's CBF conditions gave in the example below:

@@ -32,8 +32,8 @@ import scipy.optimize
 import safe_envs  # noqa: F401  (registers the env ids)
 import safe_envs.control.projection as projection
 from safe_envs.control import ConstraintRows, CorrectiveControl, Projector
-from safe_envs.control.shared.agent_rows import AgentRows
 from safe_envs.control.shared import SharedCorrectiveControl
+from safe_envs.control.shared.agent_rows import AgentRows
 from safe_envs.envs.human import TrackerFault
 from safe_envs.multiagent import dual_arm_v0, swarm_v0
 from safe_envs.wrappers import SharedSafetyFilter
