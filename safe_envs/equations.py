@@ -317,15 +317,15 @@ SAMPLED = "safe_envs.control.sampled"
 ALGORITHM1 = "safe_envs.control.algorithm1"
 SAMPLED_BARRIER = "safe_envs.control.sampled_barrier"
 BARRIER = "safe_envs.control.barrier"
-BOUNDS = "safe_envs.control.bounds"
+BOUNDS = "safe_envs.control.uncertainty_bounds"
 UNCERTAINTY = "safe_envs.control.uncertainty"
 SATISFACTION = "safe_envs.control.satisfaction"
-AGENT_ROWS = "safe_envs.control.agent_rows"
-SHARING = "safe_envs.control.sharing"
-SHARED = "safe_envs.control.shared"
-PLANAR = "safe_envs.control.planar"
-TRAPS = "safe_envs.control.traps"
-PRIORITIES = "safe_envs.control.priorities"
+AGENT_ROWS = "safe_envs.control.shared.agent_rows"
+SHARING = "safe_envs.control.shared.communities"
+SHARED = "safe_envs.control.shared.control"
+PLANAR = "safe_envs.control.shared.planar"
+TRAPS = "safe_envs.control.shared.traps"
+PRIORITIES = "safe_envs.control.shared.priorities"
 MODELS = "safe_envs.models"
 GENERIC = "safe_envs.models.generic"
 POINT_MASS = "safe_envs.models.point_mass"
@@ -374,6 +374,11 @@ IMPLEMENTED: dict[str, Implementation] = {
         "2.2.1",
         "I/O-linearization z_i = y_c,i^(r_i) = a_c,i^T u + b_c,i (Lie derivatives)",
         (GENERIC,),
+    ),
+    "(2.17)": Implementation(
+        "2.2.2",
+        "uncertain constraint parameters x_eta = x_eta_bar + Delta_eta",
+        (UNCERTAINTY,),
     ),
     "(2.19)": Implementation(
         "2.3",
@@ -1292,11 +1297,6 @@ IMPLEMENTED: dict[str, Implementation] = {
 }
 
 CITED_NOT_IMPLEMENTED: dict[str, CitedOnly] = {
-    "(2.18)": CitedOnly(
-        "2.2.2",
-        "P(Delta_eta in D) = P(D) = 1",
-        "cited for x_eta = x_eta_bar + Delta_eta, which is (2.17) in the thesis (misnumbered)",
-    ),
     "(3.6)": CitedOnly(
         "3.1.2",
         "integration of the highest chain derivative",

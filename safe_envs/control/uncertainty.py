@@ -1,6 +1,6 @@
 """Descriptions of uncertain constraint parameters (thesis ch. 4, sec. 2.2).
 
-A constraint's parameter (e.g. a sphere's centre) is x_eta = x_eta_bar + Delta_eta (2.18):
+A constraint's parameter (e.g. a sphere's centre) is x_eta = x_eta_bar + Delta_eta (2.17):
 the nominal value the filter is told plus an error described here, in one of the three ways
 chapter 4 works with:
 

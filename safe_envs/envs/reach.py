@@ -137,7 +137,7 @@ class SafeReachEnv(SafeEnv):
             model from :mod:`safe_envs.control` (e.g. ``BallUncertainty(0.05, 3)``,
             ``GaussianUncertainty(0.02**2 * np.eye(3))``). Each reset draws a constant
             tracker error Delta: the simulated human's hand (what pushes, is drawn and counts
-            in :meth:`constraint_values`) is at the tracked centre eta_m + Delta (2.18); the
+            in :meth:`constraint_values`) is at the tracked centre eta_m + Delta (2.17); the
             observation and :meth:`safety_rows` carry the tracked eta_m, and
             :attr:`uncertainty` gives the model to ``SafetyFilter(..., satisfaction=...)``.
             The hand then keeps 2 rho more distance from the box (rho: the model's bound, or

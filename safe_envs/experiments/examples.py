@@ -7,12 +7,12 @@
   of steps and overshoots the bound by O(T); the sampled-time method switches once.
 * Examples 3.6 and 3.7 (sec. 3.1.6, Theorem 3.3, Fig. 3.3): two integrators x' = u from
   x0 = (11, -85), a moving bound h = 9 + cos(2 pi t) - x1 <= 0, nominal control
-  u = (-0.1 x1, x1 - 0.1 x2) (3.6) or (-0.1 x1, -0.1 x2) (3.7), the Lyapunov function
-  V = x^T P x and the boundedness condition (3.39) with V_max = 2700, alpha = 35. Corrective
-  control (3.31) alone lets x2 grow in Example 3.6; with Theorem 3.3's condition V stays
-  bounded. In Example 3.7 the projection never increases V, so both runs agree once
-  V <= V_max. Simulated with the sampled-time filter at T = 1 ms (u held over the step, the
-  exact solution of x' = u).
+  u = (-0.1 x1, x1 - 0.1 x2) (Example 3.6) or (-0.1 x1, -0.1 x2) (Example 3.7), the
+  Lyapunov function V = x^T P x and the boundedness condition (3.39) with V_max = 2700,
+  alpha = 35. Corrective control (3.31) alone lets x2 grow in Example 3.6; with Theorem
+  3.3's condition V stays bounded. In Example 3.7 the projection never increases V, so both
+  runs agree once V <= V_max. Simulated with the sampled-time filter at T = 1 ms (u held
+  over the step, the exact solution of x' = u).
 
 Usage: ``safe-envs reproduce examples`` or ``python -m safe_envs.experiments.examples``, with
 ``[--duration 20] [--fig34-duration 5] [--out results/examples] [--no-figure]`` (a few
