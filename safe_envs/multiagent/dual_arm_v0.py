@@ -77,11 +77,12 @@ from gymnasium import spaces
 
 from ..control import Box, Kinematics, Spheres
 from ..control._validation import boolean, integer
-from ..control.agent_rows import AgentRows, agent_inputs
-from ..control.sharing import check_priorities
+from ..control.shared.agent_rows import AgentRows, agent_inputs
+from ..control.shared.communities import check_priorities
 from ..envs.base import check_render_mode, require_positive
 from ..envs.human import SimulatedHuman
 from ..envs.iiwa import REST_POSE, IiwaArm
+from ..envs.sampling import DeprecatedAlias
 from ..envs.simulation import GOAL_RGBA, HUMAN_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
 from ._constructors import pettingzoo_constructors
 from .base import SafeParallelEnv
@@ -130,7 +131,7 @@ class DualArmParallelEnv(SafeParallelEnv):
 
     Multi-agent safety contract (used by ``SharedSafetyFilter``): :attr:`n` agents with
     :attr:`input_dim` inputs each, :attr:`control_period`, :meth:`action_to_input` /
-    :meth:`input_to_action`, :meth:`safety_rows` (:class:`~safe_envs.control.agent_rows.
+    :meth:`input_to_action`, :meth:`safety_rows` (:class:`~safe_envs.control.shared.agent_rows.
     AgentRows`), :meth:`constraint_values`, :attr:`constraint_groups`,
     :attr:`violation_tolerance`, :attr:`priorities`, :meth:`priority_criteria` and
     :meth:`filter_defaults`.
@@ -175,6 +176,9 @@ class DualArmParallelEnv(SafeParallelEnv):
     n: ClassVar[int] = 2
     #: ``info[agent]["is_success"]``: largest task_error ||p - target|| [m] on target
     success_tolerance: ClassVar[float] = 0.03
+
+    #: the old names of the sampling attributes (:mod:`~safe_envs.envs.sampling`)
+    substeps = DeprecatedAlias("physics_substeps")
 
     def __init__(
         self,
@@ -230,7 +234,8 @@ class DualArmParallelEnv(SafeParallelEnv):
         self.time_scale = float(time_scale)
         self.goal_period = float(goal_period)
         self.control_period = float(control_period)
-        self.substeps = int(physics_substeps)
+        self.physics_substeps = int(physics_substeps)
+        self.physics_timestep = self.control_period / self.physics_substeps
         self.max_cycles = int(max_cycles)
         self._rng = np.random.default_rng()
 
@@ -257,9 +262,7 @@ class DualArmParallelEnv(SafeParallelEnv):
         self._observation_space = spaces.Box(-np.inf, np.inf, (24,), np.float32)
         self._action_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
 
-        self.sim = Simulation(
-            timestep=self.control_period / self.substeps, gui=render_mode == "human"
-        )
+        self.sim = Simulation(timestep=self.physics_timestep, gui=render_mode == "human")
         self.sim.load_urdf("plane.urdf")
         self.arms = tuple(IiwaArm(self.sim) for _ in BASES)
         client = self.sim.client
@@ -323,7 +326,7 @@ class DualArmParallelEnv(SafeParallelEnv):
 
     # ------------------------------------------------------------------ API
     def reset(self, seed: int | None = None, options: dict | None = None):
-        self._check_open()
+        self.check_open()
         self._checked_reset_options(options)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
@@ -360,13 +363,7 @@ class DualArmParallelEnv(SafeParallelEnv):
         return observations, infos
 
     def step(self, actions: dict):
-        self._check_open()
-        if not self.agents:
-            if self._diverged:
-                raise RuntimeError(
-                    "dual_arm_v0: the physics diverged in the last step; call reset()"
-                )
-            raise RuntimeError("dual_arm_v0: call reset() before step() (the episode has ended)")
+        self._begin_step()
         self._admit_action(actions)  # behind a filter: the actions it approved, once
         self._take_proposal(actions)  # its rewards are charged on the applied actions
         u = self.action_to_input(actions)
@@ -420,27 +417,13 @@ class DualArmParallelEnv(SafeParallelEnv):
                 return False
         return True
 
-    def _diverged_step(self):
-        """End the episode for both agents: the last finite observations and infos again
-        (with ``physics_diverged``), zero rewards (module docstring)."""
-        self._diverged = True
+    def _last_finite(self):
+        """The observations and infos of the last finite step (or reset), copied."""
         observations, infos = self._last
-        infos = _copied(infos)
-        for info in infos.values():
-            info["physics_diverged"] = True
-        self._count_episode_costs(infos)  # the repeated cost is this step's, and counts
-        names = self.agents
-        self.agents = []
-        return (
-            {a: o.copy() for a, o in observations.items()},
-            dict.fromkeys(names, 0.0),
-            dict.fromkeys(names, True),
-            dict.fromkeys(names, False),
-            infos,
-        )
+        return {a: o.copy() for a, o in observations.items()}, _copied(infos)
 
     def render(self):
-        self._check_open()
+        self.check_open()
         if self.render_mode == "rgb_array":
             self._sync_scene()
             return self.sim.render(target=(0.0, 0.0, 0.45), distance=1.6, yaw=30.0, pitch=-25.0)
@@ -617,8 +600,8 @@ class DualArmParallelEnv(SafeParallelEnv):
         rates = [(end - start) / T for start, end in zip(starts, ends, strict=True)]
         pushing = self.human_enabled and bool(self.pushes.any())
         dt = self.sim.timestep
-        for k in range(self.substeps):
-            s = (k + 1) / self.substeps
+        for k in range(self.physics_substeps):
+            s = (k + 1) / self.physics_substeps
             for j, arm in enumerate(self.arms):
                 arm.position_control(starts[j] + s * (ends[j] - starts[j]), rates[j])
                 if pushing:

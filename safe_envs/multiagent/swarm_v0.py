@@ -19,7 +19,7 @@ for ``n`` agents). ``"trap"`` and ``"corners"`` come with fixed priorities (Figs
 
 For a safety filter (:class:`~safe_envs.wrappers.SharedSafetyFilter`) the env gives
 ``action_to_input`` / ``input_to_action`` (acceleration = ``max_acceleration`` * action),
-``safety_rows()`` (the :class:`~safe_envs.control.agent_rows.AgentRows` at the current state,
+``safety_rows()`` (the :class:`~safe_envs.control.shared.agent_rows.AgentRows` at the current state,
 culled to the pairs whose condition can bind this step: within the braking reach for
 invariance control, wherever an admissible input breaks (3.74) for CBF), ``priorities``,
 ``priority_criteria()`` and ``nominal_inputs()`` (Table 5.1's PD law toward the goals, or
@@ -28,7 +28,7 @@ Table 5.2's constant accelerations).
 Action of each agent: acceleration / ``max_acceleration`` in [-1, 1]^2, applied as given (a
 safety filter may need more than the policy's range).
 
-Task (issue 20), per agent i: reach and hold its *admissible goal* g*_i -- the layout's goal
+Task, per agent i: reach and hold its *admissible goal* g*_i -- the layout's goal
 moved to the nearest point that the swarm's static constraints leave admissible at rest: the
 centre inside the walls shrunk by r_ag (|x|, |y| <= L - r_ag, where the wall rows have h = 0)
 and at least r_ag from every obstacle rectangle (:func:`~safe_envs.envs.point_mass.
@@ -111,10 +111,10 @@ from scipy.spatial import cKDTree
 from scipy.spatial.distance import pdist, squareform
 
 from ..control._validation import integer, nonnegative
-from ..control.agent_rows import AgentRows
 from ..control.constraints import sphere_rate_terms
 from ..control.culling import BarrierCulling, barrier_cannot_bind
-from ..control.sharing import check_priorities
+from ..control.shared.agent_rows import AgentRows
+from ..control.shared.communities import check_priorities
 from ..envs.base import check_render_mode, require_positive
 from ..envs.point_mass import nearest_admissible
 from ..envs.simulation import GOAL_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
@@ -316,7 +316,7 @@ class SwarmParallelEnv(SafeParallelEnv):
 
     # ------------------------------------------------------------------ API
     def reset(self, seed: int | None = None, options: dict | None = None):
-        self._check_open()
+        self.check_open()
         self._checked_reset_options(options)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
@@ -344,11 +344,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         return self._split(self._last_observations), infos
 
     def step(self, actions: dict):
-        self._check_open()
-        if not self.agents:
-            if self._diverged:
-                raise RuntimeError("swarm_v0: the state diverged in the last step; call reset()")
-            raise RuntimeError("swarm_v0: call reset() before step() (the episode has ended)")
+        self._begin_step()
         self._admit_action(actions)  # behind a filter: the actions it approved, once
         applied = self.stacked_actions(actions)  # checks keys, types, shapes, NaN
         proposed = self._take_proposal(actions)  # the policies' own actions (a filter's input)
@@ -421,23 +417,11 @@ class SwarmParallelEnv(SafeParallelEnv):
     def _state_is_finite(self) -> bool:
         return bool(np.isfinite(self.position).all() and np.isfinite(self.velocity).all())
 
-    def _diverged_step(self):
-        """End the episode for every agent at the last finite state (restored): its
-        observations and infos, zero rewards, ``physics_diverged`` in every info."""
-        self._diverged = True
+    def _last_finite(self):
+        """The last finite state's observations (as returned) and its infos (the state is
+        restored before)."""
         infos = self._infos(self.constraint_values())
-        for info in infos.values():
-            info["physics_diverged"] = True
-        self._count_episode_costs(infos)  # the last finite state's cost is this step's
-        names = self.agents
-        self.agents = []
-        return (
-            self._split(self._last_observations),  # the last finite state's, as returned
-            dict.fromkeys(names, 0.0),
-            dict.fromkeys(names, True),
-            dict.fromkeys(names, False),
-            infos,
-        )
+        return self._split(self._last_observations), infos
 
     def action_to_input(self, actions: dict) -> np.ndarray:
         """``(n, 2)`` accelerations for a dict agent -> action (checked: keys, shape, NaN).
@@ -481,7 +465,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         13 / 52 / 69 violations, 42 / 17 / 10 infeasible steps); with these: 0 violations,
         1 / 2 / 3 infeasible steps. The price: the nominal goal-reaching of 12 random discs
         takes 4.7 s instead of 3.3 s (makespan, 6 seeds). These counts were measured before
-        the CBF pair culling was made valid for CBF (issue 18, item 7: the old rule dropped
+        the CBF pair culling was made valid for CBF (the old rule dropped
         binding pair rows, which caused the collisions the Table 5.3 runs counted); they
         are to be measured again with the present culling.
         """
@@ -525,7 +509,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         ``rate_b``, :func:`_sphere_rates`; walls have none): at T = 10 ms and metres per
         second of approach, h'' changes by up to ~1 m/s^2 within a step, and the sampled-time
         filter holds each condition at both ends of the step (see
-        :meth:`~safe_envs.control.shared.SharedCorrectiveControl._sampled`).
+        :meth:`~safe_envs.control.shared.control.SharedCorrectiveControl._sampled`).
 
         With ``deceleration`` given (the filter's |gamma|) and ``acceleration`` (a bound on
         every agent's ||u_j||, e.g. from the filter's input limit), only the pairs that can
@@ -724,7 +708,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         return ~free
 
     def render(self):
-        self._check_open()
+        self.check_open()
         if self.render_mode == "rgb_array":
             self._sync_scene()
             L = self.layout.arena
@@ -769,9 +753,7 @@ class SwarmParallelEnv(SafeParallelEnv):
                 others[i] = row[:k]
         rel = np.concatenate((p[others] - p[:, None], v[others] - v[:, None]), axis=2)
         near_goal = np.tanh((self.admissible_goals - p) / self.goal_scale)
-        return np.concatenate((own, rel.reshape(self.n, -1), near_goal), axis=1).astype(
-            np.float32
-        )
+        return np.concatenate((own, rel.reshape(self.n, -1), near_goal), axis=1).astype(np.float32)
 
     def _infos(self, h: np.ndarray) -> dict[str, dict]:
         violated = np.flatnonzero(h > self._tolerances)

@@ -20,14 +20,15 @@ from ..control._validation import (
 )
 from ..control.culling import BarrierCulling
 from ..control.invariance import invariance_function
-from ..control.priorities import PriorityWeights, nearly_active_count, priority_shares
-from ..control.shared import SHARING, SharedCorrectiveControl
-from ..control.sharing import priority_communities
+from ..control.shared.communities import priority_communities
+from ..control.shared.control import SHARING, SharedCorrectiveControl
+from ..control.shared.priorities import PriorityWeights, nearly_active_count, priority_shares
+from . import contract
 from .nominal import check_nominal
 from .stack import check_stack
 
 METHODS = ("invariance", "cbf")
-#: parameters passed to :class:`~safe_envs.control.shared.SharedCorrectiveControl` unchanged
+#: parameters passed to :class:`~safe_envs.control.shared.control.SharedCorrectiveControl` unchanged
 PASSED_ON = (
     "gamma",
     "mu",
@@ -40,8 +41,6 @@ PASSED_ON = (
 )
 #: bound on each agent's nominal action, max_i |a_i| (action units), for envs without one
 MAX_ACTION = 1000.0
-#: the env hooks the filter needs (see safe_envs.multiagent.swarm_v0)
-HOOKS = ("safety_rows", "action_to_input", "input_to_action", "input_dim", "control_period")
 
 
 class SharedSafetyFilter(BaseParallelWrapper):
@@ -50,7 +49,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
     Each step: the agents' actions become physical nominal inputs
     (``action_to_input``), the env linearizes its environmental and inter-agent constraints
     (``safety_rows``, culled to the pairs whose condition can bind), the priorities and priority
-    communities are set (below), :class:`~safe_envs.control.shared.SharedCorrectiveControl`
+    communities are set (below), :class:`~safe_envs.control.shared.control.SharedCorrectiveControl`
     returns the safe inputs, and the env is stepped with the actions that apply them.
 
     Args:
@@ -79,7 +78,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
             for ``dual_arm_v0``, sec. 5.3.3's 1/3 : 2/3 split of c = (2, 1)), None where it
             has none (``swarm_v0``: sec. 5.3.1-5.3.2 put each agent in its own community).
         priority_weights: the weights omega of the priority shares (5.9) as a
-            :class:`~safe_envs.control.priorities.PriorityWeights` or mapping criterion ->
+            :class:`~safe_envs.control.shared.priorities.PriorityWeights` or mapping criterion ->
             weight. The criteria are the env's task priorities (``"task"``), the number of
             nearly active constraints (Def. 5.7) of each agent, and whatever the env's
             ``priority_criteria()`` gives (external force, joint limits, manipulability).
@@ -87,7 +86,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
         trap_handling: Algorithm 2 when an agent is trapped (distributed only; traps are
             detected by Farkas' lemma, Theorem 5.2, and reported either way).
         hold_communities: keep re-assigned communities while the emergency community stays
-            nearly active (see :class:`~safe_envs.control.shared.SharedCorrectiveControl`).
+            nearly active (see :class:`~safe_envs.control.shared.control.SharedCorrectiveControl`).
         joint_fallback: solve an emergency community jointly when Algorithm 2 ends with an
             agent still trapped (``info[agent]["safety"]["joint"]``; beyond the thesis).
         threshold: the margin |Phi_th| >= 0 of the nearly active constraints (Def. 5.7: nearly
@@ -110,7 +109,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
         **params: ``gamma``, ``mu``, ``zeta_a``, ``zeta_b`` (a number or a mapping from
             constraint group to number; the env's ``filter_defaults`` otherwise),
             ``input_limit`` (bound on each input component, see
-            :class:`~safe_envs.control.shared.SharedCorrectiveControl`), ``solver``,
+            :class:`~safe_envs.control.shared.control.SharedCorrectiveControl`), ``solver``,
             ``analytic``, ``tolerance``.
 
     ``infos[agent]["safety"]``: ``intervened``, ``correction_norm``, ``conditions``,
@@ -121,7 +120,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
     ``nominal_input``, ``applied_input``, ``solve_time`` (the whole filter call [s], None unless
     ``record_time=True``) and
     ``method`` / ``sharing``. ``last_report`` keeps the full
-    :class:`~safe_envs.control.shared.SharedReport`. The infos of ``reset`` have
+    :class:`~safe_envs.control.shared.control.SharedReport`. The infos of ``reset`` have
     ``"safety"`` too, with the same keys and value types and values that mean "no step yet":
     ``nominal_input`` and ``applied_input`` zeros (never NaN), ``intervened``, ``trapped``,
     ``reassigned`` and ``joint`` False, ``correction_norm`` 0.0, ``conditions`` 0,
@@ -153,12 +152,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
             max_action = getattr(env.unwrapped, "max_nominal_action", MAX_ACTION)
         self.max_action = positive_bound(max_action, "max_action")
         base = env.unwrapped
-        for hook in HOOKS:
-            if not hasattr(base, hook):
-                raise TypeError(
-                    f"SharedSafetyFilter needs a safe_envs multi-agent env (one with {hook!r});"
-                    f" got {type(base).__name__}"
-                )
+        contract.require(base, contract.SharedFilterableEnv, "SharedSafetyFilter")
         # Wrappers that change or repeat actions go outside the filter (stack.py).
         self._stack = check_stack(env, "SharedSafetyFilter")
         self._approves = hasattr(base, "approve_action")
@@ -220,7 +214,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
         criteria = {"task": task}
         weights = self.priority_weights
         if weights.get("nearly_active", 0.0) > 0:
-            gamma = self.control._per_row("gamma", rows.groups)
+            gamma = self.control.per_row("gamma", rows.groups)
             phi = invariance_function(rows.derivatives, rows.relative_degree, gamma)
             criteria["nearly_active"] = nearly_active_count(phi, rows.involved(), self.threshold)
         if hasattr(base, "priority_criteria"):
@@ -240,7 +234,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
         set first; where they count nearly active constraints, from rows culled for
         invariance control, which keep every nearly active pair (Def. 5.7).
         """
-        gamma = self.control._parameters["gamma"]
+        gamma = self.control.parameters["gamma"]
         decel = -max(gamma.values()) if isinstance(gamma, dict) else -gamma
         limit = self.control.input_limit  # |u_j,k| <= limit: ||u_j|| <= limit sqrt(m)
         acceleration = None if limit is None else limit * math.sqrt(base.input_dim)
@@ -261,7 +255,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
         if self.sharing == "independent":  # the others' nominal inputs, not clipped
             norms = np.sqrt(np.einsum("ij,ij->i", u_nominal, u_nominal))
             known = max(acceleration, float(norms.max(initial=0.0)))
-        params = self.control._parameters
+        params = self.control.parameters
         barrier = BarrierCulling(
             mu=params["mu"],
             zeta_a=params["zeta_a"],
@@ -287,7 +281,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
 
     def _reset_summaries(self, base) -> list[dict[str, Any]]:
         """Each agent's part of ``infos[agent]["safety"]`` at reset: the keys and value types
-        of :meth:`~safe_envs.control.shared.SharedReport.agent`, with values that mean "no
+        of :meth:`~safe_envs.control.shared.control.SharedReport.agent`, with values that mean "no
         step yet" -- and the priority and community the filter gives the agent at the reset
         state (class docstring)."""
         rows = priorities = None
@@ -340,8 +334,8 @@ class SharedSafetyFilter(BaseParallelWrapper):
 
     def step(self, actions: dict):
         base = self.env.unwrapped
-        if getattr(base, "_check_open", None) is not None:
-            base._check_open()  # a closed env says so (its model queries would fail first)
+        if getattr(base, "check_open", None) is not None:
+            base.check_open()  # a closed env says so (its model queries would fail first)
         if not base.agents:
             # The episode has ended (or the physics diverged): nothing to filter; the env
             # says so and asks for reset().

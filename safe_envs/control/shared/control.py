@@ -47,22 +47,24 @@ import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 
 import numpy as np
 import scipy.sparse
 import scipy.sparse.csgraph
 from numpy.typing import ArrayLike
 
-from ._validation import boolean, integer, nearly_active_threshold, negative, positive
+from .._validation import boolean, integer, nearly_active_threshold, negative, positive
+from .._validation import sampling_time as check_sampling_time
+from ..algorithm1 import grow_maximum_active_set
+from ..barrier import barrier_conditions
+from ..corrective import METHODS
+from ..invariance import corrective_pseudo_input, invariance_function
+from ..projection import Projector
+from ..sampled_barrier import HeldBarrierRows
 from .agent_rows import AgentRows, agent_inputs
-from .barrier import barrier_conditions
-from .corrective import METHODS, _sampled_pseudo_input
-from .invariance import corrective_pseudo_input, invariance_function
+from .communities import affected_blocks, check_priorities
 from .planar import project_polygons
-from .projection import Projector
-from .sampled import max_invariance_over_interval
-from .sampled_barrier import HeldBarrierRows
-from .sharing import affected_blocks, check_priorities
 from .traps import (
     TrapState,
     assign_communities,
@@ -74,7 +76,6 @@ from .traps import (
 SHARING = ("distributed", "centralized", "independent")
 _BIG = np.iinfo(np.int64).max
 #: Algorithm 1 (sampled time) stops growing B_max after this many projections
-_MAX_SAMPLED_ITERATIONS = 50
 
 
 @dataclass(slots=True)
@@ -235,8 +236,7 @@ class SharedCorrectiveControl:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         if sharing not in SHARING:
             raise ValueError(f"sharing must be one of {SHARING}, got {sharing!r}")
-        if sampling_time is not None:
-            sampling_time = positive(sampling_time, "sampling_time")
+        sampling_time = check_sampling_time(sampling_time)
         threshold = nearly_active_threshold(threshold)
         self.input_limit = None if input_limit is None else positive(input_limit, "input_limit")
         trap_handling = boolean(trap_handling, "trap_handling")
@@ -246,7 +246,7 @@ class SharedCorrectiveControl:
         self.m = int(input_dim)
         self.method = method
         self.sharing = sharing
-        self.sampling_time = None if sampling_time is None else float(sampling_time)
+        self.sampling_time = sampling_time
         self.trap_handling = bool(trap_handling) and sharing == "distributed"
         self.hold = bool(hold_communities)
         self.joint_fallback = bool(joint_fallback)
@@ -299,7 +299,7 @@ class SharedCorrectiveControl:
         levels = levels.astype(np.int64)
 
         D, r, b = rows.derivatives, rows.relative_degree, rows.b
-        gamma = self._per_row("gamma", rows.groups)
+        gamma = self.per_row("gamma", rows.groups)
         if not np.isfinite(D).all() or not np.isfinite(b).all():
             raise ValueError("constraint rows contain NaN or inf (check the state)")
         phi = invariance_function(D, r, gamma)
@@ -312,9 +312,9 @@ class SharedCorrectiveControl:
                 r,
                 flat,
                 b,
-                self._per_row("mu", rows.groups),
-                self._per_row("zeta_a", rows.groups),
-                self._per_row("zeta_b", rows.groups),
+                self.per_row("mu", rows.groups),
+                self.per_row("zeta_a", rows.groups),
+                self.per_row("zeta_b", rows.groups),
                 gamma,
             )
             conditions = _Conditions(G.reshape(rows.a.shape), rows.agents, g, np.arange(rows.count))
@@ -347,9 +347,9 @@ class SharedCorrectiveControl:
         ends = HeldBarrierRows(
             rows.derivatives,
             rows.relative_degree,
-            self._per_row("mu", groups),
-            self._per_row("zeta_a", groups),
-            self._per_row("zeta_b", groups),
+            self.per_row("mu", groups),
+            self.per_row("zeta_a", groups),
+            self.per_row("zeta_b", groups),
             T,
         )
         iterations = 1
@@ -392,49 +392,38 @@ class SharedCorrectiveControl:
         2.2 cm with every step feasible; with the rates, none did).
         """
         rows, T = state.rows, self.sampling_time
-        D, r, b = rows.derivatives, rows.relative_degree, rows.b
-        solution = state.nominal()
-        b_max = np.zeros(rows.count, dtype=bool)
-        z_c = np.empty(rows.count)
         moving = (
             np.zeros(rows.count, dtype=bool)
             if rows.rate_a is None
             else (rows.rate_a != 0).any(axis=(1, 2)) | (rows.rate_b != 0)
         )
-        iterations = 0
-        while iterations < _MAX_SAMPLED_ITERATIONS:
-            z = _interval_pseudo_input(rows, solution.u, T)
-            phi_max = max_invariance_over_interval(D, r, gamma, z, T, phi)
-            phi_max[b_max] = -np.inf
-            top = phi_max.max() if phi_max.shape[0] else -np.inf
-            if not math.isfinite(top) and top != -math.inf:
-                raise ValueError("constraint rows contain NaN or inf (check the state)")
-            if top < 0:
-                break
-            new = phi_max >= 0
-            b_max |= new
-            z_c[new] = _sampled_pseudo_input(phi[new], D[new], r[new], gamma[new], T)
-            index = np.flatnonzero(b_max)
+
+        def project(in_b_max: np.ndarray, z_c: np.ndarray) -> _Solution:
+            index = np.flatnonzero(in_b_max)
             conditions = _Conditions(
-                rows.a[b_max], rows.agents[b_max], z_c[b_max] - b[b_max], index
+                rows.a[in_b_max], rows.agents[in_b_max], z_c[in_b_max] - rows.b[in_b_max], index
             )
-            end = b_max & moving
+            end = in_b_max & moving
             if end.any():  # the same conditions at t_k + T
                 conditions = _Conditions(
                     np.concatenate((conditions.blocks, rows.a[end] + T * rows.rate_a[end])),
                     np.concatenate((conditions.agents, rows.agents[end])),
-                    np.concatenate((conditions.g, z_c[end] - b[end] - T * rows.rate_b[end])),
+                    np.concatenate((conditions.g, z_c[end] - rows.b[end] - T * rows.rate_b[end])),
                     np.concatenate((index, np.flatnonzero(end))),
                 )
-            solution = state.solve(conditions)
-            iterations += 1
-        else:  # stopped by the cap: rows that can still become active are not handled
-            z = _interval_pseudo_input(rows, solution.u, T)
-            phi_max = max_invariance_over_interval(D, r, gamma, z, T, phi)
-            phi_max[b_max] = -np.inf
-            left = rows.involved()[phi_max >= 0].any(axis=0)
-            _flag(solution, left, f"Algorithm 1 stopped after {iterations} projections")
-        return solution.u, state.report(solution, phi, b_max, iterations)
+            return state.solve(conditions)
+
+        solution, in_b_max, iterations = grow_maximum_active_set(
+            rows,
+            phi,
+            gamma,
+            T,
+            state.nominal(),
+            lambda solution: _interval_pseudo_input(rows, solution.u, T),
+            project,
+            state.u_no,
+        )
+        return solution.u, state.report(solution, phi, in_b_max, iterations)
 
     def reset(self) -> None:
         """Forget the communities held from earlier steps (a new episode)."""
@@ -458,7 +447,15 @@ class SharedCorrectiveControl:
         out[keep] = held[keep]
         return out
 
-    def _per_row(self, name: str, groups: np.ndarray) -> np.ndarray:
+    @property
+    def parameters(self) -> Mapping[str, float | dict[str, float]]:
+        """gamma, mu, zeta_a, zeta_b as given: a number, or a dict group -> number
+        (read-only)."""
+        return MappingProxyType(self._parameters)
+
+    def per_row(self, name: str, groups: np.ndarray) -> np.ndarray:
+        """``(l,)`` the parameter ``name`` for rows of the given constraint ``groups``;
+        ValueError naming the groups a per-group parameter has no value for."""
         value = self._parameters[name]
         if not isinstance(value, dict):
             return np.full(groups.shape[0], value)
