@@ -323,6 +323,9 @@ SATISFACTION = "safe_envs.control.satisfaction"
 AGENT_ROWS = "safe_envs.control.shared.agent_rows"
 SHARING = "safe_envs.control.shared.communities"
 SHARED = "safe_envs.control.shared.control"
+CENTRALIZED = "safe_envs.control.shared.centralized"
+DISTRIBUTED = "safe_envs.control.shared.distributed"
+STATE = "safe_envs.control.shared.state"
 PLANAR = "safe_envs.control.shared.planar"
 TRAPS = "safe_envs.control.shared.traps"
 PRIORITIES = "safe_envs.control.shared.priorities"
@@ -1141,7 +1144,7 @@ IMPLEMENTED: dict[str, Implementation] = {
     "(5.1)": Implementation(
         "5.1.1",
         "stacked multi-agent system, G = diag(G_j)",
-        (f"{SHARED}:_StepState._centralized",),
+        (f"{CENTRALIZED}:centralized",),
     ),
     "(5.2)": Implementation(
         "5.1.1",
@@ -1149,7 +1152,7 @@ IMPLEMENTED: dict[str, Implementation] = {
         (
             f"{AGENT_ROWS}:AgentRows",
             f"{AGENT_ROWS}:AgentRows.stacked_a",
-            f"{SHARED}:_StepState._centralized",
+            f"{CENTRALIZED}:centralized",
         ),
     ),
     "Definition 5.1": Implementation(
@@ -1189,7 +1192,7 @@ IMPLEMENTED: dict[str, Implementation] = {
         "agent j's condition alpha_ij^T u_j + w_ij (sum_{J_i} alpha_ik^T u_k + b_i) <= w_ij d_i",
         (
             f"{SHARING}:distributed_conditions",
-            f"{SHARED}:_StepState._distributed",
+            f"{DISTRIBUTED}:distributed",
         ),
     ),
     "(5.5)": Implementation(
@@ -1247,7 +1250,7 @@ IMPLEMENTED: dict[str, Implementation] = {
         "Farkas' lemma: A_j u_j <= beta_j has no solution iff a certificate z exists",
         (
             f"{TRAPS}:trap_certificate",
-            f"{SHARED}:_StepState._trap",
+            f"{STATE}:_trap",
         ),
     ),
     "Definition 5.7": Implementation(
@@ -1268,7 +1271,7 @@ IMPLEMENTED: dict[str, Implementation] = {
         "priority community (PC) assignment",
         (
             f"{TRAPS}:assign_communities",
-            f"{SHARED}:_StepState._with_trap_handling",
+            f"{DISTRIBUTED}:with_trap_handling",
         ),
     ),
     "(5.9)": Implementation(

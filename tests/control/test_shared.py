@@ -179,7 +179,7 @@ def test_an_emergency_community_algorithm_2_leaves_trapped_is_solved_jointly(mon
     every condition, as centralized sharing does, and says so."""
     import functools
 
-    import safe_envs.control.shared.control as shared
+    import safe_envs.control.shared.distributed as shared
     from safe_envs.control.shared.traps import assign_communities
 
     rows, u_no = fig_5_3_rows()
@@ -358,36 +358,36 @@ def test_joint_flag_describes_the_last_solve(monkeypatch):
     which hold joint agents to the stacked rows instead of their shares, skipped them)."""
     import functools
 
-    import safe_envs.control.shared.control as shared
+    import safe_envs.control.shared.distributed as distributed
+    from safe_envs.control.shared.control import solve
+    from safe_envs.control.shared.state import Conditions, StepState
     from safe_envs.control.shared.traps import assign_communities
 
     rows, u_no = fig_5_3_rows()
     communities = np.array([0, 1, 2, 3])
     monkeypatch.setattr(
-        shared, "assign_communities", functools.partial(assign_communities, max_rounds=0)
+        distributed, "assign_communities", functools.partial(assign_communities, max_rounds=0)
     )
     control = SharedCorrectiveControl(4, 2, gamma=-20.0, hold_communities=False)
-    phi = shared.invariance_function(
-        rows.derivatives, rows.relative_degree, np.full(rows.count, -20.0)
-    )
-    state = shared._StepState(control, u_no, rows, np.ones(4), communities, communities, phi)
+    phi = invariance_function(rows.derivatives, rows.relative_degree, np.full(rows.count, -20.0))
+    state = StepState(control, u_no, rows, np.ones(4), communities, communities, phi)
     active = phi >= 0
-    z_c = shared.corrective_pseudo_input(
+    z_c = corrective_pseudo_input(
         phi[active],
         rows.derivatives[active],
         rows.relative_degree[active],
         np.full(active.sum(), -20.0),
     )
-    trapping = shared._Conditions(
+    trapping = Conditions(
         rows.a[active], rows.agents[active], z_c - rows.b[active], np.flatnonzero(active)
     )
-    state.solve(trapping)
+    solve(state, trapping)
     assert state.joint.all()  # Algorithm 2 cut at zero rounds: the joint fallback
-    free = shared._Conditions(
+    free = Conditions(
         np.zeros((0, 2, 2)),
         np.zeros((0, 2), dtype=np.int64),
         np.zeros(0),
         np.zeros(0, dtype=np.int64),
     )
-    solution = state.solve(free)
+    solution = solve(state, free)
     assert solution.feasible.all() and not state.joint.any()

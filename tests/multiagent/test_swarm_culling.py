@@ -17,7 +17,7 @@ from safe_envs.control.barrier import barrier_conditions
 from safe_envs.control.culling import BarrierCulling, barrier_cannot_bind
 from safe_envs.control.sampled_barrier import admissible_held
 from safe_envs.control.shared.priorities import PriorityWeights
-from safe_envs.experiments.multiagent import _lateral
+from safe_envs.experiments.multiagent_runs import _lateral
 from safe_envs.multiagent import swarm_v0
 from safe_envs.wrappers import SharedSafetyFilter
 

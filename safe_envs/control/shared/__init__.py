@@ -9,8 +9,13 @@
   Algorithm 2's re-assignment of priorities (sec. 5.2.2);
 * :mod:`.planar`: projection onto a polygon, the analytic solution of an agent's planar
   conditions;
-* :mod:`.control`: :class:`SharedCorrectiveControl`, corrective control of n agents with
-  centralized, distributed or independent sharing (sec. 5.1).
+* :mod:`.state`: the data of one call and the per-agent projection the modes share;
+* :mod:`.centralized`, :mod:`.distributed`, :mod:`.independent`: the three sharing modes
+  (sec. 5.1.1; sec. 5.1.2 with Algorithm 2, sec. 5.2.2; the independent baseline);
+* :mod:`.report`: :class:`SharedReport`;
+* :mod:`.control`: :class:`SharedCorrectiveControl`, corrective control of n agents that
+  builds the conditions (invariance, sampled time with Algorithm 1, or CBF) and shares them
+  in one of the three modes (sec. 5.1).
 """
 
 from .agent_rows import AgentRows, agent_inputs
