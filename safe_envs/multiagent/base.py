@@ -10,6 +10,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from ..control.shared.agent_rows import AgentRows
 from ..envs.base import ApprovedActions, ReplayPickling, check_reset_options, real_array
 
 #: the reset option ``pettingzoo.test.parallel_api_test`` passes (``options={"options": 1}``)
@@ -42,6 +43,30 @@ class SafeParallelEnv(ApprovedActions, ReplayPickling, ParallelEnv):
 
     def action_space(self, agent: str) -> spaces.Box:
         return self._action_space
+
+    # ------------------------------------------------------ the hooks of the filter
+    # What SharedSafetyFilter asks of a multi-agent env (safe_envs.wrappers.contract.
+    # SharedFilterableEnv); each env implements them.
+    #: inputs per agent (m of its (n, m) input array)
+    input_dim: ClassVar[int]
+    #: T_A [s], the period an action is held (the sampled-time filter's sampling time)
+    control_period: float
+
+    def safety_rows(self, *args: Any, **kwargs: Any) -> AgentRows:
+        """The rows of every environmental and inter-agent constraint (5.2) at the state."""
+        raise NotImplementedError
+
+    def constraint_values(self) -> np.ndarray:
+        """h of every constraint at the current state (<= 0 admissible)."""
+        raise NotImplementedError
+
+    def action_to_input(self, actions: Mapping[str, Any]) -> np.ndarray:
+        """``(n, input_dim)`` physical inputs of the agents' actions."""
+        raise NotImplementedError
+
+    def input_to_action(self, u: np.ndarray) -> dict[str, np.ndarray]:
+        """The agents' actions that apply the inputs ``(n, input_dim)``."""
+        raise NotImplementedError
 
     def stacked_actions(self, actions: Mapping[str, Any]) -> np.ndarray:
         """``(n, k)`` array of the agents' actions, in ``possible_agents`` order.
