@@ -35,9 +35,9 @@ class SafeReachEnv(SafeEnv):
     Control structure of Fig. 3.11: the action is a Cartesian force on a virtual mass
     M_p = 10 kg (3.82) whose position p_des is the desired end-effector position; the arm
     follows p_des through inverse kinematics and PD joint position control in PyBullet. The
-    simulated human pushes the flange (an external force f_ext, applied to the arm in
-    PyBullet and, as the force sensor measures it, to the virtual mass), so the input of the
-    virtual mass is u = f_ext + ``max_force`` * action [N], as in (3.75).
+    simulated human pushes the flange with f_ext (on the arm in PyBullet and, as the force
+    sensor measures it, on the virtual mass): u = f_ext + ``max_force`` * action [N] (3.75),
+    the action in [-1, 1]^3.
 
     Constraints on p_des (relative degree 2 in u through M_p^-1):
 
@@ -45,81 +45,45 @@ class SafeReachEnv(SafeEnv):
       Table 3.3's box doubled;
     * ``hand``: h = eta_r - ||p_des - eta_m|| (3.83) around the hand centre eta_m, which moves
       on minimum-jerk motions toward and around the flange with known velocity and
-      acceleration. The default radius is 0.15 m: Table 3.3's 0.4 m sphere would cover the
-      whole workspace box.
+      acceleration (default radius 0.15 m: Table 3.3's 0.4 m would cover the whole box).
 
-    The virtual mass is integrated exactly (zero-order hold), so these are the guaranteed
-    quantities. Sampled-time invariance control keeps the box rows at h <= 0 up to
-    round-off (linear in p_des, the prediction (3.6)-(3.9) is exact). The sphere's pseudo
-    input h'' = a u + b changes within a control period (the relative velocity turns along
-    the curvature of ||p_des - eta_m||, the hand accelerates), so the conditions at t_k
-    alone (Assumption 3.6) do not give Theorem 3.5, which needs them for every a, b the
-    interval passes through (Lemma 3.7's S_a, S_b, (3.57)). The hand rows therefore carry
-    h^(3) under the held input (the virtual mass has a constant input map, so the rate is
-    exact but for the hand's unknown jerk: ``rate_a``, ``rate_b`` of the rows), and the
-    filter holds each condition at both ends of the step. What is left is O(T^3) in h (z is
-    linear over the step only to first order, and the jerk): ``violation_tolerance`` allows
-    1 mm there. Measured with a saturated policy over 4 x 10^4 steps: at most 4.8e-5 m
-    (with the conditions at t_k alone: 1.44 mm); with random actions and fast lunges
-    (``hand_speed=(0.8, 1.5)``, ``lunge_share=0.8``): 1.0e-4 m (before: 3.5e-4 m). The
-    measured flange follows p_des within the tracking error of the joint control
-    (``info["end_effector_margin"]`` evaluates the constraints there; measured up to 9 mm
-    under constraint-seeking policies, which the tests bound by 1 cm, while the tracking
-    error itself reaches 2.5 cm in fast motions).
+    The virtual mass is integrated exactly (zero-order hold), so sampled-time invariance
+    control keeps the box at h <= 0 up to round-off ((3.6)-(3.9) are exact), and the hand
+    within the 1 mm of ``violation_tolerance``: its rows carry h^(3) under the held input
+    (``rate_a``, ``rate_b``) and each condition holds at both ends of the step (Theorem 3.5
+    over Lemma 3.7's S_a, S_b, (3.57), as Assumption 3.6 fails for a moving sphere), which
+    leaves an O(T^3) error (measured: docs/envs.md, "Why some tolerances are not round-off").
+    The flange p follows p_des within the tracking error (``info["end_effector_margin"]``).
 
-    Action: Cartesian force / ``max_force``, in [-1, 1]^3.
-
-    Task (a definition a good controller can always meet). Goals are drawn
-    uniformly from the box grown by ``goal_margin`` on every side, so some lie outside the
-    admissible workspace. Success is judged against the *admissible target* t
-    (:meth:`desired_goal`): the goal moved to the nearest point of the workspace box shrunk
-    by ``TARGET_INSET`` (1 cm) on every side, t = clip(goal, lower + inset, upper - inset).
-    The inset keeps t off the faces, where the filters slow p_des down (the CBF barrier
-    steepens toward h = 0) and the slightly under-damped nominal approach would be braked.
-    The hand never covers t: :class:`~safe_envs.envs.human.SimulatedHuman` keeps its centre
-    out of the ball of radius ``hand_radius`` + clearance around t (the clearance of the
-    workspace box, 0.3 ``hand_radius`` = 4.5 cm plus 2 rho with an uncertain tracker), its
-    motions neither ending in nor passing through that ball, so t is outside the hand sphere
-    with that margin at every step and both constraints leave it admissible throughout. (A
-    tracker fault, ``tracker_fault``, bypasses this rule: a jump can put the hand on t,
-    a stale sphere grows over it until the timeout.) The episode succeeds, and terminates
-    (``terminated=True``, ``info["is_success"]=True``; False at every other step), when the
-    flange p has been within ``goal_tolerance`` of t for ``hold_steps`` consecutive steps
-    (:class:`~safe_envs.envs.task.ReachAndHold`). Defaults: 3 cm, the size of the flange
-    disc, well above the flange's tracking error at rest (mm), and 10 steps = 0.21 s: an arm
-    passing through the 6 cm ball at 0.3 m/s stays in it for 0.2 s, so the window asks for
-    an arm that slows down on t, not one that sweeps by, and a push of the human (0.3-1 s,
-    every 2 s on average) leaves gaps of that length to succeed in.
+    Task: goals are drawn uniformly from the box grown by ``goal_margin``; success is judged
+    against the *admissible target* t = clip(goal, lower + inset, upper - inset)
+    (:meth:`desired_goal`, ``TARGET_INSET`` = 1 cm), whose ball of radius 1.3 ``hand_radius``
+    (+ 2 rho with an uncertain tracker) the hand's centre never enters, so both constraints
+    leave t admissible throughout (a ``tracker_fault`` can break this). Success
+    (``info["is_success"]``, True only on the step it ends the episode, ``terminated``): p
+    within ``goal_tolerance`` (3 cm, the flange disc) of t for ``hold_steps`` (10 = 0.21 s)
+    consecutive steps (:class:`~safe_envs.envs.task.ReachAndHold`), so an arm must slow down
+    on t, not sweep through; truncation at the registered 200 steps or on a tracker timeout.
 
     Observation (float32, 26), in this order:
 
-    * 0:3 p_des [m], 3:6 p_des' [m/s] (the virtual mass),
-    * 6:9 flange position p [m],
+    * 0:3 p_des [m], 3:6 p_des' [m/s] (the virtual mass), 6:9 flange position p [m],
     * 9:12 t - p [m], the admissible target relative to the flange,
     * 12:15 eta_m - p [m], 15:18 eta_m' [m/s] (the tracked hand; zeros without the hand),
     * 18:21 f_ext [N], the measured push,
     * 21 ``time_left()``: 1 at reset, 0 at the registered horizon's last step,
-    * 22:25 tanh of ``last_correction``, the filter's change to the policy's action this
-      step in action units (0 without a filter); tanh keeps the rare large corrections (up
-      to 10 action units, the CBF's input bound) within (-1, 1),
+    * 22:25 tanh of ``last_correction``, the filter's change to the policy's action in action
+      units (0 without a filter; tanh bounds the CBF's corrections of up to 10 units),
     * 25 hold progress: the fraction of the ``hold_steps`` window held so far, in [0, 1].
 
     Reward: ``goal_reward(p, t)`` = -||p - t|| [m] + ``hold_reward`` [||p - t|| <=
-    ``goal_tolerance``], + ``success_bonus`` on the success step - ``effort_weight``
-    ||a||^2, with a = ``policy_action``, the policy's own action (a filter's correction is
-    never charged). Every step outside the tolerance costs, so doing nothing (a return of
-    about -200 ||p_0 - t||) is worse than reaching and holding. The hold term marks the
-    tolerance ball, where -||p - t|| alone hardly tells 2 cm from 6 cm; it cannot be farmed:
-    ``hold_steps`` steps in the ball end the episode, so a policy that kept leaving it to
-    collect the term would earn less than ``hold_reward`` x 200 steps (10 at the defaults),
-    no more than the ``success_bonus`` it forgoes.
-    Goal interface (HER): :meth:`achieved_goal` = p, :meth:`desired_goal` = t,
-    :meth:`goal_reward` (the distance and hold terms), :attr:`goal_tolerance`; the other
-    terms are in ``info["success_bonus"]`` and ``info["effort_penalty"]``, so reward =
-    goal_reward(p, t) + success_bonus - effort_penalty exactly. The name is not
-    ``compute_reward``: SB3's ``check_env`` takes an env with ``compute_reward`` for a
-    Dict-observation GoalEnv whose reward is ``compute_reward``; the goal-conditioned wrapper
-    (:class:`~safe_envs.wrappers.GoalObservation`) gives that form.
+    ``goal_tolerance``], + ``success_bonus`` on the success step - ``effort_weight`` ||a||^2
+    of a = ``policy_action`` (a filter's correction is never charged); the hold term cannot
+    be farmed, since ``hold_steps`` steps in the ball end the episode. Goal interface (HER):
+    :meth:`achieved_goal` = p, :meth:`desired_goal` = t, :meth:`goal_reward`,
+    :attr:`goal_tolerance`; reward = goal_reward + ``info["success_bonus"]`` -
+    ``info["effort_penalty"]`` (not ``compute_reward``, see docs/envs.md;
+    :class:`~safe_envs.wrappers.GoalObservation` gives that Dict form).
 
     Args:
         render_mode: ``"rgb_array"`` or ``"human"``.
@@ -129,57 +93,28 @@ class SafeReachEnv(SafeEnv):
         max_force: force per unit action [N].
         virtual_mass: M_p [kg] (Table 3.3: 10).
         goal_margin: how far outside the box goals may lie [m].
-        control_period: T_A [s], the period an action is held (:mod:`.sampling`); default
-            ``physics_substeps`` PyBullet steps of 1/240 s.
-        physics_substeps: PyBullet steps per control period (of 1/240 s each while
-            ``control_period`` is None, else of control_period / physics_substeps).
-        hand_uncertainty: None (default: the hand tracker is exact) or a 3-D uncertainty
-            model from :mod:`safe_envs.control` (e.g. ``BallUncertainty(0.05, 3)``,
-            ``GaussianUncertainty(0.02**2 * np.eye(3))``). Each reset draws a constant
-            tracker error Delta: the simulated human's hand (what pushes, is drawn and counts
-            in :meth:`constraint_values`) is at the tracked centre eta_m + Delta (2.17); the
-            observation and :meth:`safety_rows` carry the tracked eta_m, and
-            :attr:`uncertainty` gives the model to ``SafetyFilter(..., satisfaction=...)``.
-            The hand then keeps 2 rho more distance from the box (rho: the model's bound, or
-            its 99 % radius when unbounded), which leaves the end effector the room to give
-            way that it has with an exact tracker.
-        tracker_fault: None (default) or a fault of the hand tracker injected into its
-            readings: a :class:`~safe_envs.envs.human.TrackerFault` or a mapping of its
-            fields, e.g. ``{"kind": "freeze", "at": 40, "duration": 10}`` (the stream repeats
-            the reading of step 39 for steps 40-49), ``{"kind": "dropout", "at": 40}`` (no
-            readings from step 40 on), ``{"kind": "jump", "at": 40, "offset": (0, 0.3, 0)}``
-            (the hand appears 0.3 m away). ``constraint_values()`` and ``info["cost"]``
-            always use the true hand; the filter and the observation get the tracker's.
-        tracker_handling: ``"bound"`` (default): a stale reading (dropout, frozen stream) is
-            not trusted as a static hand -- the filter is told the sphere of radius
-            ``hand_radius + max_hand_speed * age`` around the last reading, every place the
-            hand can have reached since (:class:`~safe_envs.envs.human.HandTracker`); after
-            ``tracker_timeout`` seconds without a reading the episode is truncated with
-            ``info["tracker_timeout"]``. ``"trust"``: the last reading is passed on as it is
-            (the naive baseline, for comparison).
-        max_hand_speed: the bound on the hand centre's speed [m/s] behind the stale sphere
-            and the jump check; default: the simulated human's peak speed, 1.875 times
-            ``hand_speed[1]`` (1.3125 m/s by default).
-        hand_speed: range of the hand's mean speed per motion [m/s] (each motion is
-            minimum-jerk, its peak 1.875 times the mean).
-        lunge_share: the share of hand motions that lunge at the end effector (the rest
-            come close around it or withdraw, see :class:`~safe_envs.envs.human.SimulatedHuman`).
-        tracker_timeout: seconds of stale readings before the episode is truncated
-            (``"bound"`` handling), or None (never).
-        goal_tolerance: the success radius around the admissible target [m].
+        control_period: T_A [s] (:mod:`.sampling`); default ``physics_substeps`` x 1/240 s.
+        physics_substeps: PyBullet steps per control period.
+        hand_uncertainty: None (exact tracker) or a 3-D model of :mod:`safe_envs.control`: a
+            tracker error Delta per episode, the true hand at eta_m + Delta (2.17), the
+            filter and the observation told eta_m (docs/uncertainty.md).
+        tracker_fault: None or a :class:`~safe_envs.envs.human.TrackerFault` (or a mapping,
+            e.g. ``{"kind": "freeze", "at": 40, "duration": 10}``) injected into the
+            tracker's readings (docs/envs.md, "Hand tracker faults").
+        tracker_handling: ``"bound"`` (a stale reading becomes the sphere the hand can have
+            reached since, :class:`~safe_envs.envs.human.HandTracker`) or ``"trust"``.
+        max_hand_speed: the hand speed bound [m/s] of the stale sphere and the jump check;
+            default the simulated human's peak, 1.875 ``hand_speed[1]``.
+        hand_speed: range of the mean speed of a hand motion [m/s].
+        lunge_share: the share of hand motions that lunge at the end effector.
+        tracker_timeout: seconds of stale readings that truncate the episode, or None.
+        goal_tolerance: the success radius around t [m].
         hold_steps: consecutive steps within ``goal_tolerance`` that make a success.
-        success_bonus: reward of the success step.
-        effort_weight: weight of ||policy_action||^2 in the reward.
-        hold_reward: reward of a step within ``goal_tolerance`` (part of
-            :meth:`goal_reward`).
+        success_bonus, effort_weight, hold_reward: the reward's terms (above).
 
-    ``reset(options={"goal": g})`` sets the goal [m] instead of drawing it. ``info`` has
-    ``goal``, ``target`` (t) and ``distance_to_target`` (||p - t||). With the hand enabled,
-    ``info`` has ``tracker_stale`` (no new reading this step),
-    ``tracker_age`` (seconds since the last reading was taken), ``tracker_jump`` (the new
-    reading is farther from the last than the hand can move in between: taken as the new
-    truth and flagged), ``tracker_radius`` (the radius the filter is told) and
-    ``tracker_timeout``.
+    ``reset(options={"goal": g})`` sets the goal [m]. ``info`` has ``goal``, ``target`` (t),
+    ``distance_to_target`` (||p - t||) and, with the hand, ``tracker_stale``,
+    ``tracker_age`` [s], ``tracker_jump``, ``tracker_radius`` [m] and ``tracker_timeout``.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 48}
@@ -491,14 +426,15 @@ class SafeReachEnv(SafeEnv):
 
         Table 3.3 gives the box zeta_a = 100, zeta_b = 10 at 1 kHz; at this env's 48 Hz they
         make the barrier's input gain (proportional to y_B') nearly vanish near the boundary
-        and the filtered forces diverge (measured), so every row uses the hand's 1 / 1.
+        and the filtered forces diverge, so every row uses the hand's 1 / 1 (docs/envs.md,
+        "Known limits").
 
         CBF also gets input bounds of 10 x ``max_force``: the gain of (3.72) in u,
         2 zeta_a zeta_b y_B' / (1 + zeta_b y_B'^2)^2, vanishes as the approach speed grows,
-        so a fast approach asks for ever larger forces, which make the next approach faster.
-        Without bounds a saturated policy drove the virtual mass 6.4 km out of the box in a
-        soak of 15,151 steps (1 MN forces); with them the conditions become infeasible
-        instead (10 slack fallbacks in the same run) and nothing is violated.
+        so a fast approach asks for ever larger forces, which make the next approach faster;
+        with the bounds such conditions become infeasible instead (slack fallbacks) and
+        nothing is violated (the soak's runs with and without them: docs/control-notes.md,
+        "Input bounds and infeasibility").
         """
         if method == "cbf":
             bound = np.full(3, 10.0 * float(self.input_scale[0]))
