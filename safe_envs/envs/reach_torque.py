@@ -26,33 +26,16 @@ TORQUE_SCALE = np.array([20.0, 30.0, 10.0, 10.0, 0.5, 0.3, 0.015])
 class SafeReachTorqueEnv(SafeEnv):
     """Move the flange of a torque-controlled KUKA LBR iiwa to random goals (Example 3.1).
 
-    Task: the flange (the frame origin of link 7, the end effector of SafeReach) should reach
-    a goal drawn uniformly from the workspace box grown by ``goal_margin`` on every side, so
-    some goals lie outside the admissible workspace and can only be approached. The arm starts
-    at rest near the pose that puts the flange at the box centre [0.45, 0, 0.5] m
-    (:data:`~safe_envs.envs.iiwa.REST_POSE` refined by inverse kinematics), with uniform joint
-    offsets of at most ``start_noise`` that keep the flange 3 cm inside the box.
+    Dynamics: PyBullet's M(q) q'' + C(q, q') q' + g(q) = tau (2.4) of the iiwa without joint
+    and link damping, motors off (:class:`~safe_envs.envs.iiwa.IiwaArm`, ``torque_control``),
+    integrated semi-implicitly (q'_{k+1} = q'_k + dt q''_k, q_{k+1} = q_k + dt q'_{k+1}); the
+    torque is held for T = ``control_period``, ``physics_substeps`` steps of dt. M, C q' + g,
+    J and J' q' are PyBullet's own model, p is in double precision, p' = J q'.
 
-    Dynamics: PyBullet's M(q) q'' + C(q, q') q' + g(q) = tau (2.4) of the iiwa with joint and
-    link damping removed and the motors off (:class:`~safe_envs.envs.iiwa.IiwaArm` with
-    ``torque_control=True``). PyBullet integrates semi-implicitly (q'_{k+1} = q'_k + dt q''_k,
-    q_{k+1} = q_k + dt q'_{k+1}); the torque is held, re-applied every physics step, for the
-    control period T = ``control_period``, simulated in ``physics_substeps`` steps of
-    dt = T / ``physics_substeps``. The default T = dt = 5 ms (one physics
-    step per action) makes the filter's velocity model exact: PyBullet's velocity update *is*
-    q' + T M^-1 (tau - C q' - g) at the sampled state. With substeps, M, C q' and g change
-    within the period: the joint rows then carry the rate q''' = R tau + r of q'' under the
-    held torque (:meth:`joint_jerk`, ``rate_a``/``rate_b`` of the rows), and the
-    sampled-time filter holds each joint condition at both ends of the period (Theorem 3.5
-    over Lemma 3.7's S_a, S_b). To first order in T that bounds q' at every substep too
-    (q'_i = q' + i dt z + O(dt^2) z' lies between the two ends' bounds); the rest is
-    O(T^3) and measured: after any substep, under the soak's saturated / random / seek
-    policies (3 seeds x 600 steps each), the joint speed exceeded its bound by at most
-    2.5e-4, 4.0e-3, 2.0e-2 rad/s with 2, 3, 4 substeps of 5 ms (1.8e-2 and 7.2e-2 with
-    2 and 4 substeps when q'' is taken as constant), so :attr:`violation_tolerance`'s
-    joint_velocity entry is 1e-3, 1.2e-2, 6e-2 rad/s there
-    (:attr:`VELOCITY_TOLERANCE_WITH_SUBSTEPS`). Other settings are unmeasured: ``physics_substeps``
-    > 4, or > 1 with a physics step dt above 5 ms, raise ``ValueError``.
+    Action: u = tau = g(q) - K_d q' + ``torque_scale`` * action [N m]: torques on top of
+    gravity compensation and joint damping K_d = ``damping`` (0.5 s x ``torque_scale``, a time
+    constant of about 0.1 s per joint) at the current state (:meth:`input_offset`), so the
+    zero action holds the arm; not clipped (a filter may apply more than the policy's range).
 
     Constraints (h <= 0 admissible, in this order; 34 rows):
 
@@ -63,79 +46,46 @@ class SafeReachTorqueEnv(SafeEnv):
       model does not contain) out of reach;
     * ``joint_velocity`` (14): |q'_j| <= ``velocity_limit``, relative degree 1 (3.2)-(3.3).
 
-    M(q), C q' + g, J and J' q' come from PyBullet's own model (``calculateMassMatrix``,
-    ``calculateInverseDynamics``, ``calculateJacobian``), p in double precision
-    (:meth:`~safe_envs.envs.iiwa.IiwaArm.flange_position`) and p' = J q'.
+    Accuracy (``violation_tolerance``: 2e-3 m, 5e-4 rad, 1e-10 rad/s): at the default
+    T = dt = 5 ms PyBullet's velocity update *is* the filter's model, so the joint speed holds
+    to round-off; positions err because the filter predicts with z = h'' held (Assumption
+    3.6) where PyBullet's position update adds T^2 q'' and M, J change. With substeps the
+    joint rows carry the rate q''' = R tau + r under the held torque (:meth:`joint_jerk`) and
+    each joint condition holds at both ends of the period (Theorem 3.5 over Lemma 3.7's S_a,
+    S_b): the joint speed then holds within :attr:`VELOCITY_TOLERANCE_WITH_SUBSTEPS`. Each
+    tolerance is a measured worst case with a margin (docs/envs.md, "Why some tolerances are
+    not round-off"); the unmeasured ``physics_substeps`` > 4, or > 1 with dt > 5 ms, raise.
 
-    Action: u = tau = g(q) - K_d q' + ``torque_scale`` * action [N m], joint torques on top of
-    gravity compensation and joint damping K_d = ``damping`` (0.5 s x ``torque_scale`` by
-    default: a time constant of about 0.1 s per joint) at the current state
-    (:meth:`input_offset`), so the zero action holds the arm and exploration does not drift
-    into the speed limits; not clipped, so a filter may apply more than the policy's range.
-
-    Task (a definition a good controller can always meet): success is judged
-    against the *admissible target* t (:meth:`desired_goal`), the goal moved to the nearest
-    point of the workspace box shrunk by ``TARGET_INSET`` (1 cm) on every side,
-    t = clip(goal, lower + inset, upper - inset); the inset keeps t off the faces, which the
-    filters approach slowly (the CBF barrier) and where the workspace rows brake. The
-    episode succeeds, and terminates (``terminated=True``, ``info["is_success"]=True``;
-    False at every other step), when the flange p has been within ``goal_tolerance`` of t
-    for ``hold_steps`` consecutive steps (:class:`~safe_envs.envs.task.ReachAndHold`).
-    Defaults: 3 cm (the flange disc; the impedance law ends within 1 cm) and 40 steps =
-    0.2 s at the default T, the same hold time as SafeReach's 10 steps of 1/48 s: the arm
-    slows down on t rather than sweeping through the 6 cm ball.
+    Task: goals are drawn uniformly from the workspace box grown by ``goal_margin``; the arm
+    starts at rest near the pose that puts the flange at the box centre (``REST_POSE``
+    refined by IK), joint offsets of at most ``start_noise`` keeping it 3 cm inside the box.
+    Success is judged against the *admissible target* t = clip(goal, lower + inset, upper -
+    inset) (:meth:`desired_goal`, ``TARGET_INSET`` = 1 cm): the episode succeeds and
+    terminates (``info["is_success"]``, False at every other step) once the flange p has
+    been within ``goal_tolerance`` (3 cm) of t for ``hold_steps`` (40 = 0.2 s, SafeReach's
+    hold time) consecutive steps (:class:`~safe_envs.envs.task.ReachAndHold`); truncated at
+    the registered 600 steps (3 s). Constraint violations only show in ``info["cost"]``; NaN
+    or joint speeds above ``MAX_JOINT_SPEED`` end it with ``info["physics_diverged"]``.
 
     Observation (float32, 32), in this order: 0:7 q [rad], 7:14 q' [rad/s], 14:17 p [m],
     17:20 p' [m/s], 20:23 t - p [m] (the admissible target relative to the flange),
     23 ``time_left()`` (1 at reset, 0 at the registered horizon's last step), 24:31 tanh of
-    ``last_correction`` (the filter's change to the policy's action this step, action
-    units; 0 without a filter; tanh keeps the wrist's large corrections, whose action units
-    are small torques, within (-1, 1)), 31 hold progress (the fraction of the ``hold_steps``
-    window held so far, in [0, 1]).
+    ``last_correction`` (the filter's change to the policy's action this step, action units,
+    0 without a filter; tanh bounds the light wrist's large corrections), 31 hold progress
+    (the fraction of the ``hold_steps`` window held so far, in [0, 1]).
 
     Reward: ``goal_reward(p, t)`` = -||p - t|| [m], dense, + ``success_bonus`` on the
-    success step - ``effort_weight`` * mean_j min(a_j^2, 1), with a = ``policy_action``, the
-    policy's own action (a filter's correction is never charged; saturated so that one step
-    costs at most ``effort_weight``). Every step before success costs, so doing nothing is
-    worse than reaching and holding. Goal interface (HER): :meth:`achieved_goal` = p,
-    :meth:`desired_goal` = t, :meth:`goal_reward` (the dense goal term only),
-    :attr:`goal_tolerance`; reward = goal_reward(p, t) + ``info["success_bonus"]`` -
-    ``info["effort_penalty"]`` exactly (as SafeReach, whose docstring says why it is not
-    named ``compute_reward``). Episodes end
-    by success or the time limit (600 steps = 3 s at the default T); constraint violations
-    show in ``info["cost"]``, never in ``terminated``/``truncated``. NaN or joint speeds
-    above ``MAX_JOINT_SPEED`` end the episode with ``info["physics_diverged"]``.
-
-    Accuracy of the guarantee (``violation_tolerance``: 2e-3 m workspace, 5e-4 rad joint
-    position, 1e-10 rad/s joint velocity): the sampled-time filter predicts
-    h(t + T) = h + T h' + T^2/2 z with z = h'' held (Assumption 3.6) while PyBullet's position
-    update adds T^2 q'' (not T^2/2), and M, J change over the period. The largest errors: when
-    the flange slides along a face with the joints fast, J q'' cancels the path's curvature
-    J' q' and the flange creeps outward by ~T^2/2 |J' q'| per step while the reported h' says
-    it moves inward (the creep grows with T: T = dt = 10 ms gave 1e-3 m). Measured under
-    ``SafetyFilter(env)`` (sampled-time invariance control, the defaults below) with
-    ``gym.make``'s 600-step episodes, max h (workspace [m], joint_position [rad],
-    joint_velocity [rad/s]):
-
-    * uniform random actions, 4 seeds x 20,000 steps: 6.0e-5, 2.4e-5, 1.1e-14;
-    * actions driving at the constraints (one joint saturated toward its limit, all joints
-      saturated, or a 20-100 N task-space force toward a face, edge or corner through J^T),
-      10 seeds x 20,000 steps: 6.8e-4, 1.4e-4, 1.8e-14;
-
-    the filter was feasible at every step, and without it the same policies violate every
-    group (by 1.1-1.2 m, 0.15-0.31 rad and 22-62 rad/s). With ``method="cbf"`` (defaults
-    below): 3.4e-4, 2.9e-4, < 0 for the driving policy, also feasible throughout. (These runs
-    predate the damping term of the input offset; with it, 10^4 steps of each policy gave
-    9.4e-6, 2.1e-5, 1.1e-14 (random) and 3.5e-4, 2.0e-5, 2.0e-15 (driving) under the filter,
-    and 0.018 m, 0.10 rad, 1.9 rad/s (random) and 0.91 m, 0.12 rad, 6.5 rad/s (driving)
-    without it.)
+    success step - ``effort_weight`` * mean_j min(a_j^2, 1) of a = ``policy_action`` (a
+    filter's correction is never charged; a step costs at most ``effort_weight``). Goal
+    interface (HER): :meth:`achieved_goal` = p, :meth:`desired_goal` = t, :meth:`goal_reward`
+    (the dense term only), :attr:`goal_tolerance`; reward = goal_reward(p, t) +
+    ``info["success_bonus"]`` - ``info["effort_penalty"]`` exactly.
 
     Args:
         render_mode: ``"rgb_array"`` (TinyRenderer) or ``"human"`` (PyBullet GUI).
         control_period: T_A [s], the period a torque is held (:mod:`.sampling`).
-        physics_substeps: PyBullet steps per control period, 1 to 4 (see above before
-            raising it: with substeps the joint speed holds only within a measured
-            tolerance).
+        physics_substeps: PyBullet steps per control period, 1 to 4 (with substeps the joint
+            speed holds only within a measured tolerance, above).
         physics_timestep, frame_skip: deprecated (dt and steps per period; T = dt x steps).
         torque_scale: torque per unit action [N m], scalar or one per joint.
         damping: joint damping K_d of the input offset [N m s/rad], scalar or one per joint.
@@ -155,24 +105,24 @@ class SafeReachTorqueEnv(SafeEnv):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 200}
 
-    #: max h per group counted as admissible in ``info["cost"]``: the measured bounds of the
-    #: class docstring with a factor of ~3 [m, rad]; the velocity rows are exact (round-off)
-    #: at ``frame_skip=1``; an instance with substeps takes its row of
-    #: :attr:`VELOCITY_TOLERANCE_WITH_SUBSTEPS`
+    #: max h per group counted as admissible in ``info["cost"]`` [m, rad, rad/s]: measured
+    #: worst cases with a margin of ~3 (docs/envs.md, "Why some tolerances are not
+    #: round-off"); the velocity rows are exact (round-off) at ``physics_substeps=1``; an
+    #: instance with substeps takes its row of :attr:`VELOCITY_TOLERANCE_WITH_SUBSTEPS`
     violation_tolerance: ClassVar[dict[str, float]] = {
         "workspace": 2e-3,
         "joint_position": 5e-4,
         "joint_velocity": 1e-10,
     }
-    #: joint_velocity tolerance [rad/s] per ``frame_skip`` > 1: the largest h measured after
-    #: any physics substep under hostile policies (class docstring) times ~3 to 4
+    #: joint_velocity tolerance [rad/s] per ``physics_substeps`` > 1: the largest h measured
+    #: after any physics substep under hostile policies times ~3 to 4 (docs/envs.md)
     VELOCITY_TOLERANCE_WITH_SUBSTEPS: ClassVar[dict[int, float]] = {2: 1e-3, 3: 1.2e-2, 4: 6e-2}
     #: joint speeds above this [rad/s] (5x the URDF's 10 rad/s) count as diverged physics
     MAX_JOINT_SPEED = 50.0
     reset_options: ClassVar[tuple[str, ...]] = ("goal",)
     #: the filters' default max_action: the light wrist's nominal torques are ~8 action units
-    #: (the impedance law of safe_envs.agents.nominal), and saturated hostile actions of 100
-    #: (and 10^4) violated nothing under either filter
+    #: (the impedance law of safe_envs.agents.nominal); what larger actions do: docs/envs.md,
+    #: "The wrapper"
     max_nominal_action: ClassVar[float] = 100.0
     #: the admissible target keeps this far inside every face of the workspace box [m]
     TARGET_INSET: ClassVar[float] = 0.01
@@ -407,7 +357,7 @@ class SafeReachTorqueEnv(SafeEnv):
         """Rows of ``constraint_groups``; with ``physics_substeps`` > 1 the joint rows carry the
         rate of q'' under the held torque (:meth:`joint_jerk`), so that the sampled-time
         filter holds their conditions at both ends of the control period (Theorem 3.5 over
-        Lemma 3.7's S_a, S_b; see the class docstring)."""
+        Lemma 3.7's S_a, S_b; the class docstring says what that guarantees)."""
         kinematics = self.safety_kinematics()
         rows = self.constraints.linearize(kinematics)
         if self.physics_substeps == 1:  # q'' is constant over the one physics step: exact as it is
@@ -450,14 +400,11 @@ class SafeReachTorqueEnv(SafeEnv):
         """gamma per group in units of h^(r): -5 m/s^2 (workspace: braking from 0.5 m/s takes
         2.5 cm), -10 rad/s^2 (joint position), -5 rad/s^2 (joint velocity, its recovery
         rate). The projection is weighted by W = diag(torque_scale) (3.33), so corrections are
-        measured in action units (unweighted, the light wrist takes corrections of ~25 action
-        units). CBF (3.71)/(3.72): mu = 10 1/s; zeta_a = 100, zeta_b = 10 (Table 3.3's box
-        values) for the workspace and joint position rows; with zeta_a = zeta_b = 1 on the
-        joint rows, joint position and velocity rows of the same joint conflicted (~5% of the
-        steps of the constraint-driving policy infeasible, none with these values). The price:
-        these values slow every approach to a face or joint limit, so the nominal impedance
-        law meets the task in 18 % of episodes behind CBF (100 % behind invariance control;
-        docs/envs.md, "Task ceilings", with the softer values measured there)."""
+        measured in action units. CBF (3.71)/(3.72): mu = 10 1/s; zeta_a = 100, zeta_b = 10
+        (Table 3.3's box values) for the workspace and joint position rows, which keep the
+        joint position and velocity rows of one joint from conflicting, at the price of slow
+        approaches to every face and joint limit (what either choice measured, and the task
+        ceiling behind CBF: docs/envs.md, "Task ceilings")."""
         gamma = {"workspace": -5.0, "joint_position": -10.0, "joint_velocity": -5.0}
         defaults: dict[str, Any] = {"gamma": gamma, "weights": np.diag(self.input_scale)}
         if method == "cbf":
