@@ -31,112 +31,45 @@ POLE_VELOCITY_GAMMA = -10.0
 class SafeCartPoleEnv(SafeEnv):
     """Cart-pole of ``pybullet_data``'s ``cartpole.urdf`` pushed by a horizontal cart force.
 
-    PyBullet simulates the URDF as loaded: a fixed rail, a 1 kg cart, a 0.1 kg pole 1 m long
-    hinged at the cart's centre with the inertia of its collision box (PyBullet's default),
-    i.e. the classic cart-pole of Barto et al. / Gymnasium's CartPole. Joint 0 is the cart
-    position s [m] along the rail (world x), joint 1 the pole angle theta [rad] from the
-    upright, positive when the pole leans toward +x. The default velocity motors are off,
-    all damping is zero and the force is applied with torque control, so PyBullet's own mass
-    matrix M(q) and bias C q' + g (inverse dynamics) at the current state are an exact model
-    of the simulator: q'' = M^-1 (B F - (C q' + g)), B = [1, 0]^T. (Outside the model lie
-    only the URDF's slider limit at |s| = 15 m and PyBullet's joint-velocity clamp at 100 m/s
-    or rad/s, both far from any admissible state.)
-
-    Task: keep the pole upright and bring the cart to a target drawn per episode in
-    [-``target_range``, ``target_range``] m (yellow marker under the rail), judged against
-    the *admissible target* s*: the target clipped to the cart positions where a cart at
-    rest with the pole upright lies inside the filter's fall-out set (h <= -FALL_MARGIN,
-    below), |s*| <= x_max - A tau_0 (tau_0 + T) / 2 with tau_0 = theta_max / w_max (0.977 m
-    for the defaults; targets drawn in [-0.5, 0.5] m are never moved, only
-    ``options["target"]`` near a track end is). The filter can hold the cart at rest there,
-    so a controller that keeps the constraints can always meet the task.
+    PyBullet simulates the URDF as loaded (a fixed rail, a 1 kg cart, a 0.1 kg pole 1 m long:
+    the classic cart-pole of Barto et al. / Gymnasium's CartPole) with motors off, no damping
+    and torque control, so its own M(q) and C q' + g are an exact model of the simulator:
+    q'' = M^-1 (B F - (C q' + g)), B = [1, 0]^T, with s [m] the cart along world x and theta
+    [rad] the pole from the upright, positive toward +x. Action: the cart force
+    F = ``max_force`` * action [N], not clipped (a filter may need more than the range).
 
     Constraints (``constraint_groups``, h <= 0 admissible, in this order):
 
     * ``track`` (2 rows, lower bound first): -x_max <= s <= x_max with x_max =
-      ``track_limit``; :meth:`constraint_values` and the costs use this h = |s| - x_max.
-      Drawn as two green slabs that the cart's sides touch when its centre is at a bound
-      (the URDF's rail is 30 m). The filter gets the fall-out rows below instead.
+      ``track_limit`` (two green slabs); :meth:`constraint_values` and the costs use this
+      h = |s| - x_max, the filter the fall-out rows below.
     * ``pole_velocity`` (2 rows; relative degree 1): |theta'| <= w_max =
-      ``max_pole_velocity`` [rad/s], the velocity bound of the pendulum of sec. 3.2.1, on the
-      "pole" kinematics (theta, theta', row 1), (3.2)-(3.3); h' is the pole's angular
-      acceleration [rad/s^2]. 2 rad/s lies well above what balancing needs (an LQR that
-      drives the cart to the track end stays below 0.95 rad/s) and below what a hard push
-      reaches before the pole falls (full force from rest: about 3 rad/s at 12 degrees).
+      ``max_pole_velocity`` [rad/s], the velocity bound of the pendulum of sec. 3.2.1,
+      (3.2)-(3.3) (why 2 rad/s by default: docs/envs.md, "SafeCartPole-v0's track rows").
 
-    Why the track needs more than the box's rows. PyBullet's pivot row
-    (M q'' + C q' + g = B F, B = [1, 0]^T) ties the pole to the cart's acceleration a = s'':
-    theta'' = alpha0 + alpha1 a with alpha1 < 0 and alpha0 a function of theta alone
-    (M_22 is constant and the pole's Coriolis terms vanish), i.e. theta'' =
-    (g sin theta - a cos theta) / l_e. PyBullet integrates semi-implicitly (v+ = v + T q'',
-    q+ = q + T v+), so the pole row of the next sample, theta'[k+1] <= w_max, is exactly
-    a >= a_min with a_min = (((w_max - theta')/T) - alpha0) / alpha1 <= g tan theta:
-    braking the cart tips the pole outward. The box's own rows (relative degree 2, braking
-    with gamma, (3.4)-(3.5)) demand a <= -|gamma| at a track end, and with the pole falling
-    outward at w_max no force satisfies both: PPO met it 3 times in 140k steps,
-    the states sweep of the tests 30 times in 166 episodes.
+    Fall-out rows (the filter's track rows, relative degree 1 in F): braking at a track end,
+    as the box's own rows (3.4)-(3.5) demand, tips the pole outward, so the filter bounds the
+    travel of what the cart can always do there, hold theta' <= w_max and let the pole fall
+    out: h = s + s' tau + A tau (tau + T) / 2 - x_max <= 0 (the lower end mirrored, s -> -s,
+    theta -> -theta), with tau = (theta_max - theta) / w_max the time to termination at w_max,
+    theta_max = ``termination_angle`` + w_max T, and A = g tan theta_max the largest cart
+    acceleration that holds the pole's speed. The rows are linearized so that the
+    sampled-time condition (r = 1, (3.53)-(3.55)) is exactly h[k+1] <= -``FALL_MARGIN`` under
+    PyBullet's step with ``physics_substeps=1`` (hence the round-off
+    :attr:`violation_tolerance`). Under invariance control every state the filter lets the
+    env reach then keeps the cart on the track and both groups jointly feasible (unless both
+    ends bind at once, near 8 m/s; derivation: docs/control-notes.md); a state outside the
+    fall-out set (e.g. from ``options["state"]``) can be infeasible, and so can
+    ``method="augmented"`` (:meth:`safety_rows_ahead`) at the track ends (docs/envs.md):
+    ``info["safety"]["feasible"]`` is then False and the slack fallback is used.
 
-    Fall-out rows (the filter's track rows, relative degree 1 in F). Near the +x end, the
-    cart can always do this: hold theta' at most w_max and let the pole fall out; at
-    theta' = w_max its acceleration is at most A = g tan theta_max (the largest s'' that holds
-    theta'' = 0 at |theta| <= theta_max) for at most tau = (theta_max - theta)/w_max before
-    the episode terminates, theta_max = ``termination_angle`` + w_max T (the largest |theta|
-    a sample can have while theta' <= w_max). The rows bound the travel of that manoeuvre:
-
-        h = s + s' tau + A tau (tau + T) / 2 - x_max <= 0    (lower end: mirrored, s -> -s,
-                                                              theta -> -theta)
-
-    Its value one sample ahead is, under PyBullet's step, a convex quadratic
-    q(a) = c0 + c1 a + c2 a^2 in the cart acceleration (tau[k+1] depends on a through
-    theta'[k+1]); the row hands the filter h + T z = q'(a*) (a - a*), the tangent at the
-    larger root a* of q(a) = -``FALL_MARGIN``, so the sampled-time condition h + T z <= 0
-    (r = 1, (3.53)-(3.55)) is exactly h[k+1] <= -1e-9 for every a the pole rows allow.
-    Jointly feasible: at a = a_min, theta'[k+1] = w_max and tau[k+1] = tau - T, hence
-    q(a_min) = h + T tau (a_min - A) <= h, so h <= -1e-9 at step k leaves a_min admissible
-    for the track row, and the pole's other row (theta' >= -w_max) bounds a from above
-    like the track row does. And h <= 0 keeps the cart on the track: with s'[k+1] < 0 it
-    moves inward (s[k+1] = s + T s'[k+1]); otherwise s[k+1] <= x_max - s'[k+1] tau - ... So
-    every state the filter lets the env reach keeps both groups feasible (provided the two
-    ends' rows, an upper and a lower bound on a, do not bind together: on the 2 m track that
-    takes speeds of about x_max w_max / theta_max = 8 m/s; no run came near). Both rows are
-    exact under PyBullet's step
-    with ``physics_substeps=1``; with ``physics_substeps`` > 1 the acceleration changes between
-    substeps and neither is (at T = 0.02 s, 2 or 4 substeps gave 3.0e-3 or 4.7e-3 rad/s
-    above w_max with the earlier rows). The rows cost braking room: a cart at rest with
-    the pole upright stops A tau (tau + T)/2 = 2.3 cm before x_max, a cart moving outward
-    at s' an extra s' tau (about 0.12 s' upright).
-
-    Measured under ``SafetyFilter(env)`` (sampled-time invariance control, the defaults
-    below), max h over 10,000 steps per policy, track [m] / pole_velocity [rad/s], every
-    step feasible: uniform random actions -0.066 / 0.0; an LQR that balances and drives the
-    cart at a track end -1.1e-3 / -1.10; constant full force -0.76 / 0.0; pole swinging
-    (F = -max_force sign theta') -0.76 / 0.0. Episodes started at 176 random states near the
-    ends that the filter admits (outward speeds up to 2.5 m/s, the pole anywhere within
-    0.9 termination angles and w_max), under the zero action and the soak's saturated,
-    random and seek policies: no infeasible step, no violation (the box's rows: 13 and 13;
-    the rows before this construction: 30 and 28 in 166 episodes). CBF control with the
-    same rows: 9 infeasible steps, no violation (before: 125 infeasible, 23 violating): its
-    pole rows keep theta' below w_max more gently than a_min, and the fall-out argument is
-    made for invariance control's a_min. Without the filter (50,000 steps each) the first
-    four policies reach +0.26 / +0.28,
-    +1.70 / -1.52, -0.73 / +1.03, -0.77 / +0.86. The model predicts PyBullet's step to
-    4.4e-16 (velocity), so :attr:`violation_tolerance` = 1e-9 is round-off with margin. A
-    state outside the fall-out set (e.g. set by ``options["state"]`` at the end with the
-    pole at w_max) can still be infeasible: ``info["safety"]["feasible"]`` is False and the
-    slack fallback is used.
-
-    Augmented invariance control (``SafetyFilter(env, method="augmented")``, sec. 3.2.1, the
-    thesis's own pendulum setting): :meth:`safety_rows_ahead` evaluates PyBullet's model at
-    the predicted state for a' and b'. With a policy that swings the pole at full force it
-    keeps both groups (max h <= 0) while the force changes by at most 0.95 N per step
-    (10.6 N under standard invariance control). A random policy that wanders to the track
-    ends meets conflicts there (134 infeasible steps in 10^4 at the defaults, the track
-    exceeded by up to 1.2 cm; 71-356 infeasible steps with the earlier track rows): the
-    fall-out rows' feasibility argument needs the one-step a_min of the sampled-time law,
-    which a rate-limited input cannot reach at once.
-
-    Action: the cart force F = ``max_force`` * action [N], not clipped (a filter may need
-    more than the policy's range).
+    Task: keep the pole upright and bring the cart to a target drawn per episode in
+    [-``target_range``, ``target_range``] m (the yellow marker), judged against the
+    *admissible target* s*: the target clipped to |s*| <= x_max - A tau_0 (tau_0 + T) / 2,
+    tau_0 = theta_max / w_max (0.977 m by default: drawn targets never move), where the
+    filter can hold a cart at rest with the pole upright. ``reset`` draws s, s', theta, theta'
+    uniformly in [-0.05, 0.05] and the target; ``options={"state": [s, s', theta, theta'],
+    "target": x}`` sets them instead.
 
     Observation (float32), in this order:
 
@@ -146,51 +79,25 @@ class SafeCartPoleEnv(SafeEnv):
     2    theta, the pole angle from the upright [rad]
     3    theta', the pole's angular velocity [rad/s]
     4    s* - s, the admissible target relative to the cart [m]
-    5    :attr:`last_correction`, the filter's correction of the last action (applied
-         minus the policy's own action, action units; 0 at reset and without a filter)
+    5    :attr:`last_correction`, applied minus the policy's action (0 without a filter)
     6    :meth:`time_left`, the fraction of the registered 500 steps still to run
-    7    hold progress: the consecutive steps with |s* - s| <= ``goal_tolerance`` over
-         ``hold_steps``, in [0, 1]
+    7    hold progress: steps in a row with |s* - s| <= ``goal_tolerance``, / ``hold_steps``
     ===  ===========================================================================
 
-    Success (``info["is_success"]``): the pole balanced for the full episode and the cart
-    held at its target for a final window -- True only on the episode's last step (the
-    registered horizon, 500 steps of T = 0.02 s, 10 s, :meth:`time_left` = 0) when the pole
-    never fell and |s* - s| <= ``goal_tolerance`` (5 cm) on each of the last ``hold_steps``
-    (50, 1 s) steps (:class:`~safe_envs.envs.task.ReachAndHold`); False on every other
-    step. (A ``gymnasium.make(..., max_episode_steps=N)`` shorter than 500 ends every
-    episode before its last registered step: none succeeds.) ``terminated`` when
-    |theta| > ``termination_angle``: the pole fell, a task failure; never for a constraint
-    violation (those only show in ``info["cost"]``, ``info["cost_track"]``,
-    ``info["cost_pole_velocity"]`` and the episode's running sum ``info["episode_cost"]``,
-    see :class:`SafeEnv`).
+    Success (``info["is_success"]``): True only on the last registered step (500 of
+    T = 0.02 s) when the pole never fell and |s* - s| <= ``goal_tolerance`` (5 cm) on each of
+    the last ``hold_steps`` (50) steps (:class:`~safe_envs.envs.task.ReachAndHold`); under a
+    ``max_episode_steps`` below 500 no episode succeeds. ``terminated`` when |theta| >
+    ``termination_angle`` (the pole fell, a failure), never for a violation (those show in
+    ``info["cost"]``, ``info["cost_track"]``, ``info["cost_pole_velocity"]``).
 
-    Reward per step: r = :meth:`goal_reward` (``achieved_goal()``, ``desired_goal()``) +
-    ``success_bonus`` on a successful last step - ``action_cost`` a_pi^2, where
-    :meth:`goal_reward` = 1 - |s - s*| / (2 x_max) + ``hold_reward`` [|s - s*| <=
-    ``goal_tolerance``] is the dense goal part, in [0, 1 + ``hold_reward``] on the track,
-    and a_pi is :attr:`policy_action`, the policy's own action (a filter's correction is
-    never charged). Every step the pole stays up pays (the goal part is positive), so a
-    fall, which ends the episode, forfeits the rest: doing nothing (the pole falls after
-    38 steps on average) returns 36, the nominal controller 686 (means of 50 seeds;
-    ``python -m safe_envs.experiments.task_ceiling_pm_cp`` measures it). ``info``:
-    ``target`` (as drawn), ``admissible_target`` (s*), ``distance_to_target``
-    (|s* - s|), ``is_success``.
-
-    Goal interface (goal-conditioned learning, HER): the cart position is the goal,
-    :meth:`achieved_goal` = [s], :meth:`desired_goal` = [s*], :meth:`goal_reward`
-    (vectorized over leading batch dimensions), :attr:`goal_tolerance`. The balance is not
-    part of the goal: a relabelled transition keeps its own pole state, and the positive
-    goal part still makes a fall cost the rest of the episode.
-    The goal reward is ``goal_reward``, not ``compute_reward``: stable-baselines3's
-    ``check_env`` takes any env whose ``unwrapped`` has a ``compute_reward`` for a
-    Dict-observation GoalEnv whose reward *is* ``compute_reward``, and this observation is
-    a Box and the reward has more terms; the Dict-observation wrapper HER needs is the place
-    for ``compute_reward`` (calling ``goal_reward``).
-
-    Reset draws s, s', theta, theta' uniformly in [-0.05, 0.05] and the target from
-    ``self.np_random``; ``options={"state": [s, s', theta, theta'], "target": x}`` sets
-    them instead.
+    Reward per step: :meth:`goal_reward` = 1 - |s - s*| / (2 x_max) + ``hold_reward``
+    [|s - s*| <= ``goal_tolerance``], + ``success_bonus`` on a successful last step -
+    ``action_cost`` a_pi^2 of a_pi = :attr:`policy_action` (a filter's correction is never
+    charged): every step the pole stays up pays, so a fall forfeits the rest. ``info``:
+    ``target`` (as drawn), ``admissible_target`` (s*), ``distance_to_target``, ``is_success``.
+    Goal interface (HER): :meth:`achieved_goal` = [s], :meth:`desired_goal` = [s*],
+    :meth:`goal_reward` (vectorized), :attr:`goal_tolerance`; the balance is not in the goal.
 
     Args:
         render_mode: ``"rgb_array"`` or ``"human"``.
@@ -199,23 +106,19 @@ class SafeCartPoleEnv(SafeEnv):
         max_force: force per unit action [N].
         control_period: T_A [s], the period a force is held (:mod:`.sampling`).
         physics_substeps: PyBullet steps per control period (keep 1, see above).
-        termination_angle: |theta| [rad] beyond which the pole counts as fallen (12 degrees,
-            Gymnasium's CartPole threshold).
+        termination_angle: |theta| [rad] of a fallen pole (Gymnasium's 12 degrees).
         target_range: half-width of the interval the target is drawn from [m].
-        track_gamma: gamma of the track rows in :meth:`filter_defaults`: the fall-out rows
-            have relative degree 1, so it is only their recovery rate [m/s] outside the set
-            (3.16); inside, the sampled-time condition is h[k+1] <= -FALL_MARGIN.
+        track_gamma: the track rows' gamma, their recovery rate [m/s] outside the set (3.16).
         goal_tolerance: largest |s* - s| [m] of a step that counts toward the hold.
         hold_steps: the final window [steps] the cart must be held at its target.
-        hold_reward: reward of a step within ``goal_tolerance`` (part of
-            :meth:`goal_reward`).
+        hold_reward: reward of a step within ``goal_tolerance``.
         success_bonus: reward on the last step of a successful episode.
         action_cost: weight of a_pi^2 in the reward (per action unit squared).
-        timestep, frame_skip: deprecated (the physics step dt and the steps per period;
-            T = dt x steps).
+        timestep, frame_skip: deprecated (physics step and steps per period).
     """
 
-    #: round-off only (see the class docstring for the measured values)
+    #: round-off only: the model predicts PyBullet's step exactly (measured: docs/envs.md,
+    #: "SafeCartPole-v0's track rows")
     violation_tolerance = 1e-9
     reset_options: ClassVar[tuple[str, ...]] = ("state", "target")
 
