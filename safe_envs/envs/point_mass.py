@@ -132,7 +132,10 @@ class SafePointMassEnv(SafeEnv):
 
     The robot starts at [0, 0] m and must reach the goal [10, 10] m (Table 4.1) among
     ``obstacles`` discs whose centres follow endless C1 splines (the cubic of sec. 4.5.3)
-    through random waypoints; with ``walls=True`` the plane is closed by four walls.
+    through random waypoints; with ``walls=True`` the plane is closed by four walls. The
+    double integrator is integrated exactly over each control period (zero-order hold);
+    PyBullet holds the scene (robot, obstacles, walls, goal) and renders it. Action: the
+    acceleration u = ``max_acceleration`` * action [m/s^2].
 
     Constraints (all relative degree 2 in the acceleration u):
 
@@ -140,40 +143,28 @@ class SafePointMassEnv(SafeEnv):
       centre's velocity and acceleration known exactly;
     * ``walls`` (optional): the robot's centre stays in the arena shrunk by r_x.
 
-    The double integrator is integrated exactly over each control period (zero-order hold);
-    PyBullet holds the scene (robot, obstacles, walls, goal) and renders it. Sampled-time
-    invariance control keeps the walls at h <= 0 up to round-off (linear constraints: the
+    Sampled-time invariance control keeps the walls at h <= 0 up to round-off (linear: the
     prediction (3.6)-(3.9) is exact). For the obstacles h'' changes within a control period
-    (the centre's jerk, the curvature of ||p - c_i||), an O(T^3) prediction error:
-    ``violation_tolerance`` allows 1 mm there (measured over 4 x 10^4 filtered steps with
-    random and obstacle-seeking policies, 12 x 10^4 steps: at most 1.9e-4 m at T = 0.02 s).
+    (the centre's jerk, the curvature of ||p - c_i||), an O(T^3) prediction error that
+    ``violation_tolerance`` allows up to 1 mm (measured: docs/envs.md, "Why some tolerances
+    are not round-off"). Obstacles move in lanes (``layout="lanes"``,
+    :meth:`_obstacle_regions`), strips in x far enough apart, and from the walls, that the
+    robot always fits between: no two constraints can pin it, and the filter stays feasible.
+    ``layout="free"`` lets every obstacle roam the arena, where two of them (or one and a
+    wall) can pinch the robot: the filter then reports ``info["safety"]["feasible"] = False``
+    and its fallback, and the constraints may be violated (docs/envs.md, "Known limits").
 
-    Obstacles move in lanes (``layout="lanes"``, see :meth:`_obstacle_regions`): strips in x
-    far enough apart, and from the walls, that the robot always fits between, so no two
-    constraints can pin it and the filter stays feasible. ``layout="free"`` lets every obstacle
-    roam the whole arena; then two obstacles (or one and a wall) can pinch the robot, the
-    filter reports ``info["safety"]["feasible"] = False`` and its fallback, and the constraints
-    may be violated (measured with 4 obstacles at 2 m/s and walls: 34 infeasible steps in 10^4,
-    obstacles entered by 0.82 m).
-
-    Task: reach and hold the *admissible goal* g*: ``goal`` moved to the nearest
-    point that the constraints leave admissible for the whole episode -- inside the walls
-    (the arena shrunk by r_x) and at least r_x + r_i from every point the centre of obstacle
-    i can ever occupy (its lane box of :meth:`_obstacle_regions`, shifted by its error
-    Delta_i with ``obstacle_uncertainty``), :func:`nearest_admissible`. No obstacle can then
-    ever cover g*, so a controller that keeps the constraints can always reach and hold it.
-    With the default goal [10, 10] m, lanes and walls, g* is the goal itself (the nearest
-    lane corner lies 2.12 m away, r_x + r_i = 2 m); a goal beyond the walls or inside a lane
-    moves (with ``layout="free"`` the only such points lie in the 0.5 m band along the
-    walls). With ``obstacle_uncertainty`` a robust or probabilistic filter keeps its margin
-    from the *nominal* centres on top, so g* may lie inside what it admits by up to twice
-    the margin: for margins below 0.25 m an admitted point stays within ``goal_tolerance``
-    of g* (derived, not measured). The task is met when
-    ||p - g*|| <= ``goal_tolerance`` for ``hold_steps`` consecutive steps
-    (:class:`~safe_envs.envs.task.ReachAndHold`); the episode then ends
-    (``terminated``) with ``info["is_success"] = True``, the only step on which it is True.
-
-    Action: the acceleration u = ``max_acceleration`` * action [m/s^2].
+    Task: reach and hold the *admissible goal* g* (:func:`nearest_admissible`), ``goal``
+    moved to the nearest point inside the walls and at least r_x + r_i from every point the
+    centre of obstacle i can ever occupy (its lane box, shifted by Delta_i with
+    ``obstacle_uncertainty``): no obstacle can ever cover g*, so a controller that keeps the
+    constraints can always reach and hold it (the default goal is admissible as it is). A
+    robust or probabilistic filter keeps its margin from the *nominal* centres on top, so g*
+    may lie inside what it admits by up to twice the margin; for margins below 0.25 m an
+    admitted point stays within ``goal_tolerance`` of g* (derived). The episode terminates
+    with ``info["is_success"] = True`` (the only step on which it is True) once ||p - g*||
+    <= ``goal_tolerance`` for ``hold_steps`` consecutive steps
+    (:class:`~safe_envs.envs.task.ReachAndHold`); truncated at the registered 1000 steps.
 
     Observation (float32), in this order:
 
@@ -181,35 +172,21 @@ class SafePointMassEnv(SafeEnv):
     0:2     p, the robot's position [m]
     2:4     p', its velocity [m/s]
     4:6     g* - p, the admissible goal relative to the robot [m]
-    6:8     :attr:`last_correction`, the filter's correction of the last action (applied
-            minus the policy's own action, action units; zeros at reset and without a
-            filter)
+    6:8     :attr:`last_correction`, applied minus the policy's action (0 without a filter)
     8       :meth:`time_left`, the fraction of the registered 1000 steps still to run
-    9       hold progress: the consecutive steps within ``goal_tolerance`` over
-            ``hold_steps``, in [0, 1]
+    9       hold progress: steps in a row within ``goal_tolerance``, / ``hold_steps``
     10:     c_i - p per obstacle (2 k numbers), then c_i' per obstacle (2 k) [m, m/s]: the
             nominal centres when ``obstacle_uncertainty`` is set
     ======  ========================================================================
 
-    Reward per step: r = :meth:`goal_reward` (``achieved_goal()``, ``desired_goal()``) +
-    ``success_bonus`` on the step the task is met - ``action_cost`` ||a_pi||^2, where
-    :meth:`goal_reward` = -||p - g*|| / ``distance_scale`` is the dense goal part
-    (``distance_scale``: the arena's side, 14 m: about -1 per step at the start, 0 at g*)
-    and a_pi is :attr:`policy_action`, the policy's own action (a filter's correction is
-    never charged). Every step costs until the task is met, which ends the episode: doing
-    nothing returns -1010, the nominal controller -191 behind the invariance filter (mean
-    of 50 seeds; ``python -m safe_envs.experiments.task_ceiling_pm_cp`` measures it).
+    Reward per step: :meth:`goal_reward` = -||p - g*|| / ``distance_scale`` (the arena's
+    side, 14 m: about -1 per step at the start, 0 at g*) + ``success_bonus`` on the step the
+    task is met - ``action_cost`` ||a_pi||^2 of a_pi = :attr:`policy_action`, the policy's own
+    action (a filter's correction is never charged): every step costs until the task is met.
     ``info``: ``position``, ``distance_to_goal`` (||p - g*|| after the step),
-    ``admissible_goal`` (g*), ``is_success``.
-
-    Goal interface (goal-conditioned learning, HER): :meth:`achieved_goal` = p,
+    ``admissible_goal`` (g*), ``is_success``. Goal interface (HER): :meth:`achieved_goal` = p,
     :meth:`desired_goal` = g*, :meth:`goal_reward` (vectorized over leading batch
-    dimensions), :attr:`goal_tolerance`.
-    The goal reward is ``goal_reward``, not ``compute_reward``: stable-baselines3's
-    ``check_env`` takes any env whose ``unwrapped`` has a ``compute_reward`` for a
-    Dict-observation GoalEnv whose reward *is* ``compute_reward``, and this observation is
-    a Box and the reward has more terms; the Dict-observation wrapper HER needs is the place
-    for ``compute_reward`` (calling ``goal_reward``).
+    dimensions), :attr:`goal_tolerance` (the reward is not ``compute_reward``: docs/envs.md).
 
     Args:
         render_mode: ``"rgb_array"`` or ``"human"``.
@@ -218,6 +195,8 @@ class SafePointMassEnv(SafeEnv):
         walls: close the arena with four walls (default; without them the filter's avoidance
             can shove an idle robot out of the arena, without bound).
         arena: (lower, upper) corner coordinate of the square arena [m].
+        robot_radius: r_x [m].
+        start: the robot's start position [m].
         max_acceleration: acceleration per unit action [m/s^2].
         control_period: T_A [s].
         goal: the goal [m] (the task's target is its admissible point g*, see above).
@@ -227,15 +206,11 @@ class SafePointMassEnv(SafeEnv):
         success_bonus: reward on the step the task is met.
         action_cost: weight of ||a_pi||^2 in the reward (per action unit squared).
         layout: ``"lanes"`` (pinch-free, the default) or ``"free"`` (see above).
-        obstacle_uncertainty: None (default: the filter knows the obstacles exactly) or an
-            uncertainty model from :mod:`safe_envs.control` in 2-D, e.g.
-            ``RadialUncertainty(0.5, alpha=5)`` (4.30)-(4.33) or ``GaussianUncertainty``.
-            Each reset draws a constant error Delta_i per obstacle from it: the true centre
-            (what collides, is drawn and counts in :meth:`constraint_values`) is the
-            filter's nominal centre c_bar_i(t) + Delta_i (4.30); observations and
-            :meth:`safety_rows` carry c_bar_i, and :attr:`uncertainty` gives the model to
-            ``SafetyFilter(..., satisfaction=...)``. Lanes leave 0.5 m between the robot and
-            the obstacles' nominal surfaces: robust margins up to 0.25 m keep them pinch-free.
+        obstacle_uncertainty: None (exact obstacles) or a 2-D model of :mod:`safe_envs.control`,
+            e.g. ``RadialUncertainty(0.5, alpha=5)`` (4.30)-(4.33): an error Delta_i per
+            obstacle and episode, the true centre c_bar_i(t) + Delta_i (4.30), the filter and
+            the observation told c_bar_i (docs/uncertainty.md); lanes stay pinch-free for
+            robust margins up to 0.25 m.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
