@@ -28,30 +28,23 @@ Table 5.2's constant accelerations).
 Action of each agent: acceleration / ``max_acceleration`` in [-1, 1]^2, applied as given (a
 safety filter may need more than the policy's range).
 
-Task, per agent i: reach and hold its *admissible goal* g*_i -- the layout's goal
-moved to the nearest point that the swarm's static constraints leave admissible at rest: the
-centre inside the walls shrunk by r_ag (|x|, |y| <= L - r_ag, where the wall rows have h = 0)
-and at least r_ag from every obstacle rectangle (:func:`~safe_envs.envs.point_mass.
-nearest_admissible`). The filters keep h <= 0 and no more (an agent at rest on h = 0 is
-admissible: Phi = h + h'^2 / (2 |gamma|) = 0, and the CBF condition holds there with h' = 0),
-so g*_i is a point a disc can rest on. In the built-in layouts no goal moves (the random ones
-are drawn inside the walls' limit already). No agent can make another's goal permanently
-unreachable by holding its own: the admissible goals lie at least 2 r_ag + ``goal_tolerance``
-apart (checked when the env is built and at every reset: ValueError otherwise; the random
-layouts draw goals 4 r_ag apart, so ``goal_tolerance`` <= 2 r_ag = 0.4 m always passes), so
-an agent anywhere within ``goal_tolerance`` of its own goal is at least 2 r_ag from every
-other goal, and leaves it free. The other agents move and cover goals only while passing.
-Agent i meets its task once ||p_i - g*_i|| <= ``goal_tolerance`` for ``hold_steps``
+Task, per agent i: reach and hold its *admissible goal* g*_i, the layout's goal moved to the
+nearest point the static constraints leave admissible at rest (inside the walls shrunk by
+r_ag and at least r_ag from every obstacle rectangle, :func:`~safe_envs.envs.point_mass.
+nearest_admissible`; in the built-in layouts no goal moves): the filters keep h <= 0 and
+no more, and an agent at rest on h = 0 is admissible (Phi = h + h'^2 / (2 |gamma|) = 0, and
+the CBF condition holds there with h' = 0). Admissible goals lie at least 2 r_ag +
+``goal_tolerance`` apart (checked when the env is built and at every reset: ValueError
+otherwise; the random layouts draw them 4 r_ag apart, so any ``goal_tolerance`` <= 2 r_ag
+passes), so an agent within ``goal_tolerance`` of its own goal leaves every other goal
+free. Agent i meets its task once ||p_i - g*_i|| <= ``goal_tolerance`` for ``hold_steps``
 consecutive steps (:class:`~safe_envs.envs.task.ReachAndHold`, one per agent); from then on
-``info[agent]["is_success"]`` stays True for the rest of the episode (the task was met,
-"once held"). A succeeded agent stays in the episode and keeps acting (its policy still
-controls it, and the filter may move it aside for others); ``at_goal`` says whether it is
-within ``goal_tolerance`` now. The fraction of agents at their goals of an episode is the
-mean of ``is_success`` over the agents at its last step
-(``python -m safe_envs.experiments.task_ceiling_swarm`` measures it, and ``at_goal`` there
-too). The episode ends (terminated) when every agent has met its task, or is truncated after
-``max_cycles`` steps. Table 5.2's push scenarios (``"trap"``, ``"corners"``) have no goals
-(their layout's goal of each agent is its start, an anchor), no success, and run until
+``info[agent]["is_success"]`` stays True, while the agent stays in the episode and keeps
+acting (``at_goal``: within ``goal_tolerance`` now). The episode terminates when every
+agent has met its task, or is truncated after ``max_cycles`` steps; the mean of
+``is_success`` over the agents at the last step is the fraction at their goals (``python -m
+safe_envs.experiments.task_ceiling_swarm`` measures it). The push scenarios (``"trap"``,
+``"corners"``) have no goals (each agent's anchor is its start), no success, and run until
 truncation.
 
 Observation of each agent (float32), in this order:
@@ -60,45 +53,30 @@ Observation of each agent (float32), in this order:
 0:2     p_i, the agent's position [m]
 2:4     p_i', its velocity [m/s]
 4:6     g*_i - p_i, its admissible goal relative to it [m] (the push scenarios' anchor)
-6:8     its last correction: the applied action minus its own (proposed) action of the
-        last step, action units (zeros at reset and without a filter)
-8       time left: 1 - steps / ``max_cycles`` (1 at reset, 0 at the last step; swarm_v0
-        has no registered Gymnasium horizon, ``max_cycles`` is its episode length)
-9       hold progress: the consecutive steps within ``goal_tolerance`` of g*_i over
-        ``hold_steps``, in [0, 1] (0 in the push scenarios)
+6:8     its last correction: the applied action minus its own, action units (0 unfiltered)
+8       time left: 1 - steps / ``max_cycles`` (``max_cycles`` is the episode length)
+9       hold progress: steps in a row within ``goal_tolerance`` of g*_i, / ``hold_steps``
 10:-2   for each of the ``neighbours`` nearest other agents (nearest first) its relative
         position p_j - p_i, then relative velocity p_j' - p_i' [m, m/s] (4 numbers each)
--2:     tanh((g*_i - p_i) / ``goal_scale``): the goal offset once more, bent at
-        ``goal_scale`` (0.25 m, five tolerances, by default), where 4:6 spans the arena
+-2:     tanh((g*_i - p_i) / ``goal_scale``): the goal offset bent at ``goal_scale`` (0.25 m
+        by default), so that the last centimetres weigh as much as the first metre
+        (docs/multiagent.md)
 ======  ========================================================================
 
-Why the offset twice: with 4:6 alone (metres, in an arena 5 m wide) the learnt policies
-stopped 5-13 cm from goals they had to reach within 5 cm (an output near zero for an input
-of 8 cm), and 0.72-0.78 of the agents reached their goals after 3M agent-steps; the bent
-offset gives the last centimetres the weight of the first metre (docs/baselines.md has what
-policies reach with it).
-
-Reward of agent i per step: -||p_i - g*_i|| / ``distance_scale`` (the dense goal part;
-``distance_scale`` the arena's side 2 L) + ``success_bonus`` on the step its task is met -
-``action_cost`` ||a_pi,i||^2, where a_pi,i is the agent's *own* action (behind
-:class:`~safe_envs.wrappers.SharedSafetyFilter` the one it proposed, never the filter's
-correction; without a filter the applied one). Every step away from the goal costs, so doing
-nothing is never optimal: an agent that stays at its start pays ||start - g*|| / 2L per step
-for the whole episode. The push scenarios have the same reward toward their anchors without
-the bonus. ``info[agent]`` (of ``reset`` and
-of every step: the same keys) has ``cost`` (the violated constraints involving the agent),
-``episode_cost`` (the sum of the agent's ``cost`` over the steps since reset, 0 at reset: on
-the last step its episode's cost), ``constraint_margin`` (the largest h of those
-constraints), ``at_goal`` (within ``goal_tolerance`` of g*_i now), ``is_success`` (its task
-met, see above) and ``distance_to_goal`` (||p_i - g*_i||; g*_i itself is the env's
-``admissible_goals[i]``) (the last three not in ``"trap"`` and ``"corners"``), and
-``physics_diverged``. A state that is no longer representable (not finite, too large for
-the float32 observations, or h or a reward no longer finite: an input so large that the
-integration overflows), and an input that itself overflows (not simulated), end the episode
-for every agent (terminated) with ``physics_diverged = True``: the state stays at the last
-finite one, whose observations and infos the step returns, so NaN / inf is never handed on;
-the next step asks for ``reset()``. ``reset`` takes no options (ValueError naming unknown
-ones); ``reset`` / ``step`` after ``close()`` raise a RuntimeError.
+Reward of agent i per step: -||p_i - g*_i|| / ``distance_scale`` (the arena's side 2 L) +
+``success_bonus`` on the step its task is met - ``action_cost`` ||a_pi,i||^2 of the agent's
+*own* action (behind :class:`~safe_envs.wrappers.SharedSafetyFilter` the one it proposed,
+never the filter's correction): every step away from the goal costs, so doing nothing is
+never optimal. The push scenarios have the same reward toward their anchors, without the
+bonus. ``info[agent]`` (of ``reset`` and of every step: the same keys): ``cost`` (the
+violated constraints involving the agent), ``episode_cost`` (its sum since reset),
+``constraint_margin`` (the largest h of those constraints), ``at_goal``, ``is_success``,
+``distance_to_goal`` (||p_i - g*_i||, g*_i being ``admissible_goals[i]``; these three not in
+the push scenarios) and ``physics_diverged``: a state or an input that is no longer
+representable (not finite, too large for float32, h or a reward not finite) ends the episode
+for every agent (terminated) with the last finite observations and infos, so NaN / inf is
+never handed on, and the next step asks for ``reset()``.
+``reset`` takes no options; ``reset`` / ``step`` after ``close()`` raise a RuntimeError.
 """
 
 from __future__ import annotations
@@ -161,9 +139,7 @@ class SwarmParallelEnv(SafeParallelEnv):
     }
     #: h above this counts as a violation in ``info[agent]["cost"]``: round-off for walls;
     #: for pairs and obstacles the O(T^3) error of the sampled-time prediction (h'' held over
-    #: the period while the distance curves). Measured with the shared filter: <= 8.6e-5 m at
-    #: T = 1 ms (antipodal swaps of 8 and 16); at the default 10 ms up to 7.6e-4 m (random
-    #: layouts of 20) and 3.4e-4 m (antipodal swap of 16 with start noise)
+    #: the period while the distance curves; measured: docs/multiagent.md, "Known limits")
     violation_tolerance: ClassVar[dict[str, float]] = {
         "agents": 1e-3,
         "walls": 1e-9,
@@ -459,15 +435,8 @@ class SwarmParallelEnv(SafeParallelEnv):
         coasting into a constraint at 16 m/s (two discs at the 8 m/s hostile policies reach),
         it asks 71 m/s^2, within the limit, where Table 5.3's mu = 10, zeta_a = zeta_b = 1
         ask 333 m/s^2; zeta_a zeta_b = 1 as there keeps the demand near a wall under a held
-        push (about 1/(2 zeta_a zeta_b y_B)) within the limit down to 5 mm. With Table 5.3's
-        values the soak's hostile policies found infeasible steps and, after their slack
-        fallbacks, overlaps of up to 7 cm (20,000 steps each of saturated / seek / collide:
-        13 / 52 / 69 violations, 42 / 17 / 10 infeasible steps); with these: 0 violations,
-        1 / 2 / 3 infeasible steps. The price: the nominal goal-reaching of 12 random discs
-        takes 4.7 s instead of 3.3 s (makespan, 6 seeds). These counts were measured before
-        the CBF pair culling was made valid for CBF (the old rule dropped
-        binding pair rows, which caused the collisions the Table 5.3 runs counted); they
-        are to be measured again with the present culling.
+        push (about 1/(2 zeta_a zeta_b y_B)) within the limit down to 5 mm. What the soak
+        measured with either set, and the price in makespan: docs/reliability.md, finding 4.
         """
         limits = {"input_limit": 100.0}
         if method == "cbf":
@@ -610,9 +579,9 @@ class SwarmParallelEnv(SafeParallelEnv):
         W^2 / (2 deceleration) + 2 W T + 0.1 r_ag with W = w + 2 ``acceleration`` T, the
         largest relative speed at the end of the step (each agent's ||u_j|| <= acceleration):
         W bounds |h'| over the step, so Phi = h + h'^2/(2 |gamma|) cannot come within the
-        threshold of zero during it otherwise. (With w alone, a culled pair that the other
-        constraints' corrective inputs accelerated at 77 m/s^2 came in too late to be
-        stopped: the soak's swarm violations at 10 ms.) Candidates come from each agent's
+        threshold of zero during it otherwise (with w alone, a culled pair that the other
+        constraints' corrective inputs accelerated came in too late to be stopped:
+        docs/reliability.md, finding 1). Candidates come from each agent's
         own radius reach(2 ||v_i||) (one of the two agents of a kept pair has the larger
         one), so a few fast agents do not widen every agent's search.
 
