@@ -16,13 +16,12 @@ robot, with both boxes equal (Table 5.3); here world = thesis frame + ``THESIS_O
 becomes ``WORKSPACE_LOWER`` = [-0.135, -0.3, 0.42] .. ``WORKSPACE_UPPER`` = [0.135, 0.3, 0.62],
 centred above the origin. The bases stand opposite each other across it, ``left`` at
 (-0.6, 0, 0) facing +x and ``right`` at (0.6, 0, 0) facing -x (two arms working at one table
-from opposite sides): upright iiwas side by side, as the thesis's torso has them, reach the
-0.6-m-wide box only at their joint limits and with IK errors of 2-5 mm (measured),
-while from opposite sides every point of it is within 1.5 mm of an IK solution with all
-joints at least 0.08 rad from their limits. ``left`` is the thesis's left arm, the one at
-+y at the start. Collisions between the two arms' links are switched off: as in the thesis,
-only the end-effector spheres are constrained ("full-body collision avoidance ... omitted"),
-and a filter's job is to keep them apart, not PyBullet's contact solver.
+from opposite sides), from where the arms reach every point of the box well inside their
+joint limits, which upright iiwas side by side, as the thesis's torso has them, do not
+(docs/multiagent.md). ``left`` is the thesis's left arm, the one at +y at the start.
+Collisions between the two arms' links are switched off: as in the thesis, only the
+end-effector spheres are constrained ("full-body collision avoidance ... omitted"), and a
+filter's job is to keep them apart, not PyBullet's contact solver.
 
 Constraints on p_des (all relative degree 2 in u through M_p^-1), in the order of
 :meth:`DualArmParallelEnv.constraint_values`:
@@ -33,9 +32,8 @@ Constraints on p_des (all relative degree 2 in u through M_p^-1), in the order o
 
 Tasks (``task=``): ``"trajectory"`` follows the thesis's reference trajectories p_ref,j
 (sec. 5.3.3, the integrals of its sinusoids, from its initial positions p_l,0, p_r,0 mapped
-into the world frame): the references come within 0.110 m of each other (t = 28.1 s), so
-the pair constraint is violated by up to 0.090 m without a filter, and the left reference
-leaves the box by 0.041 m below, both by 0.010 m in front. ``time_scale`` runs them faster
+into the world frame), which come closer than r_sph and leave the box, so that without a
+filter both groups are violated (by how much: docs/multiagent.md). ``time_scale`` runs them faster
 (the thesis's periods are 25 s and 50 s). ``"goals"`` reaches random goals in the box
 (seeded, at least r_sph + 5 cm apart, so both can be reached at once), new ones every
 ``goal_period`` seconds (on a clock, not on arrival: a policy gains nothing by hovering short
@@ -556,17 +554,14 @@ class DualArmParallelEnv(SafeParallelEnv):
 
         CBF also gets an input limit of 10 x ``max_force`` per component: the input gain of
         the barrier (3.72) vanishes at high approach speeds, and without a bound hostile
-        policies drove the virtual masses off without limit (soak: worst h 3e8 m in 15,151
-        steps); with it, 26 slack fallbacks and no violation in the same run. Near a bound
-        (3.72) asks for about 1 / (2 zeta_a zeta_b y_B) of braking from any approach faster
-        than about mu y_B / B, and under a held push the barrier lets the state creep toward
-        its bound (B^2 grows like 2 mu t at most, (3.69)): with mu = 10 the thesis's crossing,
-        whose left reference dips 4 cm below the box, crept to 8.5 mm of the lower z face
-        with the human's pushes and asked 433 N there (300 N allowed: a slack fallback). With
-        mu = 5 it stays 1.2 cm from every face and every step is feasible. Tried and
-        rejected (soak, 144,927 steps): zeta_a = zeta_b = sqrt(10), 116 violations under the
-        saturated policy; an input limit of 20 x ``max_force``, 43 violations (worst 2.3 cm)
-        under 80 N pushes, both after slack fallbacks, where Table 5.3's values had none.
+        policies drive the virtual masses off without limit. Near a bound (3.72) asks for
+        about 1 / (2 zeta_a zeta_b y_B) of braking from any approach faster than about
+        mu y_B / B, and under a held push the barrier lets the state creep toward its bound
+        (B^2 grows like 2 mu t at most, (3.69)): the thesis's crossing, whose left reference
+        dips 4 cm below the box, needs mu = 5 to stay feasible under the human's pushes.
+        What the soak measured with these values, with Table 5.3's and with the rejected
+        alternatives: docs/reliability.md, finding 4 (and docs/control-notes.md, "Input
+        bounds and infeasibility").
         """
         if method == "cbf":
             limit = 10.0 * self.max_force
