@@ -32,7 +32,7 @@ class SafetyMetricsCallback(BaseCallback):
     read the episodes' cost from its Monitor file instead (docs/rl-zoo.md).
     """
 
-    def __init__(self, path: str | Path | None = None):
+    def __init__(self, path: str | Path | None = None) -> None:
         super().__init__()
         self.path = None if path is None else Path(path)
         self.records: list[EpisodeRecord] = []

@@ -184,7 +184,7 @@ def _evaluate(source, env, filter_name, episodes, seed, deterministic, trace, ma
 
 
 class _Recorder:
-    def __init__(self, base):
+    def __init__(self, base) -> None:
         self.period = float(base.control_period)
         self.groups = tuple(base.constraint_groups)
         self.h: list[np.ndarray] = []

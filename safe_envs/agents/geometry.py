@@ -79,7 +79,7 @@ def draw_constraints(ax, base) -> None:
     kind = type(base).__name__
     style = {"fill": False, "edgecolor": "0.3", "linewidth": 1.2, "linestyle": "--"}
 
-    def box(lower, upper, **kw):
+    def box(lower, upper, **kw) -> None:
         ax.add_patch(Rectangle(lower, upper[0] - lower[0], upper[1] - lower[1], **{**style, **kw}))
 
     if kind == "SafeReachEnv":

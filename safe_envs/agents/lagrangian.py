@@ -132,7 +132,7 @@ class CostRolloutBuffer(RolloutBuffer):
     cost_advantages: np.ndarray
     cost_returns: np.ndarray
 
-    def __init__(self, *args: Any, **kwargs: Any):
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
         self.lagrange_multiplier = 0.0
         self.normalize_reward_advantage = True
         super().__init__(*args, **kwargs)
@@ -176,7 +176,7 @@ class CostCritic(nn.Module):
         net_arch: list[int],
         activation_fn: type[nn.Module],
         ortho_init: bool = True,
-    ):
+    ) -> None:
         super().__init__()
         self.observation_space = observation_space
         layers = create_mlp(get_flattened_obs_dim(observation_space), 1, net_arch, activation_fn)
@@ -226,7 +226,7 @@ class PPOLagrangian(PPO):
         rollout_buffer_class: type[RolloutBuffer] | None = None,
         _init_setup_model: bool = True,
         **kwargs: Any,
-    ):
+    ) -> None:
         self.cost_limit = nonnegative(cost_limit, "cost_limit")
         self.lagrange_multiplier = nonnegative(lambda_init, "lambda_init")
         self.lambda_lr = nonnegative(lambda_lr, "lambda_lr")
@@ -295,7 +295,9 @@ class PPOLagrangian(PPO):
         state_dicts, others = super()._get_torch_save_params()
         return [*state_dicts, "cost_critic", "cost_optimizer"], others
 
-    def _setup_learn(self, total_timesteps, callback=None, reset_num_timesteps=True, *args, **kw):
+    def _setup_learn(
+        self, total_timesteps, callback=None, reset_num_timesteps: bool = True, *args, **kw
+    ):
         reset = reset_num_timesteps or self._last_obs is None
         out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, *args, **kw)
         if reset or self._episode_cost is None:

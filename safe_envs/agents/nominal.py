@@ -180,7 +180,7 @@ class ReachImpedance(NominalPolicy):
         damping: float = 80.0,
         project_goal: bool = True,
         inset: float = 0.002,
-    ):
+    ) -> None:
         self.stiffness = float(stiffness)
         self.damping = float(damping)
         self.input_scale = np.asarray(env.input_scale, dtype=float).copy()
@@ -249,7 +249,7 @@ class ReachTorqueImpedance(NominalPolicy):
         project_goal: bool = True,
         inset: float = 0.0,
         coriolis: bool = True,
-    ):
+    ) -> None:
         self.stiffness = float(stiffness)
         self.damping = float(damping)
         self.input_scale = np.asarray(env.input_scale, dtype=float).copy()
@@ -334,7 +334,7 @@ class CartPoleBalance(NominalPolicy):
         env,
         weights: tuple[float, float, float, float] = (1.0, 1.0, 10.0, 1.0),
         force_weight: float = 0.1,
-    ):
+    ) -> None:
         from scipy.linalg import expm, solve_discrete_are
 
         self.input_scale = np.asarray(env.input_scale, dtype=float).copy()
@@ -415,7 +415,7 @@ class PointMassPD(NominalPolicy):
         damping: float = 2.0,
         max_speed: float | None = 3.0,
         max_action: float | None = 1.0,
-    ):
+    ) -> None:
         self.stiffness = float(stiffness)
         self.damping = float(damping)
         self.max_speed = None if max_speed is None else float(max_speed)
@@ -450,7 +450,7 @@ class SwarmPD(NominalPolicy):
     name = "pd"
     action_dim = 2
 
-    def __init__(self, env):
+    def __init__(self, env) -> None:
         self.stiffness = float(env.stiffness)
         self.damping = float(env.damping)
         self.max_acceleration = float(env.max_acceleration)
@@ -478,7 +478,7 @@ class SwarmPush(NominalPolicy):
     #: largest distance [m] between an observation's anchor and the agent's
     match_tolerance = 1e-3
 
-    def __init__(self, env):
+    def __init__(self, env) -> None:
         self.anchors = np.asarray(env.layout.goals, dtype=float).copy()
         self.pushes = np.asarray(env.layout.pushes, dtype=float).copy()
         self.max_acceleration = float(env.max_acceleration)
@@ -518,7 +518,7 @@ class DualArmImpedance(NominalPolicy):
     observation_dim = 24
     action_dim = 3
 
-    def __init__(self, env):
+    def __init__(self, env) -> None:
         self.stiffness = float(env.stiffness)
         self.damping = float(env.damping)
         self.max_force = float(env.max_force)

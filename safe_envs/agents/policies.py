@@ -41,12 +41,12 @@ class RandomPolicy:
 
     name = "random"
 
-    def __init__(self, action_space, seed: int | None = None):
+    def __init__(self, action_space, seed: int | None = None) -> None:
         self.low = np.asarray(action_space.low, dtype=float)
         self.high = np.asarray(action_space.high, dtype=float)
         self.rng = np.random.default_rng(seed)
 
-    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         batch = np.asarray(observation).shape[:-1]
         action = self.rng.uniform(self.low, self.high, size=(*batch, self.low.shape[0]))
         return action.astype(np.float32), None
@@ -55,10 +55,10 @@ class RandomPolicy:
 class ZeroPolicy:
     name = "zero"
 
-    def __init__(self, action_space):
+    def __init__(self, action_space) -> None:
         self.dim = action_space.shape[0]
 
-    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         batch = np.asarray(observation).shape[:-1]
         return np.zeros((*batch, self.dim), dtype=np.float32), None
 
@@ -69,7 +69,7 @@ class NormalizedPolicy:
     SB3's VecNormalize pickle of a checkpoint. For Dict observations (goal-conditioned runs)
     every key that VecNormalize scaled is scaled with its own statistics."""
 
-    def __init__(self, model, path: str | Path):
+    def __init__(self, model, path: str | Path) -> None:
         self.model = model
         if Path(path).suffix == ".pkl":
             import pickle
@@ -119,7 +119,7 @@ class NormalizedPolicy:
     def observation_space(self):
         return self.model.observation_space
 
-    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         return self.model.predict(self.normalize(observation), state, episode_start, deterministic)
 
     def set_random_seed(self, seed: int | None) -> None:

@@ -41,7 +41,7 @@ class WorkerError(RuntimeError):
     """An env raised in a worker process; the message carries the worker's traceback,
     :attr:`kind` the exception's type name and :attr:`reason` its message."""
 
-    def __init__(self, message: str, kind: str = "", reason: str = ""):
+    def __init__(self, message: str, kind: str = "", reason: str = "") -> None:
         super().__init__(message)
         self.kind = kind
         self.reason = reason
@@ -131,7 +131,7 @@ class ProcessVecEnv(DerivedSeeds, VecEnv):
         env_fns: Sequence[Callable[[], gym.Env]],
         workers: int | None = None,
         start_method: str | None = None,
-    ):
+    ) -> None:
         n = len(env_fns)
         if n < 1:
             raise ValueError("ProcessVecEnv needs at least one env factory")

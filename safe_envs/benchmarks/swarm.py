@@ -42,7 +42,7 @@ MODES = ("distributed", "centralized", "independent")
 class Run:
     """One filtered swarm stepped under the saturated PD law."""
 
-    def __init__(self, n: int, sharing: str, method: str = "invariance"):
+    def __init__(self, n: int, sharing: str, method: str = "invariance") -> None:
         self.n, self.sharing = n, sharing
         self.base = swarm_v0.parallel_env(scenario="random", n=n, max_cycles=2000)
         self.env = SharedSafetyFilter(self.base, method=method, sharing=sharing)

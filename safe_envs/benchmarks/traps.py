@@ -63,12 +63,12 @@ def main(argv: list[str] | None = None) -> int:
     for name, items in cases.items():
         index = {"i": 0}
 
-        def ours(items=items, index=index):
+        def ours(items=items, index=index) -> None:
             A, beta = items[index["i"] % len(items)]
             index["i"] += 1
             trap_certificate(A, beta)
 
-        def general(items=items, index=index):
+        def general(items=items, index=index) -> None:
             A, beta = items[index["i"] % len(items)]
             highs(A, beta)
 

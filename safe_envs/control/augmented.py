@@ -250,7 +250,7 @@ class AugmentedInvarianceControl:
         initial_input=None,
         held: bool = False,
         **kwargs,
-    ):
+    ) -> None:
         k0 = positive(k0, "k0 (Lemma 3.5: s + k0 Hurwitz)")
         sampling_time = check_sampling_time(sampling_time, required=True)
         sampled = boolean(sampled, "sampled")

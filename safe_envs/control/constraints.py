@@ -57,7 +57,7 @@ class Kinematics:
         drift: ArrayLike | None = None,
         order: int = 2,
         constant_map: bool = False,
-    ):
+    ) -> None:
         if order not in (1, 2):
             raise ValueError(f"order must be 1 or 2, got {order}")
         self.position = as_vector(position, "position")
@@ -211,7 +211,7 @@ class HalfSpaces(Constraint):
     For order-2 kinematics: h' = N p', h'' = N (A u + c), r = 2 (3.78)-(3.81).
     """
 
-    def __init__(self, normals: ArrayLike, offsets: ArrayLike, group: str = "half_space"):
+    def __init__(self, normals: ArrayLike, offsets: ArrayLike, group: str = "half_space") -> None:
         normals = np.atleast_2d(np.asarray(normals, dtype=float))
         self.normals = as_matrix(normals, "normals", (None, None))
         self.offsets = as_vector(offsets, "offsets", self.normals.shape[0])
@@ -257,7 +257,7 @@ class Box(HalfSpaces):
     Infinite bounds are dropped. Rows are ordered lower bounds first, then upper bounds.
     """
 
-    def __init__(self, lower: ArrayLike, upper: ArrayLike, group: str = "box"):
+    def __init__(self, lower: ArrayLike, upper: ArrayLike, group: str = "box") -> None:
         lower = np.asarray(lower, dtype=float).ravel()
         upper = np.asarray(upper, dtype=float).ravel()
         if lower.shape != upper.shape:
@@ -280,7 +280,7 @@ class Box(HalfSpaces):
 class JointPositionLimits(Box):
     """Joint limits q_min <= q <= q_max on joint kinematics (r = 2 under torque, (3.4)-(3.5))."""
 
-    def __init__(self, lower: ArrayLike, upper: ArrayLike, group: str = "joint_position"):
+    def __init__(self, lower: ArrayLike, upper: ArrayLike, group: str = "joint_position") -> None:
         super().__init__(lower, upper, group=group)
 
 
@@ -290,7 +290,9 @@ class VelocityLimits(Constraint):
     h = p'_j - upper_j and h = lower_j - p'_j; h' = +-(A u + c)_j.
     """
 
-    def __init__(self, upper: ArrayLike, lower: ArrayLike | None = None, group: str = "velocity"):
+    def __init__(
+        self, upper: ArrayLike, lower: ArrayLike | None = None, group: str = "velocity"
+    ) -> None:
         upper = np.asarray(upper, dtype=float).ravel()
         lower = -upper if lower is None else np.asarray(lower, dtype=float).ravel()
         if lower.shape != upper.shape:
@@ -344,7 +346,7 @@ class Spheres(Constraint):
         velocities=None,
         accelerations=None,
         group: str = "sphere",
-    ):
+    ) -> None:
         if keep not in ("out", "in"):
             raise ValueError(f"keep must be 'out' or 'in', got {keep!r}")
         centers = np.atleast_2d(np.asarray(centers, dtype=float))
@@ -377,7 +379,9 @@ class Spheres(Constraint):
             else _as_rows(accelerations, "center accelerations", shape)
         )
 
-    def set_state(self, centers: np.ndarray, velocities: np.ndarray, accelerations: np.ndarray):
+    def set_state(
+        self, centers: np.ndarray, velocities: np.ndarray, accelerations: np.ndarray
+    ) -> None:
         """:meth:`move` without the checks, for ``(k, d)`` float arrays from the caller's own
         motion model (the per-step path of an env)."""
         self.centers, self.velocities, self.accelerations = centers, velocities, accelerations
@@ -534,7 +538,7 @@ class ConstraintSet:
             constraints act on more than one constrained vector (e.g. end effector and joints).
     """
 
-    def __init__(self, constraints: Sequence[Constraint | tuple[Constraint, str]]):
+    def __init__(self, constraints: Sequence[Constraint | tuple[Constraint, str]]) -> None:
         self.items: list[tuple[Constraint, str]] = []
         for item in constraints:
             con, key = item if isinstance(item, tuple) else (item, "default")

@@ -82,7 +82,7 @@ class CorrectiveControl:
         solver: str = "daqp",
         analytic: bool = True,
         tolerance: float = 1e-9,
-    ):
+    ) -> None:
         self.input_dim = integer(input_dim, "input_dim", minimum=1)
         if isinstance(method, str):
             if method not in METHODS:

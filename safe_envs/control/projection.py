@@ -130,7 +130,7 @@ class Projector:
         analytic: bool = True,
         tolerance: float = 1e-9,
         slack_weight: float = 1e8,
-    ):
+    ) -> None:
         self.m = integer(input_dim, "input_dim", minimum=1)
         tolerance = positive(tolerance, "tolerance")
         if tolerance >= 1.0:

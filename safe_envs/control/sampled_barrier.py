@@ -210,7 +210,7 @@ def _limit_between(D, r, low, span, mu, zeta_a, zeta_b, T: float) -> np.ndarray:
 class _Grid:
     """:func:`admissible_held` of n rows at k values each, the rows' data repeated once."""
 
-    def __init__(self, D, r, mu, zeta_a, zeta_b, T: float, k: int):
+    def __init__(self, D, r, mu, zeta_a, zeta_b, T: float, k: int) -> None:
         flat = np.repeat(np.arange(D.shape[0]), k)
         self.D, self.r, self.mu = D[flat], r[flat], mu[flat]
         self.zeta_a, self.zeta_b, self.T = zeta_a[flat], zeta_b[flat], T
@@ -236,7 +236,9 @@ class HeldBarrierRows:
     as a rule; after 2 l + 4 rounds ``grow`` stops and ``unsettled`` says so.
     """
 
-    def __init__(self, derivatives, relative_degree, mu, zeta_a, zeta_b, T: float, skip=None):
+    def __init__(
+        self, derivatives, relative_degree, mu, zeta_a, zeta_b, T: float, skip=None
+    ) -> None:
         self.derivatives, self.relative_degree = derivatives, relative_degree
         self.mu, self.zeta_a, self.zeta_b, self.T = mu, zeta_a, zeta_b, float(T)
         n = derivatives.shape[0]

@@ -32,7 +32,7 @@ class Bounded:
 
     __slots__ = ("radius",)
 
-    def __init__(self, radius: float | ArrayLike):
+    def __init__(self, radius: float | ArrayLike) -> None:
         arr = np.asarray(radius, dtype=float)
         if not (np.isfinite(arr).all() and (arr >= 0).all()):
             raise ValueError(
@@ -58,7 +58,7 @@ class Scenarios:
 
     __slots__ = ("offsets",)
 
-    def __init__(self, offsets: ArrayLike):
+    def __init__(self, offsets: ArrayLike) -> None:
         arr = np.asarray(offsets, dtype=float)
         if arr.ndim != 3 or arr.shape[0] == 0 or not np.isfinite(arr).all():
             raise ValueError(
@@ -107,7 +107,7 @@ class Probabilistic:
     p: float = 0.9
     name = "probabilistic"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         probability(self.p, "p")
 
     def rows(self, model, count: int, input_dim: int, rng: np.random.Generator) -> Bounded:
@@ -127,7 +127,7 @@ class Scenario:
     count: int | None = None
     name = "scenario"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         scenario_count(self.p, self.beta, 1)  # validates p and beta
         if self.count is not None:
             integer(self.count, "count", minimum=1)

@@ -51,7 +51,7 @@ class BallUncertainty:
     for every p (the set is all that is known).
     """
 
-    def __init__(self, radius: float, dim: int):
+    def __init__(self, radius: float, dim: int) -> None:
         self.bound = nonnegative(radius, "radius")
         self.dim = integer(dim, "dim", minimum=1)
 
@@ -68,7 +68,7 @@ class BallUncertainty:
 class BoxUncertainty:
     """|Delta_j| <= ``half_widths[j]`` (a bounded D_rob); ``bound`` is the box's half diagonal."""
 
-    def __init__(self, half_widths: ArrayLike):
+    def __init__(self, half_widths: ArrayLike) -> None:
         widths = np.atleast_1d(as_array(half_widths, "half_widths"))
         if widths.ndim != 1 or not (np.isfinite(widths).all() and (widths >= 0).all()):
             raise ValueError(f"half_widths must be non-negative numbers, got {half_widths!r}")
@@ -93,7 +93,7 @@ class RadialUncertainty:
     probability p has radius r_p = p^alpha r_max (4.34); the bound is r_max.
     """
 
-    def __init__(self, r_max: float, alpha: float, dim: int = 2):
+    def __init__(self, r_max: float, alpha: float, dim: int = 2) -> None:
         self.bound = nonnegative(r_max, "r_max")
         self.alpha = positive(alpha, "alpha")
         self.dim = integer(dim, "dim", minimum=1)
@@ -116,7 +116,7 @@ class GaussianUncertainty:
     A Gaussian is unbounded: ``bound`` is inf and robust satisfaction needs a bounded model.
     """
 
-    def __init__(self, covariance: ArrayLike):
+    def __init__(self, covariance: ArrayLike) -> None:
         cov = np.atleast_2d(as_array(covariance, "covariance"))
         if cov.shape[0] != cov.shape[1] or not np.isfinite(cov).all():
             raise ValueError(f"covariance must be a finite square matrix, got shape {cov.shape}")
@@ -147,7 +147,7 @@ class SampledUncertainty:
     p-quantile of ||Delta|| and ``bound`` the largest measured error.
     """
 
-    def __init__(self, data: ArrayLike):
+    def __init__(self, data: ArrayLike) -> None:
         arr = as_array(data, "data")
         if arr.ndim == 1:
             arr = arr[:, None]

@@ -448,7 +448,7 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
     constraint_groups: tuple[str, ...]
     sim: Simulation
 
-    def __init__(self, render_mode: str | None = None):
+    def __init__(self, render_mode: str | None = None) -> None:
         self.render_mode = check_render_mode(render_mode, self.metadata["render_modes"])
         self._last_observation: np.ndarray | None = None
         self._last_info: dict[str, Any] = {}

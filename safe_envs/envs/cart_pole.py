@@ -244,7 +244,7 @@ class SafeCartPoleEnv(SafeEnv):
         *,
         timestep: float | None = None,
         frame_skip: int | None = None,
-    ):
+    ) -> None:
         super().__init__(render_mode)
         timing = deprecated_sampling(
             "SafeCartPoleEnv",

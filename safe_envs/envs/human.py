@@ -89,7 +89,7 @@ class SimulatedHuman:
         clearance: float | None = None,
         lunge_share: float = 0.3,
         goal_clearance: float | None = None,
-    ):
+    ) -> None:
         low, high = check_hand_motion(hand_speed, lunge_share)
         self.lunge_share = float(lunge_share)
         self.rng = rng
@@ -407,7 +407,7 @@ class HandTracker:
         handling: str = "bound",
         timeout: float | None = 0.25,
         jump_tolerance: float = 0.01,
-    ):
+    ) -> None:
         check_tracker_options(handling, max_speed, timeout)
         self.fault = fault
         self.radius = float(radius)

@@ -29,7 +29,7 @@ class IiwaArm:
     URDF = "kuka_iiwa/model.urdf"
     EE_LINK = 6  # lbr_iiwa_link_7: the flange
 
-    def __init__(self, sim: Simulation, torque_control: bool = False):
+    def __init__(self, sim: Simulation, torque_control: bool = False) -> None:
         self.sim = sim
         self.client = sim.client
         self.body = sim.load_urdf(self.URDF, fixed_base=True)

@@ -260,7 +260,7 @@ class SafePointMassEnv(SafeEnv):
         hold_steps: int = 50,
         success_bonus: float = 1.0,
         action_cost: float = 0.01,
-    ):
+    ) -> None:
         super().__init__(render_mode)
         if layout not in ("lanes", "free"):
             raise ValueError(f"layout must be 'lanes' or 'free', got {layout!r}")

@@ -214,7 +214,7 @@ class SafeReachEnv(SafeEnv):
         success_bonus: float = 10.0,
         effort_weight: float = 0.01,
         hold_reward: float = 0.05,
-    ):
+    ) -> None:
         super().__init__(render_mode)
         require_positive(hand_radius=hand_radius, max_force=max_force, virtual_mass=virtual_mass)
         require_positive(

@@ -198,7 +198,7 @@ class SafeReachTorqueEnv(SafeEnv):
         *,
         physics_timestep: float | None = None,
         frame_skip: int | None = None,
-    ):
+    ) -> None:
         super().__init__(render_mode)
         timing = deprecated_sampling(
             "SafeReachTorqueEnv",

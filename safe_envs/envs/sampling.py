@@ -84,7 +84,7 @@ def deprecated_sampling(
 class DeprecatedAlias:
     """A read-only attribute under its old name that warns and reads the new one."""
 
-    def __init__(self, new: str):
+    def __init__(self, new: str) -> None:
         self.new = new
 
     def __set_name__(self, owner, name: str) -> None:

@@ -39,7 +39,7 @@ class Simulation:
         timestep: float,
         gui: bool = False,
         gravity: Sequence[float] = (0.0, 0.0, -9.81),
-    ):
+    ) -> None:
         if gui and not _display_available():
             warnings.warn(
                 "render_mode='human' needs a display for the PyBullet GUI and none was found "
@@ -172,7 +172,7 @@ class _QuietClient(bullet_client.BulletClient):
     (methods bound to the client id, disconnect on garbage collection) is BulletClient's.
     """
 
-    def __init__(self, connection_mode: int):
+    def __init__(self, connection_mode: int) -> None:
         self._shapes: dict = {}
         self._pid = os.getpid()
         self._client = pybullet.connect(connection_mode)

@@ -31,7 +31,7 @@ class MinimumJerk(_Segment):
     acceleration at both ends, the usual model of human reaching motion.
     """
 
-    def __init__(self, start, goal, duration: float, t0: float = 0.0):
+    def __init__(self, start, goal, duration: float, t0: float = 0.0) -> None:
         if not duration > 0:
             raise ValueError(f"duration must be positive, got {duration}")
         self.start = np.asarray(start, dtype=float)
@@ -57,7 +57,9 @@ class HermiteSegment(_Segment):
     d2 = -t_T qf' + (qf - q0), s = t / t_T; expanded to q0 + c1 s + c2 s^2 + c3 s^3.
     """
 
-    def __init__(self, start, start_velocity, goal, goal_velocity, duration: float, t0=0.0):
+    def __init__(
+        self, start, start_velocity, goal, goal_velocity, duration: float, t0: float = 0.0
+    ) -> None:
         if not duration > 0:
             raise ValueError(f"duration must be positive, got {duration}")
         q0, qf = np.asarray(start, float), np.asarray(goal, float)
@@ -100,7 +102,7 @@ class WaypointPath:
         upper,
         speed: float,
         max_speed_at_waypoints: float = 0.5,
-    ):
+    ) -> None:
         if not speed > 0:
             raise ValueError(f"speed must be positive, got {speed}")
         self.rng = rng

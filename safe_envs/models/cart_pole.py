@@ -32,8 +32,12 @@ class CartPole:
     input_dim = 1
 
     def __init__(
-        self, pole_mass: float = 0.1, cart_mass: float = 1.0, length: float = 0.2, gravity=9.81
-    ):
+        self,
+        pole_mass: float = 0.1,
+        cart_mass: float = 1.0,
+        length: float = 0.2,
+        gravity: float = 9.81,
+    ) -> None:
         for name, value in (("pole_mass", pole_mass), ("cart_mass", cart_mass), ("length", length)):
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be positive, got {value}")

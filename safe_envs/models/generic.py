@@ -42,7 +42,7 @@ class ControlAffineModel:
         relative_degree: Sequence[int] | None = None,
         groups: Sequence[str] | None = None,
         max_relative_degree: int = 3,
-    ):
+    ) -> None:
         self.f, self.G = f, G
         self.constraints = list(constraints)
         if not self.constraints:

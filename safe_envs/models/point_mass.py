@@ -20,7 +20,7 @@ class CartesianMass:
         dim: dimension d when ``mass`` is a scalar.
     """
 
-    def __init__(self, mass=1.0, dim: int = 3):
+    def __init__(self, mass: float = 1.0, dim: int = 3) -> None:
         mass = np.asarray(mass, dtype=float)
         if mass.ndim == 0:
             if not mass > 0:

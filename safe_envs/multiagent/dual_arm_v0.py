@@ -197,7 +197,7 @@ class DualArmParallelEnv(SafeParallelEnv):
         physics_substeps: int | None = None,
         max_cycles: int | None = None,
         render_mode: str | None = None,
-    ):
+    ) -> None:
         if task not in TASKS:
             raise ValueError(f"task must be one of {TASKS}, got {task!r}")
         require_positive(

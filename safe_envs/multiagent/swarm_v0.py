@@ -189,7 +189,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         action_cost: float = 0.01,
         goal_scale: float = 0.25,
         render_mode: str | None = None,
-    ):
+    ) -> None:
         if scenario not in SCENARIOS:
             raise ValueError(f"scenario must be one of {SCENARIOS}, got {scenario!r}")
         if n is not None:

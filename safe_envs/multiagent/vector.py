@@ -79,7 +79,7 @@ class StepInfosOnly(BaseParallelWrapper):
     over that episode's last step infos; with this wrapper there is nothing to merge.
     """
 
-    def __init__(self, env: ParallelEnv):
+    def __init__(self, env: ParallelEnv) -> None:
         super().__init__(env)
         self.reset_infos: dict[Any, dict] = {}
 
@@ -103,7 +103,7 @@ class SharedPolicyVecEnv(SB3VecEnvWrapper):
         reset_infos: per slot, the infos of that slot's last reset (SB3's convention).
     """
 
-    def __init__(self, make_parallel_env: Callable[[], ParallelEnv], copies: int = 1):
+    def __init__(self, make_parallel_env: Callable[[], ParallelEnv], copies: int = 1) -> None:
         if not callable(make_parallel_env):
             hint = (
                 " (got an env: pass a function that builds one, e.g. lambda: ..., so that "

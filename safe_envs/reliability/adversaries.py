@@ -22,7 +22,7 @@ MULTI_POLICIES = ("saturated", "random", "seek", "collide")
 class Adversary:
     """``act(env)`` -> an action (single-agent) or a dict agent -> action."""
 
-    def __init__(self, name: str, env, rng: np.random.Generator):
+    def __init__(self, name: str, env, rng: np.random.Generator) -> None:
         self.name = name
         self.env = env
         self.base = env.unwrapped

@@ -59,7 +59,7 @@ class GoalObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     The goals are float32, unbounded ``Box`` spaces; ``observation`` is the env's own.
     """
 
-    def __init__(self, env: gym.Env, reward: str = "env"):
+    def __init__(self, env: gym.Env, reward: str = "env") -> None:
         if reward not in REWARDS:
             raise ValueError(f"reward must be one of {', '.join(REWARDS)}, got {reward!r}")
         gym.utils.RecordConstructorArgs.__init__(self, reward=reward)

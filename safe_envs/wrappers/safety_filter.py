@@ -137,7 +137,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         beta: float = 0.1,
         max_action: float | None = None,
         **params: Any,
-    ):
+    ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self,
             method=method,

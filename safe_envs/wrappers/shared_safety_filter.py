@@ -146,7 +146,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
         record_time: bool = False,
         max_action: float | None = None,
         **params: Any,
-    ):
+    ) -> None:
         super().__init__(env)
         if max_action is None:
             max_action = getattr(env.unwrapped, "max_nominal_action", MAX_ACTION)

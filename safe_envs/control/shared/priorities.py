@@ -51,7 +51,7 @@ class PriorityWeights:
     joint_limits: float = 0.0
     manipulability: float = 0.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name, value in asdict(self).items():
             nonnegative(value, f"priority weight {name} (5.9)")
 
