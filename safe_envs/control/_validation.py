@@ -19,11 +19,13 @@ from __future__ import annotations
 
 import math
 import numbers
+from typing import Literal, overload
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
-def _number(value, name: str) -> float:
+def _number(value: object, name: str) -> float:
     """``value`` as a float: TypeError unless a real number, ValueError for NaN and inf."""
     if isinstance(value, np.ndarray) and value.ndim == 0:
         value = value.item()
@@ -35,12 +37,12 @@ def _number(value, name: str) -> float:
     return number
 
 
-def finite(value, name: str) -> float:
+def finite(value: object, name: str) -> float:
     """A finite real number."""
     return _number(value, name)
 
 
-def positive(value, name: str) -> float:
+def positive(value: object, name: str) -> float:
     """A finite real number > 0."""
     number = _number(value, name)
     if not number > 0:
@@ -48,7 +50,15 @@ def positive(value, name: str) -> float:
     return number
 
 
-def sampling_time(value, required: bool = False) -> float | None:
+@overload
+def sampling_time(value: object, required: Literal[True]) -> float: ...
+
+
+@overload
+def sampling_time(value: object, required: bool = False) -> float | None: ...
+
+
+def sampling_time(value: object, required: bool = False) -> float | None:
     """T_A [s] of the sampled-time method (sec. 3.2.2): a finite number > 0; None
     (continuous time, sec. 3.1) unless ``required``."""
     if value is None and not required:
@@ -56,14 +66,14 @@ def sampling_time(value, required: bool = False) -> float | None:
     return positive(value, "sampling_time")
 
 
-def positive_bound(value, name: str) -> float:
+def positive_bound(value: object, name: str) -> float:
     """A real number > 0, where inf means "no bound" (NaN is refused)."""
     if isinstance(value, (int, float, np.floating)) and value == math.inf:
         return math.inf
     return positive(value, name)
 
 
-def nonnegative(value, name: str) -> float:
+def nonnegative(value: object, name: str) -> float:
     """A finite real number >= 0."""
     number = _number(value, name)
     if not number >= 0:
@@ -71,7 +81,7 @@ def nonnegative(value, name: str) -> float:
     return number
 
 
-def negative(value, name: str) -> float:
+def negative(value: object, name: str) -> float:
     """A finite real number < 0 (e.g. gamma of the invariance functions)."""
     number = _number(value, name)
     if not number < 0:
@@ -79,7 +89,7 @@ def negative(value, name: str) -> float:
     return number
 
 
-def probability(value, name: str) -> float:
+def probability(value: object, name: str) -> float:
     """A probability strictly between 0 and 1 (p, beta of ch. 4: 0 and 1 make no bound)."""
     number = _number(value, name)
     if not 0.0 < number < 1.0:
@@ -87,7 +97,7 @@ def probability(value, name: str) -> float:
     return number
 
 
-def fraction(value, name: str) -> float:
+def fraction(value: object, name: str) -> float:
     """A share in [0, 1]."""
     number = _number(value, name)
     if not 0.0 <= number <= 1.0:
@@ -95,27 +105,28 @@ def fraction(value, name: str) -> float:
     return number
 
 
-def boolean(value, name: str) -> bool:
+def boolean(value: object, name: str) -> bool:
     """``True`` or ``False`` (TypeError for anything else: ``"no"`` is not False)."""
     if isinstance(value, (bool, np.bool_)):
         return bool(value)
     raise TypeError(f"{name} must be True or False, got {value!r} ({type(value).__name__})")
 
 
-def integer(value, name: str, minimum: int | None = None) -> int:
+def integer(value: object, name: str, minimum: int | None = None) -> int:
     """An integer (an integral float such as 5.0 too), at least ``minimum`` when given."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
         raise TypeError(f"{name} must be an integer, got {value!r} ({type(value).__name__})")
     if not isinstance(value, numbers.Integral):
         if not (math.isfinite(value) and float(value).is_integer()):
             raise ValueError(f"{name} must be an integer, got {value!r}")
-    number = int(value)
+    # typeshed's numbers.Real.__trunc__ returns an Integral-like, not int: int() takes it.
+    number = int(value)  # type: ignore[call-overload]
     if minimum is not None and number < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return number
 
 
-def nearly_active_threshold(value, name: str = "threshold") -> float:
+def nearly_active_threshold(value: object, name: str = "threshold") -> float:
     """|Phi_th| of the nearly active constraints (Def. 5.7), a margin >= 0 below zero.
 
     Def. 5.7 calls Phi_th negative, Table 5.2 lists +0.05 m and Table 5.3 -0.025 m; the
@@ -132,7 +143,7 @@ def nearly_active_threshold(value, name: str = "threshold") -> float:
     return number
 
 
-def as_array(value, name: str) -> np.ndarray:
+def as_array(value: ArrayLike, name: str) -> np.ndarray:
     """``np.asarray(value, float)`` whose error names the parameter; booleans and complex
     numbers are refused (a mask or a dropped imaginary part is no array of numbers)."""
     if type(value) is np.ndarray:
@@ -155,7 +166,7 @@ def as_array(value, name: str) -> np.ndarray:
         raise ValueError(f"{name} must be a number or an array of numbers, got {value!r}") from None
 
 
-def as_vector(value, name: str, size: int | None = None) -> np.ndarray:
+def as_vector(value: ArrayLike, name: str, size: int | None = None) -> np.ndarray:
     """Return ``value`` as a finite 1-D float array, optionally of length ``size``."""
     if type(value) is np.ndarray and value.dtype == np.float64 and value.ndim == 1:
         arr = value  # per-step fast path: no conversion
@@ -174,7 +185,7 @@ def as_vector(value, name: str, size: int | None = None) -> np.ndarray:
     return arr
 
 
-def bound_vector(value, name: str, size: int) -> np.ndarray:
+def bound_vector(value: ArrayLike, name: str, size: int) -> np.ndarray:
     """Input bounds: ``size`` numbers, +-inf for no bound, NaN refused."""
     arr = as_array(value, name).reshape(-1) if np.ndim(value) <= 1 else None
     if arr is None or arr.shape != (size,):
@@ -184,7 +195,7 @@ def bound_vector(value, name: str, size: int) -> np.ndarray:
     return arr
 
 
-def as_matrix(value, name: str, shape: tuple[int | None, int | None]) -> np.ndarray:
+def as_matrix(value: ArrayLike, name: str, shape: tuple[int | None, int | None]) -> np.ndarray:
     """Return ``value`` as a finite 2-D float array with the given (partly free) shape."""
     arr = as_array(value, name)
     if arr.ndim != 2:
@@ -197,7 +208,9 @@ def as_matrix(value, name: str, shape: tuple[int | None, int | None]) -> np.ndar
     return arr
 
 
-def per_row(value, name: str, rows: int, *, negative: bool = False, positive: bool = False):
+def per_row(
+    value: ArrayLike, name: str, rows: int, *, negative: bool = False, positive: bool = False
+) -> np.ndarray:
     """Broadcast a scalar or per-constraint parameter to ``rows`` entries and check its sign."""
     arr = value if type(value) is np.ndarray and value.dtype == np.float64 else None
     if arr is None:

@@ -46,7 +46,13 @@ class ChainRows(Protocol):
     b: np.ndarray
 
 
-def sampled_pseudo_input(phi, derivatives, relative_degree, gamma, sampling_time) -> np.ndarray:
+def sampled_pseudo_input(
+    phi: np.ndarray,
+    derivatives: np.ndarray,
+    relative_degree: np.ndarray,
+    gamma: np.ndarray,
+    sampling_time: float,
+) -> np.ndarray:
     """z_c,i[k] of (3.53): (3.16) where Phi_i[k] >= 0, the adapted gamma_hat_i elsewhere.
 
     Rows enter B_max only once they are (or would become) active; a row in B_max with

@@ -30,6 +30,9 @@ conditions at both ends of the interval, as the rows of standard sampled-time co
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import Any
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -104,7 +107,9 @@ def augmented_pseudo_input_rates(
     return rate_a, rate_b
 
 
-def _arc_peak(y, v, c, z, t):
+def _arc_peak(
+    y: np.ndarray, v: np.ndarray, c: np.ndarray, z: np.ndarray, t: np.ndarray | float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Largest y(s) = y + v s + c s^2/2 + z s^3/6 over 0 <= s <= t, and the state at t.
 
     Vectorized over rows; the interior maximum lies where y'(s) = v + c s + z s^2/2 = 0.
@@ -124,7 +129,9 @@ def _arc_peak(y, v, c, z, t):
     return peak, y_end, v_end, c_end
 
 
-def rest_braking(dh: np.ndarray, ddh: np.ndarray, jerk: np.ndarray):
+def rest_braking(
+    dh: np.ndarray, ddh: np.ndarray, jerk: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The time-optimal stop of (h', h'') with |z| <= ``jerk``: (z_1, t_1, t_2).
 
     z = z_1 for t_1, then -z_1 for t_2, and then h' = h'' = 0. Switching curve
@@ -178,7 +185,7 @@ def rest_pseudo_input_limit(
     if dt is None:
         return np.where(phi >= 0, recovery, np.inf)
 
-    def excess(z):
+    def excess(z: np.ndarray) -> np.ndarray:
         """Phi^max over the step under z: the largest h in it, or Phi_rest at its end."""
         if held:
             ramp = 0.0 * z if drift is None else drift + 0.0 * z
@@ -245,11 +252,11 @@ class AugmentedInvarianceControl:
         input_dim: int,
         k0: float,
         sampling_time: float,
-        gamma=-10.0,
+        gamma: float | ArrayLike = -10.0,
         sampled: bool = True,
-        initial_input=None,
+        initial_input: ArrayLike | None = None,
         held: bool = False,
-        **kwargs,
+        **kwargs: Any,
     ) -> None:
         k0 = positive(k0, "k0 (Lemma 3.5: s + k0 Hurwitz)")
         sampling_time = check_sampling_time(sampling_time, required=True)
@@ -294,12 +301,14 @@ class AugmentedInvarianceControl:
         """
         return self.chi.copy()
 
-    def nominal_rate(self, u_nominal: ArrayLike, u_nominal_rate: ArrayLike) -> np.ndarray:
+    def nominal_rate(
+        self, u_nominal: np.ndarray | Sequence[float], u_nominal_rate: np.ndarray | Sequence[float]
+    ) -> np.ndarray:
         """Augmented nominal control (3.47) for v = 1."""
         return u_nominal_rate - self.k0 * (self.chi - u_nominal)
 
     def step(
-        self, u_nominal, u_nominal_rate, augmented_rows: ConstraintRows
+        self, u_nominal: ArrayLike, u_nominal_rate: ArrayLike, augmented_rows: ConstraintRows
     ) -> tuple[np.ndarray, FilterReport]:
         """Return the input to hold over the coming step and advance chi by one step.
 
@@ -334,7 +343,9 @@ class AugmentedInvarianceControl:
         self.chi = self.chi + self.dt * u_a
         return held, report
 
-    def _rest_rows(self, rows: ConstraintRows, u_a_nominal: np.ndarray):
+    def _rest_rows(
+        self, rows: ConstraintRows, u_a_nominal: np.ndarray
+    ) -> tuple[ConstraintRows, tuple[np.ndarray, np.ndarray] | None]:
         """Rows of relative degree 3 as their limits z_i <= z_i^max under the rest braking.
 
         Each such row becomes a row of relative degree 1 whose sampled-time (or

@@ -21,11 +21,17 @@ import math
 import numpy as np
 
 from .invariance import corrective_pseudo_input, invariance_function
+from .rows import UncertaintyBounds
 
 _Y_MIN = 1e-12
 
 
-def barrier_value(derivatives, relative_degree, zeta_a, zeta_b) -> np.ndarray:
+def barrier_value(
+    derivatives: np.ndarray,
+    relative_degree: np.ndarray,
+    zeta_a: np.ndarray | float,
+    zeta_b: np.ndarray | float,
+) -> np.ndarray:
     """B_i of (3.71) (r = 1) or (3.72) (r = 2); +inf outside the admissible set."""
     h = derivatives[:, 0]
     y = np.maximum(-h, _Y_MIN)
@@ -45,7 +51,7 @@ def barrier_conditions(
     zeta_a: np.ndarray,
     zeta_b: np.ndarray,
     gamma: np.ndarray,
-):
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """Linear conditions G u <= g from (3.74) for every row.
 
     Returns ``(G, g, barrier, outside)``; ``outside`` marks rows outside the admissible set,
@@ -104,12 +110,12 @@ def uncertain_barrier_conditions(
     relative_degree: np.ndarray,
     a: np.ndarray,
     b: np.ndarray,
-    bounds,
+    bounds: UncertaintyBounds,
     mu: np.ndarray,
     zeta_a: np.ndarray,
     zeta_b: np.ndarray,
     gamma: np.ndarray,
-):
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Robust / probabilistic CBF conditions (4.18) / (4.25): G u + C |u| <= g.
 
     ``derivatives``, ``a``, ``b`` are the nominal rows and ``bounds`` their
@@ -181,7 +187,9 @@ def uncertain_barrier_conditions(
         q = np.maximum(lo * lo, hi * hi)
         b_max_value = np.log1p(1.0 / y_lo[j]) + za * zb * q / (1.0 + zb * q)
 
-        def kappa(v, za=za, zb=zb):
+        def kappa(
+            v: np.ndarray | np.floating, za: float = za, zb: float = zb
+        ) -> np.ndarray | np.floating:
             return 2.0 * za * zb * v / (1.0 + zb * v * v) ** 2
 
         peak = 1.0 / np.sqrt(3.0 * zb)  # kappa's extremes lie at +-1/sqrt(3 zeta_b)
@@ -206,7 +214,9 @@ def uncertain_barrier_conditions(
     return G_all, C_all, g_all, barrier, outside, rows[order]
 
 
-def _rate_pieces(low: float, high: float, y_min: float, mu: float, zeta_a: float):
+def _rate_pieces(
+    low: float, high: float, y_min: float, mu: float, zeta_a: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Pieces [lo, hi] of the range [low, high] of y_B' for :func:`uncertain_barrier_conditions`.
 
     ``Y_RATE_PIECES`` equal pieces, and where y_B' < 0 (approaching the bound: the drift -s y'

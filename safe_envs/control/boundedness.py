@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._validation import as_matrix, as_vector
 
@@ -31,7 +32,14 @@ class LyapunovRate:
         object.__setattr__(self, "input_gain", as_vector(self.input_gain, "input_gain"))
 
     @classmethod
-    def from_tracking_error(cls, value: float, gradient, f, G, desired_rate) -> LyapunovRate:
+    def from_tracking_error(
+        cls,
+        value: float,
+        gradient: ArrayLike,
+        f: ArrayLike,
+        G: ArrayLike,
+        desired_rate: ArrayLike,
+    ) -> LyapunovRate:
         """From dV/de, the plant's f(x), G(x) and x_des' (Theorem 3.3)."""
         grad = as_vector(gradient, "gradient")
         G = as_matrix(G, "G", (grad.shape[0], None))

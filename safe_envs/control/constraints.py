@@ -16,16 +16,24 @@ boxes and velocity limits have constant a and b and get zero rates.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
+from typing import TYPE_CHECKING, Literal, cast, overload
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from ._validation import as_matrix, as_vector
-from .rows import ConstraintRows, stack_bounds, stack_rates
+from .rows import ConstraintRows, UncertaintyBounds, stack_bounds, stack_rates
 from .satisfaction import Bounded, Scenarios
 from .uncertainty_bounds import half_space_bounds, sphere_bounds
+
+#: ``(derivatives, a, b, relative_degree)`` of a primitive's rows.
+RowParts = tuple[np.ndarray, np.ndarray, np.ndarray, int]
+#: ``(rate_a, rate_b)``: the rate of the pseudo input under the held input.
+Rates = tuple[np.ndarray, np.ndarray]
+#: ``(position, velocity)`` of one constrained vector (the velocity may be left out).
+PointState = tuple[ArrayLike] | tuple[ArrayLike, ArrayLike | None]
 
 
 class Kinematics:
@@ -48,6 +56,13 @@ class Kinematics:
     """
 
     __slots__ = ("constant_map", "drift", "input_map", "order", "position", "velocity")
+
+    position: np.ndarray
+    velocity: np.ndarray | None
+    input_map: np.ndarray
+    drift: np.ndarray
+    order: int
+    constant_map: bool
 
     def __init__(
         self,
@@ -77,7 +92,13 @@ class Kinematics:
 
     @classmethod
     def trusted(
-        cls, position, velocity, input_map, drift, order: int = 2, constant_map: bool = False
+        cls,
+        position: np.ndarray,
+        velocity: np.ndarray | None,
+        input_map: np.ndarray,
+        drift: np.ndarray,
+        order: int = 2,
+        constant_map: bool = False,
     ) -> Kinematics:
         """Skip validation for arrays produced by the library itself (per-step fast path)."""
         kin = cls.__new__(cls)
@@ -180,7 +201,7 @@ class Constraint:
         """``(derivatives, a, b, relative_degree)`` of the rows: the per-step work."""
         raise NotImplementedError
 
-    def _rated_parts(self, kin: Kinematics):
+    def _rated_parts(self, kin: Kinematics) -> tuple[RowParts, Rates | None]:
         """``(parts, rates)`` for :attr:`Kinematics.rated` kinematics: :meth:`_parts` and
         ``(rate_a, rate_b)`` of the rows, or None where a and b are constant while the input
         is held (the default)."""
@@ -192,14 +213,22 @@ class Constraint:
 
     #: dimension of the translation an uncertain position of this primitive is described in
     #: (None: the primitive has no uncertainty model).
-    uncertainty_dim: int | None = None
+    if TYPE_CHECKING:  # subclasses give it as a property
 
-    def _bounded_parts(self, kin: Kinematics, radius: np.ndarray):
+        @property
+        def uncertainty_dim(self) -> int | None: ...
+
+    else:
+        uncertainty_dim: int | None = None
+
+    def _bounded_parts(
+        self, kin: Kinematics, radius: np.ndarray
+    ) -> tuple[RowParts, UncertaintyBounds]:
         """``(parts, UncertaintyBounds)`` when the geometry is translated by an unknown
         Delta with ||Delta|| <= radius (per row of the group), Lemma 4.1."""
         raise ValueError(f"{type(self).__name__} constraints have no uncertainty model")
 
-    def _scenario_parts(self, kin: Kinematics, offsets: np.ndarray):
+    def _scenario_parts(self, kin: Kinematics, offsets: np.ndarray) -> RowParts:
         """Parts of every scenario: the geometry translated by ``offsets`` (N, count, dim);
         row s * count + i is scenario s of row i (sec. 4.3)."""
         raise ValueError(f"{type(self).__name__} constraints have no uncertainty model")
@@ -223,7 +252,7 @@ class HalfSpaces(Constraint):
     def values(self, position: ArrayLike, velocity: ArrayLike | None = None) -> np.ndarray:
         return self.normals @ np.asarray(position, dtype=float) - self.offsets
 
-    def _parts(self, kin: Kinematics):
+    def _parts(self, kin: Kinematics) -> RowParts:
         _check_dim(self, kin, self.normals.shape[1])
         n = self.normals
         h = n @ kin.position - self.offsets
@@ -237,11 +266,13 @@ class HalfSpaces(Constraint):
     def uncertainty_dim(self) -> int:
         return self.normals.shape[1]
 
-    def _bounded_parts(self, kin: Kinematics, radius: np.ndarray):
+    def _bounded_parts(
+        self, kin: Kinematics, radius: np.ndarray
+    ) -> tuple[RowParts, UncertaintyBounds]:
         parts = self._parts(kin)
         return parts, half_space_bounds(self.normals, radius, kin.order, kin.input_dim)
 
-    def _scenario_parts(self, kin: Kinematics, offsets: np.ndarray):
+    def _scenario_parts(self, kin: Kinematics, offsets: np.ndarray) -> RowParts:
         derivatives, a, b, degree = self._parts(kin)
         # h = N (p - Delta_s) - o: only h moves, by -N_i . Delta_s,i.
         shift = np.einsum("id,sid->si", self.normals, offsets).reshape(-1)
@@ -316,7 +347,7 @@ class VelocityLimits(Constraint):
             raise ValueError("velocity limits need the velocity")
         return self.normals @ np.asarray(velocity, dtype=float) - self.offsets
 
-    def _parts(self, kin: Kinematics):
+    def _parts(self, kin: Kinematics) -> RowParts:
         _check_dim(self, kin, self.normals.shape[1])
         if kin.order != 2:
             raise ValueError(
@@ -340,11 +371,11 @@ class Spheres(Constraint):
 
     def __init__(
         self,
-        centers,
-        radii,
-        keep: str = "out",
-        velocities=None,
-        accelerations=None,
+        centers: ArrayLike,
+        radii: ArrayLike,
+        keep: Literal["out", "in"] = "out",
+        velocities: ArrayLike | None = None,
+        accelerations: ArrayLike | None = None,
         group: str = "sphere",
     ) -> None:
         if keep not in ("out", "in"):
@@ -387,7 +418,9 @@ class Spheres(Constraint):
         self.centers, self.velocities, self.accelerations = centers, velocities, accelerations
 
     @contextmanager
-    def moved(self, centers: np.ndarray, velocities: np.ndarray, accelerations: np.ndarray):
+    def moved(
+        self, centers: np.ndarray, velocities: np.ndarray, accelerations: np.ndarray
+    ) -> Iterator[Spheres]:
         """The centres at another state for the ``with`` block (e.g. a prediction), then back."""
         now = (self.centers, self.velocities, self.accelerations)
         self.set_state(centers, velocities, accelerations)
@@ -404,34 +437,36 @@ class Spheres(Constraint):
     def uncertainty_dim(self) -> int:
         return self.dim
 
-    def _parts(self, kin: Kinematics):
+    def _parts(self, kin: Kinematics) -> RowParts:
         _check_dim(self, kin, self.dim)
         return _sphere_parts(
             kin, self.centers, self.velocities, self.accelerations, self.radii, self.sign
         )[:4]
 
-    def _rated_parts(self, kin: Kinematics):
+    def _rated_parts(self, kin: Kinematics) -> tuple[RowParts, Rates | None]:
         """The rows and h^(3) of the spheres under the held input, :func:`_sphere_rates`."""
         _check_dim(self, kin, self.dim)
-        *parts, _, rates = _sphere_parts(
+        derivatives, a, b, degree, _, rates = _sphere_parts(
             kin, self.centers, self.velocities, self.accelerations, self.radii, self.sign, True
         )
-        return tuple(parts), rates
+        return (derivatives, a, b, degree), rates
 
-    def _bounded_parts(self, kin: Kinematics, radius: np.ndarray):
+    def _bounded_parts(
+        self, kin: Kinematics, radius: np.ndarray
+    ) -> tuple[RowParts, UncertaintyBounds]:
         """(4.36)-(4.40): the centres lie within ``radius`` of the nominal ones, see
         :mod:`.bounds`."""
         _check_dim(self, kin, self.dim)
-        *parts, X = _sphere_parts(
+        derivatives, a, b, degree, X = _sphere_parts(
             kin, self.centers, self.velocities, self.accelerations, self.radii, self.sign
         )
         if kin.order == 2:
             bounds = sphere_bounds(self.sign, X[:, 0], X[:, 1], X[:, 2], kin.input_map, radius)
         else:
             bounds = sphere_bounds(self.sign, X[:, 0], None, -X[:, 2], kin.input_map, radius)
-        return tuple(parts), bounds
+        return (derivatives, a, b, degree), bounds
 
-    def _scenario_parts(self, kin: Kinematics, offsets: np.ndarray):
+    def _scenario_parts(self, kin: Kinematics, offsets: np.ndarray) -> RowParts:
         """Rows of every scenario centre c_bar + Delta_s in one vectorized pass (4.26)."""
         _check_dim(self, kin, self.dim)
         n = offsets.shape[0]
@@ -446,8 +481,41 @@ class Spheres(Constraint):
         )[:4]
 
 
+@overload
 def _sphere_parts(
-    kin: Kinematics, centers, velocities, accelerations, radii, sign: float, rates: bool = False
+    kin: Kinematics,
+    centers: np.ndarray,
+    velocities: np.ndarray,
+    accelerations: np.ndarray,
+    radii: np.ndarray,
+    sign: float,
+    rates: Literal[False] = False,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray]: ...
+
+
+@overload
+def _sphere_parts(
+    kin: Kinematics,
+    centers: np.ndarray,
+    velocities: np.ndarray,
+    accelerations: np.ndarray,
+    radii: np.ndarray,
+    sign: float,
+    rates: Literal[True],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray, Rates]: ...
+
+
+def _sphere_parts(
+    kin: Kinematics,
+    centers: np.ndarray,
+    velocities: np.ndarray,
+    accelerations: np.ndarray,
+    radii: np.ndarray,
+    sign: float,
+    rates: bool = False,
+) -> (
+    tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray]
+    | tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray, Rates]
 ):
     """Rows of spheres h = sign (r - ||p - eta||), plus the stacked (e, e', c - eta'') rows;
     with ``rates`` (order 2) also ``(rate_a, rate_b)`` of :func:`_sphere_rates`."""
@@ -458,7 +526,8 @@ def _sphere_parts(
     e = X[:, 0]
     np.subtract(kin.position, centers, out=e)
     if kin.order == 2:
-        np.subtract(kin.velocity, velocities, out=X[:, 1])
+        # order-2 kinematics always have a velocity (Kinematics checks it)
+        np.subtract(cast(np.ndarray, kin.velocity), velocities, out=X[:, 1])
         np.subtract(kin.drift, accelerations, out=X[:, 2])
     else:
         X[:, 1] = 0.0
@@ -494,7 +563,9 @@ def _sphere_parts(
     return (*_signed(sign, derivatives, a, b, 2), X)
 
 
-def sphere_rate_terms(w, inv, ede, ww) -> tuple[np.ndarray, np.ndarray]:
+def sphere_rate_terms(
+    w: np.ndarray, inv: np.ndarray, ede: np.ndarray, ww: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """h^(3) = gain^T e'' + drift of h = r - ||e||, d = ||e||, while e'' is held (Lemma 3.7's
     rate of the pseudo input under a zero-order hold): ``gain`` ``(k, p)`` and ``drift``
     ``(k,)`` from the tangential relative velocity w = e' - n n^T e' (n = e/d), 1/d, e^T e'
@@ -508,7 +579,14 @@ def sphere_rate_terms(w, inv, ede, ww) -> tuple[np.ndarray, np.ndarray]:
     return gain, drift
 
 
-def _sphere_rates(X, gram, inv, radial, input_map, sign: float):
+def _sphere_rates(
+    X: np.ndarray,
+    gram: np.ndarray,
+    inv: np.ndarray,
+    radial: np.ndarray,
+    input_map: np.ndarray,
+    sign: float,
+) -> Rates:
     """Rate of the pseudo input of h = sign (r - ||e||) with e'' = A u + c - eta'' held:
     ``(rate_a (k, m), rate_b (k,))`` from the stacked (e, e', c - eta'') rows ``X``, their
     Gram products, 1/d and d' of :func:`_sphere_parts` (order 2), by :func:`sphere_rate_terms`
@@ -524,7 +602,9 @@ def _sphere_rates(X, gram, inv, radial, input_map, sign: float):
     return rate_a, rate_b
 
 
-def _signed(sign: float, derivatives, a, b, degree: int):
+def _signed(
+    sign: float, derivatives: np.ndarray, a: np.ndarray, b: np.ndarray, degree: int
+) -> RowParts:
     if sign > 0:
         return derivatives, a, b, degree
     return -derivatives, -a, -b, degree
@@ -553,7 +633,9 @@ class ConstraintSet:
         self._degrees: dict[tuple[int, ...], np.ndarray] = {}
         self._group_names = frozenset(self.groups)
         # (rows, degree) per primitive -> (relative degrees, group labels) of uncertain rows
-        self._uncertain_labels: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        self._uncertain_labels: dict[
+            tuple[tuple[int, int], ...], tuple[np.ndarray, np.ndarray]
+        ] = {}
 
     @property
     def count(self) -> int:
@@ -616,7 +698,9 @@ class ConstraintSet:
             self._degrees[key] = degree
         return ConstraintRows.trusted(derivatives, a, b, degree, self.groups, None, rate_a, rate_b)
 
-    def _linearize_uncertain(self, kinematics, uncertain) -> ConstraintRows:
+    def _linearize_uncertain(
+        self, kinematics: Mapping[str, Kinematics], uncertain: Mapping[str, Bounded | Scenarios]
+    ) -> ConstraintRows:
         unknown = set(uncertain) - self._group_names
         if unknown:
             raise ValueError(
@@ -642,17 +726,17 @@ class ConstraintSet:
             parts.append(part)
             bounds.append(bound)
         derivatives, a, b = _concatenate(parts)
-        key = tuple((part[1].shape[0], part[3]) for part in parts)
-        labels = self._uncertain_labels.get(key)
+        shapes = tuple((part[1].shape[0], part[3]) for part in parts)
+        labels = self._uncertain_labels.get(shapes)
         if labels is None:  # row counts and degrees repeat from step to step: cache
-            degree = np.concatenate([np.full(n, r, dtype=np.int64) for n, r in key])
+            degree = np.concatenate([np.full(n, r, dtype=np.int64) for n, r in shapes])
             groups = np.concatenate(
                 [
                     np.full(n, con.group, dtype=object)
-                    for (n, _), (con, _) in zip(key, self.items, strict=True)
+                    for (n, _), (con, _) in zip(shapes, self.items, strict=True)
                 ]
             )
-            labels = self._uncertain_labels[key] = (degree, groups)
+            labels = self._uncertain_labels[shapes] = (degree, groups)
         degree, groups = labels
         return ConstraintRows.trusted(
             derivatives,
@@ -668,14 +752,14 @@ class ConstraintSet:
             ),
         )
 
-    def values(self, positions: Mapping[str, tuple] | tuple) -> np.ndarray:
+    def values(self, positions: Mapping[str, PointState] | PointState) -> np.ndarray:
         """h of every constraint from ``(position, velocity)`` per kinematics name."""
         if not isinstance(positions, Mapping):
             positions = {"default": positions}
         return np.concatenate([con.values(*positions[key]) for con, key in self.items])
 
 
-def _concatenate(parts):
+def _concatenate(parts: Sequence[RowParts]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if len(parts) == 1:
         return parts[0][:3]
     width = max(part[0].shape[1] for part in parts)
@@ -702,13 +786,13 @@ def _check_dim(con: Constraint, kin: Kinematics, dim: int) -> None:
         )
 
 
-def _broadcast(value, name: str, count: int) -> np.ndarray:
+def _broadcast(value: ArrayLike, name: str, count: int) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     arr = np.full(count, float(arr)) if arr.ndim == 0 else arr.ravel()
     return as_vector(arr, name, count)
 
 
-def _as_rows(value, name: str, shape: tuple[int, int]) -> np.ndarray:
+def _as_rows(value: ArrayLike, name: str, shape: tuple[int, int]) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.shape != shape:
         arr = arr.reshape(shape) if arr.size == shape[0] * shape[1] else arr

@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -39,7 +40,7 @@ from .boundedness import BoundednessCondition, LyapunovRate
 from .invariance import corrective_pseudo_input, invariance_function
 from .projection import Projection, Projector
 from .report import FilterReport
-from .rows import ConstraintRows
+from .rows import ConstraintRows, UncertaintyBounds
 from .sampled_barrier import HeldBarrierRows
 
 METHODS = ("invariance", "cbf")
@@ -107,7 +108,7 @@ class CorrectiveControl:
             analytic=analytic,
             tolerance=tolerance,
         )
-        self._cache: dict[int, tuple] = {}
+        self._cache: dict[int, _RowParameters] = {}
         # Check signs and finiteness now; lengths are checked against the rows at the call.
         for name, value, sign in (
             ("gamma", gamma, "negative"),
@@ -187,12 +188,14 @@ class CorrectiveControl:
             ends=self._held_barrier_rows(worst, params, rows.uncertainty),
         )
         if self.sampling_time is not None and phi is not None:
-            u, report = self._sampled(call)
+            u, report = self._sampled(call, self.sampling_time, phi)
         else:
             u, report = self._continuous(call)
         return u, _with_limits(report, params, call.ends)
 
-    def _checked_call(self, u_nominal, rows, lyapunov) -> np.ndarray:
+    def _checked_call(
+        self, u_nominal: ArrayLike, rows: ConstraintRows, lyapunov: LyapunovRate | None
+    ) -> np.ndarray:
         """The nominal input as a vector, after checking the call's arguments."""
         u_no = as_vector(u_nominal, "u_nominal", self.input_dim)
         if not isinstance(rows, ConstraintRows):
@@ -207,7 +210,14 @@ class CorrectiveControl:
             )
         return u_no
 
-    def _fixed_conditions(self, u_no, rows, worst, params, lyapunov):
+    def _fixed_conditions(
+        self,
+        u_no: np.ndarray,
+        rows: ConstraintRows,
+        worst: ConstraintRows,
+        params: _RowParameters,
+        lyapunov: LyapunovRate | None,
+    ) -> tuple[list[Conditions], np.ndarray | None, np.ndarray, np.ndarray | None]:
         """The conditions that hold regardless of the invariance active set: the CBF rows'
         (3.74) (uncertain rows: (4.18) / (4.25)) first, then the boundedness condition (3.39).
 
@@ -244,12 +254,19 @@ class CorrectiveControl:
             if out is not None:
                 outside = out if params.all_barrier else _scatter(params.none, params.barrier, out)
             fixed.append(Conditions(G, g, G_abs))
-        if lyapunov is not None:
+        if lyapunov is not None and self.boundedness is not None:  # given together
             row, bound = self.boundedness.row(lyapunov, u_no)
             fixed.append(Conditions(row[None, :], np.array([bound])))
         return fixed, barrier_owner, outside, barrier_values
 
-    def _nominal_stands(self, u_no, phi, params, abs_gain, lyapunov) -> bool:
+    def _nominal_stands(
+        self,
+        u_no: np.ndarray,
+        phi: np.ndarray | None,
+        params: _RowParameters,
+        abs_gain: np.ndarray | None,
+        lyapunov: LyapunovRate | None,
+    ) -> bool:
         """Whether the nominal input is the answer without a projection: continuous time,
         exact invariance rows only, none active (every Phi_i < 0), no boundedness condition,
         and the input within its bounds."""
@@ -264,7 +281,9 @@ class CorrectiveControl:
         peak = phi.max() if phi.shape[0] else -np.inf
         return bool(peak < 0) and self.projector.within_bounds(u_no)
 
-    def _held_barrier_rows(self, worst, params, bounds) -> HeldBarrierRows | None:
+    def _held_barrier_rows(
+        self, worst: ConstraintRows, params: _RowParameters, bounds: UncertaintyBounds | None
+    ) -> HeldBarrierRows | None:
         """In sampled time, the CBF rows that hold (3.74) at t_k + T too (:mod:`.sampled_barrier`):
         the exact ones; robust / probabilistic rows keep (4.18) / (4.25) at t_k (their worst
         instances are not one chain to propagate). None without CBF rows or in continuous
@@ -294,7 +313,7 @@ class CorrectiveControl:
             if params.any_barrier:
                 active &= ~params.barrier
         own = []
-        if active.any():
+        if phi is not None and active.any():  # (phi None: nothing active)
             z_c = corrective_pseudo_input(
                 phi[active],
                 rows.derivatives[active],
@@ -306,7 +325,9 @@ class CorrectiveControl:
         proj, barrier_owner, projections = self._project(call, own)
         return proj.u, self._report(call, proj, active, projections, barrier_owner)
 
-    def _project(self, call: _Call, own: list[Conditions]):
+    def _project(
+        self, call: _Call, own: list[Conditions]
+    ) -> tuple[Projection, np.ndarray | None, int]:
         """Project onto the invariance conditions ``own`` and the fixed ones.
 
         With held CBF rows (sampled time, ``call.ends``) the projection is repeated while the
@@ -316,9 +337,10 @@ class CorrectiveControl:
         """
         ends, fixed = call.ends, call.fixed
         projections = 0
+        owner: np.ndarray | None
         while True:
             if ends is not None and ends.limited.any():
-                limits, limit_owner = self._limit_conditions(call)
+                limits, limit_owner = self._limit_conditions(call, ends)
                 parts = [*own, fixed[0], limits, *fixed[1:]]
                 base = (
                     np.arange(call.params.barrier_count)
@@ -331,35 +353,37 @@ class CorrectiveControl:
             G, g, G_abs = _stack(parts, self.input_dim)
             proj = self.projector.project(call.u_no, G, g, G_abs)
             projections += 1
-            if ends is None or not ends.grow(self._held_pseudo_input(call, proj.u)):
+            if ends is None or not ends.grow(self._held_pseudo_input(call, ends, proj.u)):
                 return proj, owner, projections
 
-    def _held_pseudo_input(self, call: _Call, u) -> np.ndarray:
+    def _held_pseudo_input(self, call: _Call, ends: HeldBarrierRows, u: np.ndarray) -> np.ndarray:
         """z of the CBF rows under u, the larger of t_k and t_k + T for rows with rates."""
         rows, params = call.rows, call.params
         sel = slice(None) if params.all_barrier else params.barrier
         z = rows.a[sel] @ u + rows.b[sel]
-        if rows.rate_a is not None:
-            z = np.maximum(z, z + self.sampling_time * (rows.rate_a[sel] @ u + rows.rate_b[sel]))
+        if rows.rate_a is not None and rows.rate_b is not None:  # (given together)
+            z = np.maximum(z, z + ends.T * (rows.rate_a[sel] @ u + rows.rate_b[sel]))
         return z
 
-    def _limit_conditions(self, call: _Call) -> tuple[Conditions, np.ndarray]:
-        """z_i <= z^*_i for the limited CBF rows, at t_k and (rows with rates) t_k + T;
-        with the row among the CBF rows of each condition."""
-        rows, params, ends = call.rows, call.params, call.ends
+    def _limit_conditions(
+        self, call: _Call, ends: HeldBarrierRows
+    ) -> tuple[Conditions, np.ndarray]:
+        """z_i <= z^*_i for the limited CBF rows (``ends``: ``call.ends``), at t_k and (rows
+        with rates) t_k + T; with the row among the CBF rows of each condition."""
+        rows, params = call.rows, call.params
         sel = slice(None) if params.all_barrier else params.barrier
         index = np.flatnonzero(ends.limited)
         a, b, limit = rows.a[sel][index], rows.b[sel][index], ends.limit[index]
-        if rows.rate_a is None:
+        if rows.rate_a is None or rows.rate_b is None:  # (given together)
             return Conditions(a, limit - b), index
-        T = self.sampling_time
+        T = ends.T
         rate_a, rate_b = rows.rate_a[sel][index], rows.rate_b[sel][index]
         moving = (rate_a != 0).any(axis=1) | (rate_b != 0)
         G = np.concatenate((a, a[moving] + T * rate_a[moving]))
         g = np.concatenate((limit - b, limit[moving] - b[moving] - T * rate_b[moving]))
         return Conditions(G, g), np.concatenate((index, index[moving]))
 
-    def _sampled(self, call: _Call) -> tuple[np.ndarray, FilterReport]:
+    def _sampled(self, call: _Call, T: float, phi: np.ndarray) -> tuple[np.ndarray, FilterReport]:
         """Sampled-time invariance control (sec. 3.2.2): Algorithm 1 (:mod:`.algorithm1`)
         grows B_max until the extended active set (3.52) stops changing.
 
@@ -380,9 +404,10 @@ class CorrectiveControl:
         get exactly the conditions they had before.
 
         CBF rows among them (Remark 3.15) keep their limits of :mod:`.sampled_barrier`
-        (``ends``) through every projection.
+        (``ends``) through every projection. ``T`` is the sampling time, ``phi`` is
+        ``call.phi`` (both known to be given here).
         """
-        rows, params, gain, T = call.rows, call.params, call.abs_gain, self.sampling_time
+        rows, params, gain = call.rows, call.params, call.abs_gain
         a, b, rate_a, rate_b = rows.a, rows.b, rows.rate_a, rows.rate_b
         moving = None
         if rate_a is not None:
@@ -411,10 +436,12 @@ class CorrectiveControl:
             owner = None
             end = None if moving is None else in_b_max & moving
             if end is not None and end.any():  # the same conditions at t_k + T
+                # (moving rows are rows with rates)
+                end_a, end_b = cast(np.ndarray, rate_a), cast(np.ndarray, rate_b)
                 own.append(
                     Conditions(
-                        a[end] + T * rate_a[end],
-                        z_c[end] - b[end] - T * rate_b[end],
+                        a[end] + T * end_a[end],
+                        z_c[end] - b[end] - T * end_b[end],
                         _rows_of(gain, end),
                     )
                 )
@@ -425,7 +452,7 @@ class CorrectiveControl:
 
         last, in_b_max, _ = grow_maximum_active_set(
             rows,
-            call.phi,
+            phi,
             params.gamma,
             T,
             start,
@@ -572,11 +599,13 @@ def _worst_instance(rows: ConstraintRows) -> tuple[ConstraintRows, np.ndarray | 
     return worst, bounds.a_abs_max
 
 
-def _invariance_values(rows, params, barrier_values):
+def _invariance_values(
+    rows: ConstraintRows, params: _RowParameters, barrier_values: np.ndarray | None
+) -> tuple[np.ndarray | None, np.ndarray]:
     """Phi_i of the rows (None when every row is a CBF row) and the report's values (Phi_i,
     B_i in the CBF rows). A NaN / +inf Phi is an error: NaN would read as "inactive"."""
     if params.all_barrier:
-        return None, barrier_values
+        return None, cast(np.ndarray, barrier_values)  # (every row a CBF row: computed)
     phi = invariance_function(rows.derivatives, rows.relative_degree, params.gamma)
     peak = phi.max() if phi.shape[0] else -np.inf
     if math.isnan(peak) or peak == math.inf:
@@ -588,7 +617,7 @@ def _invariance_values(rows, params, barrier_values):
     return phi, values
 
 
-def _nominal_report(params: _RowParameters, values, h) -> FilterReport:
+def _nominal_report(params: _RowParameters, values: np.ndarray, h: np.ndarray) -> FilterReport:
     """The report of a call whose nominal input stands (no projection)."""
     return FilterReport(
         active=params.none,
@@ -611,7 +640,9 @@ def _rows_of(gain: np.ndarray | None, mask: np.ndarray) -> np.ndarray | None:
     return None if gain is None else gain[mask]
 
 
-def _with_limits(report: FilterReport, params: _RowParameters, ends) -> FilterReport:
+def _with_limits(
+    report: FilterReport, params: _RowParameters, ends: HeldBarrierRows | None
+) -> FilterReport:
     """The report with the sampled-time CBF limits of ``ends`` per row (if any)."""
     if ends is not None:
         if params.all_barrier:
@@ -622,7 +653,7 @@ def _with_limits(report: FilterReport, params: _RowParameters, ends) -> FilterRe
     return report
 
 
-def _require_finite(total) -> None:
+def _require_finite(total: float) -> None:
     if not math.isfinite(total):
         raise ValueError("constraint rows contain NaN or inf (check the state / kinematics)")
 
@@ -633,7 +664,7 @@ def _scatter(base: np.ndarray, mask: np.ndarray, values: np.ndarray) -> np.ndarr
     return out
 
 
-def _stack(parts: list[Conditions], m: int):
+def _stack(parts: list[Conditions], m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """``(G, g, G_abs)`` of the stacked conditions; G_abs None unless a part has a |u| term
     (then zeros for the parts without)."""
     robust = any(c.G_abs is not None for c in parts)

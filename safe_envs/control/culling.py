@@ -61,7 +61,7 @@ class BarrierCulling:
     known_input: float
     sampling_time: float | None = None
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if fraction(self.share, "share") == 0.0:
             raise ValueError(f"share must be in (0, 1], got {self.share!r}")
         nonnegative(self.known_input, "known_input")
@@ -78,7 +78,17 @@ class BarrierCulling:
         return float(value)
 
 
-def barrier_excess_bound(y_lo, y_hi, dy_lo, dy_hi, z_lo, z_hi, mu, zeta_a, zeta_b) -> np.ndarray:
+def barrier_excess_bound(
+    y_lo: np.ndarray,
+    y_hi: np.ndarray,
+    dy_lo: np.ndarray,
+    dy_hi: np.ndarray,
+    z_lo: np.ndarray,
+    z_hi: np.ndarray,
+    mu: float,
+    zeta_a: float,
+    zeta_b: float,
+) -> np.ndarray:
     """An upper bound of B' - mu / B over the box y_B in [y_lo, y_hi] (all > 0), y_B' in
     [dy_lo, dy_hi] and pseudo input z = h'' in [z_lo, z_hi], each interval bounded apart:
 
@@ -95,7 +105,7 @@ def barrier_excess_bound(y_lo, y_hi, dy_lo, dy_hi, z_lo, z_hi, mu, zeta_a, zeta_
     s_lo = 1.0 / (y_hi * (1.0 + y_hi))
     drift = np.maximum.reduce([-s_hi * dy_lo, -s_hi * dy_hi, -s_lo * dy_lo, -s_lo * dy_hi])
 
-    def kappa(v):
+    def kappa(v: np.ndarray | np.floating) -> np.ndarray | np.floating:
         return 2.0 * zeta_a * zeta_b * v / (1.0 + zeta_b * v * v) ** 2
 
     peak = 1.0 / np.sqrt(3.0 * zeta_b)

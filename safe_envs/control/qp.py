@@ -10,6 +10,8 @@ backend raises into a failed solve: no backend's word is trusted alone.
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 
 from .errors import SolverNotFound
@@ -32,7 +34,15 @@ _DAQP_SETTINGS = {"primal_tol": 1e-11, "dual_tol": 1e-12}
 _SENSE: dict[int, np.ndarray] = {}  # all-inequality sense vectors, by length (read only)
 
 
-def solve_dense_qp(H, f, A, b, lower=None, upper=None, solver: str = "daqp"):
+def solve_dense_qp(
+    H: np.ndarray,
+    f: np.ndarray,
+    A: np.ndarray,
+    b: np.ndarray,
+    lower: np.ndarray | None = None,
+    upper: np.ndarray | None = None,
+    solver: str = "daqp",
+) -> tuple[np.ndarray | None, str]:
     """Solve the QP with the named backend. Raises SolverNotFound (an ImportError) for a
     missing backend."""
     if solver == "daqp":
@@ -40,11 +50,19 @@ def solve_dense_qp(H, f, A, b, lower=None, upper=None, solver: str = "daqp"):
     return _solve_qpsolvers(H, f, A, b, lower, upper, solver)
 
 
-def _solve_daqp(H, f, A, b, lower, upper):
+def _solve_daqp(
+    H: np.ndarray,
+    f: np.ndarray,
+    A: np.ndarray,
+    b: np.ndarray,
+    lower: np.ndarray | None,
+    upper: np.ndarray | None,
+) -> tuple[np.ndarray | None, str]:
     import daqp
 
     n = H.shape[0]
     if lower is not None:
+        upper = cast(np.ndarray, upper)  # the bounds come as a pair
         # DAQP reads the first n entries of the bound vectors as simple bounds on x.
         bupper = np.concatenate((np.minimum(upper, _DAQP_INF), b))
         blower = np.concatenate((np.maximum(lower, -_DAQP_INF), np.full(b.shape[0], -_DAQP_INF)))
@@ -71,7 +89,15 @@ def _solve_daqp(H, f, A, b, lower, upper):
     return np.asarray(x, dtype=float), status
 
 
-def _solve_qpsolvers(H, f, A, b, lower, upper, solver):
+def _solve_qpsolvers(
+    H: np.ndarray,
+    f: np.ndarray,
+    A: np.ndarray,
+    b: np.ndarray,
+    lower: np.ndarray | None,
+    upper: np.ndarray | None,
+    solver: str,
+) -> tuple[np.ndarray | None, str]:
     import qpsolvers
 
     if solver not in qpsolvers.available_solvers:
@@ -80,8 +106,10 @@ def _solve_qpsolvers(H, f, A, b, lower, upper, solver):
             "(daqp and quadprog come with safe-envs; another backend installs with pip, e.g. "
             "`pip install osqp`)"
         )
+    G: np.ndarray | None
     G, h = A, b
     if lower is not None:
+        upper = cast(np.ndarray, upper)  # the bounds come as a pair
         n = H.shape[0]
         eye = np.eye(n)
         lo_rows = np.isfinite(lower)

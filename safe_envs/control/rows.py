@@ -23,6 +23,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ._validation import as_matrix, as_vector
 
@@ -42,7 +43,14 @@ class UncertaintyBounds:
 
     __slots__ = ("a_abs_max", "b_max", "b_min", "derivative_max", "derivative_min")
 
-    def __init__(self, derivative_min, derivative_max, a_abs_max, b_min, b_max) -> None:
+    def __init__(
+        self,
+        derivative_min: np.ndarray,
+        derivative_max: np.ndarray,
+        a_abs_max: np.ndarray,
+        b_min: np.ndarray,
+        b_max: np.ndarray,
+    ) -> None:
         self.derivative_min = derivative_min
         self.derivative_max = derivative_max
         self.a_abs_max = a_abs_max
@@ -84,7 +92,7 @@ class UncertaintyBounds:
             | (self.b_max != 0)
         )
 
-    def subset(self, mask) -> UncertaintyBounds:
+    def subset(self, mask: np.ndarray | slice) -> UncertaintyBounds:
         return UncertaintyBounds(
             self.derivative_min[mask],
             self.derivative_max[mask],
@@ -135,14 +143,14 @@ class ConstraintRows:
 
     def __init__(
         self,
-        derivatives,
-        a,
-        b,
-        relative_degree,
-        groups: Sequence[str] | np.ndarray | None = None,
+        derivatives: ArrayLike,
+        a: ArrayLike,
+        b: ArrayLike,
+        relative_degree: ArrayLike,
+        groups: str | Sequence[str] | np.ndarray | None = None,
         uncertainty: UncertaintyBounds | None = None,
-        rate_a=None,
-        rate_b=None,
+        rate_a: ArrayLike | None = None,
+        rate_b: ArrayLike | None = None,
     ) -> None:
         a = np.asarray(a, dtype=float)
         if a.ndim != 2:
@@ -184,9 +192,10 @@ class ConstraintRows:
                 uncertainty.derivative_max[unused, k] = 0.0
         if (rate_a is None) != (rate_b is None):
             raise ValueError("rate_a and rate_b must be given together")
-        if rate_a is not None:
-            rate_a = as_matrix(rate_a, "rate_a", a.shape)
-            rate_b = as_vector(rate_b, "rate_b", count) if count else np.zeros(0)
+        rates_a = rates_b = None
+        if rate_a is not None and rate_b is not None:
+            rates_a = as_matrix(rate_a, "rate_a", a.shape)
+            rates_b = as_vector(rate_b, "rate_b", count) if count else np.zeros(0)
         self._set(
             derivatives,
             a,
@@ -194,12 +203,20 @@ class ConstraintRows:
             degree.astype(np.int64),
             _groups(groups, count),
             uncertainty,
-            rate_a,
-            rate_b,
+            rates_a,
+            rates_b,
         )
 
     def _set(
-        self, derivatives, a, b, degree, groups, uncertainty=None, rate_a=None, rate_b=None
+        self,
+        derivatives: np.ndarray,
+        a: np.ndarray,
+        b: np.ndarray,
+        degree: np.ndarray,
+        groups: np.ndarray,
+        uncertainty: UncertaintyBounds | None = None,
+        rate_a: np.ndarray | None = None,
+        rate_b: np.ndarray | None = None,
     ) -> None:
         self.derivatives = derivatives
         self.a = a
@@ -213,14 +230,14 @@ class ConstraintRows:
     @classmethod
     def trusted(
         cls,
-        derivatives,
-        a,
-        b,
-        relative_degree,
-        groups,
-        uncertainty=None,
-        rate_a=None,
-        rate_b=None,
+        derivatives: np.ndarray,
+        a: np.ndarray,
+        b: np.ndarray,
+        relative_degree: np.ndarray,
+        groups: np.ndarray,
+        uncertainty: UncertaintyBounds | None = None,
+        rate_a: np.ndarray | None = None,
+        rate_b: np.ndarray | None = None,
     ) -> ConstraintRows:
         """Build rows from arrays already known to be consistent (the per-step fast path)."""
         rows = cls.__new__(cls)
@@ -273,7 +290,7 @@ class ConstraintRows:
             self.groups[mask],
             None if self.uncertainty is None else self.uncertainty.subset(mask),
             None if self.rate_a is None else self.rate_a[mask],
-            None if self.rate_a is None else self.rate_b[mask],
+            None if self.rate_a is None or self.rate_b is None else self.rate_b[mask],
         )
 
     @staticmethod
@@ -362,7 +379,7 @@ def _pad_columns(values: np.ndarray, width: int) -> np.ndarray:
     return out
 
 
-def _groups(groups, count: int) -> np.ndarray:
+def _groups(groups: str | Sequence[str] | np.ndarray | None, count: int) -> np.ndarray:
     if groups is None:
         return np.full(count, "constraint", dtype=object)
     if isinstance(groups, str):

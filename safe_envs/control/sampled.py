@@ -49,7 +49,9 @@ import numpy as np
 from .invariance import invariance_function
 
 
-def propagate_chain(derivatives, relative_degree, z, dt: float) -> np.ndarray:
+def propagate_chain(
+    derivatives: np.ndarray, relative_degree: np.ndarray, z: np.ndarray, dt: float
+) -> np.ndarray:
     """Chain states at t + T under constant pseudo input z, (3.58)-(3.59)."""
     out = np.zeros_like(derivatives)
     width = derivatives.shape[1]
@@ -67,7 +69,14 @@ def propagate_chain(derivatives, relative_degree, z, dt: float) -> np.ndarray:
     return out
 
 
-def max_invariance_over_interval(derivatives, relative_degree, gamma, z, dt: float, phi_now):
+def max_invariance_over_interval(
+    derivatives: np.ndarray,
+    relative_degree: np.ndarray,
+    gamma: np.ndarray,
+    z: np.ndarray,
+    dt: float,
+    phi_now: np.ndarray,
+) -> np.ndarray:
     """Phi_i^max: the largest Phi_i over [t_k, t_k + T] under constant z (Lemma 3.6).
 
     r = 1: max(h, h + T z). r = 2: Phi is monotone on each arc of constant sign of h', so the
@@ -110,7 +119,9 @@ def max_invariance_over_interval(derivatives, relative_degree, gamma, z, dt: flo
     return phi_max
 
 
-def adapted_gamma(derivatives, relative_degree, gamma, dt: float) -> np.ndarray:
+def adapted_gamma(
+    derivatives: np.ndarray, relative_degree: np.ndarray, gamma: np.ndarray, dt: float
+) -> np.ndarray:
     """gamma_hat_i with Phi_i^max(gamma_hat_i) <= 0, (3.55), for rows with Phi_i[k] < 0."""
     h = derivatives[:, 0]
     if derivatives.shape[1] == 1:  # every row has r = 1
@@ -144,7 +155,7 @@ def _output_peak(chain: np.ndarray, z: float, dt: float) -> float:
     return max(sum(coefficients[k] * t**k / factorial(k) for k in range(r + 1)) for t in times)
 
 
-def _bisect_gamma(chain, degree, gamma, dt: float) -> float:
+def _bisect_gamma(chain: np.ndarray, degree: np.ndarray, gamma: np.ndarray, dt: float) -> float:
     phi_now = invariance_function(chain, degree, gamma)
 
     def phi_next(z: float) -> float:

@@ -43,7 +43,9 @@ _SPLIT_POINTS = np.arange(1, _SPLITS + 1) / (_SPLITS + 1)
 _BRACKET_DOUBLINGS = 60
 
 
-def held_chain(derivatives: np.ndarray, relative_degree: np.ndarray, z: np.ndarray, T: float):
+def held_chain(
+    derivatives: np.ndarray, relative_degree: np.ndarray, z: np.ndarray, T: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(h, h', peak of h over the interval) at t_k + T under z held, (3.58)-(3.59).
 
     ``derivatives`` holds h (and h' for r = 2 rows; r = 1 rows have 0 there, their h' is z).
@@ -75,7 +77,15 @@ def end_excess(
     return _excess_and_peak(derivatives, relative_degree, z, mu, zeta_a, zeta_b, T)[0]
 
 
-def _excess_and_peak(D, r, z, mu, zeta_a, zeta_b, T: float):
+def _excess_and_peak(
+    D: np.ndarray,
+    r: np.ndarray,
+    z: np.ndarray,
+    mu: np.ndarray,
+    zeta_a: np.ndarray,
+    zeta_b: np.ndarray,
+    T: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """:func:`end_excess` and the peak of h over the interval, from one :func:`held_chain`."""
     h_end, dh_end, peak = held_chain(D, r, z, T)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
@@ -92,7 +102,9 @@ def _excess_and_peak(D, r, z, mu, zeta_a, zeta_b, T: float):
     return np.where((peak < 0) & np.isfinite(excess), excess, np.inf), peak
 
 
-def stopping_pseudo_input(derivatives: np.ndarray, relative_degree: np.ndarray, T: float):
+def stopping_pseudo_input(
+    derivatives: np.ndarray, relative_degree: np.ndarray, T: float
+) -> np.ndarray:
     """z_0 = -h'/T, which brings y_B' to zero at t_k + T (r = 1: z_0 = 0); B'(t_k + T) = 0
     there (the case (2) value of the adapted gamma in sampled invariance control,
     :mod:`.sampled`)."""
@@ -101,13 +113,23 @@ def stopping_pseudo_input(derivatives: np.ndarray, relative_degree: np.ndarray, 
     return np.where(relative_degree == 2, -derivatives[:, 1] / T, 0.0)
 
 
-def admissible_held(derivatives, relative_degree, z, mu, zeta_a, zeta_b, T: float):
+def admissible_held(
+    derivatives: np.ndarray,
+    relative_degree: np.ndarray,
+    z: np.ndarray,
+    mu: np.ndarray,
+    zeta_a: np.ndarray,
+    zeta_b: np.ndarray,
+    T: float,
+) -> np.ndarray:
     """Whether each row's held ``z`` is admissible (see the module docstring)."""
     excess, peak = _excess_and_peak(derivatives, relative_degree, z, mu, zeta_a, zeta_b, T)
     return _admissible(excess, peak, z, stopping_pseudo_input(derivatives, relative_degree, T))
 
 
-def _admissible(excess, peak, z, stop) -> np.ndarray:
+def _admissible(
+    excess: np.ndarray, peak: np.ndarray, z: np.ndarray, stop: np.ndarray
+) -> np.ndarray:
     """(3.74) at t_k + T, or braking to the stopping input with y_B positive throughout."""
     return (excess <= 0) | ((z <= stop) & (peak < 0))
 
@@ -135,7 +157,7 @@ def held_pseudo_input_limit(
     D, r = derivatives, relative_degree
     n = z.shape[0]
 
-    def admissible(values, rows):
+    def admissible(values: np.ndarray, rows: np.ndarray) -> np.ndarray:
         return admissible_held(D[rows], r[rows], values, mu[rows], zeta_a[rows], zeta_b[rows], T)
 
     stop = np.minimum(stopping_pseudo_input(D, r, T), z)
@@ -174,7 +196,16 @@ def _power_of_two_above(span: np.ndarray) -> np.ndarray:
     return np.where(positive, power, 0.0)
 
 
-def _limit_between(D, r, low, span, mu, zeta_a, zeta_b, T: float) -> np.ndarray:
+def _limit_between(
+    D: np.ndarray,
+    r: np.ndarray,
+    low: np.ndarray,
+    span: np.ndarray,
+    mu: np.ndarray,
+    zeta_a: np.ndarray,
+    zeta_b: np.ndarray,
+    T: float,
+) -> np.ndarray:
     """The admissible z^* below the first inadmissible probe of ``low + span 2^-j``.
 
     :func:`held_pseudo_input_limit` takes ``span`` as the power of two above z - z_0, so
@@ -210,7 +241,16 @@ def _limit_between(D, r, low, span, mu, zeta_a, zeta_b, T: float) -> np.ndarray:
 class _Grid:
     """:func:`admissible_held` of n rows at k values each, the rows' data repeated once."""
 
-    def __init__(self, D, r, mu, zeta_a, zeta_b, T: float, k: int) -> None:
+    def __init__(
+        self,
+        D: np.ndarray,
+        r: np.ndarray,
+        mu: np.ndarray,
+        zeta_a: np.ndarray,
+        zeta_b: np.ndarray,
+        T: float,
+        k: int,
+    ) -> None:
         flat = np.repeat(np.arange(D.shape[0]), k)
         self.D, self.r, self.mu = D[flat], r[flat], mu[flat]
         self.zeta_a, self.zeta_b, self.T = zeta_a[flat], zeta_b[flat], T
@@ -237,7 +277,14 @@ class HeldBarrierRows:
     """
 
     def __init__(
-        self, derivatives, relative_degree, mu, zeta_a, zeta_b, T: float, skip=None
+        self,
+        derivatives: np.ndarray,
+        relative_degree: np.ndarray,
+        mu: np.ndarray,
+        zeta_a: np.ndarray,
+        zeta_b: np.ndarray,
+        T: float,
+        skip: np.ndarray | None = None,
     ) -> None:
         self.derivatives, self.relative_degree = derivatives, relative_degree
         self.mu, self.zeta_a, self.zeta_b, self.T = mu, zeta_a, zeta_b, float(T)

@@ -18,12 +18,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from ._validation import integer, probability
-from .uncertainty import scenario_count
+from .uncertainty import UncertaintyModel, scenario_count
+
+if TYPE_CHECKING:
+    from .constraints import Constraint
 
 
 class Bounded:
@@ -71,7 +75,7 @@ class Scenarios:
     def count(self) -> int:
         return self.offsets.shape[0]
 
-    def for_rows(self, constraint) -> np.ndarray:
+    def for_rows(self, constraint: Constraint) -> np.ndarray:
         shape = (constraint.count, constraint.uncertainty_dim)
         if self.offsets.shape[1:] != shape:
             raise ValueError(
@@ -90,7 +94,9 @@ class Robust:
 
     name = "robust"
 
-    def rows(self, model, count: int, input_dim: int, rng: np.random.Generator) -> Bounded:
+    def rows(
+        self, model: UncertaintyModel, count: int, input_dim: int, rng: np.random.Generator
+    ) -> Bounded:
         if not math.isfinite(model.bound):
             raise ValueError(
                 f"robust satisfaction needs a bounded uncertainty (Assumption 4.1); "
@@ -110,7 +116,9 @@ class Probabilistic:
     def __post_init__(self) -> None:
         probability(self.p, "p")
 
-    def rows(self, model, count: int, input_dim: int, rng: np.random.Generator) -> Bounded:
+    def rows(
+        self, model: UncertaintyModel, count: int, input_dim: int, rng: np.random.Generator
+    ) -> Bounded:
         return Bounded(model.radius(self.p))
 
 
@@ -135,7 +143,9 @@ class Scenario:
     def sample_count(self, input_dim: int) -> int:
         return int(self.count) if self.count else scenario_count(self.p, self.beta, input_dim)
 
-    def rows(self, model, count: int, input_dim: int, rng: np.random.Generator) -> Scenarios:
+    def rows(
+        self, model: UncertaintyModel, count: int, input_dim: int, rng: np.random.Generator
+    ) -> Scenarios:
         n = self.sample_count(input_dim)
         samples = model.sample(rng, n * count)
         return Scenarios(samples.reshape(n, count, model.dim))
@@ -144,7 +154,19 @@ class Scenario:
 SATISFACTION_TYPES = {"robust": Robust, "probabilistic": Probabilistic, "scenario": Scenario}
 
 
-def satisfaction_type(spec, p: float = 0.9, beta: float = 0.1):
+#: a satisfaction type, by name or as an instance (None and "nominal": exactly known)
+SatisfactionSpec = (
+    Literal["nominal", "robust", "probabilistic", "scenario"]
+    | Robust
+    | Probabilistic
+    | Scenario
+    | None
+)
+
+
+def satisfaction_type(
+    spec: SatisfactionSpec, p: float = 0.9, beta: float = 0.1
+) -> Robust | Probabilistic | Scenario | None:
     """A satisfaction type from a name (with ``p``, ``beta``) or an instance; None: nominal."""
     if spec is None or spec == "nominal":
         return None

@@ -19,12 +19,30 @@ Every description can :meth:`sample` and says how large the error is: ``bound`` 
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy.stats import chi2
 
 from ._validation import as_array, integer, nonnegative, positive, probability
+
+
+class UncertaintyModel(Protocol):
+    """What a satisfaction type asks of an uncertainty description (the classes below)."""
+
+    #: radius of a ball holding every instance (inf for an unbounded model)
+    bound: float
+    #: dimension of Delta
+    dim: int
+
+    def radius(self, p: float) -> float:
+        """r_p: radius of a ball holding Delta with probability at least p."""
+        ...
+
+    def sample(self, rng: np.random.Generator, count: int) -> np.ndarray:
+        """``count`` instances of Delta, shape ``(count, dim)``."""
+        ...
 
 
 def scenario_count(p: float, beta: float, input_dim: int) -> int:

@@ -35,7 +35,9 @@ from .rows import UncertaintyBounds
 _D_MIN = 1e-12
 
 
-def cone_range(direction: np.ndarray, vectors: np.ndarray, cos_phi: np.ndarray, sin_phi):
+def cone_range(
+    direction: np.ndarray, vectors: np.ndarray, cos_phi: np.ndarray, sin_phi: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Range of n.v over unit vectors n within the angle phi of the unit ``direction``.
 
     Args:
@@ -135,7 +137,9 @@ def sphere_bounds(
     )
 
 
-def half_space_bounds(normals: np.ndarray, radius: np.ndarray, order: int, m: int):
+def half_space_bounds(
+    normals: np.ndarray, radius: np.ndarray, order: int, m: int
+) -> UncertaintyBounds:
     """Bounds for h = N (p - Delta) - o with ||Delta|| <= rho: |Delta_h_i| <= rho ||N_i||.
 
     A translation leaves h', a and b unchanged.
