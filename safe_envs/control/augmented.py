@@ -38,7 +38,7 @@ from numpy.typing import ArrayLike
 
 from ._validation import as_vector, boolean, per_row, positive
 from ._validation import sampling_time as check_sampling_time
-from .corrective import CorrectiveControl
+from .corrective import CorrectiveControl, PerRow
 from .report import FilterReport
 from .rows import ConstraintRows
 
@@ -252,7 +252,7 @@ class AugmentedInvarianceControl:
         input_dim: int,
         k0: float,
         sampling_time: float,
-        gamma: float | ArrayLike = -10.0,
+        gamma: PerRow = -10.0,
         sampled: bool = True,
         initial_input: ArrayLike | None = None,
         held: bool = False,

@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import cast
+from typing import Literal, cast
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -43,7 +43,11 @@ from .report import FilterReport
 from .rows import ConstraintRows, UncertaintyBounds
 from .sampled_barrier import HeldBarrierRows
 
-METHODS = ("invariance", "cbf")
+#: the two methods: invariance control (sec. 3.1, 3.2) and CBF control (sec. 3.3)
+Method = Literal["invariance", "cbf"]
+METHODS: tuple[Method, ...] = ("invariance", "cbf")
+#: a parameter given once for every row or per row
+PerRow = float | Sequence[float] | np.ndarray
 _EMPTY_INT = np.zeros(0, dtype=np.int64)
 
 
@@ -70,11 +74,11 @@ class CorrectiveControl:
     def __init__(
         self,
         input_dim: int,
-        method: str | Sequence[str] = "invariance",
-        gamma: float | Sequence[float] = -1.0,
-        mu: float | Sequence[float] = 10.0,
-        zeta_a: float | Sequence[float] = 1.0,
-        zeta_b: float | Sequence[float] = 1.0,
+        method: Method | Sequence[Method] = "invariance",
+        gamma: PerRow = -1.0,
+        mu: PerRow = 10.0,
+        zeta_a: PerRow = 1.0,
+        zeta_b: PerRow = 1.0,
         sampling_time: float | None = None,
         weights: ArrayLike | None = None,
         input_lower: ArrayLike | None = None,

@@ -159,7 +159,8 @@ class Projector:
         self.second_opinion = _second_opinion(self.solver)
         self.analytic = analytic
         self.tolerance = float(tolerance)
-        if self.bounded:  # where a bound counts as active (an infinite one never does)
+        # where a bound counts as active (an infinite one never does); (both bounds or none)
+        if self.lower is not None and self.upper is not None:
             lo, hi = np.isfinite(self.lower), np.isfinite(self.upper)
             margin = self.tolerance * (1.0 + np.abs(np.where(lo, self.lower, 0.0)))
             self._lower_active = np.where(lo, self.lower + margin, -np.inf)
@@ -169,7 +170,7 @@ class Projector:
         self._lifted: dict[tuple[int, ...], Projector] = {}  # by the columns |u| enters
 
     def within_bounds(self, u: np.ndarray) -> bool:
-        if not self.bounded:
+        if self.lower is None or self.upper is None:  # (not bounded: both None)
             return True
         return bool(
             (u >= self.lower - self.tolerance).all() and (u <= self.upper + self.tolerance).all()
@@ -203,11 +204,15 @@ class Projector:
             return self._project_robust(u_nominal, G, g, abs_gain)
         return self._project_linear(u_nominal, G, g)
 
-    def _robust_tolerances(self, G, g, C, u):
+    def _robust_tolerances(
+        self, G: np.ndarray, g: np.ndarray, C: np.ndarray, u: np.ndarray
+    ) -> np.ndarray:
         magnitude = np.abs(u)
         return self.tolerance * (1.0 + np.abs(g) + np.abs(G) @ magnitude + C @ magnitude)
 
-    def _project_robust(self, u_nominal, G, g, C) -> Projection:
+    def _project_robust(
+        self, u_nominal: np.ndarray, G: np.ndarray, g: np.ndarray, C: np.ndarray
+    ) -> Projection:
         """G u + C |u| <= g by sign-fixed relaxations, then the lifted problem (module doc)."""
         residual = G @ u_nominal + C @ np.abs(u_nominal) - g
         if not math.isfinite(residual.sum()) and not (
@@ -247,7 +252,15 @@ class Projector:
             return self._project_enumerated(u_nominal, G, g, C, used, violated)
         return self._project_lifted(u_nominal, G, g, C, used, violated)
 
-    def _project_enumerated(self, u_nominal, G, g, C, used, violated) -> Projection:
+    def _project_enumerated(
+        self,
+        u_nominal: np.ndarray,
+        G: np.ndarray,
+        g: np.ndarray,
+        C: np.ndarray,
+        used: np.ndarray,
+        violated: np.ndarray,
+    ) -> Projection:
         """G u + C |u| <= g as the rows (G + C o sigma) u <= g for all sigma in {-1, 1}^used."""
         signs = _SIGNS.get(used.size)
         if signs is None:  # every vector in {-1, 1}^k, one per row
@@ -265,7 +278,15 @@ class Projector:
         proj.nominal_violated = violated
         return proj
 
-    def _project_lifted(self, u_nominal, G, g, C, used, violated) -> Projection:
+    def _project_lifted(
+        self,
+        u_nominal: np.ndarray,
+        G: np.ndarray,
+        g: np.ndarray,
+        C: np.ndarray,
+        used: np.ndarray,
+        violated: np.ndarray,
+    ) -> Projection:
         """min over (u, s) with s >= |u| on the columns C uses; exact up to the 1e-9 s cost."""
         k = used.size
         lifted = self._lifted.get(tuple(used))
@@ -341,7 +362,7 @@ class Projector:
             attempts.append((self.solver, distance))
         if self.second_opinion is not None:
             attempts.append((self.second_opinion, 1.0))
-        notes = []
+        notes: list[str] = []
         for solver, factor in attempts:
             u, status = self._qp(u_nominal, Gs, gs, solver, factor)
             if u is not None:
@@ -356,7 +377,7 @@ class Projector:
         return result
 
     def _qp(
-        self, u_nominal, Gs, gs, solver: str, scale: float = 1.0
+        self, u_nominal: np.ndarray, Gs: np.ndarray, gs: np.ndarray, solver: str, scale: float = 1.0
     ) -> tuple[np.ndarray | None, str]:
         """One backend's point for the projection (None: it gave none), snapped to the bounds.
 
@@ -384,13 +405,26 @@ class Projector:
             u = None if x is None else _point(x, self.m)
         except Exception as err:  # a failing backend must not end the control loop
             return None, _backend_error(err)
-        if u is not None and self.bounded and not self.within_bounds(u) and np.isfinite(u).all():
+        if (
+            u is not None
+            and self.lower is not None
+            and self.upper is not None  # (bounded)
+            and not self.within_bounds(u)
+            and np.isfinite(u).all()
+        ):
             slack = self.tolerance * (1.0 + np.abs(u))
             if ((u >= self.lower - slack) & (u <= self.upper + slack)).all():
                 u = np.clip(u, self.lower, self.upper)
         return u, status
 
-    def _analytic(self, u_nominal, G, g, residual, violated) -> np.ndarray | None:
+    def _analytic(
+        self,
+        u_nominal: np.ndarray,
+        G: np.ndarray,
+        g: np.ndarray,
+        residual: np.ndarray,
+        violated: np.ndarray,
+    ) -> np.ndarray | None:
         """(3.38) on a maximal independent subset (3.37) of the violated rows, KKT-checked.
 
         u = u_nominal - W W^T A^T lambda with (A W W^T A^T) lambda = A u_nominal + b - z_c;
@@ -439,7 +473,9 @@ class Projector:
             return "the returned point violates the conditions"
         return None
 
-    def _fallback(self, u_nominal, G, g, status: str) -> Projection:
+    def _fallback(
+        self, u_nominal: np.ndarray, G: np.ndarray, g: np.ndarray, status: str
+    ) -> Projection:
         """The slack QP, its point checked (KKT); the least-squares input otherwise.
 
         Both work on the rows scaled to unit norm, so a slack is the distance in input
@@ -471,7 +507,9 @@ class Projector:
         violated = self.violations(G, g, u_lsq)
         return Projection(u_lsq, "least_squares", violated.size == 0, self.solver, status, violated)
 
-    def _slack_optimal(self, u_nominal, G, g, u: np.ndarray) -> bool:
+    def _slack_optimal(
+        self, u_nominal: np.ndarray, G: np.ndarray, g: np.ndarray, u: np.ndarray
+    ) -> bool:
         """First-order optimality of ``u`` for the slack QP with the slacks eliminated:
         J(u) = 1/2 (u - u_no)^T H (u - u_no) + slack_weight / 2 ||max(G u - g, 0)||^2 is
         convex and continuously differentiable, so u (within the bounds) is its minimizer
@@ -489,7 +527,9 @@ class Projector:
         size = 1.0 + float(np.linalg.norm(pull)) + float(np.linalg.norm(push))
         return float(np.linalg.norm(gradient)) <= 1e-3 * size
 
-    def _slack_qp(self, u_nominal, G, g) -> tuple[np.ndarray | None, str]:
+    def _slack_qp(
+        self, u_nominal: np.ndarray, G: np.ndarray, g: np.ndarray
+    ) -> tuple[np.ndarray | None, str]:
         n = G.shape[0]
         m = self.m
         hessian = np.zeros((m + n, m + n))
@@ -506,7 +546,9 @@ class Projector:
         x, status = solve_dense_qp(hessian, linear, A, g, lower, upper, self.solver)
         return (None if x is None else _point(x, m + n)[:m]), status
 
-    def _least_squares(self, u_nominal, G, g) -> tuple[np.ndarray, str]:
+    def _least_squares(
+        self, u_nominal: np.ndarray, G: np.ndarray, g: np.ndarray
+    ) -> tuple[np.ndarray, str]:
         """Bounded least squares on the violated rows, for the correction d = u - u_nominal.
 
         min ||G_v d - (g_v - G_v u_nominal)|| within the shifted bounds (scipy's lsq_linear),
@@ -591,7 +633,7 @@ def _last_resort(rows: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, str]
     return steps.mean(axis=0), "averaged row projections (Cimmino step)"
 
 
-def _point(x, size: int) -> np.ndarray:
+def _point(x: ArrayLike, size: int) -> np.ndarray:
     """A backend's answer as a float vector of ``size`` entries (ValueError otherwise)."""
     u = np.asarray(x, dtype=float)
     if u.shape != (size,):
@@ -636,7 +678,9 @@ def _second_opinion(solver: str) -> str | None:
     return "quadprog" if "quadprog" in qpsolvers.available_solvers else None
 
 
-def _bounds(lower, upper, m: int):
+def _bounds(
+    lower: ArrayLike | None, upper: ArrayLike | None, m: int
+) -> tuple[np.ndarray | None, np.ndarray | None]:
     if lower is None and upper is None:
         return None, None
     lo = np.full(m, -np.inf) if lower is None else bound_vector(lower, "lower", m)

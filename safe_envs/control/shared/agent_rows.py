@@ -22,6 +22,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .._validation import as_vector
 from ..rows import ConstraintRows
@@ -60,16 +61,16 @@ class AgentRows:
 
     def __init__(
         self,
-        derivatives,
-        a,
-        agents,
-        b,
-        relative_degree,
+        derivatives: ArrayLike,
+        a: ArrayLike,
+        agents: ArrayLike,
+        b: ArrayLike,
+        relative_degree: ArrayLike,
         n_agents: int,
         groups: Sequence[str] | np.ndarray | None = None,
-        keys=None,
-        rate_a=None,
-        rate_b=None,
+        keys: ArrayLike | None = None,
+        rate_a: ArrayLike | None = None,
+        rate_b: ArrayLike | None = None,
     ) -> None:
         a = np.asarray(a, dtype=float)
         if a.ndim != 3:
@@ -94,17 +95,18 @@ class AgentRows:
             raise ValueError(f"keys must be {count} integers")
         if (rate_a is None) != (rate_b is None):
             raise ValueError("rate_a and rate_b must be given together")
-        if rate_a is not None:
-            rate_a = np.asarray(rate_a, dtype=float)
-            rate_b = np.asarray(rate_b, dtype=float)
-            if rate_a.shape != a.shape or rate_b.shape != (count,):
+        rates_a = rates_b = None
+        if rate_a is not None and rate_b is not None:  # (given together)
+            rates_a = np.asarray(rate_a, dtype=float)
+            rates_b = np.asarray(rate_b, dtype=float)
+            if rates_a.shape != a.shape or rates_b.shape != (count,):
                 raise ValueError(
                     f"rate_a must have a's shape {a.shape} and rate_b ({count},), got "
-                    f"{rate_a.shape} and {rate_b.shape}"
+                    f"{rates_a.shape} and {rates_b.shape}"
                 )
-            if not (np.isfinite(rate_a).all() and np.isfinite(rate_b).all()):
+            if not (np.isfinite(rates_a).all() and np.isfinite(rates_b).all()):
                 raise ValueError("rate_a or rate_b contains NaN or inf")
-            if (np.abs(rate_a[agents < 0]) > 0).any():
+            if (np.abs(rates_a[agents < 0]) > 0).any():
                 raise ValueError("unused slots (agent -1) must have zero rate_a blocks")
         self._set(
             base.derivatives,
@@ -115,12 +117,22 @@ class AgentRows:
             int(n_agents),
             base.groups,
             keys.astype(np.int64),
-            rate_a,
-            rate_b,
+            rates_a,
+            rates_b,
         )
 
     def _set(
-        self, derivatives, a, agents, b, degree, n_agents, groups, keys, rate_a, rate_b
+        self,
+        derivatives: np.ndarray,
+        a: np.ndarray,
+        agents: np.ndarray,
+        b: np.ndarray,
+        degree: np.ndarray,
+        n_agents: int,
+        groups: np.ndarray,
+        keys: np.ndarray,
+        rate_a: np.ndarray | None,
+        rate_b: np.ndarray | None,
     ) -> None:
         self.derivatives = derivatives
         self.a = a
@@ -136,16 +148,16 @@ class AgentRows:
     @classmethod
     def trusted(
         cls,
-        derivatives,
-        a,
-        agents,
-        b,
-        relative_degree,
-        n_agents,
-        groups,
-        keys,
-        rate_a=None,
-        rate_b=None,
+        derivatives: np.ndarray,
+        a: np.ndarray,
+        agents: np.ndarray,
+        b: np.ndarray,
+        relative_degree: np.ndarray,
+        n_agents: int,
+        groups: np.ndarray,
+        keys: np.ndarray,
+        rate_a: np.ndarray | None = None,
+        rate_b: np.ndarray | None = None,
     ) -> AgentRows:
         """Rows from arrays already known to be consistent (the per-step fast path)."""
         rows = cls.__new__(cls)
@@ -216,7 +228,9 @@ class AgentRows:
 
         rated = any(p.rate_a is not None for p in parts)
 
-        def pad(p: AgentRows):
+        def pad(
+            p: AgentRows,
+        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
             extra = slots - p.agents.shape[1]
             a = np.concatenate((p.a, np.zeros((p.count, extra, m))), axis=1)
             agents = np.concatenate((p.agents, np.full((p.count, extra), -1)), axis=1)
@@ -250,7 +264,7 @@ class AgentRows:
         )
 
 
-def agent_inputs(u, n: int, m: int, name: str = "u") -> np.ndarray:
+def agent_inputs(u: ArrayLike, n: int, m: int, name: str = "u") -> np.ndarray:
     """``u`` as a finite ``(n, m)`` array (ValueError naming the problem otherwise)."""
     arr = np.asarray(u, dtype=float)
     if arr.shape != (n, m):

@@ -56,7 +56,7 @@ def check_priorities(priorities: ArrayLike, c_max: float | None = None) -> np.nd
     return c
 
 
-def priority_communities(priorities: ArrayLike, boundaries: ArrayLike | None = None):
+def priority_communities(priorities: ArrayLike, boundaries: ArrayLike | None = None) -> np.ndarray:
     """Index of the agent priority community P_j of every agent (Def. 5.2).
 
     ``boundaries`` s_0 < s_1 < ... < s_K (positive) define P_j = {i : s_j < c_i <= s_{j+1}};

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
+from typing import cast
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -126,6 +127,7 @@ def priority_shares(
         if (c < 0).any():
             raise ValueError(f"criterion {name!r} must be non-negative (sec. 5.2.3), got {c}")
         total = omega * c if total is None else total + omega * c
+    total = cast(np.ndarray, total)  # (criteria is not empty)
     if (total <= 0).any():
         agents = np.flatnonzero(total <= 0).tolist()
         raise ValueError(

@@ -34,10 +34,12 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.optimize import linprog
-from scipy.sparse import coo_matrix
+from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import connected_components, shortest_path
 
 #: a row with ||A_i|| at most this times the largest row norm counts as A_i = 0
@@ -177,7 +179,9 @@ def _free(k: int, value: float = 0.0) -> TrapCertificate:
     return TrapCertificate(False, np.zeros(k), _NO_ROWS, value)
 
 
-def _with_zero_rows(A, beta, norms, largest, tolerance) -> TrapCertificate:
+def _with_zero_rows(
+    A: np.ndarray, beta: np.ndarray, norms: np.ndarray, largest: float, tolerance: float
+) -> TrapCertificate:
     """Rows with A_i = 0: one with beta_i < -tolerance traps alone; the others are dropped."""
     k = beta.shape[0]
     zero = norms <= ZERO_ROW_TOLERANCE * largest
@@ -192,7 +196,14 @@ def _with_zero_rows(A, beta, norms, largest, tolerance) -> TrapCertificate:
     return _certificate(A[keep], beta[keep], norms[keep], tolerance, keep, k)
 
 
-def _certificate(A, beta, norms, tolerance, keep, k=None) -> TrapCertificate:
+def _certificate(
+    A: np.ndarray,
+    beta: np.ndarray,
+    norms: np.ndarray,
+    tolerance: float,
+    keep: np.ndarray | None,
+    k: int | None = None,
+) -> TrapCertificate:
     """LP test of rows with non-zero A_i; ``keep`` maps them back into ``k`` rows."""
     rows, m = A.shape
     # The dual LP's rows [A_n, 1] (u, s) <= beta_n, normalized by ||A_i||.
@@ -207,6 +218,7 @@ def _certificate(A, beta, norms, tolerance, keep, k=None) -> TrapCertificate:
     k = rows if k is None else k
     if value >= -tolerance:
         return _free(k, value)
+    zn = cast(np.ndarray, zn)  # (a trap always comes with its multipliers)
     zn[zn <= MULTIPLIER_FLOOR] = 0.0
     z = np.zeros(k)
     if keep is None:
@@ -216,7 +228,9 @@ def _certificate(A, beta, norms, tolerance, keep, k=None) -> TrapCertificate:
     return TrapCertificate(True, z, np.flatnonzero(z), value)
 
 
-def _farkas_daqp(M, bn, tolerance):
+def _farkas_daqp(
+    M: np.ndarray, bn: np.ndarray, tolerance: float
+) -> tuple[float, np.ndarray | None] | None:
     """(minimum, z) from DAQP on the dual LP, or None when the answer fails its check."""
     import daqp
 
@@ -259,7 +273,7 @@ def _farkas_daqp(M, bn, tolerance):
     return None
 
 
-def _farkas_highs(An, bn):
+def _farkas_highs(An: np.ndarray, bn: np.ndarray) -> tuple[float, np.ndarray | None]:
     """(minimum, z) from HiGHS on the LP of the module docstring.
 
     z = 0 is feasible and the set is bounded, so the LP has a minimum; HiGHS still gives up
@@ -281,7 +295,12 @@ def _farkas_highs(An, bn):
             bounds=(0.0, None),
             method="highs",
         )
-        if result.status == 0 and result.x is not None and np.isfinite(result.fun):
+        if (
+            result.status == 0
+            and result.x is not None
+            and result.fun is not None  # (a number whenever status is 0)
+            and np.isfinite(result.fun)
+        ):
             return min(float(result.fun) / factor, 0.0), np.asarray(result.x)
     return 0.0, None
 
@@ -303,7 +322,7 @@ def nearly_active(phi: np.ndarray, threshold: float) -> np.ndarray:
     return phi >= -abs(float(threshold))
 
 
-def _edges(n_agents: int, pairs) -> np.ndarray:
+def _edges(n_agents: int, pairs: ArrayLike) -> np.ndarray:
     pairs = np.asarray(pairs)
     if pairs.size == 0:
         return np.zeros((0, 2), dtype=np.int64)
@@ -315,14 +334,14 @@ def _edges(n_agents: int, pairs) -> np.ndarray:
     return pairs
 
 
-def _agent_mask(value, n_agents: int, name: str) -> np.ndarray:
+def _agent_mask(value: ArrayLike, n_agents: int, name: str) -> np.ndarray:
     mask = np.asarray(value, dtype=bool)
     if mask.shape != (n_agents,):
         raise ValueError(f"{name} must be a ({n_agents},) mask, got shape {mask.shape}")
     return mask
 
 
-def _graph(n_nodes: int, edges: np.ndarray):
+def _graph(n_nodes: int, edges: np.ndarray) -> csr_matrix:
     ones = np.ones(edges.shape[0])
     return coo_matrix((ones, (edges[:, 0], edges[:, 1])), shape=(n_nodes, n_nodes)).tocsr()
 
@@ -345,7 +364,7 @@ def emergency_communities(n_agents: int, pairs: np.ndarray, trapped: np.ndarray)
         return labels
     in_emergency = np.isin(component, hit)
     # Order the components by their first member.
-    first = {}
+    first: dict[int, int] = {}
     for agent in np.flatnonzero(in_emergency):
         first.setdefault(component[agent], len(first))
     labels[in_emergency] = [first[c] for c in component[in_emergency]]
@@ -475,7 +494,7 @@ def _checked_state(state: TrapState, n: int) -> TrapState:
     return TrapState(trapped, severity.astype(np.int64), state.certificates)
 
 
-def _grow(n, edges, emergency, trapped):
+def _grow(n: int, edges: np.ndarray, emergency: np.ndarray, trapped: np.ndarray) -> np.ndarray:
     """Add the components of trapped agents outside ``emergency`` as new labels."""
     extra = emergency_communities(n, edges, trapped & (emergency < 0))
     grown = emergency.copy()
