@@ -22,12 +22,17 @@ optional ones only where the env has them:
 
 from __future__ import annotations
 
-from typing import Any, Protocol, runtime_checkable
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from ..control.rows import ConstraintRows
 from ..control.shared.agent_rows import AgentRows
+from ..control.uncertainty import UncertaintyModel
+
+if TYPE_CHECKING:
+    from .stack import FilterStack
 
 
 @runtime_checkable
@@ -78,6 +83,36 @@ class SharedFilterableEnv(Protocol):
         """The agents' actions that apply the inputs ``(n, input_dim)``."""
 
 
+class FilterableEnvHooks(FilterableEnv, Protocol):
+    """:class:`FilterableEnv` with the optional members of the module docstring, for type
+    checkers only (:func:`require` does not ask for them; :class:`~safe_envs.wrappers.
+    SafetyFilter` reads each where the env has it)."""
+
+    diverged: bool
+    max_nominal_action: float
+    uncertainty: Mapping[str, UncertaintyModel]
+
+    def check_open(self) -> None:
+        """RuntimeError once the env is closed."""
+
+    def check_action(self, action: np.ndarray) -> np.ndarray:
+        """The action as a float array of the action space's shape (the env's checks)."""
+
+    def filter_defaults(self, method: str) -> dict[str, Any]:
+        """Filter parameters that suit the env for ``method``."""
+
+    def input_offset(self) -> np.ndarray:
+        """The part of u that is not the policy's (augmented control starts chi there)."""
+
+    def safety_rows_ahead(self, u: np.ndarray, dt: float) -> ConstraintRows:
+        """The rows after holding ``u`` for ``dt`` (augmented invariance control)."""
+
+    def approve_action(
+        self, action: np.ndarray, stack: FilterStack, proposed: np.ndarray | None = None
+    ) -> None:
+        """The filtered action the next ``step`` must apply, and the policy's own."""
+
+
 #: the members each filter checks when it is built, in the order it names a missing one
 REQUIRED: dict[type, tuple[str, ...]] = {
     FilterableEnv: (
@@ -100,7 +135,7 @@ REQUIRED: dict[type, tuple[str, ...]] = {
 }
 
 
-def require(env: Any, contract: type, wrapper: str) -> None:
+def require(env: object, contract: type, wrapper: str) -> None:
     """TypeError naming the first member of ``contract`` that ``env`` lacks."""
     for member in REQUIRED[contract]:
         if not hasattr(env, member):

@@ -25,7 +25,7 @@ filter and its env stay the ones that hand actions on (:mod:`safe_envs.wrappers.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Literal, Protocol, SupportsFloat, cast
 
 import gymnasium as gym
 import numpy as np
@@ -34,6 +34,24 @@ from gymnasium import spaces
 #: the methods and attribute an env offers for goal-conditioned observations
 GOAL_INTERFACE = ("achieved_goal", "desired_goal", "goal_reward", "goal_tolerance")
 REWARDS = ("env", "goal")
+
+
+class GoalEnv(Protocol):
+    """The goal interface of the module docstring (for type checkers: :class:`GoalObservation`
+    checks that the members are there)."""
+
+    goal_tolerance: float
+
+    def achieved_goal(self) -> np.ndarray:
+        """What the task measures."""
+
+    def desired_goal(self) -> np.ndarray:
+        """The admissible target."""
+
+    def goal_reward(
+        self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any
+    ) -> np.ndarray | float:
+        """The goal part of the reward, vectorized over leading batch dimensions."""
 
 
 def has_goal_interface(env: gym.Env) -> bool:
@@ -59,12 +77,12 @@ class GoalObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     The goals are float32, unbounded ``Box`` spaces; ``observation`` is the env's own.
     """
 
-    def __init__(self, env: gym.Env, reward: str = "env") -> None:
+    def __init__(self, env: gym.Env, reward: Literal["env", "goal"] = "env") -> None:
         if reward not in REWARDS:
             raise ValueError(f"reward must be one of {', '.join(REWARDS)}, got {reward!r}")
         gym.utils.RecordConstructorArgs.__init__(self, reward=reward)
         gym.ObservationWrapper.__init__(self, env)
-        base = env.unwrapped
+        base = cast(GoalEnv, env.unwrapped)
         missing = [name for name in GOAL_INTERFACE if not hasattr(base, name)]
         if missing:
             raise ValueError(
@@ -98,7 +116,7 @@ class GoalObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         )
 
     @staticmethod
-    def _goal_space(base) -> spaces.Box:
+    def _goal_space(base: GoalEnv) -> spaces.Box:
         given = getattr(base, "goal_space", None)
         if given is not None:
             if not isinstance(given, spaces.Box) or len(given.shape) != 1:
@@ -126,8 +144,8 @@ class GoalObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         return spaces.Box(-np.inf, np.inf, shape=shape, dtype=np.float32)
 
     def observation(self, observation: np.ndarray) -> dict[str, np.ndarray]:
-        base = self.env.unwrapped
-        space = self.observation_space
+        base = cast(GoalEnv, self.env.unwrapped)
+        space = cast(spaces.Dict, self.observation_space)
         return {
             "observation": observation,
             "achieved_goal": self._goal(base.achieved_goal(), "achieved_goal", space),
@@ -143,7 +161,9 @@ class GoalObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
             )
         return goal
 
-    def step(self, action):
+    def step(
+        self, action: np.ndarray
+    ) -> tuple[dict[str, np.ndarray], SupportsFloat, bool, bool, dict[str, Any]]:
         observation, reward, terminated, truncated, info = self.env.step(action)
         goal_observation = self.observation(observation)
         if self.reward_kind == "goal":
@@ -157,11 +177,13 @@ class GoalObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
             )
         return goal_observation, reward, terminated, truncated, info
 
-    def compute_reward(self, achieved_goal, desired_goal, info):
+    def compute_reward(
+        self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any
+    ) -> np.ndarray | float:
         """The env's ``goal_reward`` (the goal part of its reward, vectorized), under the
         name SB3's HER and gymnasium-robotics' ``GoalEnv`` call."""
-        return self.env.unwrapped.goal_reward(achieved_goal, desired_goal, info)
+        return cast(GoalEnv, self.env.unwrapped).goal_reward(achieved_goal, desired_goal, info)
 
     @property
     def goal_tolerance(self) -> float:
-        return float(self.env.unwrapped.goal_tolerance)
+        return float(cast(GoalEnv, self.env.unwrapped).goal_tolerance)

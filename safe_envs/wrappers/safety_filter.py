@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, SupportsFloat, cast
 
 import gymnasium as gym
 import numpy as np
@@ -12,13 +12,20 @@ import numpy as np
 from ..control import AugmentedInvarianceControl, CorrectiveControl
 from ..control._validation import boolean, finite, positive_bound, probability
 from ..control.augmented import augment_rows, augmented_pseudo_input_rates
-from ..control.satisfaction import Scenario, satisfaction_type
+from ..control.corrective import Method
+from ..control.report import FilterReport
+from ..control.rows import ConstraintRows
+from ..control.satisfaction import (
+    SatisfactionSpec,
+    Scenario,
+    satisfaction_type,
+)
 from ..envs.base import SafeEnv
 from . import contract
 from .nominal import check_nominal
 from .stack import check_stack
 
-METHODS = ("invariance", "cbf")
+METHODS: tuple[Method, ...] = ("invariance", "cbf")
 #: step of the forward difference that gives a' and b' for augmented invariance control [s]
 RATE_STEP = 1e-6
 #: relative step in chi of the difference d b~ / d chi that gives the augmented rows' rates
@@ -132,7 +139,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         method: str | Mapping[str, str] = "invariance",
         sampled: bool = True,
         record_time: bool = False,
-        satisfaction: Any = None,
+        satisfaction: SatisfactionSpec | Mapping[str, SatisfactionSpec] = None,
         p: float = 0.9,
         beta: float = 0.1,
         max_action: float | None = None,
@@ -153,7 +160,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             max_action = getattr(env.unwrapped, "max_nominal_action", MAX_ACTION)
         self.max_action = positive_bound(max_action, "max_action")
         gym.Wrapper.__init__(self, env)
-        base = env.unwrapped
+        base = cast(contract.FilterableEnvHooks, env.unwrapped)
         contract.require(base, contract.FilterableEnv, "SafetyFilter")
         # Wrappers that change or repeat actions go outside the filter (stack.py).
         self._stack = check_stack(env, "SafetyFilter")
@@ -174,8 +181,8 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         # (0, 1) is a mistake whatever the env.
         p, beta = probability(p, "p"), probability(beta, "beta")
         self.augmented = augmented
-        row_methods = ["augmented"] if augmented else self._row_methods(method, groups)
-        methods_used = set(row_methods)
+        row_methods = [] if augmented else self._row_methods(method, groups)
+        methods_used: set[str] = {"augmented"} if augmented else set(row_methods)
         settings: dict[str, Any] = {}
         for name in methods_used:
             for key, value in base.filter_defaults(name).items():
@@ -185,6 +192,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             if key in settings:
                 settings[key] = _per_row(settings[key], key, groups)
         input_dim = base.input_scale.shape[0]
+        self.control: AugmentedInvarianceControl | CorrectiveControl
         if augmented:
             if getattr(type(base), "safety_rows_ahead", None) in (
                 None,
@@ -214,7 +222,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 **settings,
             )
         self.settings = settings
-        self.last_report = None
+        self.last_report: FilterReport | None = None
         #: wall-clock time [s] of the last step's linearization and filter (None before one)
         self.last_solve_time: float | None = None
         self._previous_nominal: np.ndarray | None = None
@@ -229,7 +237,12 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._uncertain = self._row_specs(base, draw=False)
 
     @staticmethod
-    def _satisfaction_types(base, satisfaction, p: float, beta: float) -> dict[str, Any]:
+    def _satisfaction_types(
+        base: contract.FilterableEnvHooks,
+        satisfaction: SatisfactionSpec | Mapping[str, SatisfactionSpec],
+        p: float,
+        beta: float,
+    ) -> dict[str, Any]:
         """Satisfaction type per uncertain group (groups set to "nominal" are left out)."""
         models = dict(getattr(base, "uncertainty", {}) or {})
         if not models:
@@ -258,7 +271,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             types[group] = kind  # Robust on an unbounded model raises in _row_specs
         return types
 
-    def _row_specs(self, base, draw: bool) -> dict[str, Any] | None:
+    def _row_specs(self, base: contract.FilterableEnvHooks, draw: bool) -> dict[str, Any] | None:
         """Bounded / Scenarios row specs per uncertain group (scenarios drawn when ``draw``)."""
         if not self.satisfaction:
             return None
@@ -277,7 +290,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return specs
 
     @staticmethod
-    def _row_methods(method, groups: tuple[str, ...]) -> list[str]:
+    def _row_methods(method: str | Mapping[str, str], groups: tuple[str, ...]) -> list[Method]:
         if isinstance(method, str):
             if method not in METHODS:
                 raise ValueError(f"method must be one of {METHODS} or a mapping, got {method!r}")
@@ -296,22 +309,24 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         bad = {g: m for g, m in method.items() if m not in METHODS}
         if bad:
             raise ValueError(f"methods must be one of {METHODS}, got {bad}")
-        return [method[g] for g in groups]
+        return [cast(Method, method[g]) for g in groups]  # (checked against METHODS)
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
         observation, info = self.env.reset(seed=seed, options=options)
         if self.satisfaction:
             if seed is not None:
                 self._rng = np.random.default_rng([seed, 4])  # the wrapper's own stream
-            self._uncertain = self._row_specs(self.env.unwrapped, draw=True)
+            self._uncertain = self._row_specs(self._base(), draw=True)
         if self.augmented:
             # The plant input chi starts at the env's own offset (e.g. gravity compensation).
-            self.control.reset(self.env.unwrapped.input_offset())
+            self._augmented_control().reset(self._base().input_offset())
             self._previous_nominal = None
-        info["safety"] = self._reset_safety(self.env.unwrapped)
+        info["safety"] = self._reset_safety(self._base())
         return observation, info
 
-    def _reset_safety(self, base) -> dict[str, Any]:
+    def _reset_safety(self, base: contract.FilterableEnvHooks) -> dict[str, Any]:
         """``info["safety"]`` of ``reset``: the keys and value types of a step's, with
         values that mean "no step yet" (see the class docstring), so that a vector env's
         per-key arrays and masks stay whole on its autoreset steps."""
@@ -349,13 +364,16 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             safety["satisfaction"] = {g: k.name for g, k in self.satisfaction.items()}
         return safety
 
-    def _augmented(self, base, u_nominal: np.ndarray):
+    def _augmented(
+        self, base: contract.FilterableEnvHooks, u_nominal: np.ndarray
+    ) -> tuple[np.ndarray, FilterReport]:
         """Augmented invariance control (sec. 3.2.1): filter the input's rate u_a."""
         T = base.control_period
         previous = self._previous_nominal
         rate = np.zeros_like(u_nominal) if previous is None else (u_nominal - previous) / T
         self._previous_nominal = u_nominal
-        chi = self.control.input
+        control = self._augmented_control()
+        chi = control.input
         rows = base.safety_rows()
         a_rate, b_rate = _drift_rates(base, rows, chi, 0.0)
         drift = a_rate @ chi + b_rate
@@ -364,10 +382,16 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             rate_a, rate_b = self._pseudo_input_rates(base, rows, chi, drift, T)
         augmented = augment_rows(rows, chi, a_rate, b_rate, rate_a, rate_b)
         # The env holds the ramp's mean chi + T u_a / 2 (see AugmentedInvarianceControl.step).
-        return self.control.step(u_nominal, rate, augmented)
+        return control.step(u_nominal, rate, augmented)
 
     @staticmethod
-    def _pseudo_input_rates(base, rows, chi: np.ndarray, drift: np.ndarray, T: float):
+    def _pseudo_input_rates(
+        base: contract.FilterableEnvHooks,
+        rows: ConstraintRows,
+        chi: np.ndarray,
+        drift: np.ndarray,
+        T: float,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """z' of the augmented rows over the coming step (:func:`~safe_envs.control.augmented.
         augmented_pseudo_input_rates`): a and b~ at the step's end from the env's prediction
         under chi held, and d b~ / d chi by a difference in each input (b~ is affine in chi
@@ -385,8 +409,8 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             drift_chi[:, j] = (a_moved @ moved + b_moved - drift) / step
         return augmented_pseudo_input_rates(drift, drift_chi, end.a, drift_end, rows.a, T)
 
-    def step(self, action):
-        base = self.env.unwrapped
+    def step(self, action: np.ndarray) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        base = self._base()
         if getattr(base, "check_open", None) is not None:
             base.check_open()  # a closed env says so (its model queries would fail first)
         if getattr(base, "diverged", False):
@@ -399,9 +423,11 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         elif self._uncertain is not None:
             if len(self._uncertain) < len(self.satisfaction):
                 raise RuntimeError("call reset() before step(): scenarios are drawn at reset")
-            u_safe, report = self.control.filter(u_nominal, base.safety_rows(self._uncertain))
+            control = cast(CorrectiveControl, self.control)  # (not augmented)
+            u_safe, report = control.filter(u_nominal, base.safety_rows(self._uncertain))
         else:
-            u_safe, report = self.control.filter(u_nominal, base.safety_rows())
+            control = cast(CorrectiveControl, self.control)  # (not augmented)
+            u_safe, report = control.filter(u_nominal, base.safety_rows())
         self.last_solve_time = time.perf_counter() - start
         self.last_report = report
         action = base.input_to_action(u_safe)
@@ -413,7 +439,17 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         info["safety"] = self._safety_info(summary, u_nominal, u_safe, self.last_solve_time)
         return observation, reward, terminated, truncated, info
 
-    def _nominal_input(self, base, action) -> tuple[np.ndarray, np.ndarray]:
+    def _base(self) -> contract.FilterableEnvHooks:
+        """The wrapped env, typed as what the filter may ask of it."""
+        return cast(contract.FilterableEnvHooks, self.env.unwrapped)
+
+    def _augmented_control(self) -> AugmentedInvarianceControl:
+        """:attr:`control` where ``method="augmented"``."""
+        return cast(AugmentedInvarianceControl, self.control)
+
+    def _nominal_input(
+        self, base: contract.FilterableEnvHooks, action: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """The checked ``action`` (the env's checks: type, shape, NaN) and its u_nominal, or
         a ValueError naming the action when it exceeds ``max_action`` or its input
         overflows."""
@@ -423,14 +459,18 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return checked, u_nominal
 
 
-def _drift_rates(base, rows, chi: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+def _drift_rates(
+    base: contract.FilterableEnvHooks, rows: ConstraintRows, chi: np.ndarray, t: float
+) -> tuple[np.ndarray, np.ndarray]:
     """a' and b' (3.45) of ``rows`` -- the env's rows at the state reached by holding chi for
     ``t`` -- along the drift with chi held: a forward difference of ``safety_rows_ahead``."""
     ahead = base.safety_rows_ahead(chi, t + RATE_STEP)
     return (ahead.a - rows.a) / RATE_STEP, (ahead.b - rows.b) / RATE_STEP
 
 
-def _per_row(value, name: str, groups: tuple[str, ...]):
+def _per_row(
+    value: float | Mapping[str, float], name: str, groups: tuple[str, ...]
+) -> float | np.ndarray:
     """A scalar stays a scalar; a mapping group -> value becomes one value per row."""
     if not isinstance(value, Mapping):
         return value

@@ -6,7 +6,7 @@ import inspect
 import math
 import time
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from pettingzoo import ParallelEnv
@@ -20,8 +20,9 @@ from ..control._validation import (
 )
 from ..control.culling import BarrierCulling
 from ..control.invariance import invariance_function
+from ..control.shared.agent_rows import AgentRows
 from ..control.shared.communities import priority_communities
-from ..control.shared.control import SHARING, SharedCorrectiveControl
+from ..control.shared.control import SHARING, SharedCorrectiveControl, SharedReport
 from ..control.shared.priorities import PriorityWeights, nearly_active_count, priority_shares
 from . import contract
 from .nominal import check_nominal
@@ -203,17 +204,18 @@ class SharedSafetyFilter(BaseParallelWrapper):
             **settings,
         )
         self.settings = settings
-        self.last_report = None
+        self.last_report: SharedReport | None = None
         #: wall-clock time [s] of the last step's rows and filter call (None before one)
         self.last_solve_time: float | None = None
 
-    def _priorities(self, base, rows) -> np.ndarray:
+    def _priorities(self, base: contract.SharedFilterableEnv, rows: AgentRows | None) -> np.ndarray:
         task = np.asarray(getattr(base, "priorities", np.ones(self.control.n)), dtype=float)
         if self.priority_weights is None:
             return task
         criteria = {"task": task}
         weights = self.priority_weights
         if weights.get("nearly_active", 0.0) > 0:
+            rows = cast(AgentRows, rows)  # (the callers build rows where this counts)
             gamma = self.control.per_row("gamma", rows.groups)
             phi = invariance_function(rows.derivatives, rows.relative_degree, gamma)
             criteria["nearly_active"] = nearly_active_count(phi, rows.involved(), self.threshold)
@@ -222,7 +224,9 @@ class SharedSafetyFilter(BaseParallelWrapper):
         # Criteria the weights leave out do not count; a weight without its criterion raises.
         return priority_shares({k: v for k, v in criteria.items() if k in weights}, weights)
 
-    def _culled_rows(self, base, u_nominal: np.ndarray):
+    def _culled_rows(
+        self, base: contract.SharedFilterableEnv, u_nominal: np.ndarray
+    ) -> tuple[AgentRows, np.ndarray | None]:
         """The env's rows culled to the pairs whose condition can bind this step, for the
         method in use, and the priorities where the culling needed them first (else None).
 
@@ -266,7 +270,9 @@ class SharedSafetyFilter(BaseParallelWrapper):
         )
         return base.safety_rows(**culling, barrier=barrier), priorities
 
-    def reset(self, seed: int | None = None, options: dict | None = None):
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
         self.control.reset()
         self.last_report = None
         self.last_solve_time = None
@@ -279,7 +285,7 @@ class SharedSafetyFilter(BaseParallelWrapper):
                 infos[name]["safety"] = self._safety_info(summary, nothing, nothing.copy(), 0.0)
         return observations, infos
 
-    def _reset_summaries(self, base) -> list[dict[str, Any]]:
+    def _reset_summaries(self, base: contract.SharedFilterableEnv) -> list[dict[str, Any]]:
         """Each agent's part of ``infos[agent]["safety"]`` at reset: the keys and value types
         of :meth:`~safe_envs.control.shared.control.SharedReport.agent`, with values that mean "no
         step yet" -- and the priority and community the filter gives the agent at the reset
@@ -332,7 +338,15 @@ class SharedSafetyFilter(BaseParallelWrapper):
         )
         return safety
 
-    def step(self, actions: dict):
+    def step(
+        self, actions: dict[str, np.ndarray]
+    ) -> tuple[
+        dict[str, Any],
+        dict[str, float],
+        dict[str, bool],
+        dict[str, bool],
+        dict[str, dict[str, Any]],
+    ]:
         base = self.env.unwrapped
         if getattr(base, "check_open", None) is not None:
             base.check_open()  # a closed env says so (its model queries would fail first)
@@ -366,7 +380,9 @@ class SharedSafetyFilter(BaseParallelWrapper):
             )
         return observations, rewards, terminations, truncations, infos
 
-    def _nominal_inputs(self, base, actions) -> np.ndarray:
+    def _nominal_inputs(
+        self, base: contract.SharedFilterableEnv, actions: dict[str, np.ndarray]
+    ) -> np.ndarray:
         """u_nominal of the joint action (the env's checks), or a ValueError naming the
         agent whose action exceeds ``max_action`` or whose input overflows."""
         u_nominal = base.action_to_input(actions)  # checks keys, types, shapes, NaN
@@ -376,7 +392,9 @@ class SharedSafetyFilter(BaseParallelWrapper):
         return u_nominal
 
 
-def _priority_weights(value, base) -> dict[str, float] | None:
+def _priority_weights(
+    value: PriorityWeights | Mapping[str, float] | None, base: contract.SharedFilterableEnv
+) -> dict[str, float] | None:
     """The weights omega of (5.9) by criterion, checked against the criteria the env has."""
     if value is None:
         return None

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -211,7 +211,7 @@ def inner(layer: Any) -> Any | None:
 def layers(env: Any) -> list[Any]:
     """The wrappers from ``env`` (included) down to ``env.unwrapped`` (excluded)."""
     base = env.unwrapped
-    found = []
+    found: list[Any] = []
     layer = env
     while layer is not base and layer is not None:
         if len(found) == MAX_DEPTH:
@@ -354,6 +354,10 @@ def check_stack(env: Any, filter_name: str) -> FilterStack:
     return FilterStack(filter_name, type(base).__name__, names, suspects)
 
 
+#: an action's bytes, dtype and shape
+_Snapshot = tuple[bytes, np.dtype, tuple[int, ...]]
+
+
 class ActionGuard:
     """The action a filter approved for its env's next step (the run-time check).
 
@@ -367,7 +371,7 @@ class ActionGuard:
     __slots__ = ("_approved", "_pending", "_stack")
 
     def __init__(self) -> None:
-        self._approved: tuple | dict[Any, tuple] | None = None
+        self._approved: _Snapshot | dict[Any, _Snapshot] | None = None
         self._pending = False
         self._stack: FilterStack | None = None
 
@@ -383,7 +387,8 @@ class ActionGuard:
     def admit(self, action: Any) -> None:
         """UnapprovedActionError unless ``action`` is the approved one, once."""
         if not self._pending:
-            raise UnapprovedActionError(self._stack.repeated())
+            # (admit is asked only after a first approval, which set the stack)
+            raise UnapprovedActionError(cast(FilterStack, self._stack).repeated())
         self._pending = False
         approved = self._approved
         if isinstance(approved, dict):
@@ -393,18 +398,18 @@ class ActionGuard:
                 and all(_matches(approved[key], value) for key, value in action.items())
             )
         else:
-            same = not isinstance(action, Mapping) and _matches(approved, action)
+            same = not isinstance(action, Mapping) and _matches(cast(_Snapshot, approved), action)
         if not same:
-            raise UnapprovedActionError(self._stack.changed())
+            raise UnapprovedActionError(cast(FilterStack, self._stack).changed())
 
 
-def _snapshot(value: Any) -> tuple[bytes, np.dtype, tuple[int, ...]]:
+def _snapshot(value: Any) -> _Snapshot:
     """The bytes, dtype and shape of an action (a copy: later changes in place are seen)."""
     array = value if type(value) is np.ndarray else np.asarray(value)
     return array.tobytes(), array.dtype, array.shape
 
 
-def _matches(snapshot: tuple[bytes, np.dtype, tuple[int, ...]], value: Any) -> bool:
+def _matches(snapshot: _Snapshot, value: Any) -> bool:
     """``value`` has the snapshot's numbers: the same bytes (the usual case, cheap), or
     else the same values (a list, another dtype holding them exactly, -0.0 for 0.0)."""
     data, dtype, shape = snapshot
