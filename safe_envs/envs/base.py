@@ -29,18 +29,31 @@ from __future__ import annotations
 import copy
 import functools
 import warnings
-from collections.abc import Callable, Mapping
-from typing import Any, ClassVar
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, ClassVar, cast
 
 import gymnasium as gym
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..control import ConstraintRows
 from ..control._validation import nonnegative, positive
+from ..control.satisfaction import Bounded, Scenarios
+from ..control.uncertainty import UncertaintyModel
 from .simulation import Simulation
 
+if TYPE_CHECKING:
+    from typing import Self
 
-def check_uncertainty(model, dim: int, name: str):
+    from gymnasium import spaces
+
+#: what ``reset`` returns: the observation and the info
+ResetResult = tuple[np.ndarray, dict[str, Any]]
+#: what ``step`` returns: observation, reward, terminated, truncated, info
+StepResult = tuple[np.ndarray, float, bool, bool, dict[str, Any]]
+
+
+def check_uncertainty(model: object, dim: int, name: str) -> UncertaintyModel | None:
     """``model`` if it is an uncertainty description (``sample``, ``radius``, ``bound``) of
     ``dim`` dimensions, or None; ValueError naming the argument otherwise."""
     if model is None:
@@ -51,12 +64,13 @@ def check_uncertainty(model, dim: int, name: str):
             f"BoxUncertainty, RadialUncertainty, GaussianUncertainty, SampledUncertainty), "
             f"got {model!r}"
         )
-    if model.dim != dim:
-        raise ValueError(f"{name} must be {dim}-dimensional, got a {model.dim}-dimensional model")
-    return model
+    checked = cast(UncertaintyModel, model)  # (it has the members)
+    if checked.dim != dim:
+        raise ValueError(f"{name} must be {dim}-dimensional, got a {checked.dim}-dimensional model")
+    return checked
 
 
-def check_render_mode(render_mode: str | None, modes) -> str | None:
+def check_render_mode(render_mode: str | None, modes: Sequence[str]) -> str | None:
     """``render_mode`` if it is one of ``modes`` or None; ValueError naming the choices."""
     if render_mode is not None and render_mode not in modes:
         raise ValueError(f"render_mode must be one of {modes} or None, got {render_mode!r}")
@@ -140,7 +154,7 @@ class _ActionLog:
         self._rows[self._count] = arr.reshape(-1)
         self._count += 1
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[Any]:
         if self._objects is not None:
             yield from self._objects
         elif self._rows is not None:
@@ -186,11 +200,11 @@ def _generators(env: Any) -> dict[str, np.random.Generator]:
     return {k: v for k, v in vars(env).items() if isinstance(v, np.random.Generator)}
 
 
-def _generator_states(env: Any) -> dict[str, dict[str, Any]]:
+def _generator_states(env: Any) -> dict[str, Mapping[str, Any]]:
     return {k: copy.deepcopy(g.bit_generator.state) for k, g in _generators(env).items()}
 
 
-def _set_generator_states(env: Any, states: Mapping[str, dict[str, Any]]) -> None:
+def _set_generator_states(env: Any, states: Mapping[str, Mapping[str, Any]]) -> None:
     """Put each Generator into its saved state, in place where the env has one of the same
     kind (other objects, such as a simulated human, may hold the same Generator)."""
     own = _generators(env)
@@ -207,7 +221,7 @@ def _recorded(method: Callable, kind: str) -> Callable:
     """``reset`` / ``step`` that note the call in the env's history (see ReplayPickling)."""
 
     @functools.wraps(method)
-    def recorded(self, *args, **kwargs):
+    def recorded(self: Any, *args: Any, **kwargs: Any) -> Any:
         history = self.__dict__.get("_history")
         if history is None or history.busy:
             return method(self, *args, **kwargs)
@@ -236,7 +250,8 @@ def _recorded(method: Callable, kind: str) -> Callable:
             history.proposals.append(action if proposal is None else proposal)
         return result
 
-    recorded.__wrapped_for_replay__ = True
+    # a function takes any attribute; functools.wraps' typed result does not declare this one
+    recorded.__wrapped_for_replay__ = True  # type: ignore[attr-defined]
     return recorded
 
 
@@ -278,7 +293,19 @@ class ReplayPickling:
     #: instance attributes copied as they are (besides Generators and Spaces)
     _carried_attributes: ClassVar[tuple[str, ...]] = ("spec", "_np_random_seed")
 
-    def __new__(cls, *args: Any, **kwargs: Any):
+    if TYPE_CHECKING:  # given by the env class this is mixed into
+
+        def constraint_values(self) -> np.ndarray: ...
+
+        def close(self) -> None: ...
+
+        def reset(
+            self, *, seed: int | None = None, options: dict[str, Any] | None = None
+        ) -> Any: ...
+
+        def step(self, action: Any) -> Any: ...
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> Self:
         self = super().__new__(cls)
         self.__dict__["_construction"] = (args, kwargs)
         self.__dict__["_history"] = _History()
@@ -330,7 +357,7 @@ class ReplayPickling:
         args, kwargs = state["construction"]
         self.__dict__["_construction"] = (args, kwargs)
         self.__dict__["_history"] = _History()
-        self.__init__(*args, **kwargs)
+        type(self).__init__(self, *args, **kwargs)
         self.__dict__.update(state["carried"])
         if state["closed"]:
             self.close()
@@ -432,7 +459,7 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
     observations may show :attr:`last_correction` and :meth:`time_left`.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"]}
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"]}  # noqa: RUF012 (gymnasium.Env: an instance variable)
 
     #: h above this counts as a violation in ``info["cost"]``: a number, or one per constraint
     #: group. The default is round-off; envs whose guarantee holds up to a stated numerical
@@ -447,6 +474,8 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
     control_period: float
     constraint_groups: tuple[str, ...]
     sim: Simulation
+    action_space: spaces.Box
+    observation_space: spaces.Box
 
     def __init__(self, render_mode: str | None = None) -> None:
         self.render_mode = check_render_mode(render_mode, self.metadata["render_modes"])
@@ -463,7 +492,9 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
         """h of every guaranteed constraint at the current state (``<= 0`` admissible)."""
         raise NotImplementedError
 
-    def safety_rows(self, uncertain: Mapping[str, Any] | None = None) -> ConstraintRows:
+    def safety_rows(
+        self, uncertain: Mapping[str, Bounded | Scenarios] | None = None
+    ) -> ConstraintRows:
         """The constraints linearized at the current state, in the physical input u.
 
         For an env with :attr:`uncertainty`, the rows are those of the constraint geometry
@@ -474,7 +505,7 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
         raise NotImplementedError
 
     @property
-    def uncertainty(self) -> dict[str, Any]:
+    def uncertainty(self) -> dict[str, UncertaintyModel]:
         """The uncertainty model per constraint group whose true geometry the filter does not
         know (ch. 4): e.g. ``{"obstacles": BallUncertainty(0.2, 2)}``. Empty: every
         constraint is known exactly (the default)."""
@@ -498,7 +529,7 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
         compensation. Zero unless the env says otherwise."""
         return np.zeros(self.input_scale.shape[0])
 
-    def action_to_input(self, action) -> np.ndarray:
+    def action_to_input(self, action: ArrayLike) -> np.ndarray:
         """Physical input u for a normalized action (checked: type, shape, NaN/inf).
 
         A finite action may still give a u that is not finite (1e308 times the input
@@ -513,7 +544,7 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
         """The action that makes :meth:`step` apply the physical input ``u``."""
         return (np.asarray(u, dtype=float) - self.input_offset()) / self.input_scale
 
-    def check_action(self, action) -> np.ndarray:
+    def check_action(self, action: ArrayLike) -> np.ndarray:
         """The action as a float array of the action space's shape; TypeError for anything
         but real numbers (a dict, strings, complex numbers), ValueError for a wrong shape,
         NaN or inf, each naming the env."""
@@ -548,7 +579,9 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
                 "client); make a new env"
             )
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> ResetResult:
         self.check_open()
         options = check_reset_options(type(self).__name__, options, self.reset_options)
         super().reset(seed=seed)
@@ -569,7 +602,7 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
         info["applied_input"] = np.zeros(self.input_scale.shape[0])
         return observation, info
 
-    def step(self, action):
+    def step(self, action: ArrayLike) -> StepResult:
         self.check_open()
         if self._last_observation is None:
             raise RuntimeError(f"{type(self).__name__}: call reset() before step()")
@@ -622,7 +655,7 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
         """The fraction of the episode still to run: 1 at reset, 0 at the last step."""
         return max(0.0, 1.0 - self._elapsed_steps / self.episode_steps())
 
-    def _diverged_step(self, u: np.ndarray):
+    def _diverged_step(self, u: np.ndarray) -> StepResult:
         """End the episode: the last finite observation and its info again (the info keys
         stay those of every other step), ``physics_diverged`` set, zero reward; the next
         step asks for ``reset()``. Never a NaN or inf observation."""
@@ -631,9 +664,10 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
         info["physics_diverged"] = True
         self._count_episode_cost(info)  # the repeated cost is this step's, and counts
         info["applied_input"] = u
-        return self._last_observation.copy(), 0.0, True, False, info
+        last = cast(np.ndarray, self._last_observation)  # (step checked it)
+        return last.copy(), 0.0, True, False, info
 
-    def render(self):
+    def render(self) -> np.ndarray | None:
         self.check_open()
         if self.render_mode == "rgb_array":
             return self._render_frame()
@@ -688,7 +722,7 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
         return masks
 
     # ------------------------------------------------------------------ subclass hooks
-    def _reset_scene(self, options: dict) -> None:
+    def _reset_scene(self, options: dict[str, Any]) -> None:
         """Draw a new episode from ``self.np_random`` and place every body."""
         raise NotImplementedError
 

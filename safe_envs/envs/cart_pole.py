@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import numpy as np
 import pybullet
@@ -219,7 +219,7 @@ class SafeCartPoleEnv(SafeEnv):
     violation_tolerance = 1e-9
     reset_options: ClassVar[tuple[str, ...]] = ("state", "target")
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}  # noqa: RUF012 (gymnasium.Env: an instance variable)
 
     #: the old names of the sampling attributes (:mod:`~safe_envs.envs.sampling`)
     frame_skip = DeprecatedAlias("physics_substeps")
@@ -398,11 +398,12 @@ class SafeCartPoleEnv(SafeEnv):
         inverse = np.linalg.inv(mass)
         return inverse[:, 0], -inverse @ bias
 
-    def safety_rows(self):
+    # exact constraints: no row specs to take (SafetyFilter passes them to uncertain envs only)
+    def safety_rows(self) -> ConstraintRows:  # type: ignore[override]
         """Rows of ``constraint_groups`` (track rows as h~, see the class docstring)."""
         return self._rows_at(self.q, self.dq)
 
-    def safety_rows_ahead(self, u: np.ndarray, dt: float):
+    def safety_rows_ahead(self, u: np.ndarray, dt: float) -> ConstraintRows:
         """Rows at the state PyBullet's model reaches holding the force ``u`` for ``dt``
         (M and C q' + g evaluated there; nothing is stepped)."""
         gain, drift = self.dynamics()
@@ -429,14 +430,16 @@ class SafeCartPoleEnv(SafeEnv):
             hold.append(-alpha0 / alpha1)
         return float(theta_max), float(max(hold))
 
-    def _pole_in_cart_acceleration(self, q: np.ndarray, dq: np.ndarray):
+    def _pole_in_cart_acceleration(
+        self, q: np.ndarray, dq: np.ndarray
+    ) -> tuple[float, float, np.ndarray, np.ndarray]:
         """(alpha0, alpha1, gain, drift): theta'' = alpha0 + alpha1 s'' at (q, q'), with
         PyBullet's q'' = gain F + drift."""
         gain, drift = self.dynamics(q, dq)
         alpha1 = gain[1] / gain[0]
         return drift[1] - alpha1 * drift[0], alpha1, gain, drift
 
-    def _rows_at(self, q: np.ndarray, dq: np.ndarray):
+    def _rows_at(self, q: np.ndarray, dq: np.ndarray) -> ConstraintRows:
         """Track rows: the fall-out rows (class docstring); pole rows: (3.2)-(3.3)."""
         alpha0, alpha1, gain, drift = self._pole_in_cart_acceleration(q, dq)
         rows = self.constraints.linearize(
@@ -509,7 +512,7 @@ class SafeCartPoleEnv(SafeEnv):
                 th,
                 dth,
                 self.admissible_target - s,
-                self.last_correction[0],
+                cast(np.ndarray, self.last_correction)[0],  # (set at reset)
                 self.time_left(),
                 self.task.progress,
             ],
@@ -547,7 +550,7 @@ class SafeCartPoleEnv(SafeEnv):
         reward = float(self.goal_reward(self.q[:1], [self.admissible_target]))
         if self._succeeded():
             reward += self.success_bonus
-        action = float(self.policy_action[0])
+        action = float(cast(np.ndarray, self.policy_action)[0])  # (set at reset)
         return reward - self.action_cost * action * action  # inf, not an OverflowError
 
     def _succeeded(self) -> bool:

@@ -17,9 +17,10 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..control._validation import as_array, finite, fraction, integer, positive
 from .trajectories import MinimumJerk
@@ -30,7 +31,7 @@ TRACKER_FAULTS = ("freeze", "dropout", "jump")
 TRACKER_HANDLING = ("bound", "trust")
 
 
-def check_hand_motion(hand_speed, lunge_share: float) -> tuple[float, float]:
+def check_hand_motion(hand_speed: tuple[float, float], lunge_share: float) -> tuple[float, float]:
     """``hand_speed`` as ``(low, high)`` (ValueError naming the option if it is not one)."""
     try:
         low, high = hand_speed
@@ -81,8 +82,8 @@ class SimulatedHuman:
         self,
         rng: np.random.Generator,
         hand_radius: float,
-        box_lower,
-        box_upper,
+        box_lower: ArrayLike,
+        box_upper: ArrayLike,
         push_force: float = 20.0,
         push_interval: float = 2.0,
         hand_speed: tuple[float, float] = (0.3, 0.7),
@@ -138,12 +139,14 @@ class SimulatedHuman:
     def hand(self, t: float, end_effector: np.ndarray) -> tuple[np.ndarray, ...]:
         """Centre, velocity and acceleration of the hand at ``t`` (plans the next motion
         from the end effector's position when the current one has ended)."""
-        if t >= self.motion.end_time:
+        motion = cast(MinimumJerk, self.motion)  # (planned at reset)
+        if t >= motion.end_time:
             self._plan(t, end_effector)
-        return self.motion(t)
+            motion = cast(MinimumJerk, self.motion)
+        return motion(t)
 
     def _plan(self, t: float, end_effector: np.ndarray) -> None:
-        start, _, _ = self.motion(t)
+        start, _, _ = cast(MinimumJerk, self.motion)(t)  # (planned at reset)
         for _ in range(20):  # straight motions that stay outside the grown box
             kind = self.rng.uniform()
             if kind < self.lunge_share:  # lunge at the end effector
@@ -189,7 +192,8 @@ class SimulatedHuman:
         """A start outside the grown box and the target's ball when 100 random draws found
         none: the target moved out through each face of the grown box (and the ball), the
         candidate farthest from the end effector."""
-        target, reach = self.target, self.target_keep_out + 1e-3
+        # (called with a target only)
+        target, reach = cast(np.ndarray, self.target), self.target_keep_out + 1e-3
         candidates = []
         for axis in range(3):
             high, low = target.copy(), target.copy()
@@ -201,7 +205,7 @@ class SimulatedHuman:
 
     def _direction(self) -> np.ndarray:
         v = self.rng.normal(size=3)
-        return v / max(np.linalg.norm(v), 1e-12)
+        return v / max(float(np.linalg.norm(v)), 1e-12)
 
     def _outside(self, point: np.ndarray) -> np.ndarray:
         """Move a point inside the grown box out through its nearest face."""
@@ -448,7 +452,7 @@ class HandTracker:
         last = self.last
         fresh = reading is not None and (last is None or reading.stamp > last.stamp)
         jump = False
-        if fresh:
+        if fresh and reading is not None:  # (fresh: a reading)
             if last is not None:
                 moved = float(np.linalg.norm(reading.centre - last.centre))
                 allowed = self.max_speed * (reading.stamp - last.stamp) + self.jump_tolerance

@@ -8,6 +8,8 @@ of driving the joints (position control, torques).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import pybullet
 
@@ -185,7 +187,7 @@ class IiwaArm:
         return com - _rotation(orientation) @ offset
 
 
-def _rotation(quaternion) -> np.ndarray:
+def _rotation(quaternion: Sequence[float]) -> np.ndarray:
     """Rotation matrix of a unit quaternion (x, y, z, w), in double precision."""
     x, y, z, w = (float(c) for c in quaternion)
     return np.array(

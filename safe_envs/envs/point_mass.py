@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import itertools
-from typing import Any, ClassVar
+from collections.abc import Mapping, Sequence
+from typing import Any, cast
 
 import numpy as np
 from gymnasium import spaces
+from numpy.typing import ArrayLike
 
-from ..control import Box, ConstraintSet, Kinematics, Spheres
+from ..control import Box, ConstraintRows, ConstraintSet, Kinematics, Spheres
 from ..control._validation import as_vector, boolean, integer, nonnegative
+from ..control.constraints import Constraint
+from ..control.satisfaction import Bounded, Scenarios
+from ..control.uncertainty import UncertaintyModel
 from .base import SafeEnv, check_uncertainty, require_positive
 from .simulation import GOAL_RGBA, OBSTACLE_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
 from .task import ReachAndHold
@@ -45,12 +50,18 @@ def outside_rounded_box(
     return out
 
 
-def _segment(start, end, spacing: float) -> np.ndarray:
+#: a point of the plane
+_Point = np.ndarray | tuple[float, float]
+
+
+def _segment(start: _Point, end: _Point, spacing: float) -> np.ndarray:
     count = max(2, int(np.ceil(np.linalg.norm(np.subtract(end, start)) / spacing)) + 1)
     return np.linspace(start, end, count)
 
 
-def _rounded_box_boundary(lower, upper, radius: float, spacing: float) -> np.ndarray:
+def _rounded_box_boundary(
+    lower: np.ndarray, upper: np.ndarray, radius: float, spacing: float
+) -> np.ndarray:
     """Points along the boundary of the box grown by ``radius`` (4 sides, 4 quarter arcs)."""
     (x0, y0), (x1, y1) = lower, upper
     sides = [
@@ -66,7 +77,12 @@ def _rounded_box_boundary(lower, upper, radius: float, spacing: float) -> np.nda
     return np.concatenate(sides)
 
 
-def _admissible(points: np.ndarray, keep_out, radius: float, box) -> np.ndarray:
+def _admissible(
+    points: np.ndarray,
+    keep_out: Sequence[tuple[np.ndarray, np.ndarray]],
+    radius: float,
+    box: tuple[np.ndarray, np.ndarray] | None,
+) -> np.ndarray:
     """Which rows of ``points`` (n, 2) lie inside ``box`` and ``radius`` from every keep-out box
     (up to round-off, 1e-12 relative)."""
     ok = np.ones(len(points), dtype=bool)
@@ -238,8 +254,8 @@ class SafePointMassEnv(SafeEnv):
             the obstacles' nominal surfaces: robust margins up to 0.25 m keep them pinch-free.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
-    violation_tolerance: ClassVar[dict[str, float]] = {"obstacles": 1e-3, "walls": 1e-9}
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}  # noqa: RUF012 (gymnasium.Env: an instance variable)
+    violation_tolerance: dict[str, float] = {"obstacles": 1e-3, "walls": 1e-9}  # noqa: RUF012 (SafeEnv: an instance variable)
 
     def __init__(
         self,
@@ -256,7 +272,7 @@ class SafePointMassEnv(SafeEnv):
         max_acceleration: float = 2.0,
         control_period: float = 0.02,
         layout: str = "lanes",
-        obstacle_uncertainty=None,
+        obstacle_uncertainty: UncertaintyModel | None = None,
         hold_steps: int = 50,
         success_bonus: float = 1.0,
         action_cost: float = 0.01,
@@ -310,21 +326,21 @@ class SafePointMassEnv(SafeEnv):
                 group="obstacles",
             )
 
-        walls = []
+        wall_rows: list[Constraint] = []
         if self.walls:
             lo, hi = self.arena[0] + self.robot_radius, self.arena[1] - self.robot_radius
-            walls.append(Box([lo, lo], [hi, hi], group="walls"))
+            wall_rows.append(Box([lo, lo], [hi, hi], group="walls"))
         if self.n_obstacles:
             # The true obstacles, and the nominal ones the filter is told (the same object
             # when they are known exactly).
             self.obstacle_constraint = obstacle_spheres()
             self.obstacle_estimate = obstacle_spheres() if model else self.obstacle_constraint
-            self.constraints = ConstraintSet([self.obstacle_constraint, *walls])
+            self.constraints = ConstraintSet([self.obstacle_constraint, *wall_rows])
             self.told_constraints = (
-                ConstraintSet([self.obstacle_estimate, *walls]) if model else self.constraints
+                ConstraintSet([self.obstacle_estimate, *wall_rows]) if model else self.constraints
             )
         else:
-            self.constraints = self.told_constraints = ConstraintSet(walls)
+            self.constraints = self.told_constraints = ConstraintSet(wall_rows)
         self.constraint_groups = tuple(self.constraints.groups)
 
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
@@ -449,7 +465,8 @@ class SafePointMassEnv(SafeEnv):
     def _obstacle_states(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Nominal centres, velocities and accelerations of the obstacles at ``t``, (k, 2)."""
         states = [path(t) for path in self._paths]
-        return tuple(np.array([s[j] for s in states]) for j in range(3))
+        centres, velocities, accelerations = (np.array([s[j] for s in states]) for j in range(3))
+        return centres, velocities, accelerations
 
     def _move_obstacles(self) -> None:
         if self.n_obstacles:
@@ -471,11 +488,13 @@ class SafePointMassEnv(SafeEnv):
     def constraint_values(self) -> np.ndarray:
         return self.constraints.values((self.position, self.velocity))
 
-    def safety_rows(self, uncertain=None):
+    def safety_rows(
+        self, uncertain: Mapping[str, Bounded | Scenarios] | None = None
+    ) -> ConstraintRows:
         kin = Kinematics.trusted(self.position, self.velocity, self._identity, self._zero)
         return self.told_constraints.linearize(kin, uncertain)
 
-    def safety_rows_ahead(self, u: np.ndarray, dt: float):
+    def safety_rows_ahead(self, u: np.ndarray, dt: float) -> ConstraintRows:
         position = self.position + dt * self.velocity + (0.5 * dt * dt) * u
         kin = Kinematics.trusted(position, self.velocity + dt * u, self._identity, self._zero)
         if not self.n_obstacles:
@@ -494,11 +513,11 @@ class SafePointMassEnv(SafeEnv):
 
     # ------------------------------------------------------------------ Gymnasium hooks
     def _observation(self) -> np.ndarray:
-        parts = [
+        parts: list[ArrayLike] = [
             self.position,
             self.velocity,
             self.admissible_goal - self.position,
-            self.last_correction,
+            cast(np.ndarray, self.last_correction),  # (set at reset)
             [self.time_left(), self.task.progress],
         ]
         if self.n_obstacles:
@@ -535,7 +554,7 @@ class SafePointMassEnv(SafeEnv):
         reward = float(self.goal_reward(self.position, self.admissible_goal))
         if self.task.succeeded:
             reward += self.success_bonus
-        action = self.policy_action
+        action = cast(np.ndarray, self.policy_action)  # (set at reset)
         return reward - self.action_cost * float(np.dot(action, action))
 
     def _task_terminated(self) -> bool:

@@ -2,14 +2,20 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from collections.abc import Mapping
+from typing import Any, ClassVar, Literal, cast
 
 import numpy as np
 from gymnasium import spaces
+from numpy.typing import ArrayLike
 
 from ..control import Box, ConstraintSet, Kinematics, Spheres
 from ..control._validation import boolean, integer
-from .base import SafeEnv, check_uncertainty, real_array, require_positive
+from ..control.constraints import Constraint
+from ..control.rows import ConstraintRows
+from ..control.satisfaction import Bounded, Scenarios
+from ..control.uncertainty import UncertaintyModel
+from .base import SafeEnv, StepResult, check_uncertainty, real_array, require_positive
 from .human import (
     HandTracker,
     Reading,
@@ -23,6 +29,7 @@ from .iiwa import REST_POSE, IiwaArm
 from .sampling import DeprecatedAlias, sampling
 from .simulation import GOAL_RGBA, HUMAN_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
 from .task import ReachAndHold
+from .trajectories import MinimumJerk
 
 #: Table 3.3's box (0.13 x 0.27 x 0.15 m) doubled, in front of the iiwa (base at the origin)
 WORKSPACE_LOWER = np.array([0.32, -0.27, 0.35])
@@ -182,8 +189,8 @@ class SafeReachEnv(SafeEnv):
     ``tracker_timeout``.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 48}
-    violation_tolerance: ClassVar[dict[str, float]] = {"workspace": 1e-9, "hand": 1e-3}
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 48}  # noqa: RUF012 (gymnasium.Env: an instance variable)
+    violation_tolerance: dict[str, float] = {"workspace": 1e-9, "hand": 1e-3}  # noqa: RUF012 (SafeEnv: an instance variable)
     reset_options: ClassVar[tuple[str, ...]] = ("goal",)
     #: the admissible target keeps this far inside every face of the workspace box [m]
     TARGET_INSET: ClassVar[float] = 0.01
@@ -202,9 +209,9 @@ class SafeReachEnv(SafeEnv):
         goal_margin: float = 0.03,
         control_period: float | None = None,
         physics_substeps: int = 5,
-        hand_uncertainty=None,
-        tracker_fault: TrackerFault | dict | None = None,
-        tracker_handling: str = "bound",
+        hand_uncertainty: UncertaintyModel | None = None,
+        tracker_fault: TrackerFault | dict[str, Any] | None = None,
+        tracker_handling: Literal["bound", "trust"] = "bound",
         max_hand_speed: float | None = None,
         tracker_timeout: float | None = 0.25,
         hand_speed: tuple[float, float] = (0.3, 0.7),
@@ -255,8 +262,8 @@ class SafeReachEnv(SafeEnv):
             raise ValueError("tracker_fault needs hand=True")
         self.hand_error = np.zeros(3)
         self.workspace = Box(WORKSPACE_LOWER, WORKSPACE_UPPER, group="workspace")
-        parts = [self.workspace]
-        told = [self.workspace]
+        parts: list[Constraint] = [self.workspace]
+        told: list[Constraint] = [self.workspace]
         # The true hand, and the tracked one the filter is told (the same object when the
         # tracker is exact and never fails).
         separate = self.hand_enabled and (model is not None or fault is not None)
@@ -435,7 +442,9 @@ class SafeReachEnv(SafeEnv):
         """The admissible target t success is judged against [m]."""
         return self.target.copy()
 
-    def goal_reward(self, achieved_goal, desired_goal, info=None):
+    def goal_reward(
+        self, achieved_goal: ArrayLike, desired_goal: ArrayLike, info: Any = None
+    ) -> np.ndarray | float:
         """The goal part of the reward: -||achieved - desired|| [m] + ``hold_reward`` where
         that distance is within ``goal_tolerance``, over the last axis (any leading batch
         dimensions, as HER relabels goals); ``info`` is unused."""
@@ -455,7 +464,9 @@ class SafeReachEnv(SafeEnv):
         """The same constraints at the measured flange position."""
         return self.constraints.values((self.end_effector, None))
 
-    def safety_rows(self, uncertain=None):
+    def safety_rows(
+        self, uncertain: Mapping[str, Bounded | Scenarios] | None = None
+    ) -> ConstraintRows:
         # The virtual mass has a constant input map and no drift: the hand rows carry the
         # pseudo input's rate under the held input (Kinematics constant_map).
         kin = Kinematics.trusted(
@@ -467,7 +478,7 @@ class SafeReachEnv(SafeEnv):
         )
         return self.told_constraints.linearize(kin, uncertain)
 
-    def safety_rows_ahead(self, u: np.ndarray, dt: float):
+    def safety_rows_ahead(self, u: np.ndarray, dt: float) -> ConstraintRows:
         acceleration = self._inverse_mass @ u
         position = (
             self.desired_position + dt * self.desired_velocity + (0.5 * dt * dt) * acceleration
@@ -481,7 +492,8 @@ class SafeReachEnv(SafeEnv):
             c, v, a = told.centers, told.velocities, told.accelerations
             with told.moved(c + dt * v + (0.5 * dt * dt) * a, v + dt * a, a):
                 return self.told_constraints.linearize(kin)
-        centre, velocity, acceleration = self.human.motion(self.time + dt)
+        motion = cast(MinimumJerk, self.human.motion)  # (planned at reset)
+        centre, velocity, acceleration = motion(self.time + dt)
         centre = centre - self.hand_error
         with self.hand_estimate.moved(centre[None, :], velocity[None, :], acceleration[None, :]):
             return self.told_constraints.linearize(kin)
@@ -535,7 +547,7 @@ class SafeReachEnv(SafeEnv):
                 hand_velocity,
                 self.push,
                 (self.time_left(),),
-                np.tanh(self.last_correction),
+                np.tanh(cast(np.ndarray, self.last_correction)),  # (set at reset)
                 (self.task.progress,),
             )
         ).astype(np.float32)
@@ -548,7 +560,7 @@ class SafeReachEnv(SafeEnv):
 
     def _effort_penalty(self) -> float:
         """effort_weight ||a||^2 of a = ``policy_action`` (never the filter's correction)."""
-        a = self.policy_action
+        a = cast(np.ndarray, self.policy_action)  # (set at reset)
         return self.effort_weight * float(a @ a)
 
     def _bonus(self) -> float:
@@ -566,7 +578,7 @@ class SafeReachEnv(SafeEnv):
             and np.abs(dq).max() < 1e3
         )
 
-    def step(self, action):
+    def step(self, action: ArrayLike) -> StepResult:
         """:meth:`SafeEnv.step`, truncated when the tracker timed out (``tracker_timeout``)."""
         observation, reward, terminated, truncated, info = super().step(action)
         if info.get("tracker_timeout", False):

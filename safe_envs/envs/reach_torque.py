@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import numpy as np
 from gymnasium import spaces
+from numpy.typing import ArrayLike
 
 from ..control import Box, ConstraintSet, JointPositionLimits, Kinematics, VelocityLimits
 from ..control._validation import as_array, integer
+from ..control.rows import ConstraintRows
 from .base import SafeEnv, require_positive
 from .iiwa import REST_POSE, IiwaArm
 from .reach import WORKSPACE_LOWER, WORKSPACE_UPPER  # the same box as SafeReach
@@ -153,13 +155,13 @@ class SafeReachTorqueEnv(SafeEnv):
     and ``distance_to_target`` (||p - t||, what success is judged by).
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 200}
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 200}  # noqa: RUF012 (gymnasium.Env: an instance variable)
 
     #: max h per group counted as admissible in ``info["cost"]``: the measured bounds of the
     #: class docstring with a factor of ~3 [m, rad]; the velocity rows are exact (round-off)
     #: at ``frame_skip=1``; an instance with substeps takes its row of
     #: :attr:`VELOCITY_TOLERANCE_WITH_SUBSTEPS`
-    violation_tolerance: ClassVar[dict[str, float]] = {
+    violation_tolerance: dict[str, float] = {  # noqa: RUF012 (SafeEnv: an instance variable)
         "workspace": 2e-3,
         "joint_position": 5e-4,
         "joint_velocity": 1e-10,
@@ -366,7 +368,9 @@ class SafeReachTorqueEnv(SafeEnv):
         """The admissible target t success is judged against [m]."""
         return self.target.copy()
 
-    def goal_reward(self, achieved_goal, desired_goal, info=None):
+    def goal_reward(
+        self, achieved_goal: ArrayLike, desired_goal: ArrayLike, info: Any = None
+    ) -> np.ndarray | float:
         """The goal part of the reward, dense: -||achieved - desired|| [m] over the last
         axis (any leading batch dimensions, as HER relabels goals); ``info`` is unused."""
         achieved = np.asarray(achieved_goal, dtype=float)
@@ -403,7 +407,8 @@ class SafeReachTorqueEnv(SafeEnv):
             "joints": Kinematics.trusted(q, dq, inverse, joint_drift),
         }
 
-    def safety_rows(self):
+    # exact constraints: no row specs to take (SafetyFilter passes them to uncertain envs only)
+    def safety_rows(self) -> ConstraintRows:  # type: ignore[override]
         """Rows of ``constraint_groups``; with ``physics_substeps`` > 1 the joint rows carry the
         rate of q'' under the held torque (:meth:`joint_jerk`), so that the sampled-time
         filter holds their conditions at both ends of the control period (Theorem 3.5 over
@@ -478,7 +483,7 @@ class SafeReachTorqueEnv(SafeEnv):
                 self.ee_velocity,
                 self.target - self.ee_position,
                 (self.time_left(),),
-                np.tanh(self.last_correction),
+                np.tanh(cast(np.ndarray, self.last_correction)),  # (set at reset)
                 (self.task.progress,),
             )
         ).astype(np.float32)
@@ -492,7 +497,7 @@ class SafeReachTorqueEnv(SafeEnv):
     def _effort_penalty(self) -> float:
         """effort_weight mean_j min(a_j^2, 1) of a = ``policy_action`` (never the filter's
         correction)."""
-        a = self.policy_action
+        a = cast(np.ndarray, self.policy_action)  # (set at reset)
         return self.effort_weight * float(np.minimum(a * a, 1.0).mean())
 
     def _bonus(self) -> float:

@@ -56,18 +56,34 @@ class Simulation:
         self.timestep = timestep
         self._closed = False
 
-    def load_urdf(self, name: str, position=(0.0, 0.0, 0.0), fixed_base: bool = True) -> int:
+    def load_urdf(
+        self,
+        name: str,
+        position: Sequence[float] | np.ndarray = (0.0, 0.0, 0.0),
+        fixed_base: bool = True,
+    ) -> int:
         """Load a URDF from ``pybullet_data`` (or an absolute path); returns the body id."""
         return self.client.loadURDF(name, basePosition=position, useFixedBase=fixed_base)
 
-    def add_sphere(self, radius: float, rgba=OBSTACLE_RGBA, position=(0.0, 0.0, 0.0)) -> int:
+    def add_sphere(
+        self,
+        radius: float,
+        rgba: tuple[float, float, float, float] = OBSTACLE_RGBA,
+        position: Sequence[float] | np.ndarray = (0.0, 0.0, 0.0),
+    ) -> int:
         """A visual-only sphere (drawn, never collides)."""
         shape = self.client.createVisualShape(pybullet.GEOM_SPHERE, radius=radius, rgbaColor=rgba)
         return self.client.createMultiBody(
             baseMass=0.0, baseVisualShapeIndex=shape, basePosition=position
         )
 
-    def add_cylinder(self, radius: float, height: float, rgba, position=(0.0, 0.0, 0.0)) -> int:
+    def add_cylinder(
+        self,
+        radius: float,
+        height: float,
+        rgba: tuple[float, float, float, float],
+        position: Sequence[float] | np.ndarray = (0.0, 0.0, 0.0),
+    ) -> int:
         """A visual-only upright cylinder (discs of the planar robots)."""
         shape = self.client.createVisualShape(
             pybullet.GEOM_CYLINDER, radius=radius, length=height, rgbaColor=rgba
@@ -76,7 +92,13 @@ class Simulation:
             baseMass=0.0, baseVisualShapeIndex=shape, basePosition=position
         )
 
-    def add_box_edges(self, lower, upper, rgba=WORKSPACE_RGBA, thickness: float = 0.005) -> int:
+    def add_box_edges(
+        self,
+        lower: Sequence[float] | np.ndarray,
+        upper: Sequence[float] | np.ndarray,
+        rgba: tuple[float, float, float, float] = WORKSPACE_RGBA,
+        thickness: float = 0.005,
+    ) -> int:
         """The 12 edges of the axis-aligned box [lower, upper] as one visual-only body."""
         lower, upper = np.asarray(lower, float), np.asarray(upper, float)
         centre, half = 0.5 * (lower + upper), 0.5 * (upper - lower)
@@ -102,7 +124,12 @@ class Simulation:
             baseMass=0.0, baseVisualShapeIndex=shape, basePosition=centre.tolist()
         )
 
-    def add_slab(self, centre, half_extents, rgba) -> int:
+    def add_slab(
+        self,
+        centre: Sequence[float] | np.ndarray,
+        half_extents: Sequence[float] | np.ndarray,
+        rgba: tuple[float, float, float, float],
+    ) -> int:
         """A visual-only box (walls, track ends)."""
         shape = self.client.createVisualShape(
             pybullet.GEOM_BOX, halfExtents=list(half_extents), rgbaColor=rgba
@@ -111,13 +138,13 @@ class Simulation:
             baseMass=0.0, baseVisualShapeIndex=shape, basePosition=list(centre)
         )
 
-    def move(self, body: int, position) -> None:
+    def move(self, body: int, position: Sequence[float] | np.ndarray) -> None:
         """Place a marker body at ``position`` (orientation unchanged)."""
         self.client.resetBasePositionAndOrientation(body, list(position), (0.0, 0.0, 0.0, 1.0))
 
     def render(
         self,
-        target,
+        target: Sequence[float] | np.ndarray,
         distance: float,
         yaw: float,
         pitch: float,

@@ -7,6 +7,7 @@ them know eta, eta' and eta'' exactly (sec. 3.4.2 derives them from motion track
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
 class _Segment:
@@ -31,7 +32,7 @@ class MinimumJerk(_Segment):
     acceleration at both ends, the usual model of human reaching motion.
     """
 
-    def __init__(self, start, goal, duration: float, t0: float = 0.0) -> None:
+    def __init__(self, start: ArrayLike, goal: ArrayLike, duration: float, t0: float = 0.0) -> None:
         if not duration > 0:
             raise ValueError(f"duration must be positive, got {duration}")
         self.start = np.asarray(start, dtype=float)
@@ -58,7 +59,13 @@ class HermiteSegment(_Segment):
     """
 
     def __init__(
-        self, start, start_velocity, goal, goal_velocity, duration: float, t0: float = 0.0
+        self,
+        start: ArrayLike,
+        start_velocity: ArrayLike,
+        goal: ArrayLike,
+        goal_velocity: ArrayLike,
+        duration: float,
+        t0: float = 0.0,
     ) -> None:
         if not duration > 0:
             raise ValueError(f"duration must be positive, got {duration}")
@@ -97,9 +104,9 @@ class WaypointPath:
     def __init__(
         self,
         rng: np.random.Generator,
-        start,
-        lower,
-        upper,
+        start: ArrayLike,
+        lower: ArrayLike,
+        upper: ArrayLike,
         speed: float,
         max_speed_at_waypoints: float = 0.5,
     ) -> None:
@@ -112,10 +119,10 @@ class WaypointPath:
         start = np.asarray(start, float)
         self.segment = self._next(start, np.zeros_like(start), 0.0)
 
-    def _next(self, start, velocity, t0) -> HermiteSegment:
+    def _next(self, start: np.ndarray, velocity: np.ndarray, t0: float) -> HermiteSegment:
         goal = self.rng.uniform(self.lower, self.upper)
         direction = self.rng.normal(size=start.shape)
-        direction /= max(np.linalg.norm(direction), 1e-12)
+        direction /= max(float(np.linalg.norm(direction)), 1e-12)
         goal_velocity = direction * self.rng.uniform(0.0, self.waypoint_speed)
         duration = max(np.linalg.norm(goal - start) / self.speed, 0.5)
         return HermiteSegment(start, velocity, goal, goal_velocity, duration, t0)
