@@ -56,3 +56,12 @@ def test_workflow_guide_example_runs(tmp_path, monkeypatch):
         ),
     )
     assert (tmp_path / "runs" / "reach" / "model.zip").is_file()
+
+
+def test_setup_commands_are_those_of_ci():
+    """README's set-up block and .ci/run run the same commands, in the same order."""
+    section = README.read_text().split("## Set up on a fresh machine", 1)[1]
+    block = re.search(r"```bash\n(.*?)```", section, flags=re.S).group(1)
+    readme = [line for line in block.splitlines() if line.strip()]
+    ci = (README.parent / ".ci" / "run").read_text().splitlines()
+    assert [line for line in ci if line.startswith("python ")] == readme
