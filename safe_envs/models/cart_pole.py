@@ -62,7 +62,7 @@ class CartPole:
         x = as_vector(x, "x", 4)
         u = as_vector(u, "u", 1)
 
-        def rate(state):
+        def rate(state: np.ndarray) -> np.ndarray:
             return self.f(state) + self.G(state) @ u
 
         k1 = rate(x)

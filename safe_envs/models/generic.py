@@ -62,10 +62,10 @@ class ControlAffineModel:
         self.max_relative_degree = max_relative_degree
         self.groups = groups
 
-    def dynamics(self, x: ArrayLike, u: ArrayLike) -> np.ndarray:
+    def dynamics(self, x: np.ndarray, u: np.ndarray | Sequence[float]) -> np.ndarray:
         return self.f(x) + self.G(x) @ u
 
-    def step(self, x: ArrayLike, u: ArrayLike, dt: float) -> np.ndarray:
+    def step(self, x: ArrayLike, u: np.ndarray | Sequence[float], dt: float) -> np.ndarray:
         """Classical Runge-Kutta step with the input held constant."""
         x = np.asarray(x, dtype=float)
         k1 = self.dynamics(x, u)
@@ -78,7 +78,7 @@ class ControlAffineModel:
         """x -> L_field phi(x) by a central difference along field(x)."""
         step = _STEPS[level]
 
-        def derivative(x):
+        def derivative(x: np.ndarray) -> float:
             v = field(x)
             scale = np.sqrt(v @ v)
             if scale == 0.0:
@@ -109,7 +109,9 @@ class ControlAffineModel:
             derivatives, np.array(a_rows), np.array(b_vals), np.array(degrees), self.groups
         )
 
-    def _linearize(self, h, x, m: int, known: int | None):
+    def _linearize(
+        self, h: Callable[[np.ndarray], float], x: np.ndarray, m: int, known: int | None
+    ) -> tuple[np.ndarray, np.ndarray, float, int]:
         columns = [lambda y, j=j: np.asarray(self.G(y), dtype=float)[:, j] for j in range(m)]
         phi = h
         chain = []

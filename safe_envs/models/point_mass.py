@@ -20,19 +20,19 @@ class CartesianMass:
         dim: dimension d when ``mass`` is a scalar.
     """
 
-    def __init__(self, mass: float = 1.0, dim: int = 3) -> None:
-        mass = np.asarray(mass, dtype=float)
-        if mass.ndim == 0:
-            if not mass > 0:
-                raise ValueError(f"mass must be positive, got {mass}")
-            mass = float(mass) * np.eye(dim)
-        if mass.ndim != 2 or mass.shape[0] != mass.shape[1]:
-            raise ValueError(f"mass must be a scalar or a square matrix, got shape {mass.shape}")
-        if np.linalg.eigvalsh(0.5 * (mass + mass.T)).min() <= 0:
+    def __init__(self, mass: float | ArrayLike = 1.0, dim: int = 3) -> None:
+        matrix = np.asarray(mass, dtype=float)
+        if matrix.ndim == 0:
+            if not matrix > 0:
+                raise ValueError(f"mass must be positive, got {matrix}")
+            matrix = float(matrix) * np.eye(dim)
+        if matrix.ndim != 2 or matrix.shape[0] != matrix.shape[1]:
+            raise ValueError(f"mass must be a scalar or a square matrix, got shape {matrix.shape}")
+        if np.linalg.eigvalsh(0.5 * (matrix + matrix.T)).min() <= 0:
             raise ValueError("mass matrix must be positive definite")
-        self.mass = mass
-        self.dim = mass.shape[0]
-        self.inverse_mass = np.linalg.inv(mass)
+        self.mass = matrix
+        self.dim = matrix.shape[0]
+        self.inverse_mass = np.linalg.inv(matrix)
         self._zero = np.zeros(self.dim)
 
     @property

@@ -18,6 +18,18 @@ from ..envs.base import ApprovedActions, ReplayPickling, check_reset_options, re
 PETTINGZOO_PROBE = "options"
 
 
+#: what a ParallelEnv's ``reset`` returns: observations and infos per agent
+ParallelResetResult = tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]
+#: what its ``step`` returns: observations, rewards, terminations, truncations, infos
+ParallelStepResult = tuple[
+    dict[str, np.ndarray],
+    dict[str, float],
+    dict[str, bool],
+    dict[str, bool],
+    dict[str, dict[str, Any]],
+]
+
+
 class SafeParallelEnv(ApprovedActions, ReplayPickling, ParallelEnv):
     """Base of ``swarm_v0`` and ``dual_arm_v0``: subclasses set ``_observation_space``,
     ``_action_space`` (one Box for every agent) and ``sim``.
@@ -27,6 +39,9 @@ class SafeParallelEnv(ApprovedActions, ReplayPickling, ParallelEnv):
     :class:`~safe_envs.envs.base.ReplayPickling`); subclasses' ``reset`` and ``step`` are
     recorded for that without doing anything themselves.
     """
+
+    possible_agents: list[str]
+    agents: list[str]
 
     _observation_space: spaces.Box
     _action_space: spaces.Box
@@ -111,7 +126,7 @@ class SafeParallelEnv(ApprovedActions, ReplayPickling, ParallelEnv):
         them (fresh copies, without ``physics_diverged`` set)."""
         raise NotImplementedError
 
-    def _diverged_step(self):
+    def _diverged_step(self) -> ParallelStepResult:
         """End the episode for every agent at the last finite state: its observations and
         infos (``physics_diverged`` set in each), zero rewards, terminated; the next
         ``step`` asks for ``reset()``. Never a NaN or inf observation."""

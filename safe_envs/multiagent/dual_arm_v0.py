@@ -70,10 +70,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import numpy as np
 from gymnasium import spaces
+from numpy.typing import ArrayLike
 
 from ..control import Box, Kinematics, Spheres
 from ..control._validation import boolean, integer
@@ -85,7 +86,7 @@ from ..envs.iiwa import REST_POSE, IiwaArm
 from ..envs.sampling import DeprecatedAlias
 from ..envs.simulation import GOAL_RGBA, HUMAN_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
 from ._constructors import pettingzoo_constructors
-from .base import SafeParallelEnv
+from .base import ParallelResetResult, ParallelStepResult, SafeParallelEnv
 
 __all__ = ["DualArmParallelEnv", "env", "parallel_env", "raw_env", "thesis_references"]
 
@@ -183,7 +184,7 @@ class DualArmParallelEnv(SafeParallelEnv):
     def __init__(
         self,
         task: str = "trajectory",
-        priorities=None,
+        priorities: ArrayLike | None = None,
         human: bool = True,
         push_force: float = 20.0,
         max_force: float = 30.0,
@@ -307,7 +308,7 @@ class DualArmParallelEnv(SafeParallelEnv):
         return self._priorities
 
     @priorities.setter
-    def priorities(self, priorities) -> None:
+    def priorities(self, priorities: ArrayLike | None) -> None:
         if priorities is None:
             self._priorities = np.ones(2)
             return
@@ -325,7 +326,9 @@ class DualArmParallelEnv(SafeParallelEnv):
         self._push_bodies = [sim.add_sphere(0.02, HUMAN_RGBA) for _ in "lr"]
 
     # ------------------------------------------------------------------ API
-    def reset(self, seed: int | None = None, options: dict | None = None):
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> ParallelResetResult:
         self.check_open()
         self._checked_reset_options(options)
         if seed is not None:
@@ -362,7 +365,7 @@ class DualArmParallelEnv(SafeParallelEnv):
         self._last = (observations, _copied(infos))
         return observations, infos
 
-    def step(self, actions: dict):
+    def step(self, actions: dict[str, np.ndarray]) -> ParallelStepResult:
         self._begin_step()
         self._admit_action(actions)  # behind a filter: the actions it approved, once
         self._take_proposal(actions)  # its rewards are charged on the applied actions
@@ -417,12 +420,12 @@ class DualArmParallelEnv(SafeParallelEnv):
                 return False
         return True
 
-    def _last_finite(self):
+    def _last_finite(self) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
         """The observations and infos of the last finite step (or reset), copied."""
-        observations, infos = self._last
+        observations, infos = cast(ParallelResetResult, self._last)  # (set at reset)
         return {a: o.copy() for a, o in observations.items()}, _copied(infos)
 
-    def render(self):
+    def render(self) -> np.ndarray | None:
         self.check_open()
         if self.render_mode == "rgb_array":
             self._sync_scene()
@@ -438,9 +441,9 @@ class DualArmParallelEnv(SafeParallelEnv):
         range. A huge finite action may overflow to an inf input: returned as it is (no
         warning), :meth:`step` then ends the episode without simulating it.
         """
-        actions = self.stacked_actions(actions)
+        stacked = self.stacked_actions(actions)
         with np.errstate(over="ignore", invalid="ignore"):
-            return self.pushes + self.max_force * actions
+            return self.pushes + self.max_force * stacked
 
     def input_to_action(self, u: np.ndarray) -> dict[str, np.ndarray]:
         """The actions that make :meth:`step` apply the physical inputs ``u`` ``(2, 3)`` [N]:
@@ -510,7 +513,7 @@ class DualArmParallelEnv(SafeParallelEnv):
         a[6:12, 0] = boxes[1].a
         a[12] = pair.a.reshape(2, 3)
         rate_a = rate_b = None
-        if pair.rate_a is not None:
+        if pair.rate_a is not None and pair.rate_b is not None:  # (given together)
             rate_a = np.zeros((13, 2, 3))
             rate_a[12] = pair.rate_a.reshape(2, 3)
             rate_b = np.zeros(13)

@@ -7,10 +7,14 @@ reports (:class:`EpisodeMetrics`); :func:`summarize` aggregates episodes into ra
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from pettingzoo import ParallelEnv
 
 #: an agent slower than this [m/s] counts as at rest
 REST_SPEED = 1e-2
@@ -61,7 +65,7 @@ class EpisodeMetrics:
         return asdict(self)
 
 
-def nominal_policy(env) -> Callable[[dict], dict]:
+def nominal_policy(env: ParallelEnv) -> Callable[[dict], dict]:
     """The env's nominal control (``nominal_inputs``) as a policy: observations -> actions."""
     base = env.unwrapped
 
@@ -72,7 +76,7 @@ def nominal_policy(env) -> Callable[[dict], dict]:
 
 
 def run_episode(
-    env,
+    env: ParallelEnv,
     policy: Callable[[dict], dict] | None = None,
     seed: int | None = None,
     max_steps: int | None = None,
@@ -173,6 +177,6 @@ def summarize(episodes: Sequence[EpisodeMetrics]) -> dict:
     }
 
 
-def _mean(values) -> float | None:
+def _mean(values: Iterable[float | None]) -> float | None:
     known = [v for v in values if v is not None]
     return float(np.mean(known)) if known else None

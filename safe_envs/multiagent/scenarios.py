@@ -37,7 +37,7 @@ class Layout:
     priorities: np.ndarray | None = None
 
 
-def layout(name: str, n: int | None, rng: np.random.Generator, start_noise: float = 0.0):
+def layout(name: str, n: int | None, rng: np.random.Generator, start_noise: float = 0.0) -> Layout:
     """The layout ``name`` (one of :data:`SCENARIOS`) for ``n`` agents where n is free."""
     if name == "swap":  # sec. 5.3.1, Table 5.1
         starts = np.array([[-1.0, 0.0], [1.0, 0.1]])

@@ -103,10 +103,11 @@ ones); ``reset`` / ``step`` after ``close()`` raise a RuntimeError.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import numpy as np
 from gymnasium import spaces
+from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import pdist, squareform
 
@@ -120,8 +121,8 @@ from ..envs.point_mass import nearest_admissible
 from ..envs.simulation import GOAL_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
 from ..envs.task import ReachAndHold
 from ._constructors import pettingzoo_constructors
-from .base import SafeParallelEnv
-from .scenarios import SCENARIOS, layout
+from .base import ParallelResetResult, ParallelStepResult, SafeParallelEnv
+from .scenarios import SCENARIOS, Layout, layout
 
 __all__ = ["env", "parallel_env", "raw_env"]
 
@@ -177,7 +178,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         self,
         scenario: str = "random",
         n: int | None = None,
-        priorities=None,
+        priorities: ArrayLike | None = None,
         start_noise: float = 0.0,
         max_acceleration: float = 5.0,
         control_period: float = 0.01,
@@ -259,7 +260,7 @@ class SwarmParallelEnv(SafeParallelEnv):
 
     # ------------------------------------------------------------------ set-up
     @staticmethod
-    def _check_priorities(priorities, count: int) -> np.ndarray:
+    def _check_priorities(priorities: ArrayLike | None, count: int) -> np.ndarray:
         if priorities is None:
             return np.ones(count)
         c = check_priorities(priorities)
@@ -267,7 +268,7 @@ class SwarmParallelEnv(SafeParallelEnv):
             raise ValueError(f"priorities must be {count} numbers, one per agent, got {c}")
         return c
 
-    def _admissible_goals(self, current) -> np.ndarray:
+    def _admissible_goals(self, current: Layout) -> np.ndarray:
         """``(n, 2)`` g*_i: each goal of ``current`` (a Layout) moved to the nearest point
         inside the walls' limit and r_ag from every obstacle (see the module docstring);
         ValueError if two lie closer than 2 r_ag + ``goal_tolerance`` (a held goal would
@@ -315,7 +316,9 @@ class SwarmParallelEnv(SafeParallelEnv):
         ]
 
     # ------------------------------------------------------------------ API
-    def reset(self, seed: int | None = None, options: dict | None = None):
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> ParallelResetResult:
         self.check_open()
         self._checked_reset_options(options)
         if seed is not None:
@@ -343,7 +346,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         self._last_observations = self._stacked_observations()
         return self._split(self._last_observations), infos
 
-    def step(self, actions: dict):
+    def step(self, actions: dict[str, np.ndarray]) -> ParallelStepResult:
         self._begin_step()
         self._admit_action(actions)  # behind a filter: the actions it approved, once
         applied = self.stacked_actions(actions)  # checks keys, types, shapes, NaN
@@ -417,19 +420,20 @@ class SwarmParallelEnv(SafeParallelEnv):
     def _state_is_finite(self) -> bool:
         return bool(np.isfinite(self.position).all() and np.isfinite(self.velocity).all())
 
-    def _last_finite(self):
+    def _last_finite(self) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
         """The last finite state's observations (as returned) and its infos (the state is
         restored before)."""
         infos = self._infos(self.constraint_values())
-        return self._split(self._last_observations), infos
+        last = cast(np.ndarray, self._last_observations)  # (set at reset)
+        return self._split(last), infos
 
-    def action_to_input(self, actions: dict) -> np.ndarray:
+    def action_to_input(self, actions: dict[str, np.ndarray]) -> np.ndarray:
         """``(n, 2)`` accelerations for a dict agent -> action (checked: keys, shape, NaN).
         A huge finite action may overflow to an inf input: returned as it is (no warning),
         :meth:`step` then ends the episode without simulating it."""
-        actions = self.stacked_actions(actions)
+        stacked = self.stacked_actions(actions)
         with np.errstate(over="ignore", invalid="ignore"):
-            return self.max_acceleration * actions
+            return self.max_acceleration * stacked
 
     def input_to_action(self, u: np.ndarray) -> dict[str, np.ndarray]:
         """The actions that :meth:`action_to_input` turns into the accelerations ``u``."""
@@ -602,7 +606,11 @@ class SwarmParallelEnv(SafeParallelEnv):
         return AgentRows.stack(parts)
 
     def _near_pairs(
-        self, deceleration, threshold, acceleration=None, barrier=None
+        self,
+        deceleration: float | None,
+        threshold: float,
+        acceleration: float | None = None,
+        barrier: BarrierCulling | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Pairs (i < j) to build rows for, and their index in constraint_values().
 
@@ -629,7 +637,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         p, v, T = self.position, self.velocity, self.control_period
         gain = 2.0 * float(acceleration) * T  # the relative speed the step can add
 
-        def reach(w):
+        def reach(w: np.ndarray) -> np.ndarray:
             w = w + gain
             return abs(threshold) + w * w / (2.0 * deceleration) + 2.0 * w * T + 0.1 * self.radius
 
@@ -687,6 +695,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         ede = np.einsum("ij,ij->i", e, de)
         b = -np.einsum("ij,ij->i", de, de) / d + ede**2 / d**3
         span = max(U / barrier.share, U + barrier.known_input)
+        rate_b: float | np.ndarray
         reach, rate_b = 2.0 * U, 0.0
         T = barrier.sampling_time
         if T is not None:
@@ -707,7 +716,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         )
         return ~free
 
-    def render(self):
+    def render(self) -> np.ndarray | None:
         self.check_open()
         if self.render_mode == "rgb_array":
             self._sync_scene()
@@ -796,7 +805,7 @@ class SwarmParallelEnv(SafeParallelEnv):
             closest = closest.max(axis=1)
         else:  # the nearest other agent, without the n x n matrix
             distance, _ = cKDTree(self.position).query(self.position, k=2)
-            closest = 2.0 * self.radius - distance[:, 1]
+            closest = 2.0 * self.radius - cast(np.ndarray, distance)[:, 1]  # (k=2: an array)
         return np.maximum(margins, closest)
 
     def _sync_scene(self) -> None:
@@ -804,7 +813,9 @@ class SwarmParallelEnv(SafeParallelEnv):
             self.sim.move(body, (*p, 0.05))
 
 
-def _sphere_rates(normal, de, d, ede) -> tuple[np.ndarray, np.ndarray]:
+def _sphere_rates(
+    normal: np.ndarray, de: np.ndarray, d: np.ndarray, ede: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Rate of the pseudo input of h = rho - d, d = ||e||, while the relative acceleration
     e'' = u_e is held (zero-order hold): ``rate_a`` ``(l, 2)`` (acting on u_e) and ``rate_b``,
     :func:`~safe_envs.control.constraints.sphere_rate_terms`."""

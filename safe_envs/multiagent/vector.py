@@ -51,13 +51,16 @@ SB3, and with it torch), nothing of :mod:`safe_envs.agents`.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from ..control._validation import integer
+
+if TYPE_CHECKING:
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
 try:
     from supersuit.vector import ConcatVecEnv, MarkovVectorEnv
@@ -83,7 +86,9 @@ class StepInfosOnly(BaseParallelWrapper):
         super().__init__(env)
         self.reset_infos: dict[Any, dict] = {}
 
-    def reset(self, seed: int | None = None, options: dict | None = None):
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
         observations, self.reset_infos = self.env.reset(seed=seed, options=options)
         return observations, {agent: {} for agent in observations}
 
@@ -115,7 +120,7 @@ class SharedPolicyVecEnv(SB3VecEnvWrapper):
         copies = integer(copies, "copies", minimum=1)
         self.parallel_envs: list[StepInfosOnly] = []
 
-        def one_copy():
+        def one_copy() -> Any:
             env = make_parallel_env()
             if not isinstance(env, ParallelEnv):
                 getattr(env, "close", lambda: None)()  # built for this call: released
@@ -138,13 +143,14 @@ class SharedPolicyVecEnv(SB3VecEnvWrapper):
         self._slots = [
             (k, a) for k, env in enumerate(self.parallel_envs) for a in env.possible_agents
         ]
-        self.reset_infos = [{} for _ in self._slots]
+        self.reset_infos: list[dict[str, Any]] = [{} for _ in self._slots]
         self._next_seed: int | None = None
 
     def seed(self, seed: int | None = None) -> list[int | None]:
         """Seed the next :meth:`reset`: copy k with ``seed + k`` (None: unseeded)."""
-        self._next_seed = None if seed is None else integer(seed, "seed")
-        return [None if seed is None else self._next_seed + k for k, _ in self._slots]
+        start = None if seed is None else integer(seed, "seed")
+        self._next_seed = start
+        return [None if start is None else start + k for k, _ in self._slots]
 
     def reset(self) -> np.ndarray:
         seed, self._next_seed = self._next_seed, None
@@ -152,7 +158,7 @@ class SharedPolicyVecEnv(SB3VecEnvWrapper):
         self.reset_infos = [self._reset_info(slot) for slot in range(self.num_envs)]
         return observations
 
-    def step_wait(self):
+    def step_wait(self) -> VecEnvStepReturn:
         observations, rewards, terminations, truncations, infos = self.venv.step_wait()
         terminations = np.asarray(terminations, dtype=bool)
         truncations = np.asarray(truncations, dtype=bool)
@@ -162,12 +168,12 @@ class SharedPolicyVecEnv(SB3VecEnvWrapper):
             self.reset_infos[slot] = self._reset_info(slot)  # the automatic reset's
         return observations, rewards, dones, infos
 
-    def get_attr(self, attr_name: str, indices=None) -> list:
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         if attr_name == "render_mode":
             return [getattr(self.venv, "render_mode", None)] * self.num_envs
         return super().get_attr(attr_name, indices)
 
-    def _reset_info(self, slot: int) -> dict:
+    def _reset_info(self, slot: int | np.integer) -> dict[str, Any]:
         copy, agent = self._slots[slot]
         return self.parallel_envs[copy].reset_infos.get(agent, {})
 
