@@ -11,10 +11,13 @@ so that the CLI, training and evaluation take one kind of name. ``filter`` is ``
 from __future__ import annotations
 
 import importlib
-from collections.abc import Mapping
-from typing import Any
+from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
+
+if TYPE_CHECKING:
+    from pettingzoo import ParallelEnv
 
 from .._registration import ENVS
 
@@ -67,7 +70,8 @@ def task_definition(env_id: str) -> dict[str, Any]:
         registered: dict[str, Any] = {}
     else:
         spec = gym.spec(env_id)
-        env_class = gym.envs.registration.load_env_creator(spec.entry_point)
+        # (the package registers its envs by entry-point string)
+        env_class = gym.envs.registration.load_env_creator(cast(str, spec.entry_point))
         registered = {"kwargs": dict(spec.kwargs), "max_episode_steps": spec.max_episode_steps}
     defaults = {
         name: parameter.default
@@ -94,7 +98,7 @@ def make_env(
     render_mode: str | None = None,
     goal_observation: bool = False,
     goal_reward: bool = False,
-):
+) -> gym.Env | ParallelEnv:
     """The env ``env_id`` behind the filter ``filter_name``: a Gymnasium env (single-agent
     ids, with their registered time limit) or a PettingZoo ParallelEnv (multi-agent ids).
 
@@ -152,7 +156,13 @@ def make_env(
         raise ValueError(f"{env_id}: {error}") from None
 
 
-def _construct(name: str, factory, kwargs: dict, *args, is_filter: bool = False):
+def _construct(
+    name: str,
+    factory: Callable[..., Any],
+    kwargs: dict[str, Any],
+    *args: Any,
+    is_filter: bool = False,
+) -> Any:
     """``factory(*args, **kwargs)``; a bad keyword becomes a ValueError naming ``name``.
 
     For a filter (``is_filter``) the env is closed when its filter cannot be built."""

@@ -50,23 +50,29 @@ cost critic is an MLP of the reward critic's architecture on the flattened obser
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar
+from collections.abc import Generator
+from typing import TYPE_CHECKING, Any, ClassVar, cast
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from numpy.typing import ArrayLike
 from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import RolloutBuffer
-from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.preprocessing import get_flattened_obs_dim, preprocess_obs
 from stable_baselines3.common.torch_layers import create_mlp
-from stable_baselines3.common.type_aliases import RolloutBufferSamples
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutBufferSamples
 from stable_baselines3.common.utils import obs_as_tensor, update_learning_rate
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from torch import nn
 from torch.nn import functional as F
 
 from ..control._validation import nonnegative
+
+if TYPE_CHECKING:
+    from typing import Self
 
 #: offset of the cost critic's torch seed from the model's seed (a stream of its own, so the
 #: policy's initialization and action noise are PPO's)
@@ -145,13 +151,15 @@ class CostRolloutBuffer(RolloutBuffer):
         self.cost_returns = np.zeros(shape, dtype=np.float32)
         super().reset()
 
-    def get(self, batch_size: int | None = None):
+    def get(self, batch_size: int | None = None) -> Generator[RolloutBufferSamples, None, None]:
         if not self.generator_ready:
             for name in ("costs", "cost_values", "cost_advantages", "cost_returns"):
                 self.__dict__[name] = self.swap_and_flatten(self.__dict__[name])
         yield from super().get(batch_size)
 
-    def _get_samples(self, batch_inds: np.ndarray, env=None) -> RolloutBufferSamples:
+    def _get_samples(
+        self, batch_inds: np.ndarray, env: VecNormalize | None = None
+    ) -> RolloutBufferSamples:
         samples = super()._get_samples(batch_inds, env)
         reward_adv = samples.advantages
         cost_adv = self.to_torch(self.cost_advantages[batch_inds].flatten())
@@ -189,7 +197,8 @@ class CostCritic(nn.Module):
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
         features = preprocess_obs(observations, self.observation_space, normalize_images=False)
-        return self.net(th.flatten(features, start_dim=1).float()).flatten()
+        flat = th.flatten(cast(th.Tensor, features), start_dim=1)  # (Box observations)
+        return self.net(flat.float()).flatten()
 
 
 class PPOLagrangian(PPO):
@@ -213,12 +222,13 @@ class PPOLagrangian(PPO):
     ``lagrangian/cost_limit`` and ``train/cost_value_loss``.
     """
 
-    policy_aliases: ClassVar[dict[str, type[ActorCriticPolicy]]] = {"MlpPolicy": ActorCriticPolicy}
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": ActorCriticPolicy}
+    rollout_buffer: CostRolloutBuffer
 
     def __init__(
         self,
         policy: str | type[ActorCriticPolicy],
-        env,
+        env: GymEnv | str,
         cost_limit: float = 25.0,
         lambda_init: float = 0.0,
         lambda_lr: float = 0.05,
@@ -296,21 +306,29 @@ class PPOLagrangian(PPO):
         return [*state_dicts, "cost_critic", "cost_optimizer"], others
 
     def _setup_learn(
-        self, total_timesteps, callback=None, reset_num_timesteps: bool = True, *args, **kw
-    ):
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        *args: Any,
+        **kw: Any,
+    ) -> tuple[int, BaseCallback]:
         reset = reset_num_timesteps or self._last_obs is None
         out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, *args, **kw)
         if reset or self._episode_cost is None:
-            self._episode_cost = np.zeros(self.env.num_envs)
+            self._episode_cost = np.zeros(cast(VecEnv, self.env).num_envs)  # (set up: an env)
         return out
 
-    def _update_info_buffer(self, infos: list[dict[str, Any]], dones=None) -> None:
+    def _update_info_buffer(
+        self, infos: list[dict[str, Any]], dones: np.ndarray | None = None
+    ) -> None:
         """SB3 calls this once per vector step, right after ``env.step`` and before the step
         is added to the buffer: the step's costs go to the slot it will be added at."""
         super()._update_info_buffer(infos, dones)
         buffer = self.rollout_buffer
         costs = np.array([_step_cost(info, i) for i, info in enumerate(infos)])
         buffer.costs[buffer.pos] = costs
+        self._episode_cost = cast(np.ndarray, self._episode_cost)  # (set in _setup_learn)
         self._episode_cost += costs
         for i, done in enumerate(np.asarray(dones).reshape(-1) if dones is not None else []):
             if not done:
@@ -321,18 +339,24 @@ class PPOLagrangian(PPO):
             if terminal is not None and infos[i].get("TimeLimit.truncated", False):
                 self._truncated.append((buffer.pos, i, terminal))
 
-    def collect_rollouts(self, env: VecEnv, callback, rollout_buffer, n_rollout_steps: int) -> bool:
+    def collect_rollouts(
+        self,
+        env: VecEnv,
+        callback: BaseCallback,
+        rollout_buffer: RolloutBuffer,
+        n_rollout_steps: int,
+    ) -> bool:
         """SB3's rollout, then the cost critic's values and cost advantages, then the
         multiplier update (module docstring)."""
         self._finished_costs, self._truncated = [], []
         if not super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps):
             return False
-        buffer = rollout_buffer
+        buffer = cast(CostRolloutBuffer, rollout_buffer)  # (the class checks it)
         n_steps, n_envs = buffer.costs.shape
         with th.no_grad():
             flat = buffer.observations.reshape(n_steps * n_envs, *buffer.obs_shape)
             buffer.cost_values[:] = self._cost_value(flat).reshape(n_steps, n_envs)
-            last_values = self._cost_value(self._last_obs)
+            last_values = self._cost_value(cast(np.ndarray, self._last_obs))  # (no Dict spaces)
             costs = buffer.costs.copy()
             if self._truncated:
                 terminal = np.stack([np.asarray(obs) for _, _, obs in self._truncated])
@@ -358,7 +382,7 @@ class PPOLagrangian(PPO):
         self.logger.record("lagrangian/cost_limit", self.cost_limit)
         return True
 
-    def _cost_value(self, observations) -> np.ndarray:
+    def _cost_value(self, observations: ArrayLike) -> np.ndarray:
         tensor = obs_as_tensor(np.asarray(observations), self.device)
         return self.cost_critic(tensor).cpu().numpy()
 
@@ -394,12 +418,12 @@ class PPOLagrangian(PPO):
     def learn(
         self,
         total_timesteps: int,
-        callback=None,
+        callback: MaybeCallback = None,
         log_interval: int = 1,
         tb_log_name: str = "PPOLagrangian",
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
-    ):
+    ) -> Self:
         return super().learn(
             total_timesteps,
             callback=callback,

@@ -34,9 +34,23 @@ Usage::
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    from ..envs.cart_pole import SafeCartPoleEnv
+    from ..envs.iiwa import IiwaArm
+    from ..envs.point_mass import SafePointMassEnv
+    from ..envs.reach import SafeReachEnv
+    from ..envs.reach_torque import SafeReachTorqueEnv
+    from ..envs.simulation import Simulation
+    from ..multiagent.dual_arm_v0 import DualArmParallelEnv
+    from ..multiagent.swarm_v0 import SwarmParallelEnv
+
+#: actions: one array, or one per agent
+Actions = np.ndarray | dict[str, np.ndarray]
 
 __all__ = [
     "CartPoleBalance",
@@ -71,11 +85,11 @@ class NominalPolicy:
 
     def predict(
         self,
-        observation: Any,
+        observation: ArrayLike | Mapping[str, ArrayLike],
         state: Any = None,
         episode_start: Any = None,
         deterministic: bool = True,
-    ) -> tuple[Any, None]:
+    ) -> tuple[Actions, None]:
         """The actions for ``observation``, with stable-baselines3's ``predict`` signature.
 
         Args:
@@ -105,7 +119,7 @@ class NominalPolicy:
             f"obs_dim={self.observation_dim}, got shape {obs.shape}"
         )
 
-    def __call__(self, observation: Any) -> Any:
+    def __call__(self, observation: ArrayLike | Mapping[str, ArrayLike]) -> Actions:
         """The action(s) for ``observation``: ``predict(observation)[0]``."""
         return self.predict(observation)[0]
 
@@ -130,7 +144,7 @@ class NominalPolicy:
         return f"{type(self).__name__}(name={self.name!r})"
 
 
-def _admissible(goal: np.ndarray, lower: np.ndarray, upper: np.ndarray, inset: float):
+def _admissible(goal: np.ndarray, lower: np.ndarray, upper: np.ndarray, inset: float) -> np.ndarray:
     """``goal`` (rows) projected onto the box [lower + inset, upper - inset]."""
     inner_lower, inner_upper = lower + inset, upper - inset
     centre = 0.5 * (lower + upper)
@@ -175,7 +189,7 @@ class ReachImpedance(NominalPolicy):
 
     def __init__(
         self,
-        env,
+        env: SafeReachEnv,
         stiffness: float = 200.0,
         damping: float = 80.0,
         project_goal: bool = True,
@@ -243,7 +257,7 @@ class ReachTorqueImpedance(NominalPolicy):
 
     def __init__(
         self,
-        env,
+        env: SafeReachTorqueEnv,
         stiffness: float = 200.0,
         damping: float = 80.0,
         project_goal: bool = True,
@@ -259,9 +273,9 @@ class ReachTorqueImpedance(NominalPolicy):
         self.inset = float(inset)
         self.coriolis = bool(coriolis)
         self._timestep = float(env.physics_timestep)
-        self._model = None
+        self._model: tuple[Simulation, IiwaArm] | None = None
 
-    def _arm(self):
+    def _arm(self) -> IiwaArm:
         """The controller's own model of the iiwa (opened on first use)."""
         if self._model is None:
             from ..envs.iiwa import IiwaArm
@@ -331,7 +345,7 @@ class CartPoleBalance(NominalPolicy):
 
     def __init__(
         self,
-        env,
+        env: SafeCartPoleEnv,
         weights: tuple[float, float, float, float] = (1.0, 1.0, 10.0, 1.0),
         force_weight: float = 0.1,
     ) -> None:
@@ -357,7 +371,7 @@ class CartPoleBalance(NominalPolicy):
         return force[:, None] / self.input_scale
 
 
-def _linearized_cart_pole(env) -> tuple[np.ndarray, np.ndarray]:
+def _linearized_cart_pole(env: SafeCartPoleEnv) -> tuple[np.ndarray, np.ndarray]:
     """A (4, 4), B (4, 1) of x' = A x + B F at the upright at rest, x = [s, s', th, th'],
     from the env's PyBullet model by central differences (step 1e-6)."""
     eps = 1e-6
@@ -410,7 +424,7 @@ class PointMassPD(NominalPolicy):
 
     def __init__(
         self,
-        env,
+        env: SafePointMassEnv,
         stiffness: float = 1.0,
         damping: float = 2.0,
         max_speed: float | None = 3.0,
@@ -450,7 +464,7 @@ class SwarmPD(NominalPolicy):
     name = "pd"
     action_dim = 2
 
-    def __init__(self, env) -> None:
+    def __init__(self, env: SwarmParallelEnv) -> None:
         self.stiffness = float(env.stiffness)
         self.damping = float(env.damping)
         self.max_acceleration = float(env.max_acceleration)
@@ -478,7 +492,7 @@ class SwarmPush(NominalPolicy):
     #: largest distance [m] between an observation's anchor and the agent's
     match_tolerance = 1e-3
 
-    def __init__(self, env) -> None:
+    def __init__(self, env: SwarmParallelEnv) -> None:
         self.anchors = np.asarray(env.layout.goals, dtype=float).copy()
         self.pushes = np.asarray(env.layout.pushes, dtype=float).copy()
         self.max_acceleration = float(env.max_acceleration)
@@ -518,7 +532,7 @@ class DualArmImpedance(NominalPolicy):
     observation_dim = 24
     action_dim = 3
 
-    def __init__(self, env) -> None:
+    def __init__(self, env: DualArmParallelEnv) -> None:
         self.stiffness = float(env.stiffness)
         self.damping = float(env.damping)
         self.max_force = float(env.max_force)
@@ -530,7 +544,7 @@ class DualArmImpedance(NominalPolicy):
 
 
 # ---------------------------------------------------------------------- factory
-def _base_env(env):
+def _base_env(env: object) -> Any:
     """The unwrapped env behind Gymnasium / PettingZoo wrappers (a SafetyFilter or
     SharedSafetyFilter included) or a vectorized env holding its sub-envs in ``envs``."""
     base = getattr(env, "unwrapped", env)
@@ -540,7 +554,7 @@ def _base_env(env):
     return base
 
 
-def nominal_policy(env, **kwargs: Any) -> NominalPolicy:
+def nominal_policy(env: object, **kwargs: Any) -> NominalPolicy:
     """The nominal controller of ``env`` as a policy (see the module docstring).
 
     Args:

@@ -14,9 +14,15 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol, cast
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    import gymnasium as gym
+    from gymnasium import spaces
+    from pettingzoo import ParallelEnv
 
 from .envs import check_env_id
 from .hyperparams import ALGORITHMS, algorithm_spec, check_algorithm
@@ -32,6 +38,25 @@ from .training import (
 )
 
 POLICY_NAMES = ("nominal", "random", "zero")
+#: one observation (or a batch): an array, or a goal-conditioned dict of arrays
+Observation = np.ndarray | dict[str, np.ndarray]
+
+
+class Policy(Protocol):
+    """What acts in an env: stable-baselines3's ``predict`` (its models, the named policies,
+    :class:`NormalizedPolicy`, the nominal controllers)."""
+
+    def predict(
+        self,
+        observation: Any,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[Any, Any]:
+        """``(action, state)`` for ``observation``."""
+        ...
+
+
 #: the keys of a goal-conditioned observation (:class:`~safe_envs.wrappers.GoalObservation`)
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
 
@@ -41,12 +66,18 @@ class RandomPolicy:
 
     name = "random"
 
-    def __init__(self, action_space, seed: int | None = None) -> None:
+    def __init__(self, action_space: spaces.Box, seed: int | None = None) -> None:
         self.low = np.asarray(action_space.low, dtype=float)
         self.high = np.asarray(action_space.high, dtype=float)
         self.rng = np.random.default_rng(seed)
 
-    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+    def predict(
+        self,
+        observation: ArrayLike,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
         batch = np.asarray(observation).shape[:-1]
         action = self.rng.uniform(self.low, self.high, size=(*batch, self.low.shape[0]))
         return action.astype(np.float32), None
@@ -55,10 +86,16 @@ class RandomPolicy:
 class ZeroPolicy:
     name = "zero"
 
-    def __init__(self, action_space) -> None:
+    def __init__(self, action_space: spaces.Box) -> None:
         self.dim = action_space.shape[0]
 
-    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+    def predict(
+        self,
+        observation: ArrayLike,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
         batch = np.asarray(observation).shape[:-1]
         return np.zeros((*batch, self.dim), dtype=np.float32), None
 
@@ -69,7 +106,7 @@ class NormalizedPolicy:
     SB3's VecNormalize pickle of a checkpoint. For Dict observations (goal-conditioned runs)
     every key that VecNormalize scaled is scaled with its own statistics."""
 
-    def __init__(self, model, path: str | Path) -> None:
+    def __init__(self, model: Any, path: str | Path) -> None:
         self.model = model
         if Path(path).suffix == ".pkl":
             import pickle
@@ -99,14 +136,15 @@ class NormalizedPolicy:
             self.mean, self.var = np.asarray(mean), np.asarray(var)
         self.clip, self.epsilon = float(clip), float(epsilon)
 
-    def _scale(self, value, mean, var) -> np.ndarray:
+    def _scale(self, value: ArrayLike, mean: np.ndarray, var: np.ndarray) -> np.ndarray:
         scaled = (np.asarray(value) - mean) / np.sqrt(var + self.epsilon)
         return np.clip(scaled, -self.clip, self.clip).astype(np.float32)
 
-    def normalize(self, observation):
+    def normalize(self, observation: Observation) -> Observation:
         """VecNormalize's observation scaling, (x - mean) / sqrt(var + epsilon), clipped
         (per key of a Dict observation; keys without statistics are handed on)."""
         if isinstance(self.mean, dict):
+            observation = cast(dict[str, np.ndarray], observation)  # (Dict statistics)
             return {
                 key: self._scale(value, self.mean[key], self.var[key])
                 if key in self.mean
@@ -116,10 +154,16 @@ class NormalizedPolicy:
         return self._scale(observation, self.mean, self.var)
 
     @property
-    def observation_space(self):
+    def observation_space(self) -> spaces.Space[Any]:
         return self.model.observation_space
 
-    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+    def predict(
+        self,
+        observation: Observation,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
         return self.model.predict(self.normalize(observation), state, episode_start, deterministic)
 
     def set_random_seed(self, seed: int | None) -> None:
@@ -140,7 +184,7 @@ def normalization_for(model_file: Path) -> Path | None:
         stats, run = folder / NORMALIZATION, folder
     if stats.is_file():
         return stats
-    if (run / CONFIG).is_file() and load_config(run).hyperparams.get("normalize", False):
+    if (run / CONFIG).is_file() and load_config(run).params.get("normalize", False):
         raise ValueError(
             f"{str(model_file)!r} was trained on normalized observations, but "
             f"{stats.name} is missing next to it"
@@ -205,11 +249,11 @@ class PolicySource:
         if self.model is None:
             yield
             return
-        params = self.config.hyperparams if self.config is not None else {}
+        params = self.config.params if self.config is not None else {}
         with torch_threads(params.get("torch_threads", 1)):
             yield
 
-    def bind(self, env, seed: int | None = None):
+    def bind(self, env: gym.Env | ParallelEnv, seed: int | None = None) -> Policy:
         """The object with ``predict`` that acts in ``env`` (a model -- its sampling seeded
         with ``seed`` -- or a named policy built for this env)."""
         if self.model is not None:
@@ -231,7 +275,7 @@ def load_policy(
     env_id: str | None = None,
     algo: str | None = None,
     filter_name: str | None = None,
-):
+) -> PolicySource:
     """A :class:`PolicySource` for ``spec`` (run directory, SB3 ``.zip``, a name of
     ``POLICY_NAMES``, or ``pretrained:<env>``: the packaged policy of that env trained with
     ``filter_name``, :mod:`safe_envs.agents.pretrained`); ValueError with the valid forms
@@ -270,12 +314,12 @@ def load_policy(
     )
 
 
-def _load(algo: str, model_file: Path):
+def _load(algo: str, model_file: Path) -> Any:
     """The SB3 model in ``model_file``, with its observation statistics if it has them."""
     stats = normalization_for(model_file)
     # A policy that acts needs no replay buffer; HER's cannot be rebuilt without the env it
     # was trained in, so an off-policy model is loaded with SB3's default buffer instead.
-    custom = (
+    custom: dict[str, Any] | None = (
         {"replay_buffer_class": None, "replay_buffer_kwargs": {}}
         if algorithm_spec(algo).off_policy
         else None
@@ -287,14 +331,16 @@ def _load(algo: str, model_file: Path):
     return model if stats is None else NormalizedPolicy(model, stats)
 
 
-def observes_goals(space) -> bool:
+def observes_goals(space: object) -> bool:
     """Whether ``space`` is :class:`~safe_envs.wrappers.GoalObservation`'s Dict space."""
     from gymnasium import spaces
 
     return isinstance(space, spaces.Dict) and set(space.spaces) == set(GOAL_KEYS)
 
 
-def act(policy, observation, deterministic: bool = True) -> np.ndarray:
+def act(
+    policy: Policy, observation: ArrayLike | dict[str, np.ndarray], deterministic: bool = True
+) -> np.ndarray:
     """One action of ``policy`` for one observation (an array, or a dict of arrays)."""
     if not isinstance(observation, dict):
         observation = np.asarray(observation)
@@ -302,7 +348,9 @@ def act(policy, observation, deterministic: bool = True) -> np.ndarray:
     return np.asarray(action)
 
 
-def act_all(policy, observations: dict, deterministic: bool = True) -> dict:
+def act_all(
+    policy: Policy, observations: dict[str, np.ndarray], deterministic: bool = True
+) -> dict[str, np.ndarray]:
     """Every agent's action from one shared policy (parameter sharing), batched."""
     names = list(observations)
     if not names:
@@ -313,7 +361,8 @@ def act_all(policy, observations: dict, deterministic: bool = True) -> dict:
     return {a: np.asarray(actions[i]) for i, a in enumerate(names)}
 
 
-def _action_space(env):
+# env: a gym.Env or a PettingZoo ParallelEnv (which has no type information)
+def _action_space(env: Any) -> spaces.Box:
     if hasattr(env, "possible_agents"):
         return env.action_space(env.possible_agents[0])
     return env.action_space

@@ -25,14 +25,21 @@ from __future__ import annotations
 import json
 import shutil
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import gymnasium as gym
+    from stable_baselines3.common.base_class import BaseAlgorithm
+    from stable_baselines3.common.vec_env import VecEnv
+
+    from .episodes import EpisodeRecord
 
 from .envs import check_env_id, check_filter, env_name, is_multiagent, make_env
 from .episodes import aggregate
@@ -111,6 +118,11 @@ class TrainConfig:
                 f"checkpoint_every must be a non-negative integer, got {self.checkpoint_every!r}"
             )
 
+    @property
+    def params(self) -> dict[str, Any]:
+        """:attr:`hyperparams` once resolved (after construction: never None)."""
+        return self.hyperparams if self.hyperparams is not None else {}
+
     def default_run_dir(self, root: str | Path = "runs") -> Path:
         name = env_name(self.env_id)
         stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -187,7 +199,7 @@ def one_torch_thread() -> None:
     torch.set_num_threads(1)
 
 
-def algorithm_class(algo: str):
+def algorithm_class(algo: str) -> type[BaseAlgorithm]:
     """The class of ``algo`` (:data:`~safe_envs.agents.hyperparams.ALGORITHM_SPECS`)."""
     import importlib
 
@@ -206,7 +218,7 @@ def make_vec_env(
     workers: int | None = None,
     goal_observation: bool = False,
     goal_reward: bool = False,
-):
+) -> VecEnv:
     """An SB3 VecEnv of ``n_envs`` copies (multi-agent: ``n_envs`` teams, one slot per
     agent), each behind ``filter_name``, with episode statistics (VecMonitor), seeded with
     ``seed`` (env ``i`` of a single-agent env: :func:`~safe_envs.agents.vector.env_seeds`).
@@ -229,7 +241,7 @@ def make_vec_env(
 
         env_kwargs, filter_kwargs = dict(env_kwargs or {}), dict(filter_kwargs or {})
 
-        def build():
+        def build() -> gym.Env:
             return make_env(
                 env_id,
                 filter_name,
@@ -244,6 +256,7 @@ def make_vec_env(
         else:
             processes = worker_count(n_envs, spare_cores() if vec_env == "auto" else None)
         kind = vec_env if vec_env != "auto" else ("subproc" if processes > 1 else "dummy")
+        vec: VecEnv
         if kind == "subproc":
             vec = ProcessVecEnv([build] * n_envs, workers=processes)
         else:
@@ -253,29 +266,29 @@ def make_vec_env(
         return vec
     from .parameter_sharing import shared_policy_vec_env
 
-    def build_team():
+    def build_team() -> Any:
         return make_env(env_id, filter_name, env_kwargs, filter_kwargs)
 
-    vec = VecMonitor(shared_policy_vec_env(build_team, n_envs))
-    vec.seed(seed)
-    return vec
+    team = VecMonitor(shared_policy_vec_env(build_team, n_envs))
+    team.seed(seed)
+    return team
 
 
-def build_model(config: TrainConfig, vec, tensorboard_log: str | None):
+def build_model(config: TrainConfig, vec: VecEnv, tensorboard_log: str | None) -> BaseAlgorithm:
     """The SB3 model for ``config`` on ``vec``."""
-    params = {k: v for k, v in config.hyperparams.items() if k not in TRAINER_KEYS}
-    policy = config.hyperparams.get("policy", "MlpPolicy")
-    if observes_goals(config.hyperparams) and policy == "MlpPolicy":
+    params = {k: v for k, v in config.params.items() if k not in TRAINER_KEYS}
+    policy = config.params.get("policy", "MlpPolicy")
+    if observes_goals(config.params) and policy == "MlpPolicy":
         policy = "MultiInputPolicy"  # the Dict observation's keys, concatenated
-    if config.hyperparams.get("her", False):
+    if config.params.get("her", False):
         from stable_baselines3 import HerReplayBuffer
 
         params.setdefault("replay_buffer_class", HerReplayBuffer)
     if config.algo == "td3":
         from stable_baselines3.common.noise import NormalActionNoise
 
-        std = float(config.hyperparams.get("action_noise_std", 0.1))
-        k = vec.action_space.shape[0]
+        std = float(config.params.get("action_noise_std", 0.1))
+        k = cast(tuple[int, ...], vec.action_space.shape)[0]  # (TD3 acts in a Box)
         params.setdefault("action_noise", NormalActionNoise(np.zeros(k), std * np.ones(k)))
     try:
         return algorithm_class(config.algo)(
@@ -291,12 +304,12 @@ def build_model(config: TrainConfig, vec, tensorboard_log: str | None):
         raise ValueError(f"bad {config.algo} hyperparameters: {error}") from None
 
 
-def training_vec_env(config: TrainConfig, workers: int | None = None):
+def training_vec_env(config: TrainConfig, workers: int | None = None) -> VecEnv:
     """The vector env ``config`` trains on: :func:`make_vec_env` with its hyperparameters,
     behind VecNormalize when they normalize."""
     from stable_baselines3.common.vec_env import VecNormalize
 
-    params = config.hyperparams
+    params = config.params
     her = bool(params.get("her", False))
     vec = make_vec_env(
         config.env_id,
@@ -349,7 +362,7 @@ def train(
     status, error, model, vec = "interrupted", None, None, None
     # The learner's threads are a hyperparameter, not the machine's core count: another
     # thread count sums in another order, and the parameters drift apart (docs/workflow.md).
-    with torch_threads(config.hyperparams.get("torch_threads", 1)):
+    with torch_threads(config.params.get("torch_threads", 1)):
         try:
             vec = training_vec_env(config, workers)
             model = build_model(config, vec, tensorboard_log=str(run / "tb"))
@@ -362,7 +375,7 @@ def train(
                     )
                 )
             model.learn(
-                config.timesteps,
+                cast(int, config.timesteps),  # (resolved at construction)
                 callback=CallbackList(chain),
                 tb_log_name=config.algo,
                 progress_bar=progress_bar,
@@ -407,7 +420,7 @@ def prepare_run_dir(path: str | Path, overwrite: bool = False) -> Path:
     return run
 
 
-def save_normalization(vec, path: Path) -> None:
+def save_normalization(vec: VecEnv | None, path: Path) -> None:
     """The observation statistics of a VecNormalize ``vec`` that scales observations
     (nothing otherwise): ``mean`` and ``var`` arrays, or for Dict observations
     ``mean.<key>`` / ``var.<key>`` per scaled key; ``clip`` and ``epsilon``."""
@@ -425,7 +438,9 @@ def save_normalization(vec, path: Path) -> None:
     np.savez(path, clip=vec.clip_obs, epsilon=vec.epsilon, **arrays)
 
 
-def summarize_training(records, timesteps: int, wall: float, status: str) -> dict[str, Any]:
+def summarize_training(
+    records: Sequence[EpisodeRecord], timesteps: int, wall: float, status: str
+) -> dict[str, Any]:
     """``metrics.json``: what the training episodes showed."""
     totals = aggregate(records)
     last = [r.episode_return for r in records[-10:]]

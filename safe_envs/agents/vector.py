@@ -30,6 +30,11 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from stable_baselines3.common.vec_env.base_vec_env import (
+    VecEnvIndices,
+    VecEnvObs,
+    VecEnvStepReturn,
+)
 
 from . import vec_worker
 
@@ -155,7 +160,8 @@ class ProcessVecEnv(DerivedSeeds, VecEnv):
             for block in self.blocks:
                 parent, child = context.Pipe()
                 factories = cloudpickle.dumps([env_fns[i] for i in block])
-                process = context.Process(
+                # typeshed's BaseContext lacks Process; every context get_context gives has it
+                process = context.Process(  # type: ignore[attr-defined]
                     target=vec_worker.run, args=(child, parent, factories), daemon=True
                 )
                 process.start()
@@ -217,7 +223,7 @@ class ProcessVecEnv(DerivedSeeds, VecEnv):
             self._send(w, "step", [actions[i] for i in block])
         self.waiting = True
 
-    def step_wait(self):
+    def step_wait(self) -> VecEnvStepReturn:
         try:
             results = [r for reply in self._gather() for r in reply]
         finally:
@@ -233,7 +239,7 @@ class ProcessVecEnv(DerivedSeeds, VecEnv):
             list(infos),
         )
 
-    def reset(self):
+    def reset(self) -> VecEnvObs:
         for w, block in enumerate(self.blocks):
             self._send(w, "reset", [(self._seeds[i], self._options[i]) for i in block])
         results = [r for reply in self._gather() for r in reply]
@@ -243,7 +249,7 @@ class ProcessVecEnv(DerivedSeeds, VecEnv):
         self._reset_options()
         return self._stack(observations)
 
-    def _stack(self, observations: Sequence[Any]):
+    def _stack(self, observations: Sequence[Any]) -> VecEnvObs:
         space = self.observation_space
         if isinstance(space, spaces.Dict):
             return {
@@ -252,7 +258,7 @@ class ProcessVecEnv(DerivedSeeds, VecEnv):
             }
         return np.stack([np.asarray(o, dtype=space.dtype) for o in observations])
 
-    def _per_env(self, command: str, payload: Any, indices) -> list[Any]:
+    def _per_env(self, command: str, payload: Any, indices: VecEnvIndices) -> list[Any]:
         """``command`` with ``payload`` for the envs at ``indices``, answers in their order."""
         chosen = list(self._get_indices(indices))
         by_worker: dict[int, list[int]] = {}
@@ -280,10 +286,16 @@ class ProcessVecEnv(DerivedSeeds, VecEnv):
             position[w] += 1
         return out
 
-    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs):
+    def env_method(
+        self,
+        method_name: str,
+        *method_args: Any,
+        indices: VecEnvIndices = None,
+        **method_kwargs: Any,
+    ) -> list[Any]:
         return self._per_env("env_method", (method_name, method_args, method_kwargs), indices)
 
-    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         answers = self._per_env("has_attr", attr_name, indices)
         if not all(answers):
             raise AttributeError(f"the envs have no attribute {attr_name!r}")
@@ -292,10 +304,12 @@ class ProcessVecEnv(DerivedSeeds, VecEnv):
     def has_attr(self, attr_name: str) -> bool:
         return all(self._per_env("has_attr", attr_name, None))
 
-    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         self._per_env("set_attr", (attr_name, value), indices)
 
-    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices=None) -> list[bool]:
+    def env_is_wrapped(
+        self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None
+    ) -> list[bool]:
         name = f"{wrapper_class.__module__}.{wrapper_class.__qualname__}"
         return self._per_env("is_wrapped", name, indices)
 
