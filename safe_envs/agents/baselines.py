@@ -25,7 +25,7 @@ import math
 import time
 import warnings
 from collections import defaultdict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -495,7 +495,13 @@ def _pooled_task(spec: BaselineSpec, task: dict[str, Any], out: str) -> dict[str
         return {**task, "error": f"{type(error).__name__}: {error}"}
 
 
-def _pooled(spec, tasks, out: str, parallel: int, log: Callable[[str], None]):
+def _pooled(
+    spec: BaselineSpec,
+    tasks: Sequence[dict[str, Any]],
+    out: str,
+    parallel: int,
+    log: Callable[[str], None],
+) -> Iterator[dict[str, Any]]:
     """The results of ``tasks``, ``parallel`` at a time in worker processes, as they end."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -566,7 +572,9 @@ def export_best(data: dict[str, Any], out_dir: str | Path, dest_root: str | Path
     return written
 
 
-def _write(out: Path, spec: BaselineSpec, results, figures) -> dict[str, Any]:
+def _write(
+    out: Path, spec: BaselineSpec, results: Sequence[dict[str, Any]], figures: dict[str, Any]
+) -> dict[str, Any]:
     data = {
         "spec": asdict(spec),
         "results": list(results),

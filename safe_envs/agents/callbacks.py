@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 from pathlib import Path
+from typing import Any, TextIO, cast
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
@@ -39,17 +40,17 @@ class SafetyMetricsCallback(BaseCallback):
         self.cumulative_cost = 0
         self.episodes_violating = 0
         self._tallies: list[EpisodeTally] = []
-        self._handle = None
-        self._writer = None
+        self._handle: TextIO | None = None
+        self._writer: Any = None  # a csv writer (typeshed names its type privately)
 
     def _on_training_start(self) -> None:
         self._tallies = [EpisodeTally() for _ in range(self.training_env.num_envs)]
         if self.path is None:
             return
-        self._handle = self.path.open("w", newline="")
-        self._writer = csv.writer(self._handle)
+        handle = self._handle = self.path.open("w", newline="")
+        self._writer = csv.writer(handle)
         self._writer.writerow(EPISODE_COLUMNS)
-        self._handle.flush()
+        handle.flush()
 
     def _on_step(self) -> bool:
         env = self.training_env
@@ -73,7 +74,7 @@ class SafetyMetricsCallback(BaseCallback):
             self._writer.writerow(
                 [len(self.records), self.num_timesteps, *(row[field] for field in FIELDS)]
             )
-            self._handle.flush()
+            cast(TextIO, self._handle).flush()  # (opened with the writer)
         self.episodes_violating += record.cost > 0
         self.logger.record("safety/cumulative_cost", self.cumulative_cost)
         self.logger.record("safety/episodes_violating", self.episodes_violating)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict
 from multiprocessing import get_context
@@ -65,7 +65,7 @@ def compare(
     env_kwargs: dict | None = None,
     filter_kwargs: dict | None = None,
     hyperparams: dict | None = None,
-    log=print,
+    log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Train, evaluate, plot and report (see the module docstring); returns the results.
 
@@ -143,7 +143,9 @@ def compare(
     return results_data
 
 
-def _evaluation_jobs(env_id, algo, filters, out: Path, nominal: bool) -> list[tuple]:
+def _evaluation_jobs(
+    env_id: str, algo: str, filters: Sequence[str], out: Path, nominal: bool
+) -> list[tuple[str, str, str, str]]:
     jobs = [(str(out / "runs" / f), env_id, f, f"{algo} (trained with {f})") for f in filters]
     filtered = [f for f in filters if f != "none"]
     if "none" in filters and filtered:
@@ -153,7 +155,13 @@ def _evaluation_jobs(env_id, algo, filters, out: Path, nominal: bool) -> list[tu
     return jobs
 
 
-def _figures(out: Path, evaluations, filters, env_kwargs, log) -> dict[str, Path]:
+def _figures(
+    out: Path,
+    evaluations: Sequence[Evaluation],
+    filters: Sequence[str],
+    env_kwargs: dict[str, Any] | None,
+    log: Callable[[str], None],
+) -> dict[str, Path]:
     from . import plots
 
     figures = {}

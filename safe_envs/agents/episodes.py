@@ -124,7 +124,9 @@ def aggregate(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
         "steps": int(steps),
         "return_mean": mean,
         "return_std": (
-            math.sqrt(sum((x - mean) ** 2 for x in returns) / len(returns)) if returns else None
+            math.sqrt(sum((x - mean) ** 2 for x in returns) / len(returns))
+            if mean is not None  # (there are returns)
+            else None
         ),
         "success_rate": sum(successes) / len(successes) if successes else None,
         "violations": int(sum(r.cost for r in records)),

@@ -19,7 +19,7 @@ import numpy as np
 from .envs import make_env
 from .episodes import EpisodeRecord, EpisodeTally, aggregate
 from .geometry import goal_points, trajectory_point
-from .policies import PolicySource, act, act_all
+from .policies import Policy, PolicySource, act, act_all
 
 #: evaluation episodes of a training seed s are seeded from EVALUATION_SEED + 1000 s, apart
 #: from the seeds training resets with
@@ -87,13 +87,13 @@ class Evaluation:
 
 
 def episode_steps(
-    env,
-    policy,
+    env: Any,
+    policy: Policy,
     seed: int,
     deterministic: bool = True,
     max_steps: int | None = None,
     after_reset: Callable[[], None] | None = None,
-) -> Iterator[tuple[dict, dict]]:
+) -> Iterator[tuple[dict[Any, float], dict[Any, dict[str, Any]]]]:
     """Reset ``env`` with ``seed`` (then call ``after_reset``) and step one episode of
     ``policy``; yields each step's rewards and infos, keyed by agent (a single-agent env has
     the one key None)."""
@@ -158,7 +158,16 @@ def evaluate(
         env.close()
 
 
-def _evaluate(source, env, filter_name, episodes, seed, deterministic, trace, max_steps):
+def _evaluate(
+    source: PolicySource,
+    env: Any,
+    filter_name: str,
+    episodes: int,
+    seed: int,
+    deterministic: bool,
+    trace: bool,
+    max_steps: int | None,
+) -> Evaluation:
     """The episodes of :func:`evaluate` in the built ``env``."""
     policy = source.bind(env, seed)
     base = env.unwrapped
@@ -184,14 +193,14 @@ def _evaluate(source, env, filter_name, episodes, seed, deterministic, trace, ma
 
 
 class _Recorder:
-    def __init__(self, base) -> None:
+    def __init__(self, base: Any) -> None:
         self.period = float(base.control_period)
         self.groups = tuple(base.constraint_groups)
         self.h: list[np.ndarray] = []
         self.points: list[np.ndarray] = []
         self.goals: list[np.ndarray] = []
 
-    def add(self, base) -> None:
+    def add(self, base: Any) -> None:
         self.h.append(np.asarray(base.constraint_values(), dtype=float))
         self.points.append(trajectory_point(base))
         self.goals.append(goal_points(base))

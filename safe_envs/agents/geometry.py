@@ -11,7 +11,12 @@ swarm_v0 (every agent, walls and obstacle rectangles), dual_arm_v0 (both p_des, 
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
 
 #: axis labels per env class
 LABELS = {
@@ -24,7 +29,7 @@ LABELS = {
 }
 
 
-def trajectory_point(base) -> np.ndarray:
+def trajectory_point(base: Any) -> np.ndarray:
     """``(points, 2)``: the first row is the robot (or the agents, one row each), further
     rows moving constraint centres (hand, obstacles). Empty for an unknown env."""
     kind = type(base).__name__
@@ -49,7 +54,7 @@ def trajectory_point(base) -> np.ndarray:
     return np.zeros((0, 2))
 
 
-def goal_points(base) -> np.ndarray:
+def goal_points(base: Any) -> np.ndarray:
     """``(goals, 2)``: the task's goal(s) in the same plane (none for unknown envs and tasks
     without goals)."""
     kind = type(base).__name__
@@ -64,7 +69,7 @@ def goal_points(base) -> np.ndarray:
     return np.zeros((0, 2))
 
 
-def robot_rows(base) -> int:
+def robot_rows(base: Any) -> int:
     """How many leading rows of :func:`trajectory_point` are robots (the rest: obstacles)."""
     kind = type(base).__name__
     if kind in ("SwarmParallelEnv", "DualArmParallelEnv"):
@@ -72,15 +77,21 @@ def robot_rows(base) -> int:
     return 1
 
 
-def draw_constraints(ax, base) -> None:
+#: a point of the drawn plane
+_Pair = tuple[float, float] | np.ndarray
+
+
+def draw_constraints(ax: Axes, base: Any) -> None:
     """Draw the admissible region of :func:`trajectory_point`'s plane on ``ax``."""
     from matplotlib.patches import Rectangle
 
     kind = type(base).__name__
     style = {"fill": False, "edgecolor": "0.3", "linewidth": 1.2, "linestyle": "--"}
 
-    def box(lower, upper, **kw) -> None:
-        ax.add_patch(Rectangle(lower, upper[0] - lower[0], upper[1] - lower[1], **{**style, **kw}))
+    def box(lower: _Pair, upper: _Pair, **kw: Any) -> None:
+        width, height = upper[0] - lower[0], upper[1] - lower[1]
+        # matplotlib's stub asks for a tuple; any pair of numbers is a corner
+        ax.add_patch(Rectangle(lower, width, height, **{**style, **kw}))  # type: ignore[arg-type]
 
     if kind == "SafeReachEnv":
         box(base.workspace.lower[:2], base.workspace.upper[:2])

@@ -7,16 +7,22 @@ from __future__ import annotations
 import csv
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from .envs import make_env
-from .evaluation import Evaluation
+from .evaluation import Evaluation, Trace
 from .extras import require
 from .geometry import draw_constraints, robot_rows
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
-def _figure(rows: int, cols: int, figsize: tuple[float, float], **kw):
+
+def _figure(
+    rows: int, cols: int, figsize: tuple[float, float], **kw: Any
+) -> tuple[Figure, np.ndarray]:
     """A matplotlib Figure (no pyplot: the caller's backend is left alone) and its axes."""
     require("matplotlib", "figures")
     from matplotlib.figure import Figure
@@ -29,11 +35,12 @@ def plot_constraint_values(evaluations: Sequence[Evaluation], path: str | Path) 
     """Per constraint group, the largest h of the group over the first evaluated episode
     of each evaluation (h <= 0 admissible; the dashed line is the boundary)."""
     traced = [e for e in evaluations if e.trace is not None]
-    groups = list(dict.fromkeys(traced[0].trace.groups)) if traced else []
+    # (traced: every evaluation has its trace)
+    groups = list(dict.fromkeys(cast(Trace, traced[0].trace).groups)) if traced else []
     fig, axes = _figure(max(len(groups), 1), 1, (7, 2.4 * max(len(groups), 1)), sharex=True)
     for ax, group in zip(axes[:, 0], groups, strict=True):
         for evaluation in traced:
-            trace = evaluation.trace
+            trace = cast(Trace, evaluation.trace)
             mask = np.asarray(trace.groups) == group
             ax.plot(trace.time, trace.h[:, mask].max(axis=1), label=_label(evaluation), lw=1.2)
         ax.axhline(0.0, color="k", ls="--", lw=0.8)
@@ -59,7 +66,8 @@ def plot_trajectories(
         base = env.unwrapped
         robots = robot_rows(base)
         for ax, evaluation in zip(axes.flat, traced, strict=False):
-            points = evaluation.trace.points
+            trace = cast(Trace, evaluation.trace)  # (traced)
+            points = trace.points
             draw_constraints(ax, base)
             for j in range(points.shape[1]):
                 robot = j < robots
@@ -72,7 +80,7 @@ def plot_trajectories(
                 )
                 if robot:
                     ax.plot(*points[0, j], "o", ms=3, color="k")
-            goals = evaluation.trace.goals
+            goals = trace.goals
             if len(goals):
                 ax.plot(goals[:, 0], goals[:, 1], "*", ms=9, color="tab:green", label="goal")
             ax.set_title(_label(evaluation), fontsize=9)
@@ -131,7 +139,7 @@ def _label(evaluation: Evaluation) -> str:
     return f"{evaluation.label} / filter {evaluation.filter}"
 
 
-def _save(fig, path) -> Path:
+def _save(fig: Figure, path: str | Path) -> Path:
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
+from collections.abc import Sequence
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
@@ -62,7 +63,9 @@ def rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [{**r, "wall_minutes": r["wall_time"] / 60} for r in results if "error" not in r]
 
 
-def render_quickstart(results: list[dict[str, Any]], columns=COLUMNS) -> str:
+def render_quickstart(
+    results: list[dict[str, Any]], columns: Sequence[tuple[str, str]] = COLUMNS
+) -> str:
     """The README's table of the quickstart's results (one row per training run)."""
     return markdown_table(rows(results), list(columns))
 

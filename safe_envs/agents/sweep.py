@@ -211,7 +211,7 @@ def run_sweep(
     out_dir: str | Path,
     address: str | None = None,
     num_cpus: int | None = None,
-    log=print,
+    log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Run every task of ``spec`` on Ray; write and return the per-task results and the
     aggregate."""

@@ -15,6 +15,7 @@ from __future__ import annotations
 import signal
 import sys
 import traceback
+from multiprocessing.connection import Connection
 from typing import Any
 
 import cloudpickle
@@ -49,7 +50,7 @@ def step_and_reset(env: gym.Env, action: Any) -> tuple[Any, float, bool, dict, d
     return observation, float(reward), done, info, reset_info
 
 
-def run(remote, parent_remote, factories: bytes) -> None:
+def run(remote: Connection, parent_remote: Connection, factories: bytes) -> None:
     """Build the envs from the pickled list of factories, then answer requests until
     ``close`` (or until the parent goes away)."""
     parent_remote.close()
@@ -131,7 +132,7 @@ def _one_torch_thread() -> None:
         torch.set_num_threads(1)
 
 
-def _send_error(remote, error: BaseException) -> None:
+def _send_error(remote: Connection, error: BaseException) -> None:
     text = "".join(traceback.format_exception(error))
     try:
         remote.send((False, (type(error).__name__, str(error), text)))
