@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import time
 import warnings
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -28,7 +29,7 @@ from safe_envs._registration import ENVS
 from safe_envs.wrappers import SafetyFilter
 
 
-def _block(env, actions: np.ndarray, solve_times: list | None) -> float:
+def _block(env: gym.Env, actions: np.ndarray, solve_times: list[float] | None) -> float:
     """Seconds per step over one block of actions (resets excluded from the timing)."""
     total = 0.0
     for action in actions:
@@ -57,9 +58,13 @@ def benchmark(
     if continuous:
         other = SafetyFilter(gym.make(env_id), method=method, sampled=False, record_time=True)
         other.reset(seed=0)
-    bare_times, filtered_times, solve_times, other_solve_times = [], [], [], []
+    bare_times: list[float] = []
+    filtered_times: list[float] = []
+    solve_times: list[float] = []
+    other_solve_times: list[float] = []
     for _ in range(rounds):
-        actions = rng.uniform(-1.0, 1.0, (steps, *bare.action_space.shape))
+        shape = cast(tuple[int, ...], bare.action_space.shape)  # (a Box)
+        actions = rng.uniform(-1.0, 1.0, (steps, *shape))
         bare_times.append(_block(bare, actions, None))
         filtered_times.append(_block(filtered, actions, solve_times))
         if other is not None:
@@ -68,7 +73,7 @@ def benchmark(
         if env is not None:
             env.close()
     t_bare, t_filtered = float(np.median(bare_times)), float(np.median(filtered_times))
-    row = {
+    row: dict[str, Any] = {
         "env": env_id,
         "method": method,
         "bare_us": 1e6 * t_bare,

@@ -42,11 +42,13 @@ import platform
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import daqp
 import numpy as np
 import qpsolvers
 import scipy
+from numpy.typing import ArrayLike
 
 import safe_envs
 from safe_envs.control import (
@@ -59,6 +61,8 @@ from safe_envs.control import (
 )
 from safe_envs.control.barrier import barrier_conditions
 from safe_envs.control.invariance import corrective_pseudo_input, invariance_function
+from safe_envs.control.report import FilterReport
+from safe_envs.control.rows import ConstraintRows
 from safe_envs.control.sampled import adapted_gamma
 from safe_envs.experiments.timing import time_rounds
 
@@ -104,7 +108,7 @@ class Case:
 # --------------------------------------------------------------------------------------------
 
 
-def _cartesian(position, velocity) -> Kinematics:
+def _cartesian(position: ArrayLike, velocity: ArrayLike) -> Kinematics:
     """Order-2 kinematics of a 10 kg virtual mass (3.63): p'' = u / 10."""
     return Kinematics(position, velocity, input_map=np.eye(3) / 10.0)
 
@@ -157,7 +161,7 @@ def case_halfspaces(count: int, m: int = 7, seed: int = 0) -> Case:
     drift = 0.1 * rng.normal(size=m)
     cons = ConstraintSet([HalfSpaces(normals, offsets, group="joint_half_space")])
 
-    def kin(q, dq) -> Kinematics:
+    def kin(q: np.ndarray, dq: np.ndarray) -> Kinematics:
         return Kinematics(q, dq, input_map=inv_mass, drift=drift)
 
     # None active: at the centre, moving slowly in a random direction.
@@ -206,7 +210,9 @@ def _binds_few(cons: ConstraintSet, state: State, m: int) -> bool:
 # --------------------------------------------------------------------------------------------
 
 
-def sampled_pseudo_input(phi, D, r, gamma, T) -> np.ndarray:
+def sampled_pseudo_input(
+    phi: np.ndarray, D: np.ndarray, r: np.ndarray, gamma: np.ndarray, T: float
+) -> np.ndarray:
     """z_c,i[k] of (3.53): (3.16) where Phi_i[k] >= 0, the adapted gamma_hat_i (3.55) elsewhere."""
     z_c = corrective_pseudo_input(phi, D, r, gamma)
     below = phi < 0
@@ -215,7 +221,9 @@ def sampled_pseudo_input(phi, D, r, gamma, T) -> np.ndarray:
     return z_c
 
 
-def reference_qp(method: str, rows, report, u_nominal, input_dim: int):
+def reference_qp(
+    method: str, rows: ConstraintRows, report: FilterReport, u_nominal: np.ndarray, input_dim: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, str]:
     """(P, q, G, h, kind) of the QP the filter projects onto (see module docstring).
 
     The filters here have no weights, input bounds or boundedness condition: P = I.
@@ -227,8 +235,8 @@ def reference_qp(method: str, rows, report, u_nominal, input_dim: int):
     count = rows.count
     gamma = np.full(count, options["gamma"])
     if method == "cbf":
-        full = (np.full(count, options[k]) for k in ("mu", "zeta_a", "zeta_b"))
-        G, h, _, _ = barrier_conditions(D, r, a, b, *full, gamma)
+        mu, zeta_a, zeta_b = (np.full(count, options[k]) for k in ("mu", "zeta_a", "zeta_b"))
+        G, h, _, _ = barrier_conditions(D, r, a, b, mu, zeta_a, zeta_b, gamma)
         return P, q, np.ascontiguousarray(G), h, "exact"
     phi = invariance_function(D, r, gamma)
     sampling_time = options.get("sampling_time")
@@ -246,7 +254,7 @@ def reference_qp(method: str, rows, report, u_nominal, input_dim: int):
     return P, q, np.ascontiguousarray(a), h, "full rows"
 
 
-def binding_count(G, h, u, tol: float = 1e-7) -> int:
+def binding_count(G: np.ndarray, h: np.ndarray, u: np.ndarray, tol: float = 1e-7) -> int:
     return int((G @ u - h >= -tol * (1.0 + np.abs(h))).sum())
 
 
@@ -264,7 +272,7 @@ def time_interleaved(
 
 
 def timer_overhead_us(calls: int = 20000) -> float:
-    def empty():
+    def empty() -> None:
         return None
 
     return time_interleaved({"empty": empty}, calls, 100, 1)["empty"]
@@ -275,7 +283,9 @@ def timer_overhead_us(calls: int = 20000) -> float:
 # --------------------------------------------------------------------------------------------
 
 
-def run_row(case: Case, method: str, state_name: str, calls: int, warmup: int, rounds: int):
+def run_row(
+    case: Case, method: str, state_name: str, calls: int, warmup: int, rounds: int
+) -> dict[str, Any]:
     state = case.states[state_name]
     control = CorrectiveControl(input_dim=case.input_dim, **METHODS[method])
     cons, kin, u_no = case.constraints, state.kinematics, state.u_nominal
@@ -297,19 +307,19 @@ def run_row(case: Case, method: str, state_name: str, calls: int, warmup: int, r
     )
     bind = binding_count(G, h, x_ref) if exitflag == 1 else -1
 
-    def f_filter():
+    def f_filter() -> object:
         return control.filter(u_no, rows)
 
-    def f_linearize():
+    def f_linearize() -> object:
         return cons.linearize(kin)
 
-    def f_both():
+    def f_both() -> object:
         return control.filter(u_no, cons.linearize(kin))
 
-    def f_qpsolvers():
+    def f_qpsolvers() -> object:
         return qpsolvers.solve_qp(P, q, G, h, solver="daqp")
 
-    def f_daqp():
+    def f_daqp() -> object:
         return daqp.solve(P, q, G, h, blower, sense)
 
     h_before = h.copy()
@@ -364,7 +374,7 @@ def print_table(results: list[dict]) -> None:
         )
 
 
-def print_footer(results: list[dict], args, overhead: float) -> None:
+def print_footer(results: list[dict[str, Any]], args: argparse.Namespace, overhead: float) -> None:
     print()
     print("Targets (median per call of the filter; filter+linearize in brackets):")
     for case, state, limit in TARGETS:

@@ -29,10 +29,12 @@ from __future__ import annotations
 import argparse
 import platform
 import sys
+from typing import cast
 
 import numpy as np
 
 import safe_envs
+from safe_envs.control.shared.control import SharedReport
 from safe_envs.multiagent import swarm_v0
 from safe_envs.wrappers import SharedSafetyFilter
 
@@ -57,8 +59,9 @@ class Run:
         actions = {a: u[i] for i, a in enumerate(base.possible_agents)}
         self.env.step(actions)
         if record:
-            self.times.append(self.env.last_solve_time)
-            self.conditions.append(int(self.env.last_report.conditions.sum()))
+            # (set by the step just taken)
+            self.times.append(cast(float, self.env.last_solve_time))
+            self.conditions.append(int(cast(SharedReport, self.env.last_report).conditions.sum()))
         if not base.agents:
             self.seed += 1
             self.env.reset(seed=self.seed)

@@ -15,6 +15,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+from typing import cast
 
 import numpy as np
 from scipy.optimize import linprog
@@ -22,10 +23,13 @@ from scipy.optimize import linprog
 from safe_envs.control.shared.traps import trap_certificate
 from safe_envs.experiments.timing import time_rounds
 
+#: problems ``(A, beta)`` of one outcome
+_Problems = list[tuple[np.ndarray, np.ndarray]]
 
-def problems(count: int, rng: np.random.Generator) -> dict[str, list]:
+
+def problems(count: int, rng: np.random.Generator) -> dict[str, _Problems]:
     """``count`` problems of each outcome: u = 0 admissible, LP free, LP trapped."""
-    out: dict[str, list] = {"beta >= 0 (no LP)": [], "LP, free": [], "LP, trapped": []}
+    out: dict[str, _Problems] = {"beta >= 0 (no LP)": [], "LP, free": [], "LP, trapped": []}
     while min(len(v) for v in out.values()) < count:
         k, m = int(rng.integers(3, 11)), int(rng.integers(2, 4))
         A = rng.normal(size=(k, m))
@@ -48,7 +52,7 @@ def highs(A: np.ndarray, beta: np.ndarray) -> float:
     result = linprog(
         bn, A_ub=np.ones((1, len(bn))), b_ub=[1.0], A_eq=An.T, b_eq=np.zeros(A.shape[1])
     )
-    return float(result.fun)
+    return float(cast(float, result.fun))  # (a number: the LP always has a minimum)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -63,12 +67,12 @@ def main(argv: list[str] | None = None) -> int:
     for name, items in cases.items():
         index = {"i": 0}
 
-        def ours(items=items, index=index) -> None:
+        def ours(items: _Problems = items, index: dict[str, int] = index) -> None:
             A, beta = items[index["i"] % len(items)]
             index["i"] += 1
             trap_certificate(A, beta)
 
-        def general(items=items, index=index) -> None:
+        def general(items: _Problems = items, index: dict[str, int] = index) -> None:
             A, beta = items[index["i"] % len(items)]
             highs(A, beta)
 

@@ -53,14 +53,17 @@ import gc
 import platform
 import sys
 import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any, cast
 
 import numpy as np
 import scipy
 
 import safe_envs
 from safe_envs.control import ConstraintSet, CorrectiveControl, Kinematics, Spheres
-from safe_envs.control.satisfaction import Probabilistic, Robust, Scenario
+from safe_envs.control.rows import ConstraintRows
+from safe_envs.control.satisfaction import Bounded, Probabilistic, Robust, Scenario, Scenarios
 from safe_envs.experiments.timing import time_rounds
 from safe_envs.experiments.uncertain_spheres import (
     Case,
@@ -87,7 +90,7 @@ THESIS_SCENARIO_OVER_ROBUST = 8.0  # Table 4.2: < 40 s vs < 5 s
 
 
 def timer_overhead_ns(calls: int = 20000) -> float:
-    def empty():
+    def empty() -> None:
         return None
 
     return float(np.median(time_rounds({"empty": empty}, calls, 100, 1)["empty"]))
@@ -98,7 +101,11 @@ def timer_overhead_ns(calls: int = 20000) -> float:
 # --------------------------------------------------------------------------------------------
 
 
-def specs(params: Parameters, alpha: float) -> dict[str, object]:
+#: the ``uncertain`` argument of ``linearize`` (None: exactly known)
+RowSpecs = Mapping[str, Bounded | Scenarios] | None
+
+
+def specs(params: Parameters, alpha: float) -> dict[str, RowSpecs]:
     """``uncertain`` argument of linearize per column (as uncertain_spheres._uncertain_spec)."""
     model = uncertainty_model(params, alpha)
     rng = np.random.default_rng([SCENARIO_SEED, round(alpha * 1000)])
@@ -184,22 +191,36 @@ def classify(states: list[State], control: CorrectiveControl, all_specs: dict) -
     return problems
 
 
-def per_call(states, control, all_specs, calls, warmup, rounds) -> dict[tuple, np.ndarray]:
+def per_call(
+    states: list[State],
+    control: CorrectiveControl,
+    all_specs: Mapping[float, Mapping[str, RowSpecs]],
+    calls: int,
+    warmup: int,
+    rounds: int,
+) -> dict[tuple[int, float, str, str], np.ndarray]:
     """Samples keyed (state index, alpha, type, op)."""
-    columns = {}
+    columns: dict[tuple[int, float, str, str], Callable[[], object]] = {}
     for j, st in enumerate(states):
         cons, kin, u_no = st.constraints, st.kinematics, st.u_nominal
         for alpha, by_type in all_specs.items():
             for name, spec in by_type.items():
                 rows = cons.linearize(kin, spec)
 
-                def f_lin(cons=cons, kin=kin, spec=spec):
+                def f_lin(
+                    cons: ConstraintSet = cons, kin: Kinematics = kin, spec: RowSpecs = spec
+                ) -> object:
                     return cons.linearize(kin, spec)
 
-                def f_filter(u_no=u_no, rows=rows):
+                def f_filter(u_no: np.ndarray = u_no, rows: ConstraintRows = rows) -> object:
                     return control.filter(u_no, rows)
 
-                def f_both(cons=cons, kin=kin, spec=spec, u_no=u_no):
+                def f_both(
+                    cons: ConstraintSet = cons,
+                    kin: Kinematics = kin,
+                    spec: RowSpecs = spec,
+                    u_no: np.ndarray = u_no,
+                ) -> object:
                     return control.filter(u_no, cons.linearize(kin, spec))
 
                 columns[j, alpha, name, "linearize"] = f_lin
@@ -214,7 +235,11 @@ def groups_of(states: list[State]) -> dict[str, list[int]]:
     return {label: members for label, members in groups.items() if members}
 
 
-def summarize(states, samples, alphas) -> dict[tuple, float]:
+def summarize(
+    states: list[State],
+    samples: Mapping[tuple[int, float, str, str], np.ndarray],
+    alphas: Sequence[float],
+) -> dict[tuple[float, str, str, str], float]:
     """Microseconds keyed (alpha, type, op, class): per class the median of every call of its
     states; "overall" the mean over all states of each state's median (the average step along
     the recorded loops, robust to the bimodal mix of free and active states)."""
@@ -232,7 +257,9 @@ def summarize(states, samples, alphas) -> dict[tuple, float]:
     return medians
 
 
-def closed_loop(params, alphas, sampled, repeats) -> dict[tuple, dict]:
+def closed_loop(
+    params: Parameters, alphas: Sequence[float], sampled: bool, repeats: int
+) -> dict[tuple[float, str], dict[str, Any]]:
     """simulate() wall time per (alpha, type): medians over ``repeats`` back-to-back rounds."""
     walls: dict[tuple, list] = {}
     info: dict[tuple, dict] = {}
@@ -277,15 +304,20 @@ def rows_of(name: str) -> int:
     return 174 if name == "scenario" else 2
 
 
-def path_counts(states, members, alpha, name) -> str:
+def path_counts(states: list[State], members: Sequence[int], alpha: float, name: str) -> str:
     """nominal/analytic/qp (other) paths of a filter over a class's states."""
-    paths = [states[j].paths[alpha, name] for j in members]
+    # (classify filled every state's paths)
+    paths = [cast(dict[tuple[float, str], str], states[j].paths)[alpha, name] for j in members]
     text = "/".join(str(paths.count(p)) for p in ("nominal", "analytic", "qp"))
     other = len(paths) - sum(paths.count(p) for p in ("nominal", "analytic", "qp"))
     return text + (f" (+{other} other)" if other else "")
 
 
-def print_per_call(medians, alphas, states) -> None:
+def print_per_call(
+    medians: Mapping[tuple[float, str, str, str], float],
+    alphas: Sequence[float],
+    states: list[State],
+) -> None:
     print(
         "| alpha | filter | state (states) | rows | paths n/a/q | linearize us | filter us "
         "| lin+filter us | linearize / exact | filter / exact | lin+filter / exact "
@@ -308,13 +340,17 @@ def print_per_call(medians, alphas, states) -> None:
                 )
 
 
-def paired_ratio(loops, alpha, name, reference) -> float:
+def paired_ratio(
+    loops: Mapping[tuple[float, str], dict[str, Any]], alpha: float, name: str, reference: str
+) -> float:
     """Median over the rounds of wall(name) / wall(reference), both from the same round."""
     walls = np.asarray(loops[alpha, name]["walls"])
     return float(np.median(walls / np.asarray(loops[alpha, reference]["walls"])))
 
 
-def print_closed_loop(loops, alphas, duration) -> None:
+def print_closed_loop(
+    loops: Mapping[tuple[float, str], dict[str, Any]], alphas: Sequence[float], duration: float
+) -> None:
     print(
         f"| alpha | filter | wall s ({duration:g} s simulated) | min wall s | wall / exact "
         "| wall / robust | median step us | intervened steps | infeasible steps |"
@@ -331,7 +367,11 @@ def print_closed_loop(loops, alphas, duration) -> None:
             )
 
 
-def print_targets(medians, loops, alphas) -> None:
+def print_targets(
+    medians: Mapping[tuple[float, str, str, str], float],
+    loops: Mapping[tuple[float, str], dict[str, Any]],
+    alphas: Sequence[float],
+) -> None:
     print()
     print(
         f"Targets: scenario / robust <= {TARGET_SCENARIO_OVER_ROBUST:g} "
@@ -359,7 +399,7 @@ def print_targets(medians, loops, alphas) -> None:
         print(f"{line}: {verdict}")
 
 
-def header(args) -> None:
+def header(args: argparse.Namespace) -> None:
     print(
         f"# benchmark_uncertainty: Python {platform.python_version()}, numpy {np.__version__}, "
         f"scipy {scipy.__version__}, safe-envs {getattr(safe_envs, '__version__', '?')} "

@@ -95,7 +95,11 @@ class Robust:
     name = "robust"
 
     def rows(
-        self, model: UncertaintyModel, count: int, input_dim: int, rng: np.random.Generator
+        self,
+        model: UncertaintyModel,
+        count: int,
+        input_dim: int,
+        rng: np.random.Generator | None,  # (not used: nothing is drawn)
     ) -> Bounded:
         if not math.isfinite(model.bound):
             raise ValueError(
@@ -117,7 +121,11 @@ class Probabilistic:
         probability(self.p, "p")
 
     def rows(
-        self, model: UncertaintyModel, count: int, input_dim: int, rng: np.random.Generator
+        self,
+        model: UncertaintyModel,
+        count: int,
+        input_dim: int,
+        rng: np.random.Generator | None,  # (not used: nothing is drawn)
     ) -> Bounded:
         return Bounded(model.radius(self.p))
 

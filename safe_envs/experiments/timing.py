@@ -4,14 +4,18 @@ from __future__ import annotations
 
 import gc
 import time
-from collections.abc import Callable, Hashable
+from collections.abc import Callable, Hashable, Mapping
+from typing import TypeVar
 
 import numpy as np
 
+#: a column's key
+Key = TypeVar("Key", bound=Hashable)
+
 
 def time_rounds(
-    columns: dict[Hashable, Callable[[], object]], calls: int, warmup: int, rounds: int
-) -> dict[Hashable, np.ndarray]:
+    columns: Mapping[Key, Callable[[], object]], calls: int, warmup: int, rounds: int
+) -> dict[Key, np.ndarray]:
     """Nanoseconds of every call of every column (``calls`` each, after ``warmup`` calls).
 
     The calls are split into ``rounds`` blocks and the columns take turns block by block, so
