@@ -12,14 +12,18 @@ import json
 import signal
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, NoReturn
+from types import FrameType
+from typing import TYPE_CHECKING, Any, NoReturn
 
 from .agents.envs import FILTERS, check_env_id, env_ids, env_name
 from .agents.extras import MissingExtra
 from .agents.hyperparams import ALGORITHMS, VEC_ENVS
+
+if TYPE_CHECKING:
+    from .agents.policies import PolicySource
 
 EPILOG = "envs: " + ", ".join(env_ids())
 
@@ -374,7 +378,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
-def _overrides(args) -> dict[str, Any]:
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     """``--set`` assignments, then ``--n-envs``, ``--vec`` and ``--her``."""
     from .agents.hyperparams import parse_assignments
 
@@ -388,7 +392,7 @@ def _overrides(args) -> dict[str, Any]:
     return out
 
 
-def _train(args) -> int:
+def _train(args: argparse.Namespace) -> int:
     from .agents.hyperparams import load_hyperparams
     from .agents.training import TrainConfig, train
 
@@ -420,17 +424,17 @@ def _train(args) -> int:
     return 0 if result.status == "complete" else 130
 
 
-def _raise_interrupt(signum, frame):
+def _raise_interrupt(signum: int, frame: FrameType | None) -> NoReturn:
     raise KeyboardInterrupt
 
 
-def _source(args):
+def _source(args: argparse.Namespace) -> PolicySource:
     from .agents.policies import load_policy
 
     return load_policy(args.policy, env_id=args.env, algo=args.algo, filter_name=args.filter)
 
 
-def _evaluate(args) -> int:
+def _evaluate(args: argparse.Namespace) -> int:
     from .agents.evaluation import evaluate
     from .agents.tables import markdown_table
 
@@ -455,7 +459,7 @@ def _evaluate(args) -> int:
     return 0
 
 
-def _render(args) -> int:
+def _render(args: argparse.Namespace) -> int:
     from .agents.video import check_video_path, record_video
 
     check_video_path(args.out)
@@ -474,7 +478,7 @@ def _render(args) -> int:
     return 0
 
 
-def _compare(args) -> int:
+def _compare(args: argparse.Namespace) -> int:
     from .agents.compare import compare
     from .agents.hyperparams import load_hyperparams
 
@@ -498,7 +502,7 @@ def _compare(args) -> int:
     return 0
 
 
-def _benchmark(args) -> int:
+def _benchmark(args: argparse.Namespace) -> int:
     from .experiments.catalog import BENCHMARKS, run
 
     unknown = [n for n in args.names if n not in BENCHMARKS]
@@ -514,7 +518,7 @@ def _benchmark(args) -> int:
     return status
 
 
-def _reproduce(args) -> int:
+def _reproduce(args: argparse.Namespace) -> int:
     from .experiments.catalog import REPRODUCTIONS, run
 
     entry = REPRODUCTIONS[args.name]
@@ -529,7 +533,7 @@ def _reproduce(args) -> int:
 
 
 @contextmanager
-def _program_name(name: str):
+def _program_name(name: str) -> Iterator[None]:
     """The name argparse shows in the usage line of a reproduction's or benchmark's own
     options (it reads sys.argv[0])."""
     saved = sys.argv[0] if sys.argv else ""
@@ -542,7 +546,7 @@ def _program_name(name: str):
             sys.argv[0] = saved
 
 
-def _sweep(args) -> int:
+def _sweep(args: argparse.Namespace) -> int:
     from .agents.sweep import SweepSpec, run_sweep
 
     spec = SweepSpec(
@@ -563,7 +567,7 @@ def _sweep(args) -> int:
     return 0
 
 
-def _baselines(args) -> int:
+def _baselines(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from .agents import baselines, quickstart
@@ -587,7 +591,7 @@ def _baselines(args) -> int:
             her=not args.no_her,
         )
         out = args.out or Path("baselines")
-    changes = {
+    changes: dict[str, Any] = {
         name: value
         for name, value in (
             ("seeds", tuple(args.seeds) if args.seeds else None),
@@ -635,7 +639,7 @@ def _baselines(args) -> int:
     return 0
 
 
-def _soak(args) -> int:
+def _soak(args: argparse.Namespace) -> int:
     from .reliability.soak import main as soak_main
 
     with _program_name("safe-envs soak"):

@@ -1529,12 +1529,12 @@ def render(citations: Sequence[Citation] | None = None) -> str:
     ]
     for items in _group(CITED_NOT_IMPLEMENTED).values():
         for item in items:
-            entry = CITED_NOT_IMPLEMENTED[item]
+            cited = CITED_NOT_IMPLEMENTED[item]
             cited_in = ", ".join(
                 _link(path, path.removeprefix("safe_envs/")) for path in sorted(files.get(item, ()))
             )
             lines.append(
-                f"| {item} | {entry.section} | {_cell(entry.what)} | {_cell(entry.reason)} "
+                f"| {item} | {cited.section} | {_cell(cited.what)} | {_cell(cited.reason)} "
                 f"| {cited_in or '-'} |"
             )
     return "\n".join(lines) + "\n"

@@ -13,6 +13,8 @@ constraints as hard as possible, not to be a realistic policy.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 SINGLE_POLICIES = ("saturated", "random", "seek")
@@ -22,7 +24,7 @@ MULTI_POLICIES = ("saturated", "random", "seek", "collide")
 class Adversary:
     """``act(env)`` -> an action (single-agent) or a dict agent -> action."""
 
-    def __init__(self, name: str, env, rng: np.random.Generator) -> None:
+    def __init__(self, name: str, env: Any, rng: np.random.Generator) -> None:
         self.name = name
         self.env = env
         self.base = env.unwrapped
@@ -34,7 +36,7 @@ class Adversary:
         self._held = np.zeros((self.count, self.dim))
         self._left = 0
 
-    def act(self):
+    def act(self) -> np.ndarray | dict[str, np.ndarray]:
         actions = getattr(self, f"_{self.name}")()
         if self.multi:
             return {a: actions[i] for i, a in enumerate(self.env.possible_agents)}

@@ -26,10 +26,12 @@ import signal
 import sys
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any
+from types import FrameType
+from typing import Any, NoReturn, cast
 
 import numpy as np
 
@@ -208,12 +210,13 @@ def run_combination(combo: Combination, steps: int, seed: int = 0) -> dict[str, 
         "non_finite": counts.non_finite,
         "filter_median_us": float(np.median(times)) if times.size else None,
         "filter_worst_us": float(times.max()) if times.size else None,
-        "memory_growth_mb": resident_mb() - memory_start,
+        # (measured at the first reset)
+        "memory_growth_mb": resident_mb() - cast(float, memory_start),
         "wall_time": wall,
     }
 
 
-def _step(env, action):
+def _step(env: Any, action: Any) -> tuple[Any, bool, bool, list[dict[str, Any]]]:
     """One step; infos as a list (one per agent), ``terminated`` / ``truncated`` for all."""
     if hasattr(env, "possible_agents"):
         observations, _, terminations, _, infos = env.step(action)
@@ -223,7 +226,7 @@ def _step(env, action):
     return observation, terminated, truncated, [info]
 
 
-def _finite(observation) -> bool:
+def _finite(observation: np.ndarray | dict[str, np.ndarray]) -> bool:
     if isinstance(observation, dict):
         return all(np.isfinite(o).all() for o in observation.values())
     return bool(np.isfinite(observation).all())
@@ -250,8 +253,8 @@ def run_soak(
     envs: list[str] | None = None,
     filters: list[str] | None = None,
     policies: list[str] | None = None,
-    log=print,
-    on_row=None,
+    log: Callable[[str], None] = print,
+    on_row: Callable[[dict[str, Any]], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Every combination with ``total_steps / combinations`` steps, on ``workers``
     processes; the rows in grid order. ``on_row(row)`` is called as each one finishes."""
@@ -269,12 +272,12 @@ def run_soak(
     # SIGTERM through main) terminates the workers, where an executor's workers would run
     # their combination (up to an hour in the long run) to its end after the parent died.
     with get_context("spawn").Pool(workers) as pool:
-        rows = [None] * len(grid)
+        slots: list[dict[str, Any] | None] = [None] * len(grid)
         jobs = [(k, combo, per, seed) for k, combo in enumerate(grid)]
         for k, row in pool.imap_unordered(_indexed_job, jobs):
-            rows[k] = row
+            slots[k] = row
             done(row)
-        return rows
+        return cast(list[dict[str, Any]], slots)  # (every slot filled)
 
 
 def _indexed_job(job: tuple[int, Combination, int, int]) -> tuple[int, dict[str, Any]]:
@@ -282,7 +285,7 @@ def _indexed_job(job: tuple[int, Combination, int, int]) -> tuple[int, dict[str,
     return k, _job(combo, steps, seed)
 
 
-def _raise_interrupt(signum, frame):
+def _raise_interrupt(signum: int, frame: FrameType | None) -> NoReturn:
     raise KeyboardInterrupt
 
 
