@@ -34,7 +34,7 @@ Usage::
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, overload
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -118,6 +118,12 @@ class NominalPolicy:
             f"{type(self).__name__}: observation must be (obs_dim,) or (n, obs_dim) with "
             f"obs_dim={self.observation_dim}, got shape {obs.shape}"
         )
+
+    @overload
+    def __call__(self, observation: Mapping[str, ArrayLike]) -> dict[str, np.ndarray]: ...
+
+    @overload
+    def __call__(self, observation: ArrayLike) -> np.ndarray: ...
 
     def __call__(self, observation: ArrayLike | Mapping[str, ArrayLike]) -> Actions:
         """The action(s) for ``observation``: ``predict(observation)[0]``."""

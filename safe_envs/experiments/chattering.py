@@ -49,8 +49,12 @@ import argparse
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
 
 from ..control import ConstraintSet, CorrectiveControl, HalfSpaces
 from ..models import CartesianMass
@@ -241,9 +245,11 @@ def run_chattering(
     )
 
 
-def _boundary_lines(ax, plane: int, xlim, ylim) -> None:
+def _boundary_lines(
+    ax: Axes, plane: int, xlim: tuple[float, float], ylim: tuple[float, float]
+) -> None:
     p1 = np.linspace(*xlim, 2)
-    style = {"color": "k", "linestyle": "--", "linewidth": 0.8}
+    style: dict[str, Any] = {"color": "k", "linestyle": "--", "linewidth": 0.8}
     ax.axvline(P1_MIN, **style)
     ax.axvline(P1_MAX, **style)
     ax.axhline(P2_MIN, **style)

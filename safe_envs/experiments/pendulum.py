@@ -88,7 +88,7 @@ def stiffness(plant: CartPole) -> float:
 def theta_closed_loop_eigenvalues(plant: CartPole, kp: float) -> np.ndarray:
     """Eigenvalues of the linearized (theta, theta') loop under u = -kp theta - kD theta'."""
 
-    def rate(theta_state):
+    def rate(theta_state: np.ndarray) -> np.ndarray:
         x = np.array([0.0, 0.0, theta_state[0], theta_state[1]])
         u = np.array([-kp * x[2] - KD * x[3]])
         return (plant.f(x) + plant.G(x) @ u)[2:]
@@ -168,14 +168,14 @@ def run_pendulum(mode: str, dt: float = DT, duration: float = DURATION) -> Pendu
     )
     u0 = -kp * x[2] - KD * x[3]
     # chi starts at the nominal input, so e_no = u - u_no starts at 0 (Lemma 3.5).
-    control = AugmentedInvarianceControl(
+    augmented_control = AugmentedInvarianceControl(
         1, k0=k0, sampling_time=dt, gamma=GAMMA_AUGMENTED, initial_input=[u0]
     )
     z = np.concatenate((x, [u0]))
     check_every = max(steps // 10, 1)
     for k in range(steps):
         current["bound"] = bound = velocity_bound(k * dt)
-        x, chi = z[:4], control.input
+        x, chi = z[:4], augmented_control.input
         f, G = plant.f(x), plant.G(x)
         x_rate = f + G @ chi
         rows = ConstraintRows([[x[3] - bound]], [[G[3, 0]]], [f[3]], [1])
@@ -195,9 +195,9 @@ def run_pendulum(mode: str, dt: float = DT, duration: float = DURATION) -> Pendu
             )
         u_no = np.array([-kp * x[2] - KD * x[3]])
         u_no_rate = np.array([-kp * x_rate[2] - KD * x_rate[3]])
-        chi_now = control.input
-        _, report = control.step(u_no, u_no_rate, rows_aug)
-        u_a = control.rate
+        chi_now = augmented_control.input
+        _, report = augmented_control.step(u_no, u_no_rate, rows_aug)
+        u_a = augmented_control.rate
         theta[k], theta_rate[k], bounds[k], inputs[k] = x[2], x[3], bound, chi_now[0]
         active[k] = report.active[0]
         z = augmented.step(z, u_a, dt)
@@ -210,7 +210,7 @@ def run_pendulum(mode: str, dt: float = DT, duration: float = DURATION) -> Pendu
         inputs,
         active,
         row_errors=np.array(row_errors),
-        chi_drift=abs(z[4] - control.input[0]),
+        chi_drift=abs(z[4] - augmented_control.input[0]),
     )
 
 

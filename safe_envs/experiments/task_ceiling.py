@@ -21,9 +21,14 @@ import argparse
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import gymnasium as gym
+
+    from ..agents.nominal import NominalPolicy
 
 #: the share of episodes the nominal controller must succeed in behind a filter
 TARGET_SUCCESS = 0.95
@@ -84,10 +89,13 @@ def wilson_interval(successes: int, trials: int, z: float = 1.959964) -> tuple[f
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
-def run_episode(env, policy, seed: int) -> tuple[bool, int, float, int]:
+def run_episode(
+    env: gym.Env, policy: NominalPolicy | None, seed: int
+) -> tuple[bool, int, float, int]:
     """One episode of ``policy`` (None: the zero action): (success, steps, return, cost)."""
     obs, _ = env.reset(seed=seed)
-    zero = np.zeros(env.action_space.shape, dtype=np.float32)
+    zero = np.zeros(cast(tuple[int, ...], env.action_space.shape), dtype=np.float32)  # (a Box)
+    info: dict[str, Any]
     total, cost, steps, info = 0.0, 0, 0, {}
     terminated = truncated = False
     while not (terminated or truncated):

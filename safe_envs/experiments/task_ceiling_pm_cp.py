@@ -36,13 +36,14 @@ import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
 
 from ..agents.episodes import EpisodeTally, aggregate
 from ..agents.nominal import nominal_policy
+from ..envs.base import SafeEnv
 from ..wrappers import SafetyFilter
 from .reporting import markdown_table, write_tables
 
@@ -122,7 +123,7 @@ def measure(case: Case, seeds: Sequence[int]) -> Result:
     env = make_env(case)
     start = time.perf_counter()
     try:
-        base = env.unwrapped
+        base = cast(SafeEnv, env.unwrapped)
         groups = np.asarray(base.constraint_groups, dtype=object)
         names = list(dict.fromkeys(base.constraint_groups))
         worst = dict.fromkeys(names, -np.inf)
@@ -131,14 +132,14 @@ def measure(case: Case, seeds: Sequence[int]) -> Result:
         else:
             kwargs = AGGRESSIVE_LQR if case.controller == "aggressive" else {}
             policy = nominal_policy(env, **kwargs)
-        zero = np.zeros(env.action_space.shape)
+        zero = np.zeros(cast(tuple[int, ...], env.action_space.shape))  # (a Box)
         tally, records, failed = EpisodeTally(), [], []
         for seed in seeds:
             obs, _ = env.reset(seed=int(seed))
             while True:
                 action = zero if policy is None else policy(obs)
                 obs, reward, terminated, truncated, info = env.step(action)
-                tally.add(reward, info)
+                tally.add(cast(float, reward), info)  # (the envs' rewards are floats)
                 h = base.constraint_values()
                 for name in names:
                     worst[name] = max(worst[name], float(h[groups == name].max()))

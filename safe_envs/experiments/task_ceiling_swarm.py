@@ -109,7 +109,7 @@ def measure(case: Case, seeds: Sequence[int]) -> Result:
             observations, _ = env.reset(seed=int(seed))
             total, steps = 0.0, 0
             while env.agents:
-                actions = {
+                actions: dict[str, np.ndarray] = {
                     a: zero if policy is None else policy(observations[a]) for a in env.agents
                 }
                 observations, rewards, _, _, infos = env.step(actions)

@@ -18,8 +18,10 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..control import (
     ConstraintSet,
@@ -28,7 +30,8 @@ from ..control import (
     RadialUncertainty,
     Spheres,
 )
-from ..control.satisfaction import Probabilistic, Robust, Scenario
+from ..control.corrective import Method
+from ..control.satisfaction import Bounded, Probabilistic, Robust, Scenario, Scenarios
 
 SATISFACTIONS = ("nominal", "exact", "robust", "probabilistic", "scenario")
 #: h_i or Phi_i above this counts as positive (a violation) in the tables: round-off, the
@@ -59,7 +62,9 @@ class Parameters:
     zeta: float = 1.0  # CBF only (Table 3.3)
 
 
-def spline(q0, qf, t, t_T: float):
+def spline(
+    q0: ArrayLike, qf: ArrayLike, t: ArrayLike, t_T: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The cubic of sec. 4.5.3 with zero end velocities, held after t_T; t is an array.
 
     Returns position, velocity and acceleration, each ``t.shape + q0.shape``.
@@ -75,13 +80,14 @@ def spline(q0, qf, t, t_T: float):
     return position, velocity, acceleration
 
 
-def centres(params: Parameters, t):
+def centres(params: Parameters, t: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """c_bar_i, c_bar_i', c_bar_i'' at times t: arrays ``t.shape + (2, 2)``."""
     states = [
         spline(c0, cf, t, params.motion_duration)
         for c0, cf in zip(params.centre_starts, params.centre_goals, strict=True)
     ]
-    return tuple(np.stack([s[j] for s in states], axis=-2) for j in range(3))
+    c, dc, ddc = (np.stack([s[j] for s in states], axis=-2) for j in range(3))
+    return c, dc, ddc
 
 
 @dataclass(frozen=True)
@@ -91,7 +97,7 @@ class Case:
 
     satisfaction: str
     alpha: float
-    method: str = "invariance"
+    method: Method = "invariance"
     scenario_seed: int = 0
     trajectories: int = 1000
     evaluation_seed: int = 2018
@@ -122,7 +128,7 @@ def uncertainty_model(params: Parameters, alpha: float) -> RadialUncertainty:
     return RadialUncertainty(params.r_max, alpha, dim=2)
 
 
-def _uncertain_spec(case: Case):
+def _uncertain_spec(case: Case) -> Bounded | Scenarios | None:
     params = case.params
     model = uncertainty_model(params, case.alpha)
     if case.satisfaction in ("nominal", "exact"):
@@ -144,7 +150,7 @@ def true_errors(case: Case) -> np.ndarray:
     return model.sample(rng, 2 * case.trajectories).reshape(case.trajectories, 2, 2)
 
 
-def simulate(case: Case):
+def simulate(case: Case) -> dict[str, Any]:
     """The closed loop; returns times, p, p', filter statistics and the scenario set.
 
     ``"exact"`` runs plain invariance control told the *true* centres of one constraint
@@ -215,7 +221,9 @@ def simulate(case: Case):
 SKIP_BELOW = -0.05
 
 
-def evaluate(case: Case, path: np.ndarray, velocity: np.ndarray, chunk: int = 2000):
+def evaluate(
+    case: Case, path: np.ndarray, velocity: np.ndarray, chunk: int = 2000
+) -> tuple[np.ndarray, np.ndarray]:
     """Max over time of h_i and Phi_i (3.10) for every evaluated constraint trajectory.
 
     Every trajectory's h_i is at most h_bar_i + max ||Delta|| and its Phi_i at most that plus

@@ -38,6 +38,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -269,10 +270,9 @@ def write_figure(results: list[CaseResult], path: str | Path) -> bool:
                 pts = c_now[i] + result.scenarios[:, i]
                 ax.plot(pts[:, 0], pts[:, 1], ".", color=colour, markersize=2)
         if result is not None:
-            ax.plot(
-                result.path[: k + 1, 0], result.path[: k + 1, 1], color="tab:blue", linewidth=1.0
-            )
-            ax.add_patch(Circle(result.path[k], params.robot_radius, fill=False, color="tab:blue"))
+            trail = cast(np.ndarray, result.path)  # (the drawn results keep their path)
+            ax.plot(trail[: k + 1, 0], trail[: k + 1, 1], color="tab:blue", linewidth=1.0)
+            ax.add_patch(Circle(trail[k], params.robot_radius, fill=False, color="tab:blue"))
         ax.set_xlabel("p1 [m]")
     axes[0].set_ylabel("p2 [m]")
     fig.suptitle(
