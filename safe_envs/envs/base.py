@@ -459,7 +459,8 @@ class SafeEnv(ApprovedActions, ReplayPickling, gym.Env[np.ndarray, np.ndarray]):
     observations may show :attr:`last_correction` and :meth:`time_left`.
     """
 
-    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"]}  # noqa: RUF012 (gymnasium.Env: an instance variable)
+    # an instance variable of gymnasium.Env (so no ClassVar here)
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"]}  # noqa: RUF012
 
     #: h above this counts as a violation in ``info["cost"]``: a number, or one per constraint
     #: group. The default is round-off; envs whose guarantee holds up to a stated numerical

@@ -219,7 +219,8 @@ class SafeCartPoleEnv(SafeEnv):
     violation_tolerance = 1e-9
     reset_options: ClassVar[tuple[str, ...]] = ("state", "target")
 
-    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}  # noqa: RUF012 (gymnasium.Env: an instance variable)
+    # an instance variable of gymnasium.Env (so no ClassVar here)
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}  # noqa: RUF012
 
     #: the old names of the sampling attributes (:mod:`~safe_envs.envs.sampling`)
     frame_skip = DeprecatedAlias("physics_substeps")

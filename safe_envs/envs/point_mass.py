@@ -254,8 +254,10 @@ class SafePointMassEnv(SafeEnv):
             the obstacles' nominal surfaces: robust margins up to 0.25 m keep them pinch-free.
     """
 
-    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}  # noqa: RUF012 (gymnasium.Env: an instance variable)
-    violation_tolerance: dict[str, float] = {"obstacles": 1e-3, "walls": 1e-9}  # noqa: RUF012 (SafeEnv: an instance variable)
+    # an instance variable of gymnasium.Env (so no ClassVar here)
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}  # noqa: RUF012
+    # an instance variable of SafeEnv (an env may set its own)
+    violation_tolerance: dict[str, float] = {"obstacles": 1e-3, "walls": 1e-9}  # noqa: RUF012
 
     def __init__(
         self,

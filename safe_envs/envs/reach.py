@@ -189,8 +189,10 @@ class SafeReachEnv(SafeEnv):
     ``tracker_timeout``.
     """
 
-    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 48}  # noqa: RUF012 (gymnasium.Env: an instance variable)
-    violation_tolerance: dict[str, float] = {"workspace": 1e-9, "hand": 1e-3}  # noqa: RUF012 (SafeEnv: an instance variable)
+    # an instance variable of gymnasium.Env (so no ClassVar here)
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 48}  # noqa: RUF012
+    # an instance variable of SafeEnv (an env may set its own)
+    violation_tolerance: dict[str, float] = {"workspace": 1e-9, "hand": 1e-3}  # noqa: RUF012
     reset_options: ClassVar[tuple[str, ...]] = ("goal",)
     #: the admissible target keeps this far inside every face of the workspace box [m]
     TARGET_INSET: ClassVar[float] = 0.01

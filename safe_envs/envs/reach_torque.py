@@ -155,13 +155,15 @@ class SafeReachTorqueEnv(SafeEnv):
     and ``distance_to_target`` (||p - t||, what success is judged by).
     """
 
-    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 200}  # noqa: RUF012 (gymnasium.Env: an instance variable)
+    # an instance variable of gymnasium.Env (so no ClassVar here)
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 200}  # noqa: RUF012
 
     #: max h per group counted as admissible in ``info["cost"]``: the measured bounds of the
     #: class docstring with a factor of ~3 [m, rad]; the velocity rows are exact (round-off)
     #: at ``frame_skip=1``; an instance with substeps takes its row of
     #: :attr:`VELOCITY_TOLERANCE_WITH_SUBSTEPS`
-    violation_tolerance: dict[str, float] = {  # noqa: RUF012 (SafeEnv: an instance variable)
+    # an instance variable of SafeEnv (an env may set its own)
+    violation_tolerance: dict[str, float] = {  # noqa: RUF012
         "workspace": 2e-3,
         "joint_position": 5e-4,
         "joint_velocity": 1e-10,
