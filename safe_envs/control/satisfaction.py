@@ -18,12 +18,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from ._validation import integer, probability
-from .uncertainty import scenario_count
+from .uncertainty import UncertaintyModel, scenario_count
+
+if TYPE_CHECKING:
+    from .constraints import Constraint
 
 
 class Bounded:
@@ -32,7 +36,7 @@ class Bounded:
 
     __slots__ = ("radius",)
 
-    def __init__(self, radius: float | ArrayLike):
+    def __init__(self, radius: float | ArrayLike) -> None:
         arr = np.asarray(radius, dtype=float)
         if not (np.isfinite(arr).all() and (arr >= 0).all()):
             raise ValueError(
@@ -58,7 +62,7 @@ class Scenarios:
 
     __slots__ = ("offsets",)
 
-    def __init__(self, offsets: ArrayLike):
+    def __init__(self, offsets: ArrayLike) -> None:
         arr = np.asarray(offsets, dtype=float)
         if arr.ndim != 3 or arr.shape[0] == 0 or not np.isfinite(arr).all():
             raise ValueError(
@@ -71,7 +75,7 @@ class Scenarios:
     def count(self) -> int:
         return self.offsets.shape[0]
 
-    def for_rows(self, constraint) -> np.ndarray:
+    def for_rows(self, constraint: Constraint) -> np.ndarray:
         shape = (constraint.count, constraint.uncertainty_dim)
         if self.offsets.shape[1:] != shape:
             raise ValueError(
@@ -90,7 +94,13 @@ class Robust:
 
     name = "robust"
 
-    def rows(self, model, count: int, input_dim: int, rng: np.random.Generator) -> Bounded:
+    def rows(
+        self,
+        model: UncertaintyModel,
+        count: int,
+        input_dim: int,
+        rng: np.random.Generator | None,  # (not used: nothing is drawn)
+    ) -> Bounded:
         if not math.isfinite(model.bound):
             raise ValueError(
                 f"robust satisfaction needs a bounded uncertainty (Assumption 4.1); "
@@ -107,10 +117,16 @@ class Probabilistic:
     p: float = 0.9
     name = "probabilistic"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         probability(self.p, "p")
 
-    def rows(self, model, count: int, input_dim: int, rng: np.random.Generator) -> Bounded:
+    def rows(
+        self,
+        model: UncertaintyModel,
+        count: int,
+        input_dim: int,
+        rng: np.random.Generator | None,  # (not used: nothing is drawn)
+    ) -> Bounded:
         return Bounded(model.radius(self.p))
 
 
@@ -127,7 +143,7 @@ class Scenario:
     count: int | None = None
     name = "scenario"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         scenario_count(self.p, self.beta, 1)  # validates p and beta
         if self.count is not None:
             integer(self.count, "count", minimum=1)
@@ -135,7 +151,9 @@ class Scenario:
     def sample_count(self, input_dim: int) -> int:
         return int(self.count) if self.count else scenario_count(self.p, self.beta, input_dim)
 
-    def rows(self, model, count: int, input_dim: int, rng: np.random.Generator) -> Scenarios:
+    def rows(
+        self, model: UncertaintyModel, count: int, input_dim: int, rng: np.random.Generator
+    ) -> Scenarios:
         n = self.sample_count(input_dim)
         samples = model.sample(rng, n * count)
         return Scenarios(samples.reshape(n, count, model.dim))
@@ -144,7 +162,19 @@ class Scenario:
 SATISFACTION_TYPES = {"robust": Robust, "probabilistic": Probabilistic, "scenario": Scenario}
 
 
-def satisfaction_type(spec, p: float = 0.9, beta: float = 0.1):
+#: a satisfaction type, by name or as an instance (None and "nominal": exactly known)
+SatisfactionSpec = (
+    Literal["nominal", "robust", "probabilistic", "scenario"]
+    | Robust
+    | Probabilistic
+    | Scenario
+    | None
+)
+
+
+def satisfaction_type(
+    spec: SatisfactionSpec, p: float = 0.9, beta: float = 0.1
+) -> Robust | Probabilistic | Scenario | None:
     """A satisfaction type from a name (with ``p``, ``beta``) or an instance; None: nominal."""
     if spec is None or spec == "nominal":
         return None

@@ -32,8 +32,12 @@ class CartPole:
     input_dim = 1
 
     def __init__(
-        self, pole_mass: float = 0.1, cart_mass: float = 1.0, length: float = 0.2, gravity=9.81
-    ):
+        self,
+        pole_mass: float = 0.1,
+        cart_mass: float = 1.0,
+        length: float = 0.2,
+        gravity: float = 9.81,
+    ) -> None:
         for name, value in (("pole_mass", pole_mass), ("cart_mass", cart_mass), ("length", length)):
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be positive, got {value}")
@@ -58,7 +62,7 @@ class CartPole:
         x = as_vector(x, "x", 4)
         u = as_vector(u, "u", 1)
 
-        def rate(state):
+        def rate(state: np.ndarray) -> np.ndarray:
             return self.f(state) + self.G(state) @ u
 
         k1 = rate(x)
