@@ -44,6 +44,7 @@ def write_figure(results: Sequence[RunResult], path: str | os.PathLike) -> bool:
         ax.add_patch(Rectangle((-L, -L), 2 * L, 2 * L, fill=False, color="0.3"))
         for lower, upper in r.obstacles:
             ax.add_patch(Rectangle(lower, *(upper - lower), color="0.7"))
+        assert r.path is not None and r.trapped_path is not None  # runs with keep_path
         for j in range(r.path.shape[1]):
             colour = colours[j % len(colours)]
             xy, trapped = r.path[:, j], r.trapped_path[:, j]

@@ -271,12 +271,13 @@ def build_runs(budget: Budget) -> list[Run]:
                             )
                         )
     if "corridor" in budget.sections:
-        for sharing, priorities in (
+        corridor: tuple[tuple[str, tuple[float, float] | None], ...] = (
             ("centralized", None),
             ("independent", None),
             ("distributed", (2.0, 1.0)),
-        ):
-            label = sharing + (", c = (2, 1)" if priorities else "")
+        )
+        for sharing, fixed in corridor:
+            label = sharing + (", c = (2, 1)" if fixed else "")
             runs.append(
                 Run(
                     "corridor",
@@ -285,7 +286,7 @@ def build_runs(budget: Budget) -> list[Run]:
                     sharing=sharing,
                     control_period=ENV_PERIOD,
                     duration=budget.corridor_duration,
-                    priorities=priorities,
+                    priorities=fixed,
                 )
             )
     if "random" in budget.sections:
@@ -393,6 +394,7 @@ class _Recorder:
 
     def _look_back(self, last: bool = False) -> None:
         base, report = self.base, self.env.last_report
+        assert report is not None and self.starts is not None  # after the first step
         trapped = np.asarray(report.trapped_before, dtype=bool)
         self.trapped |= trapped
         self.lateral = np.maximum(self.lateral, _lateral(base.position, self.starts, base.goals))
@@ -472,6 +474,7 @@ def run_one(run: Run) -> RunResult:
         recorder = _Recorder(env, run)
         metrics = run_episode(env, recorder, seed=run.seed)
         recorder.finish()
+        assert recorder.starts is not None  # the episode has run
         velocity = np.linalg.norm(base.velocity, axis=1)
         return RunResult(
             run=run,

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import asdict
+from typing import cast
 
 import numpy as np
 
@@ -88,7 +89,8 @@ def _corridor(results: Sequence[RunResult]) -> dict:
 def _random(results: Sequence[RunResult]) -> dict:
     rows = {}
     for label, group in _group(results, "random").items():
-        distances = [r.distance_at_progress_time for r in group]
+        # every random run measures it (run.progress_time is set for the section)
+        distances = cast(list[float], [r.distance_at_progress_time for r in group])
         rows[label] = {
             **_metrics(group),
             "distance_at_2s": float(np.mean(distances)),

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -97,7 +98,7 @@ def pyplot() -> Any | None:
     return plt
 
 
-def save_figure(fig: Any, path: str | Path, dpi: int = 130) -> Path:
+def save_figure(fig: Any, path: str | os.PathLike[str], dpi: int = 130) -> Path:
     """Save and close a matplotlib figure, creating the folder."""
     import matplotlib.pyplot as plt
 

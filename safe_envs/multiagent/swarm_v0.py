@@ -81,6 +81,7 @@ never handed on, and the next step asks for ``reset()``.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any, ClassVar, cast
 
 import numpy as np
@@ -403,7 +404,7 @@ class SwarmParallelEnv(SafeParallelEnv):
         last = cast(np.ndarray, self._last_observations)  # (set at reset)
         return self._split(last), infos
 
-    def action_to_input(self, actions: dict[str, np.ndarray]) -> np.ndarray:
+    def action_to_input(self, actions: Mapping[str, Any]) -> np.ndarray:
         """``(n, 2)`` accelerations for a dict agent -> action (checked: keys, shape, NaN).
         A huge finite action may overflow to an inf input: returned as it is (no warning),
         :meth:`step` then ends the episode without simulating it."""

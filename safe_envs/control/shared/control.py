@@ -45,6 +45,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from types import MappingProxyType
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -143,7 +144,11 @@ class SharedCorrectiveControl:
         self.joint_fallback = bool(joint_fallback)
         self._held: tuple[np.ndarray, np.ndarray] | None = None  # (levels, members)
         self.threshold = float(threshold)
-        self._projector_options = {"solver": solver, "analytic": analytic, "tolerance": tolerance}
+        self._projector_options: dict[str, Any] = {
+            "solver": solver,
+            "analytic": analytic,
+            "tolerance": tolerance,
+        }
         self.tolerance = Projector(1, **self._projector_options).tolerance  # checks them now
         self._parameters = {}
         for name, value, sign in (
@@ -229,11 +234,19 @@ class SharedCorrectiveControl:
         return self._sampled(state, phi, gamma)
 
     # ------------------------------------------------------------------ internals
-    def _held_barrier(self, state: StepState, conditions, solution, barrier, active):
+    def _held_barrier(
+        self,
+        state: StepState,
+        conditions: Conditions,
+        solution: Solution,
+        barrier: np.ndarray,
+        active: np.ndarray,
+    ) -> tuple[np.ndarray, SharedReport]:
         """CBF rows in sampled time (:mod:`.sampled_barrier`): solve again while a row's held
         pseudo input breaks (3.74) at t_k + T, with the limits z_i <= z^*_i added (at both
         ends of the interval for rows with rates)."""
         rows, T = state.rows, self.sampling_time
+        assert T is not None  # called in sampled time only
         groups = rows.groups
         ends = HeldBarrierRows(
             rows.derivatives,
@@ -248,12 +261,11 @@ class SharedCorrectiveControl:
             index = np.flatnonzero(ends.limited)
             blocks, g = [rows.a[index]], [ends.limit[index] - rows.b[index]]
             owners = [index]
-            if rows.rate_a is not None:
-                moving = index[
-                    (rows.rate_a[index] != 0).any(axis=(1, 2)) | (rows.rate_b[index] != 0)
-                ]
-                blocks.append(rows.a[moving] + T * rows.rate_a[moving])
-                g.append(ends.limit[moving] - rows.b[moving] - T * rows.rate_b[moving])
+            rate_a, rate_b = rows.rate_a, rows.rate_b
+            if rate_a is not None and rate_b is not None:
+                moving = index[(rate_a[index] != 0).any(axis=(1, 2)) | (rate_b[index] != 0)]
+                blocks.append(rows.a[moving] + T * rate_a[moving])
+                g.append(ends.limit[moving] - rows.b[moving] - T * rate_b[moving])
                 owners.append(moving)
             owner = np.concatenate(owners)
             limits = Conditions(
@@ -270,7 +282,9 @@ class SharedCorrectiveControl:
         report.limits = ends.limit
         return solution.u, report
 
-    def _sampled(self, state: StepState, phi: np.ndarray, gamma: np.ndarray):
+    def _sampled(
+        self, state: StepState, phi: np.ndarray, gamma: np.ndarray
+    ) -> tuple[np.ndarray, SharedReport]:
         """Algorithm 1 on the stacked input: grow B_max until no row can become active.
 
         Rows with rates (:class:`~.agent_rows.AgentRows`) hold their condition at both ends
@@ -283,6 +297,7 @@ class SharedCorrectiveControl:
         2.2 cm with every step feasible; with the rates, none did).
         """
         rows, T = state.rows, self.sampling_time
+        assert T is not None  # called in sampled time only
         moving = (
             np.zeros(rows.count, dtype=bool)
             if rows.rate_a is None
@@ -295,11 +310,13 @@ class SharedCorrectiveControl:
                 rows.a[in_b_max], rows.agents[in_b_max], z_c[in_b_max] - rows.b[in_b_max], index
             )
             end = in_b_max & moving
-            if end.any():  # the same conditions at t_k + T
+            if end.any():  # the same conditions at t_k + T (rows with rates only)
+                rate_a, rate_b = rows.rate_a, rows.rate_b
+                assert rate_a is not None and rate_b is not None
                 conditions = Conditions(
-                    np.concatenate((conditions.blocks, rows.a[end] + T * rows.rate_a[end])),
+                    np.concatenate((conditions.blocks, rows.a[end] + T * rate_a[end])),
                     np.concatenate((conditions.agents, rows.agents[end])),
-                    np.concatenate((conditions.g, z_c[end] - rows.b[end] - T * rows.rate_b[end])),
+                    np.concatenate((conditions.g, z_c[end] - rows.b[end] - T * rate_b[end])),
                     np.concatenate((index, np.flatnonzero(end))),
                 )
             return solve(state, conditions)
@@ -367,12 +384,11 @@ class SharedCorrectiveControl:
         proj = self._projectors.get(dim)
         if proj is None:
             limit = self.input_limit
-            bounds = (
-                {}
-                if limit is None
-                else {"lower": np.full(dim, -limit), "upper": np.full(dim, limit)}
+            lower = None if limit is None else np.full(dim, -limit)
+            upper = None if limit is None else np.full(dim, limit)
+            proj = self._projectors[dim] = Projector(
+                dim, lower=lower, upper=upper, **self._projector_options
             )
-            proj = self._projectors[dim] = Projector(dim, **self._projector_options, **bounds)
         return proj
 
     def clipped(self, u: np.ndarray) -> np.ndarray:
@@ -407,7 +423,9 @@ def _interval_pseudo_input(rows: AgentRows, u: np.ndarray, T: float) -> np.ndarr
     return np.maximum(z, z + T * rows.rate(u))
 
 
-def _check_parameter(name: str, value, sign: int):
+def _check_parameter(
+    name: str, value: float | Mapping[str, float], sign: int
+) -> float | dict[str, float]:
     check = negative if sign < 0 else positive
     if isinstance(value, Mapping):
         return {str(k): check(v, f"{name}[{k!r}]") for k, v in value.items()}

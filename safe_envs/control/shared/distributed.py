@@ -10,6 +10,8 @@ agent still trapped after it is solved jointly with its community (beyond the th
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from .centralized import centralized
@@ -28,7 +30,9 @@ from .traps import TrapState, assign_communities, emergency_communities, nearly_
 _BIG = np.iinfo(np.int64).max
 
 
-def distributed(state: StepState, conditions: Conditions, levels, detect_traps: bool = False):
+def distributed(
+    state: StepState, conditions: Conditions, levels: np.ndarray, detect_traps: bool = False
+) -> Solution:
     """The conditions (5.4) per agent, solved from the highest community down."""
     blocks, agents, g = conditions.blocks, conditions.agents, conditions.g
     safe = np.where(agents >= 0, agents, 0)
@@ -94,7 +98,7 @@ def with_trap_handling(state: StepState, conditions: Conditions) -> Solution:
         conditions.g[touches],
         conditions.row[touches],
     )
-    last: dict[str, object] = {}
+    last: dict[str, Any] = {}  # the last detection: its solution and communities
 
     def detect(communities: np.ndarray) -> TrapState:
         solution = merged(first, distributed(state, sub, communities, detect_traps=True), members)

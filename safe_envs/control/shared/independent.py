@@ -9,7 +9,7 @@ from .communities import affected_blocks
 from .state import AgentConditions, Conditions, StepState
 
 
-def independent(state: StepState, conditions: Conditions):
+def independent(state: StepState, conditions: Conditions) -> AgentConditions:
     """Every affected agent carries each condition alone, the others at their nominal."""
     blocks, agents, g = conditions.blocks, conditions.agents, conditions.g
     safe = np.where(agents >= 0, agents, 0)

@@ -24,6 +24,7 @@ from .report import SharedReport
 from .traps import trap_certificate
 
 if TYPE_CHECKING:
+    from .agent_rows import AgentRows
     from .control import SharedCorrectiveControl
 
 
@@ -66,7 +67,16 @@ class AgentConditions:
 class StepState:
     """The data of one filter call, shared by the sharing modes and Algorithm 2."""
 
-    def __init__(self, control: SharedCorrectiveControl, u_no, rows, c, given, start, phi):
+    def __init__(
+        self,
+        control: SharedCorrectiveControl,
+        u_no: np.ndarray,
+        rows: AgentRows,
+        c: np.ndarray,
+        given: np.ndarray,
+        start: np.ndarray,
+        phi: np.ndarray,
+    ) -> None:
         self.control = control
         self.u_no = u_no
         self.rows = rows
@@ -109,7 +119,9 @@ class StepState:
             {},
         )
 
-    def report(self, solution: Solution, values, active, iterations) -> SharedReport:
+    def report(
+        self, solution: Solution, values: np.ndarray, active: np.ndarray, iterations: int
+    ) -> SharedReport:
         diff = solution.u - self.u_no
         correction = np.sqrt(np.einsum("ij,ij->i", diff, diff))
         return SharedReport(
@@ -136,7 +148,10 @@ class StepState:
 
 
 def project_agents(
-    state: StepState, part: AgentConditions, result: Solution | None = None, detect_traps=False
+    state: StepState,
+    part: AgentConditions,
+    result: Solution | None = None,
+    detect_traps: bool = False,
 ) -> Solution:
     """Project each agent's nominal input onto its own conditions."""
     control = state.control
@@ -212,7 +227,16 @@ def project_agents(
     return result
 
 
-def _planar(state: StepState, result, G, h, agents, starts, counts, todo) -> np.ndarray:
+def _planar(
+    state: StepState,
+    result: Solution,
+    G: np.ndarray,
+    h: np.ndarray,
+    agents: np.ndarray,
+    starts: np.ndarray,
+    counts: np.ndarray,
+    todo: np.ndarray,
+) -> np.ndarray:
     """Two-dimensional inputs: every agent of ``todo`` at once (:mod:`.planar`).
 
     Returns the agents left for the general projection: those whose conditions (with the

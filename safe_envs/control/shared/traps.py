@@ -97,7 +97,7 @@ class TrapState:
 
     trapped: np.ndarray
     severity: np.ndarray
-    certificates: list = field(default_factory=list)
+    certificates: dict | list = field(default_factory=list)
 
 
 @dataclass(frozen=True, eq=False)  # arrays: compare fields, not objects
@@ -118,7 +118,7 @@ class CommunityAssignment:
     emergency: np.ndarray
     rounds: int
     reassigned: np.ndarray
-    certificates: list
+    certificates: dict | list
 
 
 # ---------------------------------------------------------------------------------------------
