@@ -274,13 +274,17 @@ def aggregate(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             row[f"{key}_ci95"] = half if values else None
             row[f"{key}_text"] = mean_ci_text(mean, half) if values else "-"
         limit = WALL_LIMIT_MINUTES.get(row["env"])
+        # The targets are the filtered learners'; an unfiltered one is the comparison (its
+        # violations are what the filter removes), with no target of its own: None.
         row["meets_target"] = (
-            bool(done)
+            None
+            if filter_name == "none"
+            else bool(done)
             and not row["failed"]
             and all(
                 (t["success_rate"] or 0) >= SUCCESS_TARGET
-                and (filter_name == "none" or t["training_violations"] == 0)
-                and (limit is None or filter_name == "none" or t["wall_time"] <= 60 * limit)
+                and t["training_violations"] == 0
+                and (limit is None or t["wall_time"] <= 60 * limit)
                 for t in done
             )
         )
@@ -305,7 +309,8 @@ COLUMNS = (
 
 def render_table(rows: Sequence[dict[str, Any]]) -> str:
     """The markdown table of :func:`aggregate`'s rows (what the docs and README show)."""
-    shown = [{**r, "verdict": "met" if r["meets_target"] else "not met"} for r in rows]
+    verdicts = {True: "met", False: "not met", None: "no target (unfiltered)"}
+    shown = [{**r, "verdict": verdicts[r["meets_target"]]} for r in rows]
     return markdown_table(shown, list(COLUMNS))
 
 
@@ -542,10 +547,12 @@ def _order(result: dict[str, Any]) -> tuple:
 
 def best_runs(results: Sequence[dict[str, Any]]) -> dict[tuple[str, str], dict[str, Any]]:
     """Per (env, filter) the finished result to ship as the pretrained policy: the highest
-    evaluation success, then the fewest violations while learning, then the highest return."""
+    evaluation success, then the fewest violations while learning, then the highest return.
+    Only filtered learners: a pretrained policy is shipped to act behind its filter, and an
+    unfiltered learner's policy is the comparison that violates."""
     best: dict[tuple[str, str], tuple] = {}
     for r in results:
-        if "error" in r:
+        if "error" in r or r["filter"] == "none":
             continue
         ret = r["return_mean"]
         rank = (

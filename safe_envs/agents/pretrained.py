@@ -1,5 +1,5 @@
-"""Pretrained policies shipped in the package: per env and filter the best policy
-of the baseline table (:mod:`safe_envs.agents.baselines`), so that
+"""Pretrained policies shipped in the package: per env and filter (each learnt behind its
+filter) the best policy of the baseline table (:mod:`safe_envs.agents.baselines`), so that
 ``safe-envs evaluate pretrained:SafeReach-v0 --filter invariance`` and ``safe-envs render``
 work offline, without training first.
 

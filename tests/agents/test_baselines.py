@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 
 from safe_envs.agents import baselines
-from safe_envs.agents.baselines import BaselineSpec, aggregate, learning_curve, render_table
+from safe_envs.agents.baselines import (
+    BaselineSpec,
+    aggregate,
+    learning_curve,
+    render_table,
+)
 
 
 def _result(seed, success, training_violations, filter_name="invariance", **extra):
@@ -71,9 +76,12 @@ def test_the_target_is_met_only_on_every_seed(results):
     assert "not met" in render_table([row])
 
 
-def test_an_unfiltered_learner_is_judged_on_success_alone():
+def test_an_unfiltered_learner_is_the_comparison_without_a_target():
+    """The targets are the filtered learners' (success behind the filter, 0 violations while
+    learning); an unfiltered row that succeeds while violating is neither met nor not met."""
     (row,) = aggregate([_result(0, 0.95, 40, "none"), _result(1, 0.92, 7, "none")])
-    assert row["meets_target"]
+    assert row["meets_target"] is None
+    assert "no target (unfiltered)" in render_table([row])
 
 
 def test_learning_curve_means_each_span_and_accumulates_violations():
@@ -163,7 +171,7 @@ def test_the_best_run_per_env_and_filter_is_the_pretrained_one():
     ]
     best = baselines.best_runs(results)
     assert best[("safe_envs/SafeReach-v0", "invariance")]["seed"] == 2
-    assert best[("safe_envs/SafeReach-v0", "none")]["seed"] == 3
+    assert ("safe_envs/SafeReach-v0", "none") not in best  # unfiltered learners: not shipped
 
 
 def test_safereach_is_judged_on_its_wall_time_too():
