@@ -175,8 +175,8 @@ class CorrectiveControl:
         fixed, barrier_owner, outside, barrier_values = self._fixed_conditions(
             u_no, rows, worst, params, lyapunov
         )
-        phi, values = _invariance_values(worst, params, barrier_values)
-        if self._nominal_stands(u_no, phi, params, abs_gain, lyapunov):
+        phi, values, peak = _invariance_values(worst, params, barrier_values)
+        if self._nominal_stands(u_no, phi, peak, params, abs_gain, lyapunov):
             # Most steps: nothing active, the nominal input passes unchanged (cheapest path).
             return u_no.copy(), _nominal_report(params, values, worst.h)
         call = _Call(
@@ -267,6 +267,7 @@ class CorrectiveControl:
         self,
         u_no: np.ndarray,
         phi: np.ndarray | None,
+        peak: float,
         params: _RowParameters,
         abs_gain: np.ndarray | None,
         lyapunov: LyapunovRate | None,
@@ -282,7 +283,6 @@ class CorrectiveControl:
             or lyapunov is not None
         ):
             return False
-        peak = phi.max() if phi.shape[0] else -np.inf
         return bool(peak < 0) and self.projector.within_bounds(u_no)
 
     def _held_barrier_rows(
@@ -605,20 +605,22 @@ def _worst_instance(rows: ConstraintRows) -> tuple[ConstraintRows, np.ndarray | 
 
 def _invariance_values(
     rows: ConstraintRows, params: _RowParameters, barrier_values: np.ndarray | None
-) -> tuple[np.ndarray | None, np.ndarray]:
-    """Phi_i of the rows (None when every row is a CBF row) and the report's values (Phi_i,
-    B_i in the CBF rows). A NaN / +inf Phi is an error: NaN would read as "inactive"."""
+) -> tuple[np.ndarray | None, np.ndarray, float]:
+    """Phi_i of the rows (None when every row is a CBF row), the report's values (Phi_i,
+    B_i in the CBF rows) and max_i Phi_i (-inf without invariance rows). A NaN / +inf Phi is
+    an error: NaN would read as "inactive"."""
     if params.all_barrier:
-        return None, cast(np.ndarray, barrier_values)  # (every row a CBF row: computed)
+        # (every row a CBF row: computed)
+        return None, cast(np.ndarray, barrier_values), -math.inf
     phi = invariance_function(rows.derivatives, rows.relative_degree, params.gamma)
     peak = phi.max() if phi.shape[0] else -np.inf
     if math.isnan(peak) or peak == math.inf:
         _require_finite(peak)
     if not params.any_barrier:
-        return phi, phi
+        return phi, phi, peak
     values = phi.copy()
     values[params.barrier] = barrier_values
-    return phi, values
+    return phi, values, peak
 
 
 def _nominal_report(params: _RowParameters, values: np.ndarray, h: np.ndarray) -> FilterReport:
