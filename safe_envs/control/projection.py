@@ -10,10 +10,12 @@ backend solves it. Every returned point is checked against the conditions: a bac
 fail on different problems. When no input satisfies all conditions (or every backend fails)
 the documented fallbacks apply, in this order:
 
-1. ``"slack"``: input bounds stay hard, the conditions are softened with non-negative slacks
-   s weighted by ``slack_weight`` (min ||W^-1(u - u_nominal)||^2 + slack_weight ||s||^2,
-   G u - s <= g, rows scaled to unit norm so that s_i is the distance in input space by which
-   u misses condition i). This is the input that violates the conditions least (in the
+1. ``"slack"`` (solved by DAQP, whose iteration limit bounds the fallback's time, whichever
+   backend the projector uses): input bounds stay hard, the conditions are softened with
+   non-negative slacks s weighted by ``slack_weight``
+   (min ||W^-1(u - u_nominal)||^2 + slack_weight ||s||^2, G u - s <= g, rows scaled to unit
+   norm so that s_i is the distance in input space by which u misses condition i). This is
+   the input that violates the conditions least (in the
    weighted sense).
    Its point is checked as well: it must be finite, within the bounds, and satisfy the
    first-order optimality conditions of the slack QP (the projected gradient of
@@ -74,6 +76,8 @@ _ENUMERATED_COLUMNS = 4
 #: DAQP was still on after 100 s; the lifted problem's has one per row and per |u| bound.
 _ENUMERATED_ROWS = 256
 _SIGNS: dict[int, np.ndarray] = {}
+#: the backend of the slack QP (see Projector._slack_qp)
+_SLACK_SOLVER = "daqp"
 
 
 @dataclass(slots=True)
@@ -500,7 +504,7 @@ class Projector:
                 u = None
         if u is not None:
             violated = self.violations(G, g, u)
-            return Projection(u, "slack", violated.size == 0, self.solver, status, violated)
+            return Projection(u, "slack", violated.size == 0, _SLACK_SOLVER, status, violated)
         u_lsq, note = self._least_squares(u_nominal, Gs, gs)
         if note:
             status = f"{status}; {note}"
@@ -543,7 +547,11 @@ class Projector:
         upper = np.concatenate(
             (np.full(m, np.inf) if self.upper is None else self.upper, np.full(n, np.inf))
         )
-        x, status = solve_dense_qp(hessian, linear, A, g, lower, upper, self.solver)
+        # DAQP whatever the chosen backend: its iteration limit bounds the fallback's time.
+        # quadprog, an active-set method without one, stayed in the slack QP of a robust
+        # projection (8 conditions on 2 inputs, 9e18 from the origin) for over 20 min
+        # (long fuzz, --hypothesis-seed=4242001).
+        x, status = solve_dense_qp(hessian, linear, A, g, lower, upper, _SLACK_SOLVER)
         return (None if x is None else _point(x, m + n)[:m]), status
 
     def _least_squares(

@@ -164,6 +164,27 @@ def test_a_slack_qp_that_returns_the_nominal_is_caught_by_its_kkt_conditions(bac
     np.testing.assert_allclose(result.u, [-1.0, 0.5], atol=1e-9)  # brakes as hard as allowed
 
 
+@pytest.mark.parametrize("solver", ["daqp", "quadprog"])
+def test_the_slack_qp_is_solved_by_daqp_whatever_the_backend(monkeypatch, solver):
+    # quadprog has no iteration limit and cycled in a slack QP for over 20 min (long fuzz):
+    # the fallback's QP goes to DAQP, whose limit bounds its time, whichever backend projects.
+    asked = []
+
+    def recording(H, f, A, b, lower, upper, backend):
+        asked.append((A.shape, backend))
+        return REAL_SOLVE(H, f, A, b, lower, upper, backend)
+
+    monkeypatch.setattr(projection, "solve_dense_qp", recording)
+    proj = Projector(1, lower=[-10.0], upper=[10.0], solver=solver)
+    G = np.array([[1.0], [-1.0]])
+    g = np.array([-20.0, 0.0])  # u <= -20 (beyond the bound) and u >= 0: infeasible
+    result = proj.project(np.array([5.0]), G, g)
+    assert result.fallback == "slack" and result.solver == "daqp" and not result.feasible
+    slack = [backend for shape, backend in asked if shape[1] == 1 + G.shape[0]]
+    assert slack == ["daqp"]
+    assert any(backend == solver for shape, backend in asked if shape[1] == 1)
+
+
 def test_the_slack_fallback_weighs_violations_in_input_space(backend):
     # A condition with a tiny input gain (a CBF row near its bound) must not be the cheap one
     # to give up: the slack measures distance to the half-space, not the row's raw units.
