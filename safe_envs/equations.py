@@ -310,6 +310,7 @@ CONSTRAINTS = "safe_envs.control.constraints"
 INVARIANCE = "safe_envs.control.invariance"
 PROJECTION = "safe_envs.control.projection"
 CORRECTIVE = "safe_envs.control.corrective"
+KERNEL = "safe_envs.control.kernel"
 REPORT = "safe_envs.control.report"
 BOUNDEDNESS = "safe_envs.control.boundedness"
 AUGMENTED = "safe_envs.control.augmented"
@@ -484,17 +485,26 @@ IMPLEMENTED: dict[str, Implementation] = {
     "(3.12)": Implementation(
         "3.1.3",
         "invariance function for r_i = 1: Phi_i = h_c,i",
-        (f"{INVARIANCE}:invariance_function",),
+        (
+            f"{INVARIANCE}:invariance_function",
+            f"{KERNEL}:invariance_value",
+        ),
     ),
     "(3.13)": Implementation(
         "3.1.3",
         "invariance function for r_i = 2: h - h'^2 / (2 gamma) while h' > 0",
-        (f"{INVARIANCE}:invariance_function",),
+        (
+            f"{INVARIANCE}:invariance_function",
+            f"{KERNEL}:invariance_value",
+        ),
     ),
     "(3.16)": Implementation(
         "3.1.4",
         "corrective pseudo input z_c,i (gamma_i, 0 or z_no,i by the sets N_a ... N_d)",
-        (f"{INVARIANCE}:corrective_pseudo_input",),
+        (
+            f"{INVARIANCE}:corrective_pseudo_input",
+            f"{KERNEL}:corrective_value",
+        ),
     ),
     "(3.17)": Implementation(
         "3.1.4",
@@ -565,7 +575,10 @@ IMPLEMENTED: dict[str, Implementation] = {
     "(3.29)": Implementation(
         "3.1.5",
         "active set B_act = {i : Phi_i >= 0}",
-        (f"{CORRECTIVE}:CorrectiveControl._continuous",),
+        (
+            f"{CORRECTIVE}:CorrectiveControl._continuous",
+            f"{KERNEL}:_filter_one",
+        ),
     ),
     "(3.31)": Implementation(
         "3.1.5",
@@ -600,7 +613,10 @@ IMPLEMENTED: dict[str, Implementation] = {
     "(3.38)": Implementation(
         "3.1.5",
         "analytic solution u_c = W (A_I W)^+ (z_I - b_I) + (I - ...) u_no",
-        (f"{PROJECTION}:Projector._analytic",),
+        (
+            f"{PROJECTION}:Projector._analytic",
+            f"{KERNEL}:project",
+        ),
     ),
     "(3.39)": Implementation(
         "3.1.6",
@@ -696,7 +712,10 @@ IMPLEMENTED: dict[str, Implementation] = {
     "(3.52)": Implementation(
         "3.2.2",
         "extended active set B_act,chat = {i : Phi_i^max(z_i) >= 0}",
-        (f"{ALGORITHM1}:grow_maximum_active_set",),
+        (
+            f"{ALGORITHM1}:grow_maximum_active_set",
+            f"{KERNEL}:_filter_one",
+        ),
     ),
     "(3.53)": Implementation(
         "3.2.2",
@@ -711,7 +730,10 @@ IMPLEMENTED: dict[str, Implementation] = {
     "(3.55)": Implementation(
         "3.2.2",
         "adapted parameter gamma_hat_i with Phi_i^max(gamma_hat_i) = 0",
-        (f"{SAMPLED}:adapted_gamma",),
+        (
+            f"{SAMPLED}:adapted_gamma",
+            f"{KERNEL}:adapted_value",
+        ),
     ),
     "(3.57)": Implementation(
         "3.2.2",
@@ -756,7 +778,10 @@ IMPLEMENTED: dict[str, Implementation] = {
     "Lemma 3.6": Implementation(
         "3.2.2",
         "upper bound Phi_i^max of the invariance function over a sampling interval",
-        (f"{SAMPLED}:max_invariance_over_interval",),
+        (
+            f"{SAMPLED}:max_invariance_over_interval",
+            f"{KERNEL}:interval_peak",
+        ),
     ),
     "Lemma 3.7": Implementation(
         "3.2.2",
@@ -789,6 +814,7 @@ IMPLEMENTED: dict[str, Implementation] = {
             f"{ALGORITHM1}:grow_maximum_active_set",
             f"{CORRECTIVE}:CorrectiveControl._sampled",
             f"{SHARED}:SharedCorrectiveControl._sampled",
+            f"{KERNEL}:_filter_one",
         ),
     ),
     "(3.63)": Implementation(
@@ -820,6 +846,7 @@ IMPLEMENTED: dict[str, Implementation] = {
             f"{BARRIER}:barrier_conditions",
             f"{CORRECTIVE}:CorrectiveControl._fixed_conditions",
             PROJECTION,
+            f"{KERNEL}:_filter_one",
         ),
     ),
     "(3.75)": Implementation(
@@ -1394,7 +1421,8 @@ def target_text(target: str) -> str:
     obj = resolve(target)
     if inspect.ismodule(obj):
         return obj.__doc__ or ""
-    source = cast("type | types.FunctionType", obj)
+    # A compiled function (numba's dispatcher) is read from the Python function it compiles.
+    source = cast("type | types.FunctionType", getattr(obj, "py_func", obj))
     lines, first = inspect.getsourcelines(source)
     last = first + len(lines) - 1
     path = inspect.getsourcefile(source)

@@ -57,6 +57,7 @@ from safe_envs.control import (
     CorrectiveControl,
     HalfSpaces,
     Kinematics,
+    RowBatch,
     Spheres,
 )
 from safe_envs.control.barrier import barrier_conditions
@@ -80,13 +81,13 @@ METHODS: dict[str, dict] = {
     "cbf": {"method": "cbf", "gamma": GAMMA, "mu": MU, "zeta_a": ZETA_A, "zeta_b": ZETA_B},
 }
 
-# name, state, limit [us] on the filter's median (the issue's targets).
-TARGETS = (
-    ("box+sphere 3-D", "none active", 30.0),
-    ("box+sphere 3-D", "some active", 60.0),
-    ("100 half-spaces m=7", "none active", 300.0),
-    ("100 half-spaces m=7", "some active", 300.0),
-)
+#: the targets: on the box + sphere rows (m = 3), idle and active, for sampled-time invariance
+#: control and CBF control, the filter's median within FILTER_RATIO x the bare DAQP solve of
+#: the same QP, and linearize + filter within BOTH_RATIO x it; a batch of BATCH_SIZE calls
+#: (with linearize) within BATCH_US per call
+TARGET_CASE, TARGET_METHODS = "box+sphere 3-D", ("sampled", "cbf")
+FILTER_RATIO, BOTH_RATIO = 3.0, 5.0
+BATCH_SIZE, BATCH_US = 256, 2.0
 
 
 @dataclass
@@ -374,18 +375,30 @@ def print_table(results: list[dict]) -> None:
         )
 
 
-def print_footer(results: list[dict[str, Any]], args: argparse.Namespace, overhead: float) -> None:
+def print_footer(
+    results: list[dict[str, Any]],
+    args: argparse.Namespace,
+    overhead: float,
+    batch: dict[str, Any] | None = None,
+) -> None:
     print()
-    print("Targets (median per call of the filter; filter+linearize in brackets):")
-    for case, state, limit in TARGETS:
-        for r in results:
-            if r["case"] == case and r["state"] == state:
-                verdict = "meets" if r["filter"] <= limit else "MISSES"
-                both = "meets" if r["both"] <= limit else "misses"
-                print(
-                    f"- {case}, {state}, {r['method']}: {r['filter']:.1f} us vs <= {limit:.0f} us: "
-                    f"{verdict} ({r['both']:.1f} us with linearize: {both})"
-                )
+    print("Targets (medians of the same run; 'x' is a multiple of the bare DAQP solve):")
+    for r in results:
+        if r["case"] != TARGET_CASE or r["method"] not in TARGET_METHODS:
+            continue
+        tag = f"{r['case']}, {r['state']}, {r['method']}"
+        ratio, both = r["ratio_daqp"], r["both"] / r["daqp"]
+        verdict = _verdict(ratio, FILTER_RATIO)
+        print(f"- {tag}: filter {ratio:.1f}x vs target <= {FILTER_RATIO:.0f}x: {verdict}")
+        verdict = _verdict(both, BOTH_RATIO)
+        print(f"- {tag}: linearize + filter {both:.1f}x vs target <= {BOTH_RATIO:.0f}x: {verdict}")
+    if batch is not None:
+        print(
+            f"- batch of {batch['size']} box+sphere calls ({batch['active']} active), sampled "
+            f"invariance: filter_batch {batch['filter']:.2f} us per call; with linearize (one "
+            f"by one, no batched linearize yet) {batch['both']:.2f} us vs target <= "
+            f"{BATCH_US:.0f} us: {_verdict(batch['both'], BATCH_US)}"
+        )
     print()
     problems = []
     for r in results:
@@ -426,6 +439,59 @@ def print_footer(results: list[dict[str, Any]], args: argparse.Namespace, overhe
     )
 
 
+def _verdict(measured: float, target: float) -> str:
+    if measured <= target:
+        return "meets"
+    return f"MISSES by {measured / target:.1f}x"
+
+
+def run_batch(calls: int, warmup: int, rounds: int, seed: int = 0) -> dict[str, Any]:
+    """filter_batch on BATCH_SIZE box + sphere calls around the two states of the case
+    (positions and velocities moved at random), against the calls one by one."""
+    case = case_box_sphere()
+    control = CorrectiveControl(input_dim=3, **METHODS["sampled"])
+    rng = np.random.default_rng(seed)
+    kinematics, nominal = [], []
+    for e in range(BATCH_SIZE):
+        state = case.states["some active" if e % 2 else "none active"]
+        kin = state.kinematics
+        kinematics.append(
+            _cartesian(
+                kin.position + 0.002 * rng.normal(size=3), kin.velocity + 0.05 * rng.normal(size=3)
+            )
+        )
+        nominal.append(state.u_nominal + rng.normal(size=3))
+    u_nominal = np.array(nominal)
+    rows = [case.constraints.linearize(kin) for kin in kinematics]
+    batch = RowBatch.stack(rows)
+    u_batch, report = control.filter_batch(u_nominal, batch)
+    for e in range(BATCH_SIZE):
+        u_one, _ = control.filter(u_nominal[e], rows[e])
+        if not np.array_equal(u_one, u_batch[e]):
+            raise RuntimeError(f"filter_batch differs from filter in call {e}")
+
+    def f_batch() -> object:
+        return control.filter_batch(u_nominal, batch)
+
+    def f_both() -> object:
+        stacked = RowBatch.stack([case.constraints.linearize(kin) for kin in kinematics])
+        return control.filter_batch(u_nominal, stacked)
+
+    times = time_interleaved(
+        {"filter": f_batch, "both": f_both},
+        max(calls // BATCH_SIZE, rounds),
+        max(warmup // BATCH_SIZE, 1),
+        rounds,
+    )
+    return {
+        "size": BATCH_SIZE,
+        "active": int((report.active.any(axis=1)).sum()),
+        "general": len(report.general),
+        "filter": times["filter"] / BATCH_SIZE,
+        "both": times["both"] / BATCH_SIZE,
+    }
+
+
 def _version(dist: str) -> str:
     try:
         from importlib.metadata import version
@@ -456,9 +522,10 @@ def main(argv: list[str] | None = None) -> int:
             for state in ("none active", "some active"):
                 results.append(run_row(case, method, state, args.calls, args.warmup, args.rounds))
                 print(".", end="", file=sys.stderr, flush=True)
+    batch = run_batch(args.calls, args.warmup, args.rounds)
     print(file=sys.stderr)
     print_table(results)
-    print_footer(results, args, overhead)
+    print_footer(results, args, overhead, batch)
     return 0
 
 

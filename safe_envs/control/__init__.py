@@ -1,4 +1,4 @@
-"""The thesis's control methods, framework-free (numpy, scipy, qpsolvers only).
+"""The thesis's control methods, framework-free (numpy, scipy, qpsolvers, numba only).
 
 constraints -> rows -> conditions -> projection:
 
@@ -7,15 +7,20 @@ constraints -> rows -> conditions -> projection:
 * :mod:`.invariance`, :mod:`.sampled`, :mod:`.barrier` -- the conditions of invariance control
   (sec. 3.1), its sampled-time variant (sec. 3.2.2) and CBF-based control (sec. 3.3);
 * :mod:`.projection` -- the projection (3.31)/(3.38) with QP backends and fallbacks;
-* :class:`CorrectiveControl` -- all of it behind one ``filter(u_nominal, rows)`` call;
+* :class:`CorrectiveControl` -- all of it behind one ``filter(u_nominal, rows)`` call, and
+  ``filter_batch`` for N calls on a :class:`RowBatch`; the common calls run in the compiled
+  kernel of :mod:`.kernel`;
 * :class:`AugmentedInvarianceControl` -- augmented invariance control (sec. 3.2.1);
-* :mod:`.uncertainty`, :mod:`.satisfaction`, :mod:`.bounds` -- uncertain constraint parameters
-  (ch. 4): models, robust / probabilistic / scenario satisfaction, the bounds of Lemma 4.1;
-* :mod:`.sharing` -- shared constraint satisfaction of several agents (sec. 5.1): priority
-  communities, active agents, weights (5.6) and the per-agent conditions (5.4).
+* :mod:`.uncertainty`, :mod:`.satisfaction`, :mod:`.uncertainty_bounds` -- uncertain
+  constraint parameters (ch. 4): models, robust / probabilistic / scenario satisfaction, the
+  bounds of Lemma 4.1;
+* :mod:`.shared` -- shared constraint satisfaction of several agents (ch. 5): priority
+  communities, active agents, weights (5.6), the per-agent conditions (5.4), traps, and
+  :class:`~.shared.SharedCorrectiveControl`.
 """
 
 from .augmented import AugmentedInvarianceControl
+from .batch import BatchReport, RowBatch
 from .boundedness import BoundednessCondition, LyapunovRate
 from .constraints import (
     Box,
@@ -46,6 +51,7 @@ from .uncertainty import (
 __all__ = [
     "AugmentedInvarianceControl",
     "BallUncertainty",
+    "BatchReport",
     "Bounded",
     "BoundednessCondition",
     "Box",
@@ -65,6 +71,7 @@ __all__ = [
     "Projector",
     "RadialUncertainty",
     "Robust",
+    "RowBatch",
     "SafeEnvsError",
     "SampledUncertainty",
     "Scenario",

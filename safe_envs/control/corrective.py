@@ -20,6 +20,11 @@ a u + |Delta_a|^max^T |u| + b + Delta_b^max <= z_c (4.17) / (4.24), or the CBF c
 (4.27) are ordinary rows, one per scenario; any mix shares one projection (Theorem 4.10).
 
 The projection (3.31)/(3.38) with cost (3.32) or (3.33) lives in :mod:`.projection`.
+
+Calls on exact rows of relative degree <= 2 with one method for every row (and no boundedness
+condition) run in the compiled kernel of :mod:`.kernel` first; a call it declines (a QP
+needed, binding input bounds, non-finite data) runs in the general path here, which covers
+everything and has the QP backends, the fallbacks and the error messages.
 """
 
 from __future__ import annotations
@@ -32,10 +37,12 @@ from typing import Literal, cast
 import numpy as np
 from numpy.typing import ArrayLike
 
+from . import kernel
 from ._validation import as_vector, bound_vector, integer, per_row
 from ._validation import sampling_time as check_sampling_time
 from .algorithm1 import grow_maximum_active_set
 from .barrier import barrier_conditions, uncertain_barrier_conditions
+from .batch import BatchReport, RowBatch
 from .boundedness import BoundednessCondition, LyapunovRate
 from .invariance import corrective_pseudo_input, invariance_function
 from .projection import Projection, Projector
@@ -49,6 +56,8 @@ METHODS: tuple[Method, ...] = ("invariance", "cbf")
 #: a parameter given once for every row or per row
 PerRow = float | Sequence[float] | np.ndarray
 _EMPTY_INT = np.zeros(0, dtype=np.int64)
+_NO_RATE_A, _NO_RATE_B = np.zeros((1, 1, 1)), np.zeros((1, 1))
+_NO_BOUND = np.zeros(0)
 
 
 class CorrectiveControl:
@@ -113,6 +122,12 @@ class CorrectiveControl:
             tolerance=tolerance,
         )
         self._cache: dict[int, _RowParameters] = {}
+        lower, upper = self.projector.lower, self.projector.upper
+        bounded = lower is not None and upper is not None  # (given together)
+        self._kernel_lower: np.ndarray = _NO_BOUND if lower is None else lower
+        self._kernel_upper: np.ndarray = _NO_BOUND if upper is None else upper
+        if not bounded:
+            self._kernel_lower = self._kernel_upper = _NO_BOUND
         # Check signs and finiteness now; lengths are checked against the rows at the call.
         for name, value, sign in (
             ("gamma", gamma, "negative"),
@@ -146,10 +161,24 @@ class CorrectiveControl:
             barrier_count=int(barrier.sum()),
             all_barrier=bool(barrier.all()) and count > 0,
             none=np.zeros(count, dtype=bool),
+            kernel_mode=self._kernel_mode(barrier, count),
         )
         params.none.flags.writeable = False
         self._cache[count] = params
         return params
+
+    def _kernel_mode(self, barrier: np.ndarray, count: int) -> int | None:
+        """The mode of :mod:`.kernel` for these rows' methods, None where it has none
+        (mixed methods, a boundedness condition, sampled-time CBF rows, no rows)."""
+        if self.boundedness is not None or count == 0:
+            return None
+        if not barrier.any():
+            if self.sampling_time is None:
+                return kernel.CONTINUOUS_INVARIANCE
+            return kernel.SAMPLED_INVARIANCE
+        if barrier.all() and self.sampling_time is None:
+            return kernel.CONTINUOUS_BARRIER
+        return None
 
     def filter(
         self,
@@ -163,7 +192,8 @@ class CorrectiveControl:
         the conditions that hold whatever the active set (CBF rows (3.74) / (4.18) / (4.25)
         and Theorem 3.3's (3.39)), the invariance functions, then the invariance conditions
         of the active set (3.29) (continuous time) or of Algorithm 1's B_max (sampled time),
-        and the projection (3.31) onto all of them.
+        and the projection (3.31) onto all of them. The common calls run these steps in the
+        compiled kernel (:mod:`.kernel`), with the same result.
 
         Raises ValueError for bad input (NaN/inf, wrong shapes, missing Lyapunov rate); a
         problem that cannot be solved is not an error: it gets a fallback input and
@@ -171,6 +201,25 @@ class CorrectiveControl:
         """
         u_no = self._checked_call(u_nominal, rows, lyapunov)
         params = self._params(rows.a.shape[0])
+        if (
+            params.kernel_mode is not None
+            and rows.uncertainty is None
+            and rows.derivatives.shape[1] <= 2
+        ):
+            solved = self._kernel_call(u_no, rows, params, params.kernel_mode)
+            if solved is not None:
+                return solved
+        return self._general(u_no, rows, params, lyapunov)
+
+    def _general(
+        self,
+        u_no: np.ndarray,
+        rows: ConstraintRows,
+        params: _RowParameters,
+        lyapunov: LyapunovRate | None,
+    ) -> tuple[np.ndarray, FilterReport]:
+        """The filter without the compiled kernel: every kind of row, the QP backends and the
+        fallbacks."""
         worst, abs_gain = _worst_instance(rows)
         fixed, barrier_owner, outside, barrier_values = self._fixed_conditions(
             u_no, rows, worst, params, lyapunov
@@ -196,6 +245,182 @@ class CorrectiveControl:
         else:
             u, report = self._continuous(call)
         return u, _with_limits(report, params, call.ends)
+
+    def _kernel_call(
+        self, u_no: np.ndarray, rows: ConstraintRows, params: _RowParameters, mode: int
+    ) -> tuple[np.ndarray, FilterReport] | None:
+        """The call in the compiled kernel (:mod:`.kernel`); None when it needs the general
+        path (a QP, the bounds, non-finite data)."""
+        rate_a, rate_b = rows.rate_a, rows.rate_b
+        out = self._run_kernel(
+            mode,
+            params,
+            u_no[None],
+            rows.derivatives[None],
+            _int64(rows.relative_degree),
+            rows.a[None],
+            rows.b[None],
+            None if rate_a is None or rate_b is None else (rate_a[None], rate_b[None]),
+        )
+        if out.status[0] != kernel.DONE:
+            return None
+        u_safe = out.u[0]
+        nominal = out.path[0] == kernel.NOMINAL
+        if nominal:
+            correction = 0.0
+        else:
+            diff = u_safe - u_no
+            correction = float(np.sqrt(diff @ diff))
+        return u_safe, FilterReport(
+            active=out.active[0],
+            values=out.values[0],
+            h=rows.h,
+            intervened=correction > 0.0,
+            correction=correction,
+            feasible=True,
+            path="nominal" if nominal else "analytic",
+            solver=None,
+            solver_status="not called",
+            fallback=None,
+            violated=_EMPTY_INT,
+            outside=out.outside[0],
+            iterations=int(out.projections[0]),
+        )
+
+    def _run_kernel(
+        self,
+        mode: int,
+        params: _RowParameters,
+        u_no: np.ndarray,
+        derivatives: np.ndarray,
+        degree: np.ndarray,
+        a: np.ndarray,
+        b: np.ndarray,
+        rates: tuple[np.ndarray, np.ndarray] | None,
+    ) -> _KernelOutput:
+        """:func:`.kernel.filter_rows` on N calls' arrays (leading axis N)."""
+        N, count = a.shape[0], a.shape[1]
+        out = _KernelOutput(
+            u=np.empty((N, self.input_dim)),
+            active=np.empty((N, count), dtype=bool),
+            values=np.empty((N, count)),
+            outside=np.empty((N, count), dtype=bool),
+            status=np.empty(N, dtype=np.int64),
+            path=np.empty(N, dtype=np.int64),
+            projections=np.empty(N, dtype=np.int64),
+        )
+        projector = self.projector
+        kernel.filter_rows(
+            mode,
+            u_no,
+            derivatives,
+            degree,
+            a,
+            b,
+            _NO_RATE_A if rates is None else rates[0],
+            _NO_RATE_B if rates is None else rates[1],
+            rates is not None,
+            params.gamma,
+            params.mu,
+            params.zeta_a,
+            params.zeta_b,
+            0.0 if self.sampling_time is None else self.sampling_time,
+            projector.w_wt,
+            projector.weighted,
+            self._kernel_lower,
+            self._kernel_upper,
+            projector.tolerance,
+            projector.analytic,
+            out.u,
+            out.active,
+            out.values,
+            out.outside,
+            out.status,
+            out.path,
+            out.projections,
+        )
+        return out
+
+    def filter_batch(self, u_nominal: ArrayLike, rows: RowBatch) -> tuple[np.ndarray, BatchReport]:
+        """N calls of :meth:`filter` at once: ``u_nominal`` ``(N, m)`` and the calls' rows as a
+        :class:`~.batch.RowBatch`; returns ``(N, m)`` safe inputs and a
+        :class:`~.batch.BatchReport`.
+
+        The result is that of ``filter(u_nominal[e], rows[e])`` for every e: the calls the
+        compiled kernel covers run in one pass over the batch, the others (a QP needed,
+        input bounds binding, uncertain rows) leave it for the general path one by one.
+        Without a boundedness condition (its Lyapunov rate is per call: use :meth:`filter`).
+        """
+        if not isinstance(rows, RowBatch):
+            raise ValueError(f"rows must be a RowBatch, got {type(rows).__name__}")
+        if self.boundedness is not None:
+            raise ValueError(
+                "filter_batch has no Lyapunov rate per call: filter with a boundedness "
+                "condition call by call"
+            )
+        N, count, m = rows.a.shape
+        if m != self.input_dim:
+            raise ValueError(f"rows are linearized for {m} inputs, the filter has {self.input_dim}")
+        u_no = np.asarray(u_nominal, dtype=float)
+        if u_no.shape != (N, m):
+            raise ValueError(f"u_nominal must have shape ({N}, {m}), got {u_no.shape}")
+        bad = ~np.isfinite(u_no).all(axis=1)
+        if bad.any():
+            e = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"u_nominal[{e}] must be finite, got {u_no[e]}")
+        params = self._params(count)
+        mode = params.kernel_mode
+        if mode is not None and rows.uncertainty is None and rows.derivatives.shape[2] <= 2:
+            rate_a, rate_b = rows.rate_a, rows.rate_b
+            out = self._run_kernel(
+                mode,
+                params,
+                np.ascontiguousarray(u_no),
+                rows.derivatives,
+                _int64(rows.relative_degree),
+                rows.a,
+                rows.b,
+                None if rate_a is None or rate_b is None else (rate_a, rate_b),
+            )
+        else:
+            out = _KernelOutput(
+                u=np.empty((N, m)),
+                active=np.zeros((N, count), dtype=bool),
+                values=np.empty((N, count)),
+                outside=np.zeros((N, count), dtype=bool),
+                status=np.full(N, kernel.NEEDS_GENERAL, dtype=np.int64),
+                path=np.zeros(N, dtype=np.int64),
+                projections=np.zeros(N, dtype=np.int64),
+            )
+        diff = out.u - u_no
+        correction = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        correction[out.path == kernel.NOMINAL] = 0.0
+        paths = ["nominal" if p == kernel.NOMINAL else "analytic" for p in out.path]
+        report = BatchReport(
+            active=out.active,
+            values=out.values,
+            h=rows.h,
+            intervened=correction > 0.0,
+            correction=correction,
+            feasible=np.ones(N, dtype=bool),
+            path=paths,
+            iterations=out.projections,
+            outside=out.outside,
+        )
+        for index in np.flatnonzero(out.status != kernel.DONE):
+            e = int(index)
+            u_e, general = self._general(u_no[e], rows[e], params, None)
+            out.u[e] = u_e
+            report.active[e] = general.active
+            report.values[e] = general.values
+            report.outside[e] = general.outside
+            report.intervened[e] = general.intervened
+            report.correction[e] = general.correction
+            report.feasible[e] = general.feasible
+            report.iterations[e] = general.iterations
+            report.path[e] = general.path
+            report.general[e] = general
+        return out.u, report
 
     def _checked_call(
         self, u_nominal: ArrayLike, rows: ConstraintRows, lyapunov: LyapunovRate | None
@@ -534,6 +759,19 @@ class CorrectiveControl:
 
 
 @dataclass(frozen=True, slots=True)
+class _KernelOutput:
+    """What :func:`.kernel.filter_rows` fills, per call of the batch."""
+
+    u: np.ndarray
+    active: np.ndarray
+    values: np.ndarray
+    outside: np.ndarray
+    status: np.ndarray
+    path: np.ndarray
+    projections: np.ndarray
+
+
+@dataclass(frozen=True, slots=True)
 class Conditions:
     """Linear conditions G u + G_abs |u| <= g on the input (G_abs: the |u| gain of the
     robust conditions (4.17) / (4.24); None where they have none)."""
@@ -554,6 +792,7 @@ class _RowParameters:
     barrier_count: int
     all_barrier: bool
     none: np.ndarray  # read-only all-False mask, shared by reports
+    kernel_mode: int | None  # the mode of :mod:`.kernel`, None: general path only
 
 
 @dataclass(slots=True)
@@ -640,6 +879,10 @@ def _nominal_report(params: _RowParameters, values: np.ndarray, h: np.ndarray) -
         outside=params.none,
         iterations=0,
     )
+
+
+def _int64(values: np.ndarray) -> np.ndarray:
+    return values if values.dtype == np.int64 else values.astype(np.int64)
 
 
 def _rows_of(gain: np.ndarray | None, mask: np.ndarray) -> np.ndarray | None:
