@@ -42,7 +42,7 @@ import platform
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import daqp
 import numpy as np
@@ -455,9 +455,10 @@ def run_batch(calls: int, warmup: int, rounds: int, seed: int = 0) -> dict[str, 
     for e in range(BATCH_SIZE):
         state = case.states["some active" if e % 2 else "none active"]
         kin = state.kinematics
+        velocity = cast(np.ndarray, kin.velocity)  # (order-2 kinematics)
         kinematics.append(
             _cartesian(
-                kin.position + 0.002 * rng.normal(size=3), kin.velocity + 0.05 * rng.normal(size=3)
+                kin.position + 0.002 * rng.normal(size=3), velocity + 0.05 * rng.normal(size=3)
             )
         )
         nominal.append(state.u_nominal + rng.normal(size=3))
