@@ -266,11 +266,7 @@ class CorrectiveControl:
             return None
         u_safe = out.u[0]
         nominal = out.path[0] == kernel.NOMINAL
-        if nominal:
-            correction = 0.0
-        else:
-            diff = u_safe - u_no
-            correction = float(np.sqrt(diff @ diff))
+        correction = float(out.correction[0])
         return u_safe, FilterReport(
             active=out.active[0],
             values=out.values[0],
@@ -308,6 +304,7 @@ class CorrectiveControl:
             status=np.empty(N, dtype=np.int64),
             path=np.empty(N, dtype=np.int64),
             projections=np.empty(N, dtype=np.int64),
+            correction=np.empty(N),
         )
         projector = self.projector
         kernel.filter_rows(
@@ -335,6 +332,7 @@ class CorrectiveControl:
             out.active,
             out.values,
             out.outside,
+            out.correction,
             out.status,
             out.path,
             out.projections,
@@ -391,10 +389,9 @@ class CorrectiveControl:
                 status=np.full(N, kernel.NEEDS_GENERAL, dtype=np.int64),
                 path=np.zeros(N, dtype=np.int64),
                 projections=np.zeros(N, dtype=np.int64),
+                correction=np.zeros(N),
             )
-        diff = out.u - u_no
-        correction = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-        correction[out.path == kernel.NOMINAL] = 0.0
+        correction = out.correction
         paths = ["nominal" if p == kernel.NOMINAL else "analytic" for p in out.path]
         report = BatchReport(
             active=out.active,
@@ -769,6 +766,7 @@ class _KernelOutput:
     status: np.ndarray
     path: np.ndarray
     projections: np.ndarray
+    correction: np.ndarray
 
 
 @dataclass(frozen=True, slots=True)

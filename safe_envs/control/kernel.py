@@ -482,6 +482,7 @@ def filter_rows(
     active: np.ndarray,
     values: np.ndarray,
     outside: np.ndarray,
+    correction: np.ndarray,
     status: np.ndarray,
     path: np.ndarray,
     projections: np.ndarray,
@@ -490,7 +491,8 @@ def filter_rows(
     ``rate_a`` / ``rate_b`` (N, l, m) / (N, l) when ``has_rates``; the per-row parameters
     ``degree``, ``gamma``, ``mu``, ``zeta_a``, ``zeta_b`` (l,) are shared by the batch. The
     outputs ``u`` (N, m), ``active``, ``values``, ``outside`` (N, l), ``status``, ``path``,
-    ``projections`` (N,) are filled per env."""
+    ``projections`` (N,) and ``correction`` (N,), ||u_safe - u_nominal|| (0 where the
+    nominal input stands), are filled per env."""
     N, count = d.shape[0], d.shape[1]
     m = u_no.shape[1]
     rows = 2 * count + 1
@@ -532,3 +534,9 @@ def filter_rows(
             z_c,
         )
         status[e], path[e], projections[e] = s, p, k
+        total = 0.0
+        if s == DONE and p != NOMINAL:
+            for j in range(m):
+                diff = u[e, j] - u_no[e, j]
+                total += diff * diff
+        correction[e] = math.sqrt(total)

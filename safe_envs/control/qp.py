@@ -84,6 +84,14 @@ def _solve_daqp(
         **_DAQP_SETTINGS,
     )
     status = _DAQP_STATUS.get(exitflag, f"exitflag {exitflag}")
+    if exitflag != 1 and A.shape[0] > 1:
+        # Exactly repeated rows (a robust condition's sign enumeration repeats every row
+        # without a |u| term 2^k times) made DAQP return an undocumented exit flag 4 on a
+        # feasible problem (--hypothesis-seed=31415926); merged, it is solved.
+        merged, b_merged = distinct_rows(A, b)
+        if merged is not None and merged.shape[0] < A.shape[0]:
+            x, retry = _solve_daqp(H, f, merged, b_merged, lower, upper)
+            return x, f"{status}; repeated rows merged: {retry}"
     if exitflag != 1:
         return None, status
     return np.asarray(x, dtype=float), status

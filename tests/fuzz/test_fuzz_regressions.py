@@ -326,8 +326,14 @@ HANG_A = [
 
 
 @pytest.mark.timeout(60)
-def test_least_squares_fallback_ends_on_contradictory_huge_rows():
-    from safe_envs.control import ConstraintRows, CorrectiveControl
+@pytest.mark.parametrize("slack_qp", ["daqp", "failing"])
+def test_least_squares_fallback_ends_on_contradictory_huge_rows(monkeypatch, slack_qp):
+    """The slack QP (DAQP since quadprog cycled in one, --hypothesis-seed=4242001) takes
+    these rows; with it failing, the least-squares fallback meets them and must end."""
+    from safe_envs.control import ConstraintRows, CorrectiveControl, Projector
+
+    if slack_qp == "failing":
+        monkeypatch.setattr(Projector, "_slack_qp", lambda *args: (None, "failed (test)"))
 
     rows = ConstraintRows(
         np.array(HANG_DERIVATIVES), np.array(HANG_A), np.zeros(10), np.ones(10, dtype=np.int64)
@@ -355,7 +361,8 @@ def test_least_squares_fallback_ends_on_contradictory_huge_rows():
     u, report = control.filter(u_nominal, rows)
     assert np.isfinite(u).all()
     assert (u >= control.projector.lower).all()
-    assert not report.feasible and report.fallback == "least_squares"
+    expected = "slack" if slack_qp == "daqp" else "least_squares"
+    assert not report.feasible and report.fallback == expected
 
 
 @pytest.mark.timeout(60, method="thread")  # DAQP does not return to Python: no signal
@@ -856,3 +863,21 @@ def test_a_held_input_limit_depends_on_the_row_not_on_the_input_it_failed_with()
     _check_property(
         fuzz.test_shared_filter_admissible_nominal_passes_and_output_is_idempotent, problem
     )
+
+
+def test_daqp_is_asked_again_without_repeated_rows():
+    """A robust CBF projection (the sign enumeration of a boundedness row without |u| term
+    repeats it 16 times: 112 rows, 52 distinct) with a 1e8 nominal input: DAQP returned an
+    undocumented exit flag 4, quadprog missed the input bounds, and the slack fallback
+    reported a feasible problem infeasible (--hypothesis-seed=31415926). With the repeated
+    rows merged DAQP solves it."""
+    from safe_envs.control.qp import solve_dense_qp
+
+    data = np.load(Path(__file__).parent / "data" / "daqp_repeated_rows.npz")
+    H, G, g, lower = data["hessian"], data["G"], data["g"], data["lower"]
+    norms = np.linalg.norm(G, axis=1)
+    Gs, gs = G / norms[:, None], g / norms
+    upper = np.full(lower.shape, np.inf)
+    x, status = solve_dense_qp(H, -H @ data["u_nominal"], Gs, gs, lower, upper, "daqp")
+    assert x is not None and status.endswith("optimal"), status
+    assert (Gs @ x - gs <= 1e-9 * (1 + np.abs(gs))).all() and (x >= lower).all()
