@@ -881,3 +881,60 @@ def test_daqp_is_asked_again_without_repeated_rows():
     x, status = solve_dense_qp(H, -H @ data["u_nominal"], Gs, gs, lower, upper, "daqp")
     assert x is not None and status.endswith("optimal"), status
     assert (Gs @ x - gs <= 1e-9 * (1 + np.abs(gs))).all() and (x >= lower).all()
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="open: a feasible sliver (an LP finds a ball of radius 1.9e-4) next to three input "
+    "bounds with a 1e8 nominal input and row gains ~1e5; DAQP's point misses a condition, "
+    "quadprog's a bound, and the slack fallback reports infeasible (docs/reliability.md)",
+)
+def test_a_thin_feasible_set_beside_the_bounds_is_found_with_a_huge_nominal():
+    """Sampled-time CBF on an order-1 plant with a huge input map (--hypothesis-seed=27182818,
+    the same on the code before the compiled kernel)."""
+    from safe_envs.control import ConstraintRows, CorrectiveControl
+
+    rows = ConstraintRows(
+        np.array(
+            [
+                [-2.299291118737802],
+                [0.0],
+                [-1.7354473379358333],
+                [-0.10740773488543809],
+                [-1.3693082163299088],
+                [-9.480001973328477],
+            ]
+        ),
+        np.array(
+            [
+                [-4194.772009239009, 244.12764996202304, -183.57236882332427, 6328.453326115547],
+                [20178.24261606542, -8856.06356767006, -8854.78982274676, -23614.90089909995],
+                [7845.113397177927, -2088.877481604027, -2379.684279724093, -12303.4749888315],
+                [-134763.79688240233, 49652.92165368897, 55470.0505941245, 190706.79784776692],
+                [59913.9620420206, -5300.252134499727, -6408.189963820991, -108531.80098589289],
+                [-23776.331838338712, -27542.615235433, 11453.34586268365, 205851.5644723779],
+            ]
+        ),
+        np.zeros(6),
+        np.ones(6, dtype=np.int64),
+    )
+    control = CorrectiveControl(
+        4,
+        method="cbf",
+        gamma=-15.411227525121383,
+        mu=0.7824951914509621,
+        zeta_a=2.603603110358558,
+        zeta_b=0.8530673459937476,
+        sampling_time=0.02939107310789753,
+        input_lower=np.array(
+            [0.1601212147180775, 0.5668812642725279, -0.4761874608466266, 0.13019880804718945]
+        ),
+        analytic=False,
+    )
+    _, report = control.filter(
+        np.array(
+            [-6098220.761142249, -116571465.81123489, -139083814.23008332, -91650451.18624458]
+        ),
+        rows,
+    )
+    assert report.feasible, report.solver_status
