@@ -152,7 +152,7 @@ def _variants(problem: FilterProblem, count: int, seed: int) -> tuple[np.ndarray
     return np.array(nominal), calls
 
 
-@budget(default=100, long=10_000)
+@budget(default=60, long=3_000)  # ten filter calls per example
 @given(filter_problems(boundedness=False))
 def test_a_batch_is_its_calls_one_by_one(problem):
     """filter_batch over N calls returns what N filter calls return, bit for bit."""
