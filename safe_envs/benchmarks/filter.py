@@ -395,9 +395,9 @@ def print_footer(
     if batch is not None:
         print(
             f"- batch of {batch['size']} box+sphere calls ({batch['active']} active), sampled "
-            f"invariance: filter_batch {batch['filter']:.2f} us per call; with linearize (one "
-            f"by one, no batched linearize yet) {batch['both']:.2f} us vs target <= "
-            f"{BATCH_US:.0f} us: {_verdict(batch['both'], BATCH_US)}"
+            f"invariance: filter_batch {batch['filter']:.2f} us per call; with linearize_batch "
+            f"{batch['both']:.2f} us vs target <= {BATCH_US:.0f} us: "
+            f"{_verdict(batch['both'], BATCH_US)}"
         )
     print()
     problems = []
@@ -474,9 +474,18 @@ def run_batch(calls: int, warmup: int, rounds: int, seed: int = 0) -> dict[str, 
     def f_batch() -> object:
         return control.filter_batch(u_nominal, batch)
 
+    positions = np.array([kin.position for kin in kinematics])
+    velocities = np.array([kin.velocity for kin in kinematics])
+    maps = np.array([kin.input_map for kin in kinematics])
+    batched = case.constraints.linearize_batch(positions, velocities, maps)
+    u_lin, _ = control.filter_batch(u_nominal, batched)
+    if not np.allclose(u_lin, u_batch, rtol=1e-12, atol=1e-12):
+        raise RuntimeError("the rows of linearize_batch filter to other inputs")
+
     def f_both() -> object:
-        stacked = RowBatch.stack([case.constraints.linearize(kin) for kin in kinematics])
-        return control.filter_batch(u_nominal, stacked)
+        return control.filter_batch(
+            u_nominal, case.constraints.linearize_batch(positions, velocities, maps)
+        )
 
     times = time_interleaved(
         {"filter": f_batch, "both": f_both},

@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ._validation import as_matrix, as_vector
+from .batch import RowBatch
 from .rows import ConstraintRows, UncertaintyBounds, stack_bounds, stack_rates
 from .satisfaction import Bounded, Scenarios
 from .uncertainty_bounds import half_space_bounds, sphere_bounds
@@ -163,11 +164,11 @@ class Kinematics:
 
     @property
     def dim(self) -> int:
-        return self.position.shape[0]
+        return self.position.shape[-1]
 
     @property
     def input_dim(self) -> int:
-        return self.input_map.shape[1]
+        return self.input_map.shape[-1]
 
 
 class Constraint:
@@ -206,6 +207,15 @@ class Constraint:
         ``(rate_a, rate_b)`` of the rows, or None where a and b are constant while the input
         is held (the default)."""
         return self._parts(kin), None
+
+    def _batch_parts(self, kin: Kinematics) -> tuple[RowParts, Rates | None]:
+        """``(parts, rates)`` of N calls at once: ``kin`` holds ``(N, d)`` positions,
+        velocities and drifts and ``(N, d, m)`` input maps; the parts carry a leading batch
+        axis (rates None where a and b are constant while the input is held)."""
+        raise ValueError(
+            f"{type(self).__name__} constraints have no batched linearization: "
+            "linearize each call and stack the rows (RowBatch.stack)"
+        )
 
     def values(self, position: ArrayLike, velocity: ArrayLike | None = None) -> np.ndarray:
         """The constraint functions h (<= 0 admissible) at a position (and velocity)."""
@@ -261,6 +271,17 @@ class HalfSpaces(Constraint):
         if kin.order == 1:
             return h[:, None], a, b, 1
         return np.column_stack((h, n @ kin.velocity)), a, b, 2
+
+    def _batch_parts(self, kin: Kinematics) -> tuple[RowParts, Rates | None]:
+        _check_dim(self, kin, self.normals.shape[1])
+        n = self.normals
+        h = np.einsum("nd,ld->nl", kin.position, n) - self.offsets
+        a = np.einsum("ld,ndm->nlm", n, kin.input_map)
+        b = np.einsum("nd,ld->nl", kin.drift, n)
+        if kin.order == 1:
+            return (h[..., None], a, b, 1), None
+        dh = np.einsum("nd,ld->nl", cast(np.ndarray, kin.velocity), n)
+        return (np.stack((h, dh), axis=-1), a, b, 2), None
 
     @property
     def uncertainty_dim(self) -> int:
@@ -451,6 +472,35 @@ class Spheres(Constraint):
         )
         return (derivatives, a, b, degree), rates
 
+    def _batch_parts(self, kin: Kinematics) -> tuple[RowParts, Rates | None]:
+        """N calls' rows by :func:`_sphere_parts` with a batch axis (the centres are the
+        same in every call)."""
+        _check_dim(self, kin, self.dim)
+        velocity = None if kin.velocity is None else kin.velocity[:, None, :]
+        batched = Kinematics.trusted(
+            kin.position[:, None, :],
+            velocity,
+            kin.input_map,
+            kin.drift[:, None, :],
+            kin.order,
+            kin.constant_map,
+        )
+        if kin.rated:
+            derivatives, a, b, degree, _, rates = _sphere_parts(
+                batched,
+                self.centers,
+                self.velocities,
+                self.accelerations,
+                self.radii,
+                self.sign,
+                True,
+            )
+            return (derivatives, a, b, degree), rates
+        parts = _sphere_parts(
+            batched, self.centers, self.velocities, self.accelerations, self.radii, self.sign
+        )
+        return parts[:4], None
+
     def _bounded_parts(
         self, kin: Kinematics, radius: np.ndarray
     ) -> tuple[RowParts, UncertaintyBounds]:
@@ -518,42 +568,47 @@ def _sphere_parts(
     | tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray, Rates]
 ):
     """Rows of spheres h = sign (r - ||p - eta||), plus the stacked (e, e', c - eta'') rows;
-    with ``rates`` (order 2) also ``(rate_a, rate_b)`` of :func:`_sphere_rates`."""
-    k, dim = centers.shape
+    with ``rates`` (order 2) also ``(rate_a, rate_b)`` of :func:`_sphere_rates`.
+
+    Shape-generic: ``kin``'s arrays may carry a leading batch axis (position ``(N, 1, d)``,
+    input map ``(N, d, m)``, see :meth:`ConstraintSet.linearize_batch`); the rows then have
+    one too."""
+    dim = centers.shape[-1]
+    e = np.subtract(kin.position, centers)
     # Rows e, e' and c - eta'' per sphere; one batched Gram product gives every dot
     # product the rows need (e.e, e.e', e.(c - eta''), e'.e').
-    X = np.empty((k, 3, dim))
-    e = X[:, 0]
-    np.subtract(kin.position, centers, out=e)
+    X = np.empty((*e.shape[:-1], 3, dim))
+    X[..., 0, :] = e
+    e = X[..., 0, :]
     if kin.order == 2:
         # order-2 kinematics always have a velocity (Kinematics checks it)
-        np.subtract(cast(np.ndarray, kin.velocity), velocities, out=X[:, 1])
-        np.subtract(kin.drift, accelerations, out=X[:, 2])
+        np.subtract(cast(np.ndarray, kin.velocity), velocities, out=X[..., 1, :])
+        np.subtract(kin.drift, accelerations, out=X[..., 2, :])
     else:
-        X[:, 1] = 0.0
-        np.subtract(velocities, kin.drift, out=X[:, 2])
-    gram = X[:, :2] @ X.transpose(0, 2, 1)  # (k, 2, 3)
-    squared = gram[:, 0, 0]
+        X[..., 1, :] = 0.0
+        np.subtract(velocities, kin.drift, out=X[..., 2, :])
+    gram = X[..., :2, :] @ np.swapaxes(X, -1, -2)  # (..., 2, 3)
+    squared = gram[..., 0, 0]
     if squared.min() < 1e-24:
         # At the centre the direction is undefined; any unit direction keeps rows finite.
         coincident = squared < 1e-24
         e[coincident] = 0.0
         e[coincident, 0] = 1e-12
-        gram = X[:, :2] @ X.transpose(0, 2, 1)
-        squared = gram[:, 0, 0]
+        gram = X[..., :2, :] @ np.swapaxes(X, -1, -2)
+        squared = gram[..., 0, 0]
     inv = 1.0 / np.sqrt(squared)
     # keep-out rows: h = r - d, h' = -d', h'' = -d''; keep-in rows: the negatives.
     h = radii - squared * inv
-    a = (e * (-inv)[:, None]) @ kin.input_map
+    a = (e * (-inv)[..., None]) @ kin.input_map
     if kin.order == 1:
         # h' = -e.(A u + c - eta')/d
-        return (*_signed(sign, h[:, None], a, gram[:, 0, 2] * inv, 1), X)
-    radial = gram[:, 0, 1] * inv  # d' = e.e'/d
+        return (*_signed(sign, h[..., None], a, gram[..., 0, 2] * inv, 1), X)
+    radial = gram[..., 0, 1] * inv  # d' = e.e'/d
     # d'' = e.e''/d + ||e'||^2/d - (e.e')^2/d^3 with e'' = A u + c - eta''.
-    b = (radial * radial - gram[:, 1, 1] - gram[:, 0, 2]) * inv
-    derivatives = np.empty((k, 2))
-    derivatives[:, 0] = h
-    derivatives[:, 1] = -radial
+    b = (radial * radial - gram[..., 1, 1] - gram[..., 0, 2]) * inv
+    derivatives = np.empty((*h.shape, 2))
+    derivatives[..., 0] = h
+    derivatives[..., 1] = -radial
     if rates:
         return (
             *_signed(sign, derivatives, a, b, 2),
@@ -574,7 +629,7 @@ def sphere_rate_terms(
     From h'' = -n^T e'' - ||w||^2/d, n' = w/d and w' = (I - n n^T) e'' - (n^T e') w/d -
     n ||w||^2/d, with e^(3) = 0: h^(3) = -3 w^T e''/d + 3 (e^T e') ||w||^2/d^3.
     """
-    gain = w * (-3.0 * inv)[:, None]
+    gain = w * (-3.0 * inv)[..., None]
     drift = 3.0 * ede * ww * inv**3
     return gain, drift
 
@@ -594,11 +649,11 @@ def _sphere_rates(
     known and taken as zero): rate_a = sign gain^T A, rate_b = sign (gain^T (c - eta'') +
     drift).
     """
-    w = X[:, 1] - X[:, 0] * (radial * inv)[:, None]  # tangential relative velocity
-    ww = np.maximum(gram[:, 1, 1] - radial * radial, 0.0)  # ||e'||^2 - (e.e')^2/d^2
-    gain, drift = sphere_rate_terms(w, inv, gram[:, 0, 1], ww)
+    w = X[..., 1, :] - X[..., 0, :] * (radial * inv)[..., None]  # tangential relative velocity
+    ww = np.maximum(gram[..., 1, 1] - radial * radial, 0.0)  # ||e'||^2 - (e.e')^2/d^2
+    gain, drift = sphere_rate_terms(w, inv, gram[..., 0, 1], ww)
     rate_a = sign * (gain @ input_map)
-    rate_b = sign * (np.einsum("ij,ij->i", gain, X[:, 2]) + drift)
+    rate_b = sign * (np.einsum("...j,...j->...", gain, X[..., 2, :]) + drift)
     return rate_a, rate_b
 
 
@@ -697,6 +752,83 @@ class ConstraintSet:
             )
             self._degrees[key] = degree
         return ConstraintRows.trusted(derivatives, a, b, degree, self.groups, None, rate_a, rate_b)
+
+    def linearize_batch(
+        self,
+        position: ArrayLike,
+        velocity: ArrayLike | None,
+        input_map: ArrayLike,
+        drift: ArrayLike | None = None,
+        order: int = 2,
+        constant_map: bool = False,
+    ) -> RowBatch:
+        """The rows of N calls at once, as a :class:`~.batch.RowBatch` for
+        :meth:`~.corrective.CorrectiveControl.filter_batch`: the kinematics of each call
+        (:class:`Kinematics`'s arguments with a leading batch axis: ``position``,
+        ``velocity``, ``drift`` ``(N, d)``, ``input_map`` ``(N, d, m)``), one constrained
+        vector for every primitive, exactly known geometry.
+
+        The rows are those of :meth:`linearize` per call, to rounding: the products run
+        over the batch (``numpy.einsum`` and stacked matrix products) instead of one call's
+        matrix-vector products. Half-spaces, boxes and spheres have a batched form; other
+        primitives raise ValueError (linearize each call and use :meth:`RowBatch.stack`).
+        """
+        if order not in (1, 2):
+            raise ValueError(f"order must be 1 or 2, got {order}")
+        p = as_matrix(position, "position", (None, None))
+        N, d = p.shape
+        A = np.asarray(input_map, dtype=float)
+        if A.ndim != 3 or A.shape[:2] != (N, d) or not np.isfinite(A).all():
+            raise ValueError(f"input_map must be a finite (N, d, m) = ({N}, {d}, m) array")
+        c = np.zeros((N, d)) if drift is None else as_matrix(drift, "drift", (N, d))
+        v = None
+        if order == 2:
+            if velocity is None:
+                raise ValueError("order-2 kinematics need a velocity")
+            v = as_matrix(velocity, "velocity", (N, d))
+        if any(key != "default" for _, key in self.items):
+            raise ValueError("linearize_batch takes one kinematics for every primitive")
+        kin = Kinematics.trusted(p, v, A, c, order, bool(constant_map))
+        pairs = [con._batch_parts(kin) for con, _ in self.items]
+        parts = [part for part, _ in pairs]
+        width = max(part[0].shape[-1] for part in parts)
+        derivatives = np.concatenate(
+            [
+                part[0]
+                if part[0].shape[-1] == width
+                else np.concatenate(
+                    (part[0], np.zeros((*part[0].shape[:-1], width - part[0].shape[-1]))),
+                    axis=-1,
+                )
+                for part in parts
+            ],
+            axis=1,
+        )
+        a = np.concatenate([part[1] for part in parts], axis=1)
+        b = np.concatenate([part[2] for part in parts], axis=1)
+        degree = np.concatenate(
+            [
+                np.full(con.count, part[3], dtype=np.int64)
+                for (con, _), part in zip(self.items, parts, strict=True)
+            ]
+        )
+        rate_a = rate_b = None
+        if kin.rated:
+            rate_a = np.concatenate(
+                [
+                    np.zeros_like(part[1]) if r is None else r[0]
+                    for part, (_, r) in zip(parts, pairs, strict=True)
+                ],
+                axis=1,
+            )
+            rate_b = np.concatenate(
+                [
+                    np.zeros_like(part[2]) if r is None else r[1]
+                    for part, (_, r) in zip(parts, pairs, strict=True)
+                ],
+                axis=1,
+            )
+        return RowBatch(derivatives, a, b, degree, self.groups, rate_a, rate_b)
 
     def _linearize_uncertain(
         self, kinematics: Mapping[str, Kinematics], uncertain: Mapping[str, Bounded | Scenarios]
