@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Literal, cast, overload
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._validation import as_matrix, as_vector
+from ._validation import as_matrix, as_vector, boolean
 from .batch import RowBatch
 from .rows import ConstraintRows, UncertaintyBounds, stack_bounds, stack_rates
 from .satisfaction import Bounded, Scenarios
@@ -788,7 +788,7 @@ class ConstraintSet:
             v = as_matrix(velocity, "velocity", (N, d))
         if any(key != "default" for _, key in self.items):
             raise ValueError("linearize_batch takes one kinematics for every primitive")
-        kin = Kinematics.trusted(p, v, A, c, order, bool(constant_map))
+        kin = Kinematics.trusted(p, v, A, c, order, boolean(constant_map, "constant_map"))
         pairs = [con._batch_parts(kin) for con, _ in self.items]
         parts = [part for part, _ in pairs]
         width = max(part[0].shape[-1] for part in parts)

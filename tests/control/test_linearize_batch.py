@@ -98,5 +98,7 @@ def test_primitives_without_a_batched_form_say_so():
     cons = _sets()["box+sphere"]
     with pytest.raises(ValueError, match=r"input_map must be a finite \(N, d, m\)"):
         cons.linearize_batch(np.zeros((2, 3)), np.zeros((2, 3)), np.ones((3, 3)))
+    with pytest.raises(TypeError, match="constant_map must be True or False"):
+        cons.linearize_batch(np.zeros((2, 3)), np.zeros((2, 3)), np.ones((2, 3, 3)), None, 2, "no")
     with pytest.raises(ValueError, match="need a velocity"):
         cons.linearize_batch(np.zeros((2, 3)), None, np.ones((2, 3, 3)))
