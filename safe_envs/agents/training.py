@@ -229,7 +229,9 @@ def make_vec_env(
     ``"auto"`` is ``subproc`` with one worker per idle core
     (:func:`~safe_envs.agents.vector.spare_cores`) when there are at least two, else
     ``dummy`` (on a machine that is already busy, worker processes slow training down). The
-    same seed gives the same transitions with any of them. ``goal_observation`` /
+    same seed gives the same transitions with any of them. Filtered copies (``n_envs > 1``)
+    are filtered together, in one call per step and worker (:class:`~safe_envs.wrappers.
+    VecSafetyFilter`): the transitions of copies filtered one by one. ``goal_observation`` /
     ``goal_reward``: see :func:`~safe_envs.agents.envs.make_env`."""
     from stable_baselines3.common.vec_env import VecMonitor
 
@@ -261,6 +263,11 @@ def make_vec_env(
             vec = ProcessVecEnv([build] * n_envs, workers=processes)
         else:
             vec = SeededDummyVecEnv([build] * n_envs)
+        if filter_name != "none" and n_envs > 1:
+            from ..wrappers.vec_safety_filter import VecSafetyFilter
+
+            # The copies' filter calls in one batch (per worker); the same transitions.
+            vec = VecSafetyFilter(vec)
         vec = VecMonitor(vec)
         vec.seed(seed)
         return vec

@@ -90,6 +90,12 @@ def _answer(envs: list[gym.Env], command: str, data: Any) -> Any:
         # The reset info of an env that did not reset is None; the parent keeps the last
         # one, as SB3's vector envs do.
         return [step_and_reset(env, action) for env, action in zip(envs, data, strict=True)]
+    if command == "filtered_step":
+        # (safe_envs.wrappers imports neither SB3 nor torch)
+        from ..wrappers.batched import safety_filter_of, step_filtered
+
+        step_filtered([safety_filter_of(env, "VecSafetyFilter") for env in envs], data)
+        return [step_and_reset(env, action) for env, action in zip(envs, data, strict=True)]
     if command == "reset":
         out = []
         for env, (seed, options) in zip(envs, data, strict=True):

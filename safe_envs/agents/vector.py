@@ -154,6 +154,7 @@ class ProcessVecEnv(DerivedSeeds, VecEnv):
         self.remotes: list[Any] = []
         self.processes: list[Any] = []
         self._pending: set[int] = set()
+        self._step_command = "step"
         self.closed = False
         self.waiting = False
         try:
@@ -218,9 +219,17 @@ class ProcessVecEnv(DerivedSeeds, VecEnv):
         return replies
 
     # ------------------------------------------------------------------ VecEnv
+    def filter_in_workers(self) -> None:
+        """From now on each worker filters its block's steps together, in one
+        :meth:`~safe_envs.control.CorrectiveControl.filter_batch` per step
+        (:func:`safe_envs.wrappers.batched.step_filtered`; every env must be behind a
+        :class:`~safe_envs.wrappers.SafetyFilter`). :class:`~safe_envs.wrappers.
+        VecSafetyFilter` calls this; the results do not change."""
+        self._step_command = "filtered_step"
+
     def step_async(self, actions: np.ndarray) -> None:
         for w, block in enumerate(self.blocks):
-            self._send(w, "step", [actions[i] for i in block])
+            self._send(w, self._step_command, [actions[i] for i in block])
         self.waiting = True
 
     def step_wait(self) -> VecEnvStepReturn:

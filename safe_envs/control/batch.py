@@ -163,14 +163,15 @@ class BatchReport:
         )
 
     def as_dicts(self) -> list[dict[str, Any]]:
-        """Every call's :meth:`~.report.FilterReport.as_dict` (``info["safety"]``'s summary)."""
+        """Every call's :meth:`~.report.FilterReport.as_dict` and its ``solver``
+        (``info["safety"]``'s summary)."""
         out = []
         margins = self.h.max(axis=1) if self.h.shape[1] else np.full(len(self), -np.inf)
         counts = self.active.sum(axis=1)
         for e in range(len(self)):
             general = self.general.get(e)
             if general is not None:
-                out.append(general.as_dict())
+                out.append({**general.as_dict(), "solver": general.solver})
                 continue
             out.append(
                 {
@@ -182,6 +183,7 @@ class BatchReport:
                     "solver_status": "not called",
                     "path": self.path[e],
                     "fallback": None,
+                    "solver": None,
                 }
             )
         return out

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any, SupportsFloat, cast
 
 import gymnasium as gym
@@ -22,6 +22,7 @@ from ..control.satisfaction import (
 )
 from ..envs.base import SafeEnv
 from . import contract
+from .batched import FilteredInput, FilterRequest
 from .nominal import check_nominal
 from .stack import check_stack
 
@@ -222,7 +223,12 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 **settings,
             )
         self.settings = settings
-        self.last_report: FilterReport | None = None
+        self._last_report: FilterReport | FilteredInput | None = None
+        # A step filtered together with other envs' (request, deliver).
+        self._request: FilterRequest | None = None
+        self._delivered: FilteredInput | None = None
+        #: this env's index in a vector env that filters its envs together (request_slot)
+        self.vector_slot: int | None = None
         #: wall-clock time [s] of the last step's linearization and filter (None before one)
         self.last_solve_time: float | None = None
         self._previous_nominal: np.ndarray | None = None
@@ -315,6 +321,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
         observation, info = self.env.reset(seed=seed, options=options)
+        self._request = self._delivered = None
         if self.satisfaction:
             if seed is not None:
                 self._rng = np.random.default_rng([seed, 4])  # the wrapper's own stream
@@ -410,6 +417,26 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return augmented_pseudo_input_rates(drift, drift_chi, end.a, drift_end, rows.a, T)
 
     def step(self, action: np.ndarray) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        request, delivered = self._request, self._delivered
+        self._request = self._delivered = None
+        if delivered is not None:
+            # Filtered together with other envs' (see request / deliver).
+            assert request is not None  # (deliver checks it)
+            if not _same_action(action, request.action):
+                raise RuntimeError(
+                    "SafetyFilter.step got another action than the one its request() "
+                    f"filtered ({action!r} != {request.action!r}): a wrapper outside the "
+                    "filter changed it between the vector filter and this env"
+                )
+            self._last_report = delivered
+            self.last_solve_time = request.linearize_time + delivered.filter_time
+            return self._apply(
+                request.proposed,
+                request.u_nominal,
+                delivered.u_safe,
+                delivered.summary,
+                self.last_solve_time,
+            )
         base = self._base()
         if getattr(base, "check_open", None) is not None:
             base.check_open()  # a closed env says so (its model queries would fail first)
@@ -420,24 +447,146 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         start = time.perf_counter()
         if self.augmented:
             u_safe, report = self._augmented(base, u_nominal)
-        elif self._uncertain is not None:
-            if len(self._uncertain) < len(self.satisfaction):
-                raise RuntimeError("call reset() before step(): scenarios are drawn at reset")
-            control = cast(CorrectiveControl, self.control)  # (not augmented)
-            u_safe, report = control.filter(u_nominal, base.safety_rows(self._uncertain))
         else:
             control = cast(CorrectiveControl, self.control)  # (not augmented)
-            u_safe, report = control.filter(u_nominal, base.safety_rows())
+            u_safe, report = control.filter(u_nominal, self._rows(base))
         self.last_solve_time = time.perf_counter() - start
-        self.last_report = report
+        self._last_report = report
+        summary = {**report.as_dict(), "solver": report.solver}
+        return self._apply(proposed, u_nominal, u_safe, summary, self.last_solve_time)
+
+    def _rows(self, base: contract.FilterableEnvHooks) -> ConstraintRows:
+        """The env's rows at the current state (with the uncertain groups' row specs)."""
+        if self._uncertain is None:
+            return base.safety_rows()
+        if len(self._uncertain) < len(self.satisfaction):
+            raise RuntimeError("call reset() before step(): scenarios are drawn at reset")
+        return base.safety_rows(self._uncertain)
+
+    def _apply(
+        self,
+        proposed: np.ndarray,
+        u_nominal: np.ndarray,
+        u_safe: np.ndarray,
+        summary: dict[str, Any],
+        solve_time: float,
+    ) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Step the env with the action that applies ``u_safe``, and report the filter."""
+        base = self._base()
         action = base.input_to_action(u_safe)
         if self._approves:
             # The env admits this action, once, and learns the policy's own (its penalty's).
             base.approve_action(action, self._stack, proposed=proposed)
         observation, reward, terminated, truncated, info = self.env.step(action)
-        summary = {**report.as_dict(), "solver": report.solver}
-        info["safety"] = self._safety_info(summary, u_nominal, u_safe, self.last_solve_time)
+        info["safety"] = self._safety_info(summary, u_nominal, u_safe, solve_time)
         return observation, reward, terminated, truncated, info
+
+    @property
+    def last_report(self) -> FilterReport | None:
+        """The filter's report of the last step (None before one, or after a step whose
+        physics had diverged)."""
+        last = self._last_report
+        return last.report if isinstance(last, FilteredInput) else last
+
+    def request(self, action: np.ndarray) -> FilterRequest | None:
+        """The first half of a step whose filtering is done together with other envs'
+        (:func:`~safe_envs.wrappers.batched.filter_together`, which
+        :class:`~safe_envs.wrappers.VecSafetyFilter` and
+        :class:`~safe_envs.wrappers.VectorSafetyFilter` use): the checked ``action``, its
+        u_nominal and the env's rows at the current state, each checked as in :meth:`step`.
+        None where the step needs no filter (the physics diverged: the action is passed on).
+
+        Then :meth:`deliver` the result, and call :meth:`step` with the same ``action``: it
+        applies the delivered input, with the ``info`` a step of its own would give. A step
+        without a delivery filters as usual (the request is dropped)."""
+        self._request = self._delivered = None
+        base = self._base()
+        if getattr(base, "check_open", None) is not None:
+            base.check_open()
+        if getattr(base, "diverged", False):
+            return None
+        if self.augmented:
+            raise ValueError(
+                "method='augmented' filters the input's rate with a state of its own per env; "
+                "it is not filtered together with other envs (use one SafetyFilter per env)"
+            )
+        proposed, u_nominal = self._nominal_input(base, action)
+        start = time.perf_counter()
+        rows = self._rows(base)
+        request = FilterRequest(
+            action=np.array(action, dtype=float, copy=True),
+            proposed=proposed,
+            u_nominal=u_nominal,
+            rows=rows,
+            linearize_time=time.perf_counter() - start,
+        )
+        self._request = request
+        return request
+
+    def deliver(self, filtered: FilteredInput) -> None:
+        """The result of filtering this env's pending :meth:`request` (with others'); the
+        next :meth:`step` applies it."""
+        if self._request is None:
+            raise RuntimeError("SafetyFilter.deliver() needs a request() first")
+        if not isinstance(filtered, FilteredInput):
+            raise ValueError(f"deliver() takes a FilteredInput, got {type(filtered).__name__}")
+        if filtered.u_safe.shape != self._request.u_nominal.shape:
+            raise ValueError(
+                f"the delivered input has shape {filtered.u_safe.shape}, the request's "
+                f"{self._request.u_nominal.shape}"
+            )
+        self._delivered = filtered
+
+    def request_slot(self, actions: Sequence[Any]) -> FilterRequest | None:
+        """:meth:`request` with this env's action from a list of every env's
+        (``actions[vector_slot]``; None: the env is not stepped now, nothing requested) --
+        for vector envs in other processes that call every env with the same arguments
+        (Gymnasium's ``AsyncVectorEnv.call``)."""
+        action = actions[self._slot()]
+        if action is None:
+            self._request = self._delivered = None
+            return None
+        return self.request(action)
+
+    def deliver_slot(self, answers: Sequence[FilteredInput | None]) -> None:
+        """:meth:`deliver` this env's answer from a list of every env's (None: nothing
+        to deliver)."""
+        answer = answers[self._slot()]
+        if answer is not None:
+            self.deliver(answer)
+
+    def _slot(self) -> int:
+        if self.vector_slot is None:
+            raise RuntimeError("this SafetyFilter has no vector_slot (its place in a vector env)")
+        return self.vector_slot
+
+    def batch_control(self) -> CorrectiveControl:
+        """The :class:`~safe_envs.control.CorrectiveControl` that filters this env's
+        requests together with others' (ValueError for ``method="augmented"``)."""
+        if self.augmented:
+            raise ValueError(
+                "method='augmented' is not filtered together with other envs (see request)"
+            )
+        return cast(CorrectiveControl, self.control)
+
+    def batch_signature(self) -> str:
+        """What decides this filter's output for given rows: filters whose signatures agree
+        can filter their envs' rows together with one :class:`~safe_envs.control.
+        CorrectiveControl`."""
+        settings = {
+            key: value.tolist() if isinstance(value, np.ndarray) else value
+            for key, value in sorted(self.settings.items())
+        }
+        return repr(
+            (
+                type(self.control).__name__,
+                self.method,
+                self.sampled,
+                self._base().control_period,
+                self._input_dim,
+                settings,
+            )
+        )
 
     def _base(self) -> contract.FilterableEnvHooks:
         """The wrapped env, typed as what the filter may ask of it."""
@@ -457,6 +606,13 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         u_nominal = base.action_to_input(checked)
         check_nominal(checked, u_nominal, self.max_action, "SafetyFilter")
         return checked, u_nominal
+
+
+def _same_action(action: Any, requested: np.ndarray) -> bool:
+    try:
+        return bool(np.array_equal(np.asarray(action, dtype=float), requested))
+    except (TypeError, ValueError):
+        return False
 
 
 def _drift_rates(

@@ -176,7 +176,7 @@ def test_a_batch_is_its_calls_one_by_one(problem):
             np.testing.assert_array_equal(getattr(batched, name), getattr(single, name))
         for name in ("intervened", "correction", "feasible", "path", "iterations"):
             assert getattr(batched, name) == getattr(single, name), name
-        assert report.as_dicts()[e] == single.as_dict()
+        assert report.as_dicts()[e] == {**single.as_dict(), "solver": single.solver}
 
 
 def test_a_batch_needs_one_constraint_set_and_names_the_bad_call():
