@@ -315,6 +315,7 @@ REPORT = "safe_envs.control.report"
 BOUNDEDNESS = "safe_envs.control.boundedness"
 AUGMENTED = "safe_envs.control.augmented"
 SAMPLED = "safe_envs.control.sampled"
+HIGH_DEGREE = "safe_envs.control.high_degree"
 ALGORITHM1 = "safe_envs.control.algorithm1"
 SAMPLED_BARRIER = "safe_envs.control.sampled_barrier"
 BARRIER = "safe_envs.control.barrier"
@@ -462,12 +463,12 @@ IMPLEMENTED: dict[str, Implementation] = {
     "(3.8)": Implementation(
         "3.1.2",
         "the constraint output after dt: Taylor part of the chain plus the integrated z_i",
-        (f"{SAMPLED}:_output_peak",),
+        (f"{HIGH_DEGREE}:output_peak",),
     ),
     "(3.9)": Implementation(
         "3.1.2",
         "prediction y_c,i(t + dt) under constant z_i",
-        (f"{SAMPLED}:_output_peak",),
+        (f"{HIGH_DEGREE}:output_peak",),
     ),
     "(3.10)": Implementation(
         "3.1.3",
@@ -733,6 +734,7 @@ IMPLEMENTED: dict[str, Implementation] = {
         (
             f"{SAMPLED}:adapted_gamma",
             f"{KERNEL}:adapted_value",
+            f"{HIGH_DEGREE}:adapted_gamma_row",
         ),
     ),
     "(3.57)": Implementation(
@@ -750,6 +752,7 @@ IMPLEMENTED: dict[str, Implementation] = {
         (
             f"{SAMPLED}:propagate_chain",
             f"{SAMPLED_BARRIER}:held_chain",
+            f"{HIGH_DEGREE}:propagated",
         ),
     ),
     "(3.59)": Implementation(

@@ -42,6 +42,7 @@ import platform
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import Any, cast
 
 import daqp
@@ -60,6 +61,7 @@ from safe_envs.control import (
     RowBatch,
     Spheres,
 )
+from safe_envs.control.augmented import augment_rows
 from safe_envs.control.barrier import barrier_conditions
 from safe_envs.control.invariance import corrective_pseudo_input, invariance_function
 from safe_envs.control.report import FilterReport
@@ -88,6 +90,9 @@ METHODS: dict[str, dict] = {
 TARGET_CASE, TARGET_METHODS = "box+sphere 3-D", ("sampled", "cbf")
 FILTER_RATIO, BOTH_RATIO = 3.0, 5.0
 BATCH_SIZE, BATCH_US = 256, 2.0
+#: sampled-time invariance control on rows of relative degree 3 (the box + sphere rows
+#: augmented, sec. 3.2.1): one filter call within HIGH_DEGREE_US
+HIGH_DEGREE_US = 100.0
 
 
 @dataclass
@@ -380,6 +385,7 @@ def print_footer(
     args: argparse.Namespace,
     overhead: float,
     batch: dict[str, Any] | None = None,
+    high: dict[str, float] | None = None,
 ) -> None:
     print()
     print("Targets (medians of the same run; 'x' is a multiple of the bare DAQP solve):")
@@ -392,6 +398,12 @@ def print_footer(
         print(f"- {tag}: filter {ratio:.1f}x vs target <= {FILTER_RATIO:.0f}x: {verdict}")
         verdict = _verdict(both, BOTH_RATIO)
         print(f"- {tag}: linearize + filter {both:.1f}x vs target <= {BOTH_RATIO:.0f}x: {verdict}")
+    for state, micros in (high or {}).items():
+        print(
+            f"- box+sphere rows augmented to r = 3, {state}, sampled invariance: one filter "
+            f"call {micros:.0f} us vs target <= {HIGH_DEGREE_US:.0f} us: "
+            f"{_verdict(micros, HIGH_DEGREE_US)}"
+        )
     if batch is not None:
         print(
             f"- batch of {batch['size']} box+sphere calls ({batch['active']} active), sampled "
@@ -502,6 +514,21 @@ def run_batch(calls: int, warmup: int, rounds: int, seed: int = 0) -> dict[str, 
     }
 
 
+def run_high_degree(calls: int, warmup: int, rounds: int) -> dict[str, float]:
+    """One sampled-time invariance call on the box + sphere rows augmented to relative
+    degree 3 (:func:`~safe_envs.control.augmented.augment_rows`, chi = the nominal input,
+    a' = b' = 0), per state of the case; the median microseconds per call."""
+    case = case_box_sphere()
+    control = CorrectiveControl(input_dim=3, **METHODS["sampled"])
+    functions: dict[str, Callable[[], object]] = {}
+    for name, state in case.states.items():
+        plant = case.constraints.linearize(state.kinematics)
+        rows = augment_rows(plant, state.u_nominal, np.zeros_like(plant.a), np.zeros(plant.count))
+        rate = np.zeros(3)
+        functions[name] = partial(control.filter, rate, rows)
+    return time_interleaved(functions, calls, warmup, rounds)
+
+
 def _version(dist: str) -> str:
     try:
         from importlib.metadata import version
@@ -533,9 +560,10 @@ def main(argv: list[str] | None = None) -> int:
                 results.append(run_row(case, method, state, args.calls, args.warmup, args.rounds))
                 print(".", end="", file=sys.stderr, flush=True)
     batch = run_batch(args.calls, args.warmup, args.rounds)
+    high = run_high_degree(max(args.calls // 10, args.rounds), args.warmup // 10, args.rounds)
     print(file=sys.stderr)
     print_table(results)
-    print_footer(results, args, overhead, batch)
+    print_footer(results, args, overhead, batch, high)
     return 0
 
 

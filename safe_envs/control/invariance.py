@@ -6,6 +6,8 @@ from math import factorial
 
 import numpy as np
 
+from .high_degree import invariance_value
+
 
 def prediction_polynomial(derivatives: np.ndarray, gamma: float, dt: np.ndarray) -> np.ndarray:
     """p_i(gamma, dt) of (3.11) for one constraint row: the output after ``dt`` under z = gamma.
@@ -26,7 +28,8 @@ def invariance_function(
     """Invariance functions Phi_i = max_{dt >= 0} p_i(gamma_i, dt), (3.10)-(3.11).
 
     Closed forms for r = 1 (3.12) and r = 2 (3.13); for r >= 3 the maximum is taken over the
-    non-negative real roots of dp/d(dt), a polynomial of degree r - 1.
+    non-negative real roots of dp/d(dt), a polynomial of degree r - 1
+    (:func:`.high_degree.invariance_value`).
 
     Args:
         derivatives: ``(l, r_max)`` integrator-chain states h^(k).
@@ -41,21 +44,9 @@ def invariance_function(
     phi = np.where(dh > 0, h - dh * dh / (2.0 * gamma), h)
     if derivatives.shape[1] > 2:
         for i in np.flatnonzero(relative_degree >= 3):
-            phi[i] = _invariance_function_general(
-                derivatives[i, : relative_degree[i]], float(gamma[i])
-            )
+            chain = np.ascontiguousarray(derivatives[i, : relative_degree[i]], dtype=float)
+            phi[i] = invariance_value(chain, float(gamma[i]))
     return phi
-
-
-def _invariance_function_general(chain: np.ndarray, gamma: float) -> float:
-    r = len(chain)
-    # dp/d(dt) = gamma dt^(r-1)/(r-1)! + sum_{k>=1} h^(k) dt^(k-1)/(k-1)!  (highest power first)
-    coeffs = [gamma / factorial(r - 1)] + [chain[k] / factorial(k - 1) for k in range(r - 1, 0, -1)]
-    roots = np.roots(coeffs)
-    candidates = [0.0] + [
-        root.real for root in roots if abs(root.imag) <= 1e-9 * (1 + abs(root)) and root.real > 0
-    ]
-    return float(np.max(prediction_polynomial(chain, gamma, np.array(candidates))))
 
 
 def free_motion_sign(derivatives: np.ndarray, relative_degree: np.ndarray) -> np.ndarray:

@@ -28,7 +28,8 @@ For r = 1, Phi = h is linear over the interval and gamma_hat = -h/T. For r >= 3 
 propagated with (3.59); Phi^max = max(Phi[k], Phi[k+1], max of h over the step), which is exact
 because Phi can only peak inside the step where it equals h (its rate is
 (z - gamma) s*^(r-1)/(r-1)! > 0 while the maximizing horizon s* > 0); gamma_hat is found by
-bisection on Phi^max, which increases monotonically with z.
+bisection on Phi^max, which increases monotonically with z (both row by row, compiled:
+:mod:`.high_degree`).
 
 The adapted value satisfies Phi^max(gamma_hat) <= 0 (3.55 with equality for the parabola and
 for r = 1 and r >= 3; the -y'/T case for y' <= 0 brakes less than needed for equality, and is
@@ -46,6 +47,7 @@ from math import factorial
 
 import numpy as np
 
+from .high_degree import adapted_gamma_row, max_invariance_row
 from .invariance import invariance_function
 
 
@@ -81,10 +83,24 @@ def max_invariance_over_interval(
 
     r = 1: max(h, h + T z). r = 2: Phi is monotone on each arc of constant sign of h', so the
     maximum lies at t_k, at t_k + T or where h' falls through zero (value h - h'^2/(2 z)).
+    r >= 3: row by row, :func:`.high_degree.max_invariance_row`.
     """
     h = derivatives[:, 0]
     if derivatives.shape[1] == 1:  # every row has r = 1
         return np.maximum(phi_now, h + dt * z)
+    if derivatives.shape[1] > 2 and relative_degree.min() >= 3:
+        return np.array(
+            [
+                max_invariance_row(
+                    np.ascontiguousarray(derivatives[i, :r], dtype=float),
+                    float(gamma[i]),
+                    float(z[i]),
+                    dt,
+                    float(phi_now[i]),
+                )
+                for i, r in enumerate(relative_degree)
+            ]
+        )
     if derivatives.shape[1] > 2:
         chain = propagate_chain(derivatives, relative_degree, z, dt)
         dh_next = chain[:, 1]
@@ -105,8 +121,10 @@ def max_invariance_over_interval(
         # By the envelope theorem Phi can peak inside the step only where Phi = h, so the
         # output's own maximum over the step completes the bound for every r.
         for i in np.flatnonzero(relative_degree >= 3):
-            peak = _output_peak(derivatives[i, : relative_degree[i]], float(z[i]), dt)
-            phi_max[i] = max(phi_max[i], peak)
+            chain = np.ascontiguousarray(derivatives[i, : relative_degree[i]], dtype=float)
+            phi_max[i] = max_invariance_row(
+                chain, float(gamma[i]), float(z[i]), dt, float(phi_now[i])
+            )
     # h' falling through zero inside the step, for r = 2 rows (r = 1 rows have h' = 0 in the
     # table; r >= 3 rows are covered by their output peak above).
     dh = derivatives[:, 1]
@@ -133,53 +151,6 @@ def adapted_gamma(
         out = np.where(relative_degree == 1, -h / dt, out)
     if derivatives.shape[1] > 2:
         for i in np.flatnonzero(relative_degree >= 3):
-            out[i] = _bisect_gamma(
-                derivatives[i : i + 1], relative_degree[i : i + 1], gamma[i : i + 1], dt
-            )
+            chain = np.ascontiguousarray(derivatives[i, : relative_degree[i]], dtype=float)
+            out[i] = adapted_gamma_row(chain, float(gamma[i]), dt)
     return out
-
-
-def _output_peak(chain: np.ndarray, z: float, dt: float) -> float:
-    """max over [0, T] of h(t) = sum_k h^(k) t^k/k! + z t^r/r!, (3.8)-(3.9)."""
-    r = len(chain)
-    coefficients = [*list(chain), z]
-    # h'(t), highest power first.
-    slope = [coefficients[k] / factorial(k - 1) for k in range(r, 0, -1)]
-    times = [0.0, dt]
-    if any(slope):
-        times += [
-            root.real
-            for root in np.roots(slope)
-            if abs(root.imag) <= 1e-12 * (1 + abs(root)) and 0 < root.real < dt
-        ]
-    return max(sum(coefficients[k] * t**k / factorial(k) for k in range(r + 1)) for t in times)
-
-
-def _bisect_gamma(chain: np.ndarray, degree: np.ndarray, gamma: np.ndarray, dt: float) -> float:
-    phi_now = invariance_function(chain, degree, gamma)
-
-    def phi_next(z: float) -> float:
-        """Phi^max over the step under constant z (increases with z)."""
-        return float(
-            max_invariance_over_interval(chain, degree, gamma, np.array([z]), dt, phi_now)[0]
-        )
-
-    lo, hi = float(gamma[0]), 0.0
-    while phi_next(lo) > 0:
-        lo *= 2.0
-        if lo < -1e12:
-            return lo
-    if phi_next(hi) <= 0:
-        hi_try = 1.0
-        while phi_next(hi_try) <= 0 and hi_try < 1e12:
-            hi, hi_try = hi_try, hi_try * 2.0
-        if hi_try >= 1e12:
-            return hi
-        lo, hi = hi, hi_try
-    for _ in range(80):
-        mid = 0.5 * (lo + hi)
-        if phi_next(mid) > 0:
-            hi = mid
-        else:
-            lo = mid
-    return lo

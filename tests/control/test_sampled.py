@@ -36,11 +36,11 @@ def test_propagation_is_exact_for_constant_pseudo_input(r):
         np.testing.assert_allclose(nxt[i], exact_chain(chains[i], z[i], T), rtol=1e-12, atol=1e-14)
 
 
-@pytest.mark.parametrize("r", [1, 2, 3])
+@pytest.mark.parametrize("r", [1, 2, 3, 4])
 def test_phi_max_bounds_phi_over_the_whole_interval(r):
     rng = np.random.default_rng(10 + r)
     n = 300
-    chains = rng.normal(scale=[1e-3, 0.2, 5.0][:r], size=(n, r))
+    chains = rng.normal(scale=[1e-3, 0.2, 5.0, 20.0][:r], size=(n, r))
     z = rng.normal(scale=30.0, size=n)
     gamma = -rng.uniform(1, 30, size=n)
     degree = np.full(n, r)
@@ -57,7 +57,7 @@ def test_phi_max_bounds_phi_over_the_whole_interval(r):
     np.testing.assert_allclose(phi_max, dense_max, atol=1e-6 * np.abs(dense_max).max())
 
 
-@pytest.mark.parametrize("r", [1, 2, 3])
+@pytest.mark.parametrize("r", [1, 2, 3, 4])
 def test_adapted_gamma_keeps_the_interval_admissible(r):
     """With z = gamma_hat the chain ends the step with Phi <= 0 and never exceeds h = 0."""
     rng = np.random.default_rng(20 + r)
