@@ -13,11 +13,22 @@ ENVS = {
 }
 
 
+#: id -> natively vectorized entry point (``gymnasium.make_vec``'s default mode for the id)
+VECTOR_ENVS = {
+    "safe_envs/SafePointMass-v0": "safe_envs.envs.point_mass_vector:SafePointMassVectorEnv",
+}
+
+
 def register_envs() -> None:
     """Register every env once (importing twice, or reloading, is harmless)."""
     for env_id, (entry_point, steps) in ENVS.items():
         if env_id not in gymnasium.registry:
-            gymnasium.register(id=env_id, entry_point=entry_point, max_episode_steps=steps)
+            gymnasium.register(
+                id=env_id,
+                entry_point=entry_point,
+                vector_entry_point=VECTOR_ENVS.get(env_id),
+                max_episode_steps=steps,
+            )
 
 
 def registered_horizon(cls: type) -> int:

@@ -10,8 +10,12 @@ Usage::
 
 Bare and filtered envs step through the same random actions in alternating blocks (this
 machine is noisy: alternation exposes both to the same load); the table prints the median
-time per step of each, their ratio (target <= 1.3 for SafeReach and SafePointMass) and the
+time per step of each, their ratio against its target (:data:`RATIO_TARGETS`) and the
 median time of the filter itself (linearization + filter, ``info["safety"]["solve_time"]``).
+
+Then the natively vectorized SafePointMass-v0 (:mod:`safe_envs.envs.point_mass_vector`,
+``--vector N`` envs, 1024 by default, 0 to skip): env-steps per second bare and behind each
+filter, in alternating blocks, against :data:`VECTOR_TARGET`.
 """
 
 from __future__ import annotations
@@ -27,6 +31,43 @@ import numpy as np
 import safe_envs  # noqa: F401  (registers the ids)
 from safe_envs._registration import ENVS
 from safe_envs.wrappers import SafetyFilter
+
+#: wrapped / bare step time per env and method (issue 19)
+RATIO_TARGETS = {
+    ("safe_envs/SafeReachTorque-v0", "invariance"): 1.5,
+    ("safe_envs/SafeReachTorque-v0", "cbf"): 2.0,
+}
+#: the default target of the other envs
+RATIO_TARGET = 1.1
+#: env-steps per second of the vectorized SafePointMass-v0 behind a filter, N = 1024
+VECTOR_TARGET, VECTOR_SIZE = 200_000.0, 1024
+
+
+def vector_benchmark(num_envs: int, steps: int, rounds: int) -> dict[str, float]:
+    """Env-steps per second of the vectorized SafePointMass-v0, bare and behind each filter,
+    median over ``rounds`` alternating blocks of ``steps`` vector steps."""
+    rng = np.random.default_rng(0)
+    envs = {}
+    for name in ("none", "invariance", "cbf"):
+        env = gym.make_vec(
+            "safe_envs/SafePointMass-v0",
+            num_envs=num_envs,
+            vectorization_mode="vector_entry_point",
+            filter=name,
+        )
+        env.reset(seed=0)
+        envs[name] = env
+    actions = rng.uniform(-1.0, 1.0, (steps, num_envs, 2))
+    rates: dict[str, list[float]] = {name: [] for name in envs}
+    for _ in range(rounds):
+        for name, env in envs.items():
+            start = time.perf_counter()
+            for action in actions:
+                env.step(action)
+            rates[name].append(steps * num_envs / (time.perf_counter() - start))
+    for env in envs.values():
+        env.close()
+    return {name: float(np.median(values)) for name, values in rates.items()}
 
 
 def _block(env: gym.Env, actions: np.ndarray, solve_times: list[float] | None) -> float:
@@ -102,6 +143,12 @@ def main(argv: list[str] | None = None) -> int:
         help="also time the filter with sampled=False in the same blocks (the price of the "
         "sampled-time conditions)",
     )
+    parser.add_argument(
+        "--vector",
+        type=int,
+        default=VECTOR_SIZE,
+        help="envs of the vectorized SafePointMass-v0 run (0: skip it)",
+    )
     parser.add_argument("--quick", action="store_true", help="smoke run: 100 steps, 2 rounds")
     args = parser.parse_args(argv)
     if args.quick:
@@ -114,18 +161,33 @@ def main(argv: list[str] | None = None) -> int:
     extra = f" {'cont. us':>9} {'samp./cont.':>11}" if args.continuous else ""
     print(
         f"{'env':<30} {'bare us':>9} {'filtered us':>12} {'bare sps':>9} {'filt. sps':>9} "
-        f"{'ratio':>6} {'filter us':>10}{extra}"
+        f"{'ratio':>6} {'target':>7} {'filter us':>10}{extra}"
     )
     for env_id in env_ids:
         r = benchmark(env_id, args.steps, args.rounds, args.method, args.continuous)
         extra = ""
         if args.continuous:
             extra = f" {r['continuous_filter_us']:9.1f} {r['sampled_ratio']:11.2f}"
+        target = RATIO_TARGETS.get((env_id, args.method), RATIO_TARGET)
+        verdict = "meets" if r["ratio"] <= target else "MISSES"
         print(
             f"{env_id:<30} {r['bare_us']:9.1f} {r['filtered_us']:12.1f} {r['bare_sps']:9.0f} "
-            f"{r['filtered_sps']:9.0f} {r['ratio']:6.2f} {r['filter_us']:10.1f}{extra}"
+            f"{r['filtered_sps']:9.0f} {r['ratio']:6.2f} {'<= ' + format(target, '.1f'):>7} "
+            f"{r['filter_us']:10.1f}{extra}  {verdict}"
         )
     print(f"{args.method}; medians over {args.rounds} alternating blocks of {args.steps} steps")
+    if args.vector > 0:
+        vector_steps = max(args.steps // 50, 2)
+        rates = vector_benchmark(args.vector, vector_steps, args.rounds)
+        print()
+        print(
+            f"SafePointMass-v0 vectorized (vector_entry_point), N = {args.vector}: env-steps/s, "
+            f"medians over {args.rounds} alternating blocks of {vector_steps} vector steps"
+        )
+        for name, rate in rates.items():
+            goal = "" if name == "none" else f" vs target >= {VECTOR_TARGET:,.0f}"
+            verdict = "" if name == "none" else (": meets" if rate >= VECTOR_TARGET else ": MISSES")
+            print(f"- {name}: {rate:,.0f}{goal}{verdict}")
     return 0
 
 

@@ -360,23 +360,7 @@ class SafePointMassEnv(SafeEnv):
         self.time = 0.0
         self.position = self.start.copy()
         self.velocity = np.zeros(2)
-        clearance = self.robot_radius + self.obstacle_radius + 3.0
-        self._paths = []
-        for lower, upper in self.obstacle_regions:
-            for _attempt in range(1000):  # obstacles start clear of the robot
-                start = self.np_random.uniform(lower, upper)
-                if np.linalg.norm(start - self.start) > clearance:
-                    break
-            self._paths.append(
-                WaypointPath(
-                    self.np_random,
-                    start,
-                    lower,
-                    upper,
-                    self.obstacle_speed,
-                    max_speed_at_waypoints=0.0,
-                )
-            )
+        self._paths = self.obstacle_paths(self.np_random)
         model = self._uncertainty.get("obstacles")
         if model is not None:
             self.obstacle_errors = model.sample(self.np_random, self.n_obstacles)
@@ -384,6 +368,24 @@ class SafePointMassEnv(SafeEnv):
             self.sim.move(self._goal_body, (*self.admissible_goal, 0.0))
         self._move_obstacles()
         self.task.reset()
+
+    def obstacle_paths(self, rng: np.random.Generator) -> list[WaypointPath]:
+        """A new episode's obstacle motions, drawn from ``rng``: per obstacle a start in its
+        region, at least 3 m clear of the robot's start (up to 1000 draws), and the endless
+        spline from it through waypoints of its region, stopping at each (Table 4.1)."""
+        clearance = self.robot_radius + self.obstacle_radius + 3.0
+        paths = []
+        for lower, upper in self.obstacle_regions:
+            for _attempt in range(1000):  # obstacles start clear of the robot
+                start = rng.uniform(lower, upper)
+                if np.linalg.norm(start - self.start) > clearance:
+                    break
+            paths.append(
+                WaypointPath(
+                    rng, start, lower, upper, self.obstacle_speed, max_speed_at_waypoints=0.0
+                )
+            )
+        return paths
 
     def _obstacle_regions(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """The box each obstacle's waypoints are drawn from.
