@@ -137,6 +137,8 @@ class BatchReport:
     iterations: np.ndarray
     outside: np.ndarray
     general: dict[int, FilterReport] = field(default_factory=dict)
+    #: ``(N, l)`` sampled-time CBF limits (+inf: none needed), None without such rows
+    limits: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.active.shape[0]
@@ -160,6 +162,7 @@ class BatchReport:
             violated=_EMPTY_INT,
             outside=self.outside[e],
             iterations=int(self.iterations[e]),
+            limits=None if self.limits is None else self.limits[e].copy(),
         )
 
     def as_dicts(self) -> list[dict[str, Any]]:

@@ -169,15 +169,17 @@ class CorrectiveControl:
 
     def _kernel_mode(self, barrier: np.ndarray, count: int) -> int | None:
         """The mode of :mod:`.kernel` for these rows' methods, None where it has none
-        (mixed methods, a boundedness condition, sampled-time CBF rows, no rows)."""
+        (mixed methods, a boundedness condition, no rows)."""
         if self.boundedness is not None or count == 0:
             return None
         if not barrier.any():
             if self.sampling_time is None:
                 return kernel.CONTINUOUS_INVARIANCE
             return kernel.SAMPLED_INVARIANCE
-        if barrier.all() and self.sampling_time is None:
-            return kernel.CONTINUOUS_BARRIER
+        if barrier.all():
+            if self.sampling_time is None:
+                return kernel.CONTINUOUS_BARRIER
+            return kernel.SAMPLED_BARRIER
         return None
 
     def filter(
@@ -281,6 +283,7 @@ class CorrectiveControl:
             violated=_EMPTY_INT,
             outside=out.outside[0],
             iterations=int(out.projections[0]),
+            limits=np.full(rows.count, np.inf) if mode == kernel.SAMPLED_BARRIER else None,
         )
 
     def _run_kernel(
@@ -403,6 +406,7 @@ class CorrectiveControl:
             path=paths,
             iterations=out.projections,
             outside=out.outside,
+            limits=np.full((N, count), np.inf) if mode == kernel.SAMPLED_BARRIER else None,
         )
         for index in np.flatnonzero(out.status != kernel.DONE):
             e = int(index)

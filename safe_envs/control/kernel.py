@@ -4,9 +4,11 @@ batch of N calls, for the common rows, in one numba kernel.
 What it covers (``supported``): exact rows (no uncertainty bounds) of relative degree 1 or 2,
 every row invariance or every row CBF, no boundedness condition; continuous-time invariance
 control (sec. 3.1), sampled-time invariance control with Algorithm 1 and rows with rates
-(sec. 3.2.2), and continuous-time CBF control (sec. 3.3), with identity or weighted cost and
-optional input bounds. Per env it computes what the general path computes -- Phi_i (3.13),
-the active set (3.29) or Algorithm 1's B_max (3.52), z_c of (3.16) / (3.53), the CBF
+(sec. 3.2.2), and CBF control (sec. 3.3) -- in sampled time where the projected input, held
+over the interval, keeps every row's (3.74) at t_k + T (:mod:`.sampled_barrier`; a row that
+needs a limit z_i <= z^*_i sends the env to the general path) -- with identity or weighted
+cost and optional input bounds. Per env it computes what the general path computes -- Phi_i
+(3.13), the active set (3.29) or Algorithm 1's B_max (3.52), z_c of (3.16) / (3.53), the CBF
 conditions (3.74) -- and projects with the analytic solution (3.38), accepted under the same
 KKT check as :class:`~.projection.Projector`. An env whose projection needs a QP backend (a
 KKT check failed, dependent rows, the input bounds bind) or whose data are not finite leaves
@@ -28,7 +30,7 @@ DONE, NEEDS_GENERAL = 0, 1
 #: per-env projection path of a solved env
 NOMINAL, ANALYTIC = 0, 1
 #: modes
-CONTINUOUS_INVARIANCE, SAMPLED_INVARIANCE, CONTINUOUS_BARRIER = 0, 1, 2
+CONTINUOUS_INVARIANCE, SAMPLED_INVARIANCE, CONTINUOUS_BARRIER, SAMPLED_BARRIER = 0, 1, 2, 3
 #: y_B floor of the barrier (as :mod:`.barrier`)
 _Y_MIN = 1e-12
 #: smallest squared sine between a violated row and the span of the others (in the W norm)
@@ -99,6 +101,46 @@ def interval_peak(
     if dh > 0 and dh_next < 0:
         peak = _maximum(peak, h - dh * dh / (2.0 * z))
     return peak
+
+
+@_jit
+def held_admissible(
+    h: float,
+    dh: float,
+    degree: int,
+    z: float,
+    mu: float,
+    zeta_a: float,
+    zeta_b: float,
+    T: float,
+) -> bool:
+    """Whether the held pseudo input z keeps a CBF row inside over the interval and meets
+    (3.74) at t_k + T, or brakes to the stopping input (:func:`.sampled_barrier.
+    admissible_held`, the same arithmetic for one row; ``dh`` 0 for r = 1)."""
+    second = degree == 2
+    h_end = h + dh * T + 0.5 * T * T * z if second else h + z * T
+    dh_end = dh + z * T if second else z
+    peak = _maximum(h, h_end)
+    if second and dh > 0 and dh_end < 0:
+        peak = _maximum(peak, h - dh**2 / (2.0 * z))
+    y = -h_end
+    dy = -dh_end
+    if y == 0.0 or y * (1.0 + y) == 0.0:
+        excess = math.inf
+    else:
+        slope = 1.0 / (y * (1.0 + y))
+        inner = 1.0 / y
+        log_barrier = math.log1p(inner) if inner > -1.0 else math.nan
+        q = zeta_b * dy * dy
+        gain = zeta_a * zeta_b * dy / (1.0 + q) if second else 0.0
+        barrier = log_barrier + gain * dy
+        kappa = 2.0 * gain / (1.0 + q)
+        rate = -slope * dy - kappa * z
+        excess = rate - mu / barrier if barrier != 0.0 else math.nan
+    if not (peak < 0 and math.isfinite(excess)):
+        excess = math.inf
+    stop = -dh / T if second else 0.0
+    return excess <= 0 or (z <= stop and peak < 0)
 
 
 @_jit
@@ -315,7 +357,7 @@ def _filter_one(
     for i in range(count):
         outside[i] = False
         active[i] = False
-    if mode == CONTINUOUS_BARRIER:
+    if mode == CONTINUOUS_BARRIER or mode == SAMPLED_BARRIER:
         for i in range(count):
             h = d[i, 0]
             if not math.isfinite(h):
@@ -360,6 +402,24 @@ def _filter_one(
             return NEEDS_GENERAL, NOMINAL, 0
         for i in range(count):
             active[i] = violated[i] or outside[i]
+        if mode == SAMPLED_BARRIER:
+            # (3.74) held at t_k + T (sec. sampled_barrier): where a row's held input is
+            # not admissible, the general path limits it and projects again.
+            for i in range(count):
+                if outside[i]:
+                    continue
+                z = 0.0
+                for j in range(m):
+                    z += a[i, j] * u[j]
+                z += b[i]
+                if has_rates:  # the larger of z at t_k and at t_k + T
+                    rate = 0.0
+                    for j in range(m):
+                        rate += rate_a[i, j] * u[j]
+                    z = _maximum(z, z + T * (rate + rate_b[i]))
+                dh = d[i, 1] if width > 1 else 0.0
+                if not held_admissible(d[i, 0], dh, degree[i], z, mu[i], zeta_a[i], zeta_b[i], T):
+                    return NEEDS_GENERAL, NOMINAL, 0
         return DONE, path, 1
     # invariance rows: Phi_i (3.12) / (3.13)
     for i in range(count):

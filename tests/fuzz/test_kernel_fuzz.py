@@ -22,7 +22,7 @@ from fuzz_profiles import budget
 from fuzz_strategies import FilterProblem, filter_problems, raw_row_problems
 from hypothesis import event, given
 
-from safe_envs.benchmarks.filter import METHODS, case_box_sphere
+from safe_envs.benchmarks.filter import METHODS, _cartesian, case_box_sphere
 from safe_envs.control import ConstraintRows, CorrectiveControl, RowBatch, kernel
 
 ROUNDING = 1e-12
@@ -57,6 +57,9 @@ def _compare(problem: FilterProblem) -> None:
     np.testing.assert_array_equal(report.active, ref.active)
     np.testing.assert_array_equal(report.outside, ref.outside)
     np.testing.assert_array_equal(report.violated, ref.violated)
+    assert (report.limits is None) == (ref.limits is None)
+    if ref.limits is not None:
+        _close(report.limits, ref.limits)
     _close(report.values, ref.values)
     _close(report.h, ref.h)
     assert report.intervened == ref.intervened or abs(report.correction) <= ROUNDING * scale
@@ -119,6 +122,7 @@ def test_the_benchmark_cases_run_in_the_kernel(method, state):
         kernel.CONTINUOUS_INVARIANCE,
         kernel.SAMPLED_INVARIANCE,
         kernel.CONTINUOUS_BARRIER,
+        kernel.SAMPLED_BARRIER,
     )
     solved = control._kernel_call(kin.u_nominal, rows, params, params.kernel_mode)
     assert solved is not None
@@ -193,3 +197,36 @@ def test_a_batch_needs_one_constraint_set_and_names_the_bad_call():
         RowBatch.stack([rows, rows.subset(np.arange(rows.count) > 0)])
     with pytest.raises(ValueError, match="must be a RowBatch"):
         control.filter_batch(np.zeros((1, 3)), [rows])
+
+
+def test_sampled_cbf_runs_in_the_kernel_unless_a_row_needs_a_limit():
+    """Sampled-time CBF (3.74 held at t_k + T): the kernel solves the calls whose projected
+    input is admissible over the interval, as the general path does (one projection, no
+    limit), and hands the others to it."""
+    case = case_box_sphere()
+    control = CorrectiveControl(3, **METHODS["cbf"], sampling_time=0.02)
+    rng = np.random.default_rng(4)
+    solved = declined_for_limits = 0
+    for trial in range(600):
+        state = case.states["some active" if trial % 2 else "none active"]
+        kin = state.kinematics
+        moved = _cartesian(
+            kin.position + 0.05 * rng.normal(size=3),
+            kin.velocity + 0.5 * rng.normal(size=3),  # type: ignore[operator]
+        )
+        rows = case.constraints.linearize(moved)
+        u_no = state.u_nominal + 5.0 * rng.normal(size=3)
+        params = control._params(rows.count)
+        assert params.kernel_mode == kernel.SAMPLED_BARRIER
+        fast = control._kernel_call(u_no, rows, params, params.kernel_mode)
+        u_ref, ref = control._general(u_no, rows, params, None)
+        if fast is None:
+            declined_for_limits += bool(np.isfinite(ref.limits).any())
+            continue
+        solved += 1
+        u, report = fast
+        assert np.abs(u - u_ref).max() <= ROUNDING * (1 + np.abs(u_ref).max())
+        assert report.path == ref.path and report.iterations == ref.iterations == 1
+        np.testing.assert_array_equal(report.active, ref.active)
+        np.testing.assert_array_equal(report.limits, ref.limits)
+    assert solved > 100 and declined_for_limits > 50
