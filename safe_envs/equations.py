@@ -316,6 +316,7 @@ BOUNDEDNESS = "safe_envs.control.boundedness"
 AUGMENTED = "safe_envs.control.augmented"
 SAMPLED = "safe_envs.control.sampled"
 HIGH_DEGREE = "safe_envs.control.high_degree"
+HELD_BARRIER = "safe_envs.control.held_barrier"
 ALGORITHM1 = "safe_envs.control.algorithm1"
 SAMPLED_BARRIER = "safe_envs.control.sampled_barrier"
 BARRIER = "safe_envs.control.barrier"
@@ -751,7 +752,7 @@ IMPLEMENTED: dict[str, Implementation] = {
         "chain at t_k + T_A under held z_i: y^(r-1)[k+1] = y^(r-1)[k] + T_A z_i[k]",
         (
             f"{SAMPLED}:propagate_chain",
-            f"{SAMPLED_BARRIER}:held_chain",
+            f"{HELD_BARRIER}:excess_and_peak",
             f"{HIGH_DEGREE}:propagated",
         ),
     ),
@@ -760,7 +761,7 @@ IMPLEMENTED: dict[str, Implementation] = {
         "chain at t_k + T_A under held z_i: the lower derivatives",
         (
             f"{SAMPLED}:propagate_chain",
-            f"{SAMPLED_BARRIER}:held_chain",
+            f"{HELD_BARRIER}:excess_and_peak",
         ),
     ),
     "(3.60)": Implementation(

@@ -37,6 +37,8 @@ RATIO_TARGETS = {
     ("safe_envs/SafeReachTorque-v0", "invariance"): 1.5,
     ("safe_envs/SafeReachTorque-v0", "cbf"): 2.0,
 }
+#: untimed steps of each env before the timed blocks
+WARMUP_STEPS = 50
 #: the default target of the other envs
 RATIO_TARGET = 1.1
 #: env-steps per second of the vectorized SafePointMass-v0 behind a filter, N = 1024
@@ -103,6 +105,12 @@ def benchmark(
     filtered_times: list[float] = []
     solve_times: list[float] = []
     other_solve_times: list[float] = []
+    # Untimed warm-up: the first filter calls of a process load the compiled kernels
+    # (numba's cache, ~0.1-0.2 s), which a short block would count as step time.
+    warmup = rng.uniform(-1.0, 1.0, (WARMUP_STEPS, *cast(tuple[int, ...], bare.action_space.shape)))
+    for env in (bare, filtered, other):
+        if env is not None:
+            _block(env, warmup, None)
     for _ in range(rounds):
         shape = cast(tuple[int, ...], bare.action_space.shape)  # (a Box)
         actions = rng.uniform(-1.0, 1.0, (steps, *shape))

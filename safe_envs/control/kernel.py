@@ -25,6 +25,8 @@ import math
 import numba
 import numpy as np
 
+from .held_barrier import held_admissible
+
 #: per-env status: solved in the kernel, or handed to the general path
 DONE, NEEDS_GENERAL = 0, 1
 #: per-env projection path of a solved env
@@ -101,46 +103,6 @@ def interval_peak(
     if dh > 0 and dh_next < 0:
         peak = _maximum(peak, h - dh * dh / (2.0 * z))
     return peak
-
-
-@_jit
-def held_admissible(
-    h: float,
-    dh: float,
-    degree: int,
-    z: float,
-    mu: float,
-    zeta_a: float,
-    zeta_b: float,
-    T: float,
-) -> bool:
-    """Whether the held pseudo input z keeps a CBF row inside over the interval and meets
-    (3.74) at t_k + T, or brakes to the stopping input (:func:`.sampled_barrier.
-    admissible_held`, the same arithmetic for one row; ``dh`` 0 for r = 1)."""
-    second = degree == 2
-    h_end = h + dh * T + 0.5 * T * T * z if second else h + z * T
-    dh_end = dh + z * T if second else z
-    peak = _maximum(h, h_end)
-    if second and dh > 0 and dh_end < 0:
-        peak = _maximum(peak, h - dh**2 / (2.0 * z))
-    y = -h_end
-    dy = -dh_end
-    if y == 0.0 or y * (1.0 + y) == 0.0:
-        excess = math.inf
-    else:
-        slope = 1.0 / (y * (1.0 + y))
-        inner = 1.0 / y
-        log_barrier = math.log1p(inner) if inner > -1.0 else math.nan
-        q = zeta_b * dy * dy
-        gain = zeta_a * zeta_b * dy / (1.0 + q) if second else 0.0
-        barrier = log_barrier + gain * dy
-        kappa = 2.0 * gain / (1.0 + q)
-        rate = -slope * dy - kappa * z
-        excess = rate - mu / barrier if barrier != 0.0 else math.nan
-    if not (peak < 0 and math.isfinite(excess)):
-        excess = math.inf
-    stop = -dh / T if second else 0.0
-    return excess <= 0 or (z <= stop and peak < 0)
 
 
 @_jit

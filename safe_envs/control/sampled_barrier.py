@@ -31,36 +31,24 @@ from __future__ import annotations
 
 import numpy as np
 
-#: the search for z^* after the probes: each round splits the bracket at _SPLITS points at
-#: once (one vectorized evaluation), _ROUNDS rounds shrink it by 33^3 (about 3e-5)
-_SPLITS = 32
-_ROUNDS = 3
-#: probes between an admissible input and the held one, over 2^-40 ... 1 of their distance
-_PROBES = 320
-_FRACTIONS = 2.0 ** np.linspace(-40.0, 0.0, _PROBES + 1)  # ascending, ends at z itself
-_SPLIT_POINTS = np.arange(1, _SPLITS + 1) / (_SPLITS + 1)
-#: doublings of the braking side of the bracket before a row is taken as beyond help
-_BRACKET_DOUBLINGS = 60
+from . import held_barrier
 
 
-def held_chain(
-    derivatives: np.ndarray, relative_degree: np.ndarray, z: np.ndarray, T: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(h, h', peak of h over the interval) at t_k + T under z held, (3.58)-(3.59).
-
-    ``derivatives`` holds h (and h' for r = 2 rows; r = 1 rows have 0 there, their h' is z).
-    """
-    h = derivatives[:, 0]
-    second = relative_degree == 2
-    dh = derivatives[:, 1] if derivatives.shape[1] > 1 else np.zeros_like(h)
-    h_end = np.where(second, h + dh * T + 0.5 * T * T * z, h + z * T)
-    dh_end = np.where(second, dh + z * T, z)
-    peak = np.maximum(h, h_end)
-    # r = 2 rows whose approach turns inside the interval peak at h - h'^2 / (2 z).
-    turns = second & (dh > 0) & (dh_end < 0)
-    if turns.any():
-        peak[turns] = np.maximum(peak[turns], h[turns] - dh[turns] ** 2 / (2.0 * z[turns]))
-    return h_end, dh_end, peak
+def _rows(
+    derivatives: np.ndarray, relative_degree: np.ndarray, *per_row: np.ndarray
+) -> tuple[np.ndarray, ...]:
+    """h, h' (0 for r = 1 rows and chains of width 1), r and the per-row arrays, as the
+    contiguous arrays :mod:`.held_barrier` takes."""
+    h = np.ascontiguousarray(derivatives[:, 0], dtype=float)
+    if derivatives.shape[1] > 1:
+        dh = np.ascontiguousarray(derivatives[:, 1], dtype=float)
+    else:
+        dh = np.zeros_like(h)
+    degree = np.ascontiguousarray(relative_degree, dtype=np.int64)
+    rest = tuple(
+        np.ascontiguousarray(np.broadcast_to(value, h.shape), dtype=float) for value in per_row
+    )
+    return (h, dh, degree, *rest)
 
 
 def end_excess(
@@ -73,33 +61,12 @@ def end_excess(
     T: float,
 ) -> np.ndarray:
     """B'(t_k + T) - mu / B(t_k + T) under z held (<= 0: z is admissible for the row);
-    +inf where y_B = -h reaches 0 within the interval."""
-    return _excess_and_peak(derivatives, relative_degree, z, mu, zeta_a, zeta_b, T)[0]
-
-
-def _excess_and_peak(
-    D: np.ndarray,
-    r: np.ndarray,
-    z: np.ndarray,
-    mu: np.ndarray,
-    zeta_a: np.ndarray,
-    zeta_b: np.ndarray,
-    T: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`end_excess` and the peak of h over the interval, from one :func:`held_chain`."""
-    h_end, dh_end, peak = held_chain(D, r, z, T)
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        y = -h_end
-        dy = -dh_end
-        slope = 1.0 / (y * (1.0 + y))  # -dB/dy_B
-        log_barrier = np.log1p(1.0 / y)
-        q = zeta_b * dy * dy
-        gain = np.where(r == 2, zeta_a * zeta_b * dy / (1.0 + q), 0.0)
-        barrier = log_barrier + gain * dy
-        kappa = 2.0 * gain / (1.0 + q)  # dB/dy_B', zero for r = 1 rows
-        rate = -slope * dy - kappa * z  # B' = -s y_B' + kappa y_B'', y_B'' = -z
-        excess = rate - mu / barrier
-    return np.where((peak < 0) & np.isfinite(excess), excess, np.inf), peak
+    +inf where y_B = -h reaches 0 within the interval (:func:`.held_barrier.
+    excess_and_peak` per row)."""
+    args = _rows(derivatives, relative_degree, z, mu, zeta_a, zeta_b)
+    out = np.empty(args[0].shape[0])
+    held_barrier.excess_rows(*args, float(T), out)
+    return out
 
 
 def stopping_pseudo_input(
@@ -122,16 +89,12 @@ def admissible_held(
     zeta_b: np.ndarray,
     T: float,
 ) -> np.ndarray:
-    """Whether each row's held ``z`` is admissible (see the module docstring)."""
-    excess, peak = _excess_and_peak(derivatives, relative_degree, z, mu, zeta_a, zeta_b, T)
-    return _admissible(excess, peak, z, stopping_pseudo_input(derivatives, relative_degree, T))
-
-
-def _admissible(
-    excess: np.ndarray, peak: np.ndarray, z: np.ndarray, stop: np.ndarray
-) -> np.ndarray:
-    """(3.74) at t_k + T, or braking to the stopping input with y_B positive throughout."""
-    return (excess <= 0) | ((z <= stop) & (peak < 0))
+    """Whether each row's held ``z`` is admissible (see the module docstring;
+    :func:`.held_barrier.held_admissible` per row)."""
+    args = _rows(derivatives, relative_degree, z, mu, zeta_a, zeta_b)
+    out = np.empty(args[0].shape[0], dtype=bool)
+    held_barrier.admissible_rows(*args, float(T), out)
+    return out
 
 
 def held_pseudo_input_limit(
@@ -154,114 +117,18 @@ def held_pseudo_input_limit(
     (:class:`HeldBarrierRows` lowers the limit when a later input falls into one). ``found``
     is False where no braking up to ~2^60 times the row's scale is admissible (not expected
     inside the admissible set)."""
-    D, r = derivatives, relative_degree
-    n = z.shape[0]
-
-    def admissible(values: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        return admissible_held(D[rows], r[rows], values, mu[rows], zeta_a[rows], zeta_b[rows], T)
-
-    stop = np.minimum(stopping_pseudo_input(D, r, T), z)
-    low = stop.copy()
-    found = admissible(low, np.arange(n))
-    scale = np.maximum(np.abs(z - stop), 1.0)
-    for _ in range(_BRACKET_DOUBLINGS):
-        if found.all():
-            break
-        left = np.flatnonzero(~found)
-        low[left] = stop[left] - scale[left]
-        scale[left] *= 2.0
-        found[left] = admissible(low[left], left)
-    z_star = _limit_between(D, r, low, _power_of_two_above(z - low), mu, zeta_a, zeta_b, T)
-    # A gap of inadmissible values narrower than the probes' spacing at z can leave the
-    # row's grid's first failure above z: then the probes up to z itself decide.
-    beyond = z_star >= z
-    if beyond.any():
-        z_star[beyond] = _limit_between(
-            D[beyond],
-            r[beyond],
-            low[beyond],
-            z[beyond] - low[beyond],
-            mu[beyond],
-            zeta_a[beyond],
-            zeta_b[beyond],
-            T,
-        )
+    args = _rows(derivatives, relative_degree, z, mu, zeta_a, zeta_b)
+    n = args[0].shape[0]
+    z_star, found = np.empty(n), np.empty(n, dtype=bool)
+    held_barrier.held_limits(
+        *args,
+        float(T),
+        held_barrier.FRACTIONS,
+        held_barrier.SPLIT_POINTS,
+        z_star,
+        found,
+    )
     return z_star, found
-
-
-def _power_of_two_above(span: np.ndarray) -> np.ndarray:
-    """The least power of two >= ``span`` (0 where ``span`` is 0)."""
-    positive = span > 0
-    power = np.exp2(np.ceil(np.log2(np.where(positive, span, 1.0))))
-    return np.where(positive, power, 0.0)
-
-
-def _limit_between(
-    D: np.ndarray,
-    r: np.ndarray,
-    low: np.ndarray,
-    span: np.ndarray,
-    mu: np.ndarray,
-    zeta_a: np.ndarray,
-    zeta_b: np.ndarray,
-    T: float,
-) -> np.ndarray:
-    """The admissible z^* below the first inadmissible probe of ``low + span 2^-j``.
-
-    :func:`held_pseudo_input_limit` takes ``span`` as the power of two above z - z_0, so
-    the probes depend on the row and z_0, not on the held z the row failed with (as long
-    as z - z_0 stays between the same powers of two): the same row failing at another z,
-    when the filter's output is filtered again, gets the same limit, and the output stays
-    where it is (``--hypothesis-seed=777001``: with probes from z_0 to z, a second pass
-    found a limit 4.7e-7 lower and moved an agent by 8.7e-8)."""
-    n = low.shape[0]
-    probes = low[:, None] + span[:, None] * _FRACTIONS[None, :]
-    ok = _Grid(D, r, mu, zeta_a, zeta_b, T, probes.shape[1]).admissible(probes)
-    ok[:, -1] = False  # the bracket ends at the top probe (z itself when span = z - z_0)
-    first = np.argmin(ok, axis=1)  # the first probe that is not admissible
-    rows = np.arange(n)
-    high = probes[rows, first]
-    low = np.where(first > 0, probes[rows, np.maximum(first - 1, 0)], low)
-    # the bracket [low, high] (low admissible, high not), split _SPLITS ways per round
-    steps = _SPLIT_POINTS
-    grid = _Grid(D, r, mu, zeta_a, zeta_b, T, _SPLITS)
-    for _ in range(_ROUNDS):
-        points = low[:, None] + (high - low)[:, None] * steps[None, :]
-        bad = ~grid.admissible(points)
-        # new bracket: the first inadmissible point and the point below it
-        first_bad = np.where(bad.any(axis=1), np.argmax(bad, axis=1), _SPLITS)
-        new_low = np.where(first_bad > 0, points[rows, np.maximum(first_bad - 1, 0)], low)
-        new_high = np.where(
-            first_bad < _SPLITS, points[rows, np.minimum(first_bad, _SPLITS - 1)], high
-        )
-        low, high = new_low, new_high
-    return low
-
-
-class _Grid:
-    """:func:`admissible_held` of n rows at k values each, the rows' data repeated once."""
-
-    def __init__(
-        self,
-        D: np.ndarray,
-        r: np.ndarray,
-        mu: np.ndarray,
-        zeta_a: np.ndarray,
-        zeta_b: np.ndarray,
-        T: float,
-        k: int,
-    ) -> None:
-        flat = np.repeat(np.arange(D.shape[0]), k)
-        self.D, self.r, self.mu = D[flat], r[flat], mu[flat]
-        self.zeta_a, self.zeta_b, self.T = zeta_a[flat], zeta_b[flat], T
-        self.stop = stopping_pseudo_input(self.D, self.r, T)
-
-    def admissible(self, values: np.ndarray) -> np.ndarray:
-        z = values.reshape(-1)
-        excess, peak = _excess_and_peak(
-            self.D, self.r, z, self.mu, self.zeta_a, self.zeta_b, self.T
-        )
-        return _admissible(excess, peak, z, self.stop).reshape(values.shape)
 
 
 class HeldBarrierRows:
