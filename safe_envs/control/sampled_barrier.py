@@ -46,7 +46,13 @@ def _rows(
         dh = np.zeros_like(h)
     degree = np.ascontiguousarray(relative_degree, dtype=np.int64)
     rest = tuple(
-        np.ascontiguousarray(np.broadcast_to(value, h.shape), dtype=float) for value in per_row
+        value
+        if isinstance(value, np.ndarray)
+        and value.shape == h.shape
+        and value.dtype == np.float64
+        and value.flags.c_contiguous
+        else np.ascontiguousarray(np.broadcast_to(value, h.shape), dtype=float)
+        for value in per_row
     )
     return (h, dh, degree, *rest)
 
