@@ -232,6 +232,12 @@ def build_parser() -> Parser:
         "names", nargs="*", metavar="NAME", help="of " + ", ".join(BENCHMARKS) + " (default: all)"
     )
     p.add_argument("--quick", action="store_true", help="small budgets (a smoke run)")
+    p.add_argument(
+        "--report",
+        metavar="MD",
+        help="also write their output to MD (docs/benchmark-history.md) and its JSON beside it, "
+        "keeping the sections of benchmarks not run (default: print only)",
+    )
 
     p = sub.add_parser(
         "reproduce",
@@ -508,6 +514,10 @@ def _benchmark(args: argparse.Namespace) -> int:
     unknown = [n for n in args.names if n not in BENCHMARKS]
     if unknown:
         raise ValueError(f"unknown benchmark {unknown[0]!r}; choose from {', '.join(BENCHMARKS)}")
+    if args.report:
+        from .benchmarks.report import write_report
+
+        return write_report(args.report, args.names or list(BENCHMARKS), args.quick)
     status = 0
     for name in args.names or list(BENCHMARKS):
         entry = BENCHMARKS[name]
@@ -609,7 +619,7 @@ def _baselines(args: argparse.Namespace) -> int:
         )
     spec = replace(spec, **changes)
     # One training per core, each stepping its envs in its own process: on the measured
-    # 2-core machine this beats one training with worker processes (docs/benchmark.md).
+    # 2-core machine this beats one training with worker processes (docs/benchmark-history.md).
     parallel = args.parallel or usable_cores()
     started = time.perf_counter()
     data = baselines.run_baselines(
