@@ -89,6 +89,12 @@ class SafePointMassVectorEnv(VectorEnv):
             from ..wrappers import SafetyFilter
 
             options = dict(filter_kwargs or {})
+            for key, where in (("method", "filter"), ("max_action", "max_action")):
+                if key in options:
+                    raise ValueError(
+                        f"filter_kwargs may not give {key!r}: it is the vector env's own "
+                        f"argument {where!r}"
+                    )
             flt = SafetyFilter(self.single, method=filter, max_action=self.max_action, **options)
             self.control = flt.batch_control()
             self.record_time = flt.record_time

@@ -108,6 +108,8 @@ def test_bad_arguments_and_actions_are_refused_by_name():
         native("none", 2, 10, render_mode="rgb_array")
     with pytest.raises(ValueError, match="need a filter"):
         native("none", 2, 10, filter_kwargs={"gamma": -3.0})
+    with pytest.raises(ValueError, match="vector env's own argument 'filter'"):
+        native("cbf", 2, 10, filter_kwargs={"method": "invariance"})
     with pytest.raises(ValueError, match="gamma"):
         native("invariance", 2, 10, filter_kwargs={"gamma": 3.0})
     env = native("invariance", 2, 10)
