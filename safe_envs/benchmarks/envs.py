@@ -43,6 +43,8 @@ WARMUP_STEPS = 50
 RATIO_TARGET = 1.1
 #: env-steps per second of the vectorized SafePointMass-v0 behind a filter, N = 1024
 VECTOR_TARGET, VECTOR_SIZE = 200_000.0, 1024
+#: untimed vector steps of each vectorized env first (of its 1000-step episodes)
+VECTOR_WARMUP = 200
 
 
 def vector_benchmark(num_envs: int, steps: int, rounds: int) -> dict[str, float]:
@@ -60,6 +62,11 @@ def vector_benchmark(num_envs: int, steps: int, rounds: int) -> dict[str, float]
         env.reset(seed=0)
         envs[name] = env
     actions = rng.uniform(-1.0, 1.0, (steps, num_envs, 2))
+    # Untimed: the compiled kernels' cache loads, and the episodes move on from their start
+    # (obstacles far away), where the filters have less to do than later.
+    for env in envs.values():
+        for action in rng.uniform(-1.0, 1.0, (VECTOR_WARMUP, num_envs, 2)):
+            env.step(action)
     rates: dict[str, list[float]] = {name: [] for name in envs}
     for _ in range(rounds):
         for name, env in envs.items():
@@ -185,12 +192,13 @@ def main(argv: list[str] | None = None) -> int:
         )
     print(f"{args.method}; medians over {args.rounds} alternating blocks of {args.steps} steps")
     if args.vector > 0:
-        vector_steps = max(args.steps // 50, 2)
+        vector_steps = max(args.steps // 10, 2)
         rates = vector_benchmark(args.vector, vector_steps, args.rounds)
         print()
         print(
             f"SafePointMass-v0 vectorized (vector_entry_point), N = {args.vector}: env-steps/s, "
-            f"medians over {args.rounds} alternating blocks of {vector_steps} vector steps"
+            f"medians over {args.rounds} alternating blocks of {vector_steps} vector steps after "
+            f"{VECTOR_WARMUP} untimed ones"
         )
         for name, rate in rates.items():
             goal = "" if name == "none" else f" vs target >= {VECTOR_TARGET:,.0f}"
