@@ -70,7 +70,7 @@ def run_section(name: str, quick: bool) -> dict[str, Any]:
     entry = BENCHMARKS[name]
     argv = list(entry.quick) if quick else []
     started = datetime.now(timezone.utc)
-    where = machine()
+    where, measured = machine(), commit()  # before the run: what was measured
     buffer = io.StringIO()
     start = time.perf_counter()
     with contextlib.redirect_stdout(buffer):
@@ -81,7 +81,7 @@ def run_section(name: str, quick: bool) -> dict[str, Any]:
         "summary": entry.summary,
         "command": " ".join(["safe-envs benchmark", name, *argv]),
         "date": started.strftime("%Y-%m-%d %H:%M UTC"),
-        "commit": commit(),
+        "commit": measured,
         "machine": where,
         "seconds": round(time.perf_counter() - start, 1),
         "status": status,
