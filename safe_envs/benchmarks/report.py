@@ -23,10 +23,13 @@ from pathlib import Path
 from typing import Any
 
 TITLE = "# Benchmarks"
+#: the files a report run writes (their changes do not count as changed code)
+REPORT_FILES = ("benchmark.md", "benchmark.json")
 
 
 def commit() -> str:
-    """The checkout's commit (with ``+dirty`` when files differ from it), or ``unknown``."""
+    """The checkout's commit (with ``+dirty`` when tracked files other than the report's
+    differ from it), or ``unknown``."""
     root = Path(__file__).resolve().parents[2]
     try:
         head = subprocess.run(
@@ -45,7 +48,9 @@ def commit() -> str:
         ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
-    return f"{head}+dirty" if dirty else head
+    # The page and its JSON change with every report run: they do not make the code dirty.
+    changed = [line for line in dirty.splitlines() if not line.endswith(REPORT_FILES)]
+    return f"{head}+dirty" if changed else head
 
 
 def machine() -> str:
