@@ -77,7 +77,8 @@ BENCHMARKS: dict[str, Entry] = {
     ),
     "envs": Entry(
         "safe_envs.benchmarks.envs",
-        "steps per second of every env, bare vs under the SafetyFilter (about 20 s)",
+        "steps per second of every env, bare vs under the SafetyFilter, and of the vectorized "
+        "SafePointMass-v0 (about 1 min)",
         ("--quick",),
     ),
     "swarm": Entry(
