@@ -176,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     extra = f" {'cont. us':>9} {'samp./cont.':>11}" if args.continuous else ""
     print(
         f"{'env':<30} {'bare us':>9} {'filtered us':>12} {'bare sps':>9} {'filt. sps':>9} "
-        f"{'ratio':>6} {'target':>7} {'filter us':>10}{extra}"
+        f"{'ratio':>6} {'target':>7} {'filter us':>10}{extra} {'verdict':>8}"
     )
     for env_id in env_ids:
         r = benchmark(env_id, args.steps, args.rounds, args.method, args.continuous)
@@ -187,10 +187,13 @@ def main(argv: list[str] | None = None) -> int:
         verdict = "meets" if r["ratio"] <= target else "MISSES"
         print(
             f"{env_id:<30} {r['bare_us']:9.1f} {r['filtered_us']:12.1f} {r['bare_sps']:9.0f} "
-            f"{r['filtered_sps']:9.0f} {r['ratio']:6.2f} {'<= ' + format(target, '.1f'):>7} "
-            f"{r['filter_us']:10.1f}{extra}  {verdict}"
+            f"{r['filtered_sps']:9.0f} {r['ratio']:6.2f} {target:7.1f} "
+            f"{r['filter_us']:10.1f}{extra} {verdict:>8}"
         )
-    print(f"{args.method}; medians over {args.rounds} alternating blocks of {args.steps} steps")
+    print(
+        f"{args.method}; medians over {args.rounds} alternating blocks of {args.steps} steps; "
+        "target: the largest filtered / bare ratio wanted (issue 19)"
+    )
     if args.vector > 0:
         vector_steps = max(args.steps // 10, 2)
         rates = vector_benchmark(args.vector, vector_steps, args.rounds)

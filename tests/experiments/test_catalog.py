@@ -132,7 +132,8 @@ def test_benchmark_envs_times_the_continuous_filter_in_the_same_blocks(capfd):
     lines = capfd.readouterr().out.splitlines()
     header = next(line for line in lines if line.startswith("env "))
     row = next(line for line in lines if line.startswith("safe_envs/SafeCartPole-v0"))
-    assert header.endswith("cont. us samp./cont.")
-    values = [float(v) for v in row.split()[1:]]
-    assert len(values) == 8 and all(v > 0 for v in values)
+    assert header.endswith("cont. us samp./cont.  verdict")
+    assert row.split()[-1] in ("meets", "MISSES")
+    values = [float(v) for v in row.split()[1:-1]]  # ... ratio, target, filter us, cont.
+    assert len(values) == 9 and all(v > 0 for v in values)
     assert values[-1] == pytest.approx(values[-3] / values[-2], rel=1e-2)
