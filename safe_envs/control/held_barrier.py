@@ -33,7 +33,7 @@ BRACKET_DOUBLINGS = 60
 
 
 @_jit
-def _maximum(x: float, y: float) -> float:
+def nan_maximum(x: float, y: float) -> float:
     """np.maximum for two floats (NaN propagates)."""
     if x != x or y != y:
         return math.nan
@@ -57,9 +57,9 @@ def excess_and_peak(
     # (3.58)-(3.59): the chain at t_k + T (r = 1 rows: h' is z itself)
     h_end = h + dh * T + 0.5 * T * T * z if second else h + z * T
     dh_end = dh + z * T if second else z
-    peak = _maximum(h, h_end)
+    peak = nan_maximum(h, h_end)
     if second and dh > 0 and dh_end < 0:  # the approach turns inside the interval
-        peak = _maximum(peak, h - dh**2 / (2.0 * z))
+        peak = nan_maximum(peak, h - dh**2 / (2.0 * z))
     if not peak < 0:
         return math.inf, peak
     y = -h_end  # > 0: h_end <= peak < 0
@@ -231,5 +231,6 @@ __all__ = [
     "excess_rows",
     "held_admissible",
     "held_limits",
+    "nan_maximum",
     "stopping_input",
 ]

@@ -26,6 +26,7 @@ import numba
 import numpy as np
 
 from .held_barrier import held_admissible
+from .held_barrier import nan_maximum as _maximum
 
 #: per-env status: solved in the kernel, or handed to the general path
 DONE, NEEDS_GENERAL = 0, 1
@@ -40,14 +41,6 @@ _Y_MIN = 1e-12
 _INDEPENDENT = 1e-3
 
 _jit = numba.njit(cache=True, nogil=True)
-
-
-@_jit
-def _maximum(x: float, y: float) -> float:
-    """np.maximum for two floats (NaN propagates)."""
-    if x != x or y != y:
-        return math.nan
-    return x if x >= y else y
 
 
 @_jit
@@ -271,6 +264,35 @@ def project(
 
 
 @_jit
+def _pseudo_input(
+    a: np.ndarray,
+    b: np.ndarray,
+    rate_a: np.ndarray,
+    rate_b: np.ndarray,
+    has_rates: bool,
+    u: np.ndarray,
+    i: int,
+    T: float,
+) -> float:
+    """z_i = a_i u + b_i of row i under u; for a row with a rate, the larger of z at t_k
+    and at t_k + T (Phi^max and (3.74) grow with z)."""
+    m = u.shape[0]
+    z = 0.0
+    for j in range(m):
+        z += a[i, j] * u[j]
+    z += b[i]
+    if has_rates:
+        moving = rate_b[i] != 0
+        rate = 0.0
+        for j in range(m):
+            rate += rate_a[i, j] * u[j]
+            moving = moving or rate_a[i, j] != 0
+        if moving:
+            z = _maximum(z, z + T * (rate + rate_b[i]))
+    return z
+
+
+@_jit
 def _filter_one(
     mode: int,
     u_no: np.ndarray,
@@ -370,15 +392,7 @@ def _filter_one(
             for i in range(count):
                 if outside[i]:
                     continue
-                z = 0.0
-                for j in range(m):
-                    z += a[i, j] * u[j]
-                z += b[i]
-                if has_rates:  # the larger of z at t_k and at t_k + T
-                    rate = 0.0
-                    for j in range(m):
-                        rate += rate_a[i, j] * u[j]
-                    z = _maximum(z, z + T * (rate + rate_b[i]))
+                z = _pseudo_input(a, b, rate_a, rate_b, has_rates, u, i, T)
                 dh = d[i, 1] if width > 1 else 0.0
                 if not held_admissible(d[i, 0], dh, degree[i], z, mu[i], zeta_a[i], zeta_b[i], T):
                     return NEEDS_GENERAL, NOMINAL, 0
@@ -424,18 +438,7 @@ def _filter_one(
         for i in range(count):
             if active[i]:
                 continue
-            z = 0.0
-            for j in range(m):
-                z += a[i, j] * u[j]
-            z += b[i]
-            if has_rates:  # the larger of z at t_k and at t_k + T
-                moving = rate_b[i] != 0
-                rate = 0.0
-                for j in range(m):
-                    rate += rate_a[i, j] * u[j]
-                    moving = moving or rate_a[i, j] != 0
-                if moving:
-                    z = _maximum(z, z + T * (rate + rate_b[i]))
+            z = _pseudo_input(a, b, rate_a, rate_b, has_rates, u, i, T)
             dh = d[i, 1] if width > 1 else 0.0
             peak_i = interval_peak(d[i, 0], dh, degree[i], gamma[i], z, T, values[i], width)
             if not (peak_i < math.inf):  # NaN or +inf: the general path names the cause
