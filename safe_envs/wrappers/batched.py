@@ -47,6 +47,8 @@ class FilterRequest:
         u_nominal: ``(m,)`` the physical nominal input of ``proposed``.
         rows: the env's constraint rows at the current state.
         linearize_time: wall-clock time of the linearization [s].
+        token: this request's random id; its answer carries it, so that an answer delivered
+            to another env (or for an older request) is refused.
     """
 
     action: np.ndarray
@@ -54,6 +56,7 @@ class FilterRequest:
     u_nominal: np.ndarray
     rows: ConstraintRows
     linearize_time: float
+    token: int = 0
 
 
 @dataclass(frozen=True)
@@ -67,6 +70,7 @@ class FilteredInput:
         filter_time: this call's share of the batch's wall-clock time [s].
         batch, index: the batch's report and this call's place in it (``batch`` None when
             the report was built already, ``built``).
+        token: the request's :attr:`FilterRequest.token`.
     """
 
     u_safe: np.ndarray
@@ -75,6 +79,7 @@ class FilteredInput:
     batch: BatchReport | None = None
     index: int = 0
     built: FilterReport | None = None
+    token: int = 0
 
     @property
     def report(self) -> FilterReport:
@@ -87,7 +92,9 @@ class FilteredInput:
     def detached(self) -> FilteredInput:
         """This answer with its report built and without the batch (to send it to another
         process without the whole batch's arrays)."""
-        return FilteredInput(self.u_safe, self.summary, self.filter_time, built=self.report)
+        return FilteredInput(
+            self.u_safe, self.summary, self.filter_time, built=self.report, token=self.token
+        )
 
 
 def filter_together(
@@ -109,7 +116,9 @@ def filter_together(
     summaries = report.as_dicts()
     share = (time.perf_counter() - start) / len(requests)
     return [
-        FilteredInput(u_safe[e].copy(), summaries[e], share, batch=report, index=e)
+        FilteredInput(
+            u_safe[e].copy(), summaries[e], share, batch=report, index=e, token=requests[e].token
+        )
         for e in range(len(requests))
     ]
 
@@ -118,7 +127,8 @@ def _filter_one(control: CorrectiveControl, request: FilterRequest) -> FilteredI
     start = time.perf_counter()
     u_safe, report = control.filter(request.u_nominal, request.rows)
     summary = {**report.as_dict(), "solver": report.solver}
-    return FilteredInput(u_safe, summary, time.perf_counter() - start, built=report)
+    elapsed = time.perf_counter() - start
+    return FilteredInput(u_safe, summary, elapsed, built=report, token=request.token)
 
 
 def safety_filter_of(env: gym.Env, where: str) -> SafetyFilter:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+import uuid
 from collections.abc import Mapping, Sequence
 from typing import Any, SupportsFloat, cast
 
@@ -483,8 +484,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     @property
     def last_report(self) -> FilterReport | None:
-        """The filter's report of the last step (None before one, or after a step whose
-        physics had diverged)."""
+        """The filter's report of the last filtered step (None before one)."""
         last = self._last_report
         return last.report if isinstance(last, FilteredInput) else last
 
@@ -519,6 +519,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             u_nominal=u_nominal,
             rows=rows,
             linearize_time=time.perf_counter() - start,
+            token=uuid.uuid4().int >> 64,
         )
         self._request = request
         return request
@@ -530,6 +531,11 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise RuntimeError("SafetyFilter.deliver() needs a request() first")
         if not isinstance(filtered, FilteredInput):
             raise ValueError(f"deliver() takes a FilteredInput, got {type(filtered).__name__}")
+        if filtered.token != self._request.token:
+            raise ValueError(
+                "deliver() got the answer to another request (another env's, or an older "
+                "one): answers go back to the filter whose request() they answer"
+            )
         if filtered.u_safe.shape != self._request.u_nominal.shape:
             raise ValueError(
                 f"the delivered input has shape {filtered.u_safe.shape}, the request's "

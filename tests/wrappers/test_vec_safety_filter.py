@@ -184,9 +184,11 @@ def test_a_delivery_without_a_request_and_of_the_wrong_shape_is_refused():
     answer = FilteredInput(np.zeros(2), {}, 0.0)
     with pytest.raises(RuntimeError, match="request"):
         env.deliver(answer)
-    env.request(np.zeros(2))
+    request = env.request(np.zeros(2))
+    with pytest.raises(ValueError, match="another request"):
+        env.deliver(answer)  # not this request's answer (e.g. another env's)
     with pytest.raises(ValueError, match="shape"):
-        env.deliver(FilteredInput(np.zeros(3), {}, 0.0))
+        env.deliver(FilteredInput(np.zeros(3), {}, 0.0, token=request.token))
     # a step without the delivery filters on its own, as a plain step
     _, _, _, _, info = env.step(np.zeros(2))
     assert info["safety"]["path"] != "reset"
