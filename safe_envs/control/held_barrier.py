@@ -103,7 +103,7 @@ def held_admissible(
 
 
 @_jit
-def admissible_rows(
+def held_rows(
     h: np.ndarray,
     dh: np.ndarray,
     degree: np.ndarray,
@@ -112,28 +112,14 @@ def admissible_rows(
     zeta_a: np.ndarray,
     zeta_b: np.ndarray,
     T: float,
-    out: np.ndarray,
+    excess: np.ndarray,
+    admissible: np.ndarray,
 ) -> None:
-    """:func:`held_admissible` of every row into ``out``."""
+    """The excess of :func:`excess_and_peak` and :func:`held_admissible` of every row."""
     for i in range(h.shape[0]):
-        out[i] = held_admissible(h[i], dh[i], degree[i], z[i], mu[i], zeta_a[i], zeta_b[i], T)
-
-
-@_jit
-def excess_rows(
-    h: np.ndarray,
-    dh: np.ndarray,
-    degree: np.ndarray,
-    z: np.ndarray,
-    mu: np.ndarray,
-    zeta_a: np.ndarray,
-    zeta_b: np.ndarray,
-    T: float,
-    out: np.ndarray,
-) -> None:
-    """The excess of :func:`excess_and_peak` of every row into ``out``."""
-    for i in range(h.shape[0]):
-        out[i] = excess_and_peak(h[i], dh[i], degree[i], z[i], mu[i], zeta_a[i], zeta_b[i], T)[0]
+        e, peak = excess_and_peak(h[i], dh[i], degree[i], z[i], mu[i], zeta_a[i], zeta_b[i], T)
+        excess[i] = e
+        admissible[i] = e <= 0 or (z[i] <= stopping_input(dh[i], degree[i], T) and peak < 0)
 
 
 @_jit
@@ -226,11 +212,10 @@ def held_limits(
 
 
 __all__ = [
-    "admissible_rows",
     "excess_and_peak",
-    "excess_rows",
     "held_admissible",
     "held_limits",
+    "held_rows",
     "nan_maximum",
     "stopping_input",
 ]

@@ -57,6 +57,22 @@ def _rows(
     return (h, dh, degree, *rest)
 
 
+def _held(
+    derivatives: np.ndarray,
+    relative_degree: np.ndarray,
+    z: np.ndarray,
+    mu: np.ndarray,
+    zeta_a: np.ndarray,
+    zeta_b: np.ndarray,
+    T: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(excess, admissible) of every row, :func:`.held_barrier.held_rows`."""
+    args = _rows(derivatives, relative_degree, z, mu, zeta_a, zeta_b)
+    excess, admissible = np.empty(args[0].shape[0]), np.empty(args[0].shape[0], dtype=bool)
+    held_barrier.held_rows(*args, float(T), excess, admissible)
+    return excess, admissible
+
+
 def end_excess(
     derivatives: np.ndarray,
     relative_degree: np.ndarray,
@@ -69,10 +85,7 @@ def end_excess(
     """B'(t_k + T) - mu / B(t_k + T) under z held (<= 0: z is admissible for the row);
     +inf where y_B = -h reaches 0 within the interval (:func:`.held_barrier.
     excess_and_peak` per row)."""
-    args = _rows(derivatives, relative_degree, z, mu, zeta_a, zeta_b)
-    out = np.empty(args[0].shape[0])
-    held_barrier.excess_rows(*args, float(T), out)
-    return out
+    return _held(derivatives, relative_degree, z, mu, zeta_a, zeta_b, T)[0]
 
 
 def stopping_pseudo_input(
@@ -97,10 +110,7 @@ def admissible_held(
 ) -> np.ndarray:
     """Whether each row's held ``z`` is admissible (see the module docstring;
     :func:`.held_barrier.held_admissible` per row)."""
-    args = _rows(derivatives, relative_degree, z, mu, zeta_a, zeta_b)
-    out = np.empty(args[0].shape[0], dtype=bool)
-    held_barrier.admissible_rows(*args, float(T), out)
-    return out
+    return _held(derivatives, relative_degree, z, mu, zeta_a, zeta_b, T)[1]
 
 
 def held_pseudo_input_limit(
