@@ -402,7 +402,9 @@ def _train(args: argparse.Namespace) -> int:
     from .agents.hyperparams import load_hyperparams
     from .agents.training import TrainConfig, train
 
-    hyperparams = load_hyperparams(args.algo, args.env, args.hyperparams, _overrides(args))
+    hyperparams = load_hyperparams(
+        args.algo, args.env, args.hyperparams, _overrides(args), filter=args.filter
+    )
     config = TrainConfig(
         args.env,
         args.algo,
@@ -489,7 +491,10 @@ def _compare(args: argparse.Namespace) -> int:
     from .agents.hyperparams import load_hyperparams
 
     out = args.out or Path("reports") / env_name(args.env)
-    hyperparams = load_hyperparams(args.algo, args.env, args.hyperparams, _overrides(args))
+    hyperparams = {
+        f: load_hyperparams(args.algo, args.env, args.hyperparams, _overrides(args), filter=f)
+        for f in args.filters
+    }
     compare(
         args.env,
         out,
@@ -503,7 +508,7 @@ def _compare(args: argparse.Namespace) -> int:
         workers=args.workers,
         env_kwargs=args.env_kwargs,
         filter_kwargs=args.filter_kwargs,
-        hyperparams=hyperparams,
+        filter_hyperparams=hyperparams,
     )
     return 0
 

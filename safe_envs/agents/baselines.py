@@ -170,7 +170,7 @@ def task_hyperparams(spec: BaselineSpec, task: dict[str, Any]) -> tuple[dict[str
     overrides = dict(spec.overrides)
     if uses_her(env_id, algo, spec.her):
         overrides["her"] = True
-    hyperparams = load_hyperparams(algo, env_id, None, overrides)
+    hyperparams = load_hyperparams(algo, env_id, None, overrides, task["filter"])
     return hyperparams, spec.timesteps or int(hyperparams["total_timesteps"])
 
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict
 from multiprocessing import get_context
@@ -65,12 +65,14 @@ def compare(
     env_kwargs: dict | None = None,
     filter_kwargs: dict | None = None,
     hyperparams: dict | None = None,
+    filter_hyperparams: Mapping[str, dict] | None = None,
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Train, evaluate, plot and report (see the module docstring); returns the results.
 
     ``filter_kwargs`` apply to both filters (e.g. ``{"sharing": "centralized"}``); the runs
-    in ``OUT/runs/`` are replaced."""
+    in ``OUT/runs/`` are replaced. ``hyperparams``: one set for every filter (None: the
+    packaged TOMLs' for each filter); ``filter_hyperparams``: a set per filter, over it."""
     env_id = check_env_id(env_id)
     filters = list(dict.fromkeys(check_filter(f) for f in filters))
     out = Path(out_dir)
@@ -87,7 +89,7 @@ def compare(
             seed,
             env_kwargs=dict(env_kwargs or {}),
             filter_kwargs=dict(filter_kwargs or {}) if f != "none" else {},
-            hyperparams=hyperparams,
+            hyperparams=(filter_hyperparams or {}).get(f, hyperparams),
         )
         for f in filters
     }

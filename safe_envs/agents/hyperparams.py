@@ -2,11 +2,13 @@
 
 Each file (``ppo.toml``, ``sac.toml``, ``td3.toml``; ``<algo>.toml`` for every algorithm of
 :data:`ALGORITHM_SPECS`) has a ``[default]`` table and one table per env id that overrides it
-key by key. A file may start with ``extends = "ppo"``: it then holds only what differs from
-that algorithm's file (its ``[default]`` over the other's ``[default]``, its env tables over
-the other's env tables, and an env table of either over both defaults). The trainer takes out
-what is not an argument of the algorithm's class (:data:`TRAINER_KEYS`) and passes the rest
-on.
+key by key; an env table's ``filter.<name>`` sub-table
+(``["safe_envs/SafePointMass-v0".filter.cbf]``) overrides that env's values for training
+behind that filter. A file may start with ``extends = "ppo"``: it then holds only what
+differs from that algorithm's file (its ``[default]`` over the other's ``[default]``, its env
+tables over the other's env tables, and an env table of either over both defaults). The
+trainer takes out what is not an argument of the algorithm's class (:data:`TRAINER_KEYS`) and
+passes the rest on.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .envs import env_ids
+from .envs import FILTERS, check_filter, env_ids
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -82,15 +84,21 @@ def load_hyperparams(
     env_id: str,
     path: str | Path | None = None,
     overrides: Mapping[str, Any] | None = None,
+    filter: str | None = None,
 ) -> dict[str, Any]:
-    """The hyperparameters of ``algo`` for ``env_id``: ``[default]``, then the env's table,
+    """The hyperparameters of ``algo`` for ``env_id`` behind ``filter``: ``[default]``, then
+    the env's table, then its ``filter.<filter>`` sub-table (none when ``filter`` is None),
     then ``overrides``. ``path``: a TOML file of the same layout instead of the packaged one
     (its ``extends`` names a packaged file).
     """
     algo = check_algorithm(algo)
     file = Path(path) if path is not None else DATA / f"{algo}.toml"
     default, own = _tables(file, env_id, seen=())
+    per_filter = own.pop("filter", {})
+    default.pop("filter", None)
     params = {**default, **own}
+    if filter is not None:
+        params.update(per_filter.get(check_filter(filter), {}))
     params.update(overrides or {})
     return params
 
@@ -113,6 +121,12 @@ def _tables(file: Path, env_id: str, seen: tuple[str, ...]) -> tuple[dict, dict]
             f"tables are [default] and env ids: {', '.join(env_ids())}"
         )
     default, own = dict(tables.get("default", {})), dict(tables.get(env_id, {}))
+    if "filter" in default:
+        raise ValueError(
+            f"hyperparameter file {str(file)!r}: filter tables belong in an env's table "
+            f'(["{env_id}".filter.cbf]), not in [default]'
+        )
+    _check_filter_tables(file, env_id, own.get("filter", {}))
     if base is None:
         return default, own
     if not isinstance(base, str) or base not in ALGORITHMS:
@@ -123,7 +137,28 @@ def _tables(file: Path, env_id: str, seen: tuple[str, ...]) -> tuple[dict, dict]
     if base in seen:
         raise ValueError(f"hyperparameter files extend each other in a loop: {(*seen, base)}")
     base_default, base_own = _tables(DATA / f"{base}.toml", env_id, (*seen, base))
-    return {**base_default, **default}, {**base_own, **own}
+    filters = base_own.get("filter", {})
+    merged = {
+        f: {**filters.get(f, {}), **own.get("filter", {}).get(f, {})}
+        for f in {*filters, *own.get("filter", {})}
+    }
+    own = {**base_own, **own, **({"filter": merged} if merged else {})}
+    return {**base_default, **default}, own
+
+
+def _check_filter_tables(file: Path, env_id: str, tables: Any) -> None:
+    """An env table's ``filter`` entry is a table of tables named by filters."""
+    if not isinstance(tables, dict) or not all(isinstance(t, dict) for t in tables.values()):
+        raise ValueError(
+            f"hyperparameter file {str(file)!r}: {env_id}'s filter entry must hold tables "
+            f'named by filters (["{env_id}".filter.cbf]), got {tables!r}'
+        )
+    unknown = sorted(set(tables) - set(FILTERS))
+    if unknown:
+        raise ValueError(
+            f"hyperparameter file {str(file)!r}: {env_id} has filter tables {unknown}; "
+            f"filters are {', '.join(FILTERS)}"
+        )
 
 
 def parse_assignments(items: list[str] | None) -> dict[str, Any]:

@@ -78,7 +78,7 @@ def run_task(spec: SweepSpec, task: dict[str, Any], out: str) -> dict[str, Any]:
         result["training_cost"] = None
     else:
         hyperparams = load_hyperparams(
-            task["algo"], task["env_id"], spec.hyperparams_file, spec.overrides
+            task["algo"], task["env_id"], spec.hyperparams_file, spec.overrides, task["filter"]
         )
         config = TrainConfig(
             task["env_id"],

@@ -93,7 +93,7 @@ class TrainConfig:
         self.algo = check_algorithm(self.algo)
         check_filter(self.filter)
         if self.hyperparams is None:
-            self.hyperparams = load_hyperparams(self.algo, self.env_id)
+            self.hyperparams = load_hyperparams(self.algo, self.env_id, filter=self.filter)
         check_trainer_keys(self.hyperparams, self.algo)
         if self.timesteps is None:
             self.timesteps = self.hyperparams.get("total_timesteps", DEFAULT_TIMESTEPS)

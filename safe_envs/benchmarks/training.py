@@ -49,7 +49,9 @@ def measure(
     from ..agents.vector import worker_count
 
     vec_env, n_envs, workers = layout
-    params = load_hyperparams(algo, env_id, overrides={"n_envs": n_envs, "vec_env": vec_env})
+    params = load_hyperparams(
+        algo, env_id, overrides={"n_envs": n_envs, "vec_env": vec_env}, filter=filter_name
+    )
     config = training.TrainConfig(env_id, algo, filter_name, timesteps, seed, hyperparams=params)
     marks: dict[str, float] = {}
 

@@ -90,3 +90,41 @@ def test_algorithms_are_named_by_their_class():
     for algo, spec in ALGORITHM_SPECS.items():
         assert algorithm_class(algo).__name__ == spec.target.split(":")[1]
     assert [a for a, s in ALGORITHM_SPECS.items() if s.off_policy] == ["sac", "td3"]
+
+
+def test_a_filter_table_overrides_its_env_behind_that_filter_only(tmp_path):
+    """``["ENV".filter.cbf]``: the env's values for training behind CBF (PointMass's longer
+    CBF budget); other filters, and no filter named, keep the env table's."""
+    from safe_envs.agents.training import TrainConfig
+
+    env = "safe_envs/SafePointMass-v0"
+    for algo in ("ppo", "ppo_lagrangian"):
+        plain = load_hyperparams(algo, env)
+        assert load_hyperparams(algo, env, filter="none") == plain
+        assert load_hyperparams(algo, env, filter="invariance") == plain
+        assert load_hyperparams(algo, env, filter="cbf") == {**plain, "total_timesteps": 1_200_000}
+        assert "filter" not in plain
+    assert TrainConfig(env, "ppo", "cbf").timesteps == 1_200_000
+    assert TrainConfig(env, "ppo", "invariance").timesteps == 800_000
+    cbf = load_hyperparams("ppo", env, overrides={"total_timesteps": 5}, filter="cbf")
+    assert cbf["total_timesteps"] == 5  # overrides win
+
+    file = tmp_path / "mine.toml"
+    file.write_text(
+        'extends = "ppo"\n["safe_envs/SafePointMass-v0".filter.cbf]\nn_epochs = 3\n'
+        '["safe_envs/SafePointMass-v0".filter.invariance]\nn_steps = 64\n'
+    )
+    mine = load_hyperparams("ppo", env, path=file, filter="cbf")
+    assert mine["n_epochs"] == 3 and mine["total_timesteps"] == 1_200_000  # both merged
+    assert load_hyperparams("ppo", env, path=file, filter="invariance")["n_steps"] == 64
+    with pytest.raises(ValueError, match="unknown filter 'cfb'"):
+        load_hyperparams("ppo", env, filter="cfb")
+    file.write_text('["safe_envs/SafePointMass-v0".filter.cfb]\nn_epochs = 3\n')
+    with pytest.raises(ValueError, match=r"filter tables \['cfb'\]"):
+        load_hyperparams("ppo", env, path=file)
+    file.write_text('["safe_envs/SafePointMass-v0"]\nfilter = 3\n')
+    with pytest.raises(ValueError, match="must hold tables named by filters"):
+        load_hyperparams("ppo", env, path=file)
+    file.write_text("[default.filter.cbf]\nn_epochs = 3\n")
+    with pytest.raises(ValueError, match="not in \\[default\\]"):
+        load_hyperparams("ppo", env, path=file)
