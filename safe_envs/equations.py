@@ -307,6 +307,7 @@ SECTIONS: dict[str, str] = {
 #: The modules of the targets, each named once: a module that moves is one edit here.
 ROWS = "safe_envs.control.rows"
 CONSTRAINTS = "safe_envs.control.constraints"
+PRIMITIVE_ROWS = "safe_envs.control.primitive_rows"
 INVARIANCE = "safe_envs.control.invariance"
 PROJECTION = "safe_envs.control.projection"
 CORRECTIVE = "safe_envs.control.corrective"
@@ -364,7 +365,7 @@ IMPLEMENTED: dict[str, Implementation] = {
     "(2.6)": Implementation(
         "2.2",
         "linear constraint h = eta_a^T x - eta_b",
-        (f"{CONSTRAINTS}:HalfSpaces",),
+        (f"{CONSTRAINTS}:HalfSpaces", f"{PRIMITIVE_ROWS}:linear_rows"),
     ),
     "(2.9)": Implementation(
         "2.2",
@@ -792,6 +793,7 @@ IMPLEMENTED: dict[str, Implementation] = {
         "a_c,i, b_c,i stay in bounded sets S_a, S_b over a sampling interval",
         (
             f"{CONSTRAINTS}:sphere_rate_terms",
+            f"{PRIMITIVE_ROWS}:sphere_rows",
             f"{CORRECTIVE}:CorrectiveControl._sampled",
             f"{SHARED}:SharedCorrectiveControl._sampled",
             f"{AUGMENTED}:augmented_pseudo_input_rates",
@@ -868,10 +870,26 @@ IMPLEMENTED: dict[str, Implementation] = {
         "box constraint, upper bound: y = p_des - eta_max",
         (f"{CONSTRAINTS}:Box",),
     ),
-    "(3.78)": Implementation("3.4.1", "y' of a lower box bound", (f"{CONSTRAINTS}:HalfSpaces",)),
-    "(3.79)": Implementation("3.4.1", "y' of an upper box bound", (f"{CONSTRAINTS}:HalfSpaces",)),
-    "(3.80)": Implementation("3.4.1", "y'' of a lower box bound", (f"{CONSTRAINTS}:HalfSpaces",)),
-    "(3.81)": Implementation("3.4.1", "y'' of an upper box bound", (f"{CONSTRAINTS}:HalfSpaces",)),
+    "(3.78)": Implementation(
+        "3.4.1",
+        "y' of a lower box bound",
+        (f"{CONSTRAINTS}:HalfSpaces", f"{PRIMITIVE_ROWS}:linear_rows"),
+    ),
+    "(3.79)": Implementation(
+        "3.4.1",
+        "y' of an upper box bound",
+        (f"{CONSTRAINTS}:HalfSpaces", f"{PRIMITIVE_ROWS}:linear_rows"),
+    ),
+    "(3.80)": Implementation(
+        "3.4.1",
+        "y'' of a lower box bound",
+        (f"{CONSTRAINTS}:HalfSpaces", f"{PRIMITIVE_ROWS}:linear_rows"),
+    ),
+    "(3.81)": Implementation(
+        "3.4.1",
+        "y'' of an upper box bound",
+        (f"{CONSTRAINTS}:HalfSpaces", f"{PRIMITIVE_ROWS}:linear_rows"),
+    ),
     "(3.82)": Implementation(
         "3.4.1",
         "virtual mass p_des'' = M_p^-1 tau",
@@ -880,10 +898,14 @@ IMPLEMENTED: dict[str, Implementation] = {
     "(3.83)": Implementation(
         "3.4.1",
         "sphere around a moving centre: y = eta_r - ||p_des - eta_m||",
-        (f"{CONSTRAINTS}:Spheres",),
+        (f"{CONSTRAINTS}:Spheres", f"{PRIMITIVE_ROWS}:sphere_rows"),
     ),
-    "(3.84)": Implementation("3.4.1", "y' of the sphere", (f"{CONSTRAINTS}:Spheres",)),
-    "(3.85)": Implementation("3.4.1", "y'' of the sphere", (f"{CONSTRAINTS}:Spheres",)),
+    "(3.84)": Implementation(
+        "3.4.1", "y' of the sphere", (f"{CONSTRAINTS}:Spheres", f"{PRIMITIVE_ROWS}:sphere_rows")
+    ),
+    "(3.85)": Implementation(
+        "3.4.1", "y'' of the sphere", (f"{CONSTRAINTS}:Spheres", f"{PRIMITIVE_ROWS}:sphere_rows")
+    ),
     "Remark 3.15": Implementation(
         "3.5",
         "invariance control and CBF-based control combined, chosen per constraint",

@@ -18,13 +18,14 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from typing import TYPE_CHECKING, Literal, cast, overload
+from typing import TYPE_CHECKING, Any, Literal, cast
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from ._validation import as_matrix, as_vector, boolean
 from .batch import RowBatch
+from .primitive_rows import linear_rows, sphere_rows
 from .rows import ConstraintRows, UncertaintyBounds, stack_bounds, stack_rates
 from .satisfaction import Bounded, Scenarios
 from .uncertainty_bounds import half_space_bounds, sphere_bounds
@@ -33,6 +34,10 @@ from .uncertainty_bounds import half_space_bounds, sphere_bounds
 RowParts = tuple[np.ndarray, np.ndarray, np.ndarray, int]
 #: ``(rate_a, rate_b)``: the rate of the pseudo input under the held input.
 Rates = tuple[np.ndarray, np.ndarray]
+#: ``(derivatives, a, b, relative_degree, rate_a, rate_b)`` of a set's rows with a batch axis
+FilledRows = tuple[
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None
+]
 #: ``(position, velocity)`` of one constrained vector (the velocity may be left out).
 PointState = tuple[ArrayLike] | tuple[ArrayLike, ArrayLike | None]
 
@@ -244,7 +249,67 @@ class Constraint:
         raise ValueError(f"{type(self).__name__} constraints have no uncertainty model")
 
 
-class HalfSpaces(Constraint):
+class CompiledConstraint(Constraint):
+    """A primitive whose rows come from a compiled kernel of :mod:`.primitive_rows`: it
+    writes its rows into slices of arrays the caller allocates (:meth:`_fill`), so a
+    :class:`ConstraintSet` of such primitives linearizes in one pass with no concatenation,
+    and one call, a batch of calls and :meth:`Constraint.linearize` share the same loops."""
+
+    #: whether the rows carry a pseudo input's rate along rated kinematics (spheres; the
+    #: linear primitives have constant a and b, their rates are zero)
+    has_rates = False
+
+    @property
+    def point_dim(self) -> int:
+        """Dimension d of the constrained vector the rows act on."""
+        raise NotImplementedError
+
+    def _degree(self, order: int) -> int:
+        """Relative degree of the rows on kinematics of ``order``."""
+        raise NotImplementedError
+
+    def _fill(
+        self,
+        kin: Kinematics,
+        arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+        derivatives: np.ndarray,
+        a: np.ndarray,
+        b: np.ndarray,
+        rates: Rates | None,
+    ) -> None:
+        """Write the rows of the calls ``arrays`` (:func:`_batch_view` of ``kin``) into
+        ``derivatives`` ``(N, count, w)``, ``a``, ``b``, and with ``rates`` (rated ``kin``,
+        :attr:`has_rates`) into ``rate_a``, ``rate_b``."""
+        raise NotImplementedError
+
+    def _compiled_parts(self, kin: Kinematics, rated: bool) -> tuple[RowParts, Rates | None]:
+        """Batched ``(parts, rates)`` (one call: N = 1); rates only with ``rated`` and
+        :attr:`has_rates`."""
+        _check_dim(self, kin, self.point_dim)
+        arrays = _batch_view(kin)
+        calls, inputs = arrays[0].shape[0], arrays[2].shape[2]
+        degree = self._degree(kin.order)
+        derivatives = np.empty((calls, self.count, degree))
+        a = np.empty((calls, self.count, inputs))
+        b = np.empty((calls, self.count))
+        rates = None
+        if rated and self.has_rates:
+            rates = (np.empty((calls, self.count, inputs)), np.empty((calls, self.count)))
+        self._fill(kin, arrays, derivatives, a, b, rates)
+        return (derivatives, a, b, degree), rates
+
+    def _parts(self, kin: Kinematics) -> RowParts:
+        return _single(self._compiled_parts(kin, False)[0])
+
+    def _rated_parts(self, kin: Kinematics) -> tuple[RowParts, Rates | None]:
+        parts, rates = self._compiled_parts(kin, True)
+        return _single(parts), None if rates is None else (rates[0][0], rates[1][0])
+
+    def _batch_parts(self, kin: Kinematics) -> tuple[RowParts, Rates | None]:
+        return self._compiled_parts(kin, kin.rated)
+
+
+class HalfSpaces(CompiledConstraint):
     """Linear constraints h = N p - o <= 0, (2.6); one row per normal.
 
     For order-2 kinematics: h' = N p', h'' = N (A u + c), r = 2 (3.78)-(3.81).
@@ -262,26 +327,23 @@ class HalfSpaces(Constraint):
     def values(self, position: ArrayLike, velocity: ArrayLike | None = None) -> np.ndarray:
         return self.normals @ np.asarray(position, dtype=float) - self.offsets
 
-    def _parts(self, kin: Kinematics) -> RowParts:
-        _check_dim(self, kin, self.normals.shape[1])
-        n = self.normals
-        h = n @ kin.position - self.offsets
-        a = n @ kin.input_map
-        b = n @ kin.drift
-        if kin.order == 1:
-            return h[:, None], a, b, 1
-        return np.column_stack((h, n @ kin.velocity)), a, b, 2
+    @property
+    def point_dim(self) -> int:
+        return self.normals.shape[1]
 
-    def _batch_parts(self, kin: Kinematics) -> tuple[RowParts, Rates | None]:
-        _check_dim(self, kin, self.normals.shape[1])
-        n = self.normals
-        h = np.einsum("nd,ld->nl", kin.position, n) - self.offsets
-        a = np.einsum("ld,ndm->nlm", n, kin.input_map)
-        b = np.einsum("nd,ld->nl", kin.drift, n)
-        if kin.order == 1:
-            return (h[..., None], a, b, 1), None
-        dh = np.einsum("nd,ld->nl", cast(np.ndarray, kin.velocity), n)
-        return (np.stack((h, dh), axis=-1), a, b, 2), None
+    def _degree(self, order: int) -> int:
+        return order
+
+    def _fill(
+        self,
+        kin: Kinematics,
+        arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+        derivatives: np.ndarray,
+        a: np.ndarray,
+        b: np.ndarray,
+        rates: Rates | None,
+    ) -> None:
+        linear_rows(self.normals, self.offsets, False, *arrays, kin.order, derivatives, a, b)
 
     @property
     def uncertainty_dim(self) -> int:
@@ -336,7 +398,7 @@ class JointPositionLimits(Box):
         super().__init__(lower, upper, group=group)
 
 
-class VelocityLimits(Constraint):
+class VelocityLimits(CompiledConstraint):
     """Velocity limits lower <= p' <= upper, relative degree 1 for order-2 kinematics (3.2)-(3.3).
 
     h = p'_j - upper_j and h = lower_j - p'_j; h' = +-(A u + c)_j.
@@ -368,18 +430,31 @@ class VelocityLimits(Constraint):
             raise ValueError("velocity limits need the velocity")
         return self.normals @ np.asarray(velocity, dtype=float) - self.offsets
 
-    def _parts(self, kin: Kinematics) -> RowParts:
-        _check_dim(self, kin, self.normals.shape[1])
-        if kin.order != 2:
+    @property
+    def point_dim(self) -> int:
+        return self.normals.shape[1]
+
+    def _degree(self, order: int) -> int:
+        if order != 2:
             raise ValueError(
                 "velocity limits on order-1 kinematics constrain the input directly "
                 "(relative degree 0); use input bounds instead"
             )
-        h = self.normals @ kin.velocity - self.offsets
-        return h[:, None], self.normals @ kin.input_map, self.normals @ kin.drift, 1
+        return 1
+
+    def _fill(
+        self,
+        kin: Kinematics,
+        arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+        derivatives: np.ndarray,
+        a: np.ndarray,
+        b: np.ndarray,
+        rates: Rates | None,
+    ) -> None:
+        linear_rows(self.normals, self.offsets, True, *arrays, kin.order, derivatives, a, b)
 
 
-class Spheres(Constraint):
+class Spheres(CompiledConstraint):
     """Spherical constraints with moving centres, (2.9)-(2.10) and (3.83)-(3.85).
 
     ``keep="out"``: h = r - ||p - eta|| (the point stays outside, e.g. the human hand);
@@ -458,164 +533,146 @@ class Spheres(Constraint):
     def uncertainty_dim(self) -> int:
         return self.dim
 
-    def _parts(self, kin: Kinematics) -> RowParts:
-        _check_dim(self, kin, self.dim)
-        return _sphere_parts(
-            kin, self.centers, self.velocities, self.accelerations, self.radii, self.sign
-        )[:4]
+    @property
+    def point_dim(self) -> int:
+        return self.dim
 
-    def _rated_parts(self, kin: Kinematics) -> tuple[RowParts, Rates | None]:
-        """The rows and h^(3) of the spheres under the held input, :func:`_sphere_rates`."""
-        _check_dim(self, kin, self.dim)
-        derivatives, a, b, degree, _, rates = _sphere_parts(
-            kin, self.centers, self.velocities, self.accelerations, self.radii, self.sign, True
-        )
-        return (derivatives, a, b, degree), rates
+    def _degree(self, order: int) -> int:
+        return order
 
-    def _batch_parts(self, kin: Kinematics) -> tuple[RowParts, Rates | None]:
-        """N calls' rows by :func:`_sphere_parts` with a batch axis (the centres are the
-        same in every call)."""
-        _check_dim(self, kin, self.dim)
-        velocity = None if kin.velocity is None else kin.velocity[:, None, :]
-        batched = Kinematics.trusted(
-            kin.position[:, None, :],
-            velocity,
-            kin.input_map,
-            kin.drift[:, None, :],
+    has_rates = True
+
+    def _fill(
+        self,
+        kin: Kinematics,
+        arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+        derivatives: np.ndarray,
+        a: np.ndarray,
+        b: np.ndarray,
+        rates: Rates | None,
+    ) -> None:
+        """The rows by :func:`~.primitive_rows.sphere_rows` (with the rates of h^(3) under
+        the held input where ``rates`` are asked for)."""
+        rate_a, rate_b = rates or (_NO_RATES_A, _NO_RATES_B)
+        p, v, A, c = arrays
+        sphere_rows(
+            *_per_call(self.centers, self.velocities, self.accelerations),
+            self.radii,
+            self.sign,
+            p,
+            v,
+            A,
+            c,
             kin.order,
-            kin.constant_map,
+            derivatives,
+            a,
+            b,
+            rates is not None,
+            rate_a,
+            rate_b,
+            np.empty((p.shape[0], self.count, 3, self.dim)),
         )
-        if kin.rated:
-            derivatives, a, b, degree, _, rates = _sphere_parts(
-                batched,
-                self.centers,
-                self.velocities,
-                self.accelerations,
-                self.radii,
-                self.sign,
-                True,
-            )
-            return (derivatives, a, b, degree), rates
-        parts = _sphere_parts(
-            batched, self.centers, self.velocities, self.accelerations, self.radii, self.sign
+
+    def _kernel(
+        self,
+        kin: Kinematics,
+        arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+        centers: np.ndarray,
+        radii: np.ndarray,
+        motion: tuple[np.ndarray, np.ndarray] | None,
+        derivatives: np.ndarray,
+        a: np.ndarray,
+        b: np.ndarray,
+        rates: Rates | None,
+        X: np.ndarray,
+    ) -> None:
+        velocities, accelerations = motion or (self.velocities, self.accelerations)
+        rate_a, rate_b = rates or (_NO_RATES_A, _NO_RATES_B)
+        sphere_rows(
+            *_per_call(centers, velocities, accelerations),
+            radii,
+            self.sign,
+            *arrays,
+            kin.order,
+            derivatives,
+            a,
+            b,
+            rates is not None,
+            rate_a,
+            rate_b,
+            X,
         )
-        return parts[:4], None
+
+    def _unrated_rows(
+        self,
+        kin: Kinematics,
+        centers: np.ndarray,
+        radii: np.ndarray,
+        motion: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> tuple[RowParts, np.ndarray]:
+        """One call's parts of spheres at ``centers`` and the stacked rows ``X`` (k, 3, d)
+        (e, e', c - eta'') for the bounds of Lemma 4.1."""
+        _check_dim(self, kin, self.dim)
+        arrays = _batch_view(kin)
+        count, inputs = centers.shape[0], arrays[2].shape[2]
+        derivatives = np.empty((1, count, kin.order))
+        a, b = np.empty((1, count, inputs)), np.empty((1, count))
+        X = np.empty((1, count, 3, self.dim))
+        self._kernel(kin, arrays, centers, radii, motion, derivatives, a, b, None, X)
+        return (derivatives[0], a[0], b[0], kin.order), X[0]
 
     def _bounded_parts(
         self, kin: Kinematics, radius: np.ndarray
     ) -> tuple[RowParts, UncertaintyBounds]:
         """(4.36)-(4.40): the centres lie within ``radius`` of the nominal ones, see
         :mod:`.bounds`."""
-        _check_dim(self, kin, self.dim)
-        derivatives, a, b, degree, X = _sphere_parts(
-            kin, self.centers, self.velocities, self.accelerations, self.radii, self.sign
-        )
+        parts, X = self._unrated_rows(kin, self.centers, self.radii)
         if kin.order == 2:
             bounds = sphere_bounds(self.sign, X[:, 0], X[:, 1], X[:, 2], kin.input_map, radius)
         else:
             bounds = sphere_bounds(self.sign, X[:, 0], None, -X[:, 2], kin.input_map, radius)
-        return (derivatives, a, b, degree), bounds
+        return parts, bounds
 
     def _scenario_parts(self, kin: Kinematics, offsets: np.ndarray) -> RowParts:
-        """Rows of every scenario centre c_bar + Delta_s in one vectorized pass (4.26)."""
-        _check_dim(self, kin, self.dim)
+        """Rows of every scenario centre c_bar + Delta_s in one pass (4.26)."""
         n = offsets.shape[0]
         centers = (self.centers[None] + offsets).reshape(-1, self.dim)
-        return _sphere_parts(
-            kin,
-            centers,
-            np.tile(self.velocities, (n, 1)),
-            np.tile(self.accelerations, (n, 1)),
-            np.tile(self.radii, n),
-            self.sign,
-        )[:4]
+        motion = (np.tile(self.velocities, (n, 1)), np.tile(self.accelerations, (n, 1)))
+        return self._unrated_rows(kin, centers, np.tile(self.radii, n), motion)[0]
 
 
-@overload
-def _sphere_parts(
-    kin: Kinematics,
-    centers: np.ndarray,
-    velocities: np.ndarray,
-    accelerations: np.ndarray,
-    radii: np.ndarray,
-    sign: float,
-    rates: Literal[False] = False,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray]: ...
+def _per_call(*motion: np.ndarray) -> list[np.ndarray]:
+    """Centres, velocities, accelerations as ``(1, k, d)`` (shared by every call) from
+    ``(k, d)``; ``(N, k, d)`` (each call's own, e.g. the native vector env's obstacles) as
+    they are."""
+    return [m if m.ndim == 3 else m[None] for m in motion]
 
 
-@overload
-def _sphere_parts(
-    kin: Kinematics,
-    centers: np.ndarray,
-    velocities: np.ndarray,
-    accelerations: np.ndarray,
-    radii: np.ndarray,
-    sign: float,
-    rates: Literal[True],
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray, Rates]: ...
+#: the rate arrays the sphere kernel is handed when no rates are asked for (never written)
+_NO_RATES_A, _NO_RATES_B = np.empty((0, 0, 0)), np.empty((0, 0))
 
 
-def _sphere_parts(
-    kin: Kinematics,
-    centers: np.ndarray,
-    velocities: np.ndarray,
-    accelerations: np.ndarray,
-    radii: np.ndarray,
-    sign: float,
-    rates: bool = False,
-) -> (
-    tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray]
-    | tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray, Rates]
-):
-    """Rows of spheres h = sign (r - ||p - eta||), plus the stacked (e, e', c - eta'') rows;
-    with ``rates`` (order 2) also ``(rate_a, rate_b)`` of :func:`_sphere_rates`.
+def _batch_view(kin: Kinematics) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(position, velocity, input_map, drift)`` of ``kin`` with a leading batch axis (one
+    call's arrays as N = 1 views); the position stands in for a missing velocity (order 1,
+    where the kernels do not read it)."""
+    p, v = kin.position, kin.velocity
+    v = p if v is None else v
+    if p.ndim == 2:
+        return p, v, kin.input_map, kin.drift
+    d = p.shape[0]
+    return (
+        p.reshape(1, d),
+        v.reshape(1, d),
+        kin.input_map.reshape(1, d, -1),
+        kin.drift.reshape(1, d),
+    )
 
-    Shape-generic: ``kin``'s arrays may carry a leading batch axis (position ``(N, 1, d)``,
-    input map ``(N, d, m)``, see :meth:`ConstraintSet.linearize_batch`); the rows then have
-    one too."""
-    dim = centers.shape[-1]
-    e = np.subtract(kin.position, centers)
-    # Rows e, e' and c - eta'' per sphere; one batched Gram product gives every dot
-    # product the rows need (e.e, e.e', e.(c - eta''), e'.e').
-    X = np.empty((*e.shape[:-1], 3, dim))
-    X[..., 0, :] = e
-    e = X[..., 0, :]
-    if kin.order == 2:
-        # order-2 kinematics always have a velocity (Kinematics checks it)
-        np.subtract(cast(np.ndarray, kin.velocity), velocities, out=X[..., 1, :])
-        np.subtract(kin.drift, accelerations, out=X[..., 2, :])
-    else:
-        X[..., 1, :] = 0.0
-        np.subtract(velocities, kin.drift, out=X[..., 2, :])
-    gram = X[..., :2, :] @ np.swapaxes(X, -1, -2)  # (..., 2, 3)
-    squared = gram[..., 0, 0]
-    if squared.min() < 1e-24:
-        # At the centre the direction is undefined; any unit direction keeps rows finite.
-        coincident = squared < 1e-24
-        e[coincident] = 0.0
-        e[coincident, 0] = 1e-12
-        gram = X[..., :2, :] @ np.swapaxes(X, -1, -2)
-        squared = gram[..., 0, 0]
-    inv = 1.0 / np.sqrt(squared)
-    # keep-out rows: h = r - d, h' = -d', h'' = -d''; keep-in rows: the negatives.
-    h = radii - squared * inv
-    a = (e * (-inv)[..., None]) @ kin.input_map
-    if kin.order == 1:
-        # h' = -e.(A u + c - eta')/d
-        return (*_signed(sign, h[..., None], a, gram[..., 0, 2] * inv, 1), X)
-    radial = gram[..., 0, 1] * inv  # d' = e.e'/d
-    # d'' = e.e''/d + ||e'||^2/d - (e.e')^2/d^3 with e'' = A u + c - eta''.
-    b = (radial * radial - gram[..., 1, 1] - gram[..., 0, 2]) * inv
-    derivatives = np.empty((*h.shape, 2))
-    derivatives[..., 0] = h
-    derivatives[..., 1] = -radial
-    if rates:
-        return (
-            *_signed(sign, derivatives, a, b, 2),
-            X,
-            _sphere_rates(X, gram, inv, radial, kin.input_map, sign),
-        )
-    return (*_signed(sign, derivatives, a, b, 2), X)
+
+def _single(parts: RowParts) -> RowParts:
+    """One call's parts from batched parts with N = 1."""
+    derivatives, a, b, degree = parts
+    return derivatives[0], a[0], b[0], degree
 
 
 def sphere_rate_terms(
@@ -632,37 +689,6 @@ def sphere_rate_terms(
     gain = w * (-3.0 * inv)[..., None]
     drift = 3.0 * ede * ww * inv**3
     return gain, drift
-
-
-def _sphere_rates(
-    X: np.ndarray,
-    gram: np.ndarray,
-    inv: np.ndarray,
-    radial: np.ndarray,
-    input_map: np.ndarray,
-    sign: float,
-) -> Rates:
-    """Rate of the pseudo input of h = sign (r - ||e||) with e'' = A u + c - eta'' held:
-    ``(rate_a (k, m), rate_b (k,))`` from the stacked (e, e', c - eta'') rows ``X``, their
-    Gram products, 1/d and d' of :func:`_sphere_parts` (order 2), by :func:`sphere_rate_terms`
-    with A and c constant under the held input (``constant_map``; the centre's jerk is not
-    known and taken as zero): rate_a = sign gain^T A, rate_b = sign (gain^T (c - eta'') +
-    drift).
-    """
-    w = X[..., 1, :] - X[..., 0, :] * (radial * inv)[..., None]  # tangential relative velocity
-    ww = np.maximum(gram[..., 1, 1] - radial * radial, 0.0)  # ||e'||^2 - (e.e')^2/d^2
-    gain, drift = sphere_rate_terms(w, inv, gram[..., 0, 1], ww)
-    rate_a = sign * (gain @ input_map)
-    rate_b = sign * (np.einsum("...j,...j->...", gain, X[..., 2, :]) + drift)
-    return rate_a, rate_b
-
-
-def _signed(
-    sign: float, derivatives: np.ndarray, a: np.ndarray, b: np.ndarray, degree: int
-) -> RowParts:
-    if sign > 0:
-        return derivatives, a, b, degree
-    return -derivatives, -a, -b, degree
 
 
 class ConstraintSet:
@@ -691,6 +717,21 @@ class ConstraintSet:
         self._uncertain_labels: dict[
             tuple[tuple[int, int], ...], tuple[np.ndarray, np.ndarray]
         ] = {}
+        #: every primitive writes its rows with a compiled kernel: one pass, no concatenation
+        self._compiled = all(_compiled(con) for con, _ in self.items)
+        self._bounds = np.cumsum([0] + [con.count for con, _ in self.items])
+        #: (primitive, kinematics name, its d, first row, end row, rows carry rates)
+        self._plan: list[tuple[Any, str, int, int, int, bool]] = []
+        if self._compiled:
+            self._plan = [
+                (con, key, con.point_dim, int(start), int(stop), con.has_rates)
+                for (con, key), start, stop in zip(
+                    self.items, self._bounds[:-1], self._bounds[1:], strict=True
+                )
+            ]
+        #: some primitive's rows carry rates along rated kinematics (spheres)
+        self._rated_rows = any(plan[5] for plan in self._plan)
+        self._unrated = [False] * len(self._plan)
 
     @property
     def count(self) -> int:
@@ -720,6 +761,18 @@ class ConstraintSet:
             kinematics = {"default": kinematics}
         if uncertain:
             return self._linearize_uncertain(kinematics, uncertain)
+        if self._compiled:
+            derivatives, a, b, degree, rate_a, rate_b = self._fill(kinematics)
+            return ConstraintRows.trusted(
+                derivatives[0],
+                a[0],
+                b[0],
+                degree,
+                self.groups,
+                None,
+                None if rate_a is None else rate_a[0],
+                None if rate_b is None else cast(np.ndarray, rate_b)[0],
+            )
         rate_a = rate_b = None
         try:
             if any(kin.rated for kin in kinematics.values()):
@@ -768,10 +821,10 @@ class ConstraintSet:
         ``velocity``, ``drift`` ``(N, d)``, ``input_map`` ``(N, d, m)``), one constrained
         vector for every primitive, exactly known geometry.
 
-        The rows are those of :meth:`linearize` per call, to rounding: the products run
-        over the batch (``numpy.einsum`` and stacked matrix products) instead of one call's
-        matrix-vector products. Half-spaces, boxes and spheres have a batched form; other
-        primitives raise ValueError (linearize each call and use :meth:`RowBatch.stack`).
+        The rows are those of :meth:`linearize` per call, bit for bit: both run the
+        compiled kernels of :mod:`.primitive_rows` over the batch. Every packaged primitive
+        has a batched form; a primitive of one's own without one raises ValueError
+        (linearize each call and use :meth:`RowBatch.stack`).
         """
         if order not in (1, 2):
             raise ValueError(f"order must be 1 or 2, got {order}")
@@ -789,6 +842,9 @@ class ConstraintSet:
         if any(key != "default" for _, key in self.items):
             raise ValueError("linearize_batch takes one kinematics for every primitive")
         kin = Kinematics.trusted(p, v, A, c, order, boolean(constant_map, "constant_map"))
+        if self._compiled:
+            derivatives, a, b, degree, rate_a, rate_b = self._fill({"default": kin})
+            return RowBatch(derivatives, a, b, degree, self.groups, rate_a, rate_b)
         pairs = [con._batch_parts(kin) for con, _ in self.items]
         parts = [part for part, _ in pairs]
         width = max(part[0].shape[-1] for part in parts)
@@ -829,6 +885,66 @@ class ConstraintSet:
                 axis=1,
             )
         return RowBatch(derivatives, a, b, degree, self.groups, rate_a, rate_b)
+
+    def _fill(self, kinematics: Mapping[str, Kinematics]) -> FilledRows:
+        """``(derivatives, a, b, relative degree, rate_a, rate_b)`` of the calls in
+        ``kinematics`` (one call, or N with a leading batch axis), every primitive writing
+        its rows into its slice (:meth:`CompiledConstraint._fill`). Rates (zero where a and
+        b are constant) come with them where a sphere group is along rated kinematics, as
+        :meth:`linearize` gives them."""
+        try:
+            kins = [kinematics[key] for _, key in self.items]
+        except KeyError as err:
+            raise ValueError(
+                f"no kinematics named {err.args[0]!r}; got {sorted(kinematics)}"
+            ) from None
+        arrays = {key: _batch_view(kin) for key, kin in kinematics.items()}
+        orders = tuple(kin.order for kin in kins)
+        degree = self._degrees.get(orders)
+        if degree is None:
+            degree = np.concatenate(
+                [
+                    np.full(con.count, con._degree(kin.order), dtype=np.int64)
+                    for (con, *_), kin in zip(self._plan, kins, strict=True)
+                ]
+            )
+            self._degrees[orders] = degree
+        calls, _, inputs = next(iter(arrays.values()))[2].shape
+        count = self._bounds[-1]
+        derivatives = np.empty((calls, count, int(degree.max())))
+        a = np.empty((calls, count, inputs))
+        b = np.empty((calls, count))
+        rated = self._unrated
+        rate_a = rate_b = None
+        if self._rated_rows:
+            rated = [plan[5] and kin.rated for plan, kin in zip(self._plan, kins, strict=True)]
+            if any(rated):
+                rate_a, rate_b = np.zeros((calls, count, inputs)), np.zeros((calls, count))
+        whole = len(self._plan) == 1
+        for (con, key, dim, start, stop, _), kin, with_rates in zip(
+            self._plan, kins, rated, strict=True
+        ):
+            rows = arrays[key]
+            p, A = rows[0], rows[2]
+            if p.shape[1] != dim:
+                _check_dim(con, kin, dim)
+            if A.shape[2] != inputs:
+                raise ValueError(
+                    f"kinematics {key!r} maps {A.shape[2]} inputs, others {inputs}: "
+                    "every kinematics acts on the same input u"
+                )
+            if whole:
+                con._fill(kin, rows, derivatives, a, b, (rate_a, rate_b) if with_rates else None)
+                continue
+            con._fill(
+                kin,
+                rows,
+                derivatives[:, start:stop],
+                a[:, start:stop],
+                b[:, start:stop],
+                (rate_a[:, start:stop], rate_b[:, start:stop]) if with_rates else None,  # type: ignore[index]
+            )
+        return derivatives, a, b, degree, rate_a, rate_b
 
     def _linearize_uncertain(
         self, kinematics: Mapping[str, Kinematics], uncertain: Mapping[str, Bounded | Scenarios]
@@ -909,6 +1025,16 @@ def _pad(derivatives: np.ndarray, width: int) -> np.ndarray:
     out = np.zeros((derivatives.shape[0], width))
     out[:, : derivatives.shape[1]] = derivatives
     return out
+
+
+def _compiled(con: Constraint) -> bool:
+    """Whether ``con``'s rows all come from :meth:`CompiledConstraint._fill` (a subclass that
+    overrides how its rows are made keeps its own methods)."""
+    kind = type(con)
+    return isinstance(con, CompiledConstraint) and all(
+        getattr(kind, name) is getattr(CompiledConstraint, name)
+        for name in ("_parts", "_rated_parts", "_batch_parts", "linearize")
+    )
 
 
 def _check_dim(con: Constraint, kin: Kinematics, dim: int) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any, ClassVar, cast
 
 import numpy as np
@@ -353,11 +354,50 @@ class SafeCartPoleEnv(SafeEnv):
             }
         )
         T, w = self.control_period, self.max_pole_velocity
+        gain0, drift0 = float(gain[0]), float(drift[0])
+        h, row_a, row_b = [], [], []
+        # Each end in the frame where it lies at +x_max (sigma = -1 mirrors the lower end);
+        # scalar arithmetic: the two ends' ~40 operations cost less than numpy's per-call
+        # overhead on arrays of two.
+        for sigma in (-1.0, 1.0):
+            end = self._fall_row(
+                sigma,
+                float(q[0]),
+                float(dq[0]),
+                float(q[1]),
+                float(dq[1]),
+                float(alpha0),
+                float(alpha1),
+                T,
+                w,
+            )
+            h.append(end[0])
+            row_a.append(end[1] * sigma * gain0 / T)
+            row_b.append((end[1] * sigma * drift0 + end[2] - end[0]) / T)
+        return ConstraintRows.trusted(
+            np.concatenate((h, rows.derivatives[2:, 0]))[:, None],
+            np.vstack((np.array(row_a)[:, None], rows.a[2:])),
+            np.concatenate((row_b, rows.b[2:])),
+            np.ones(4, dtype=np.int64),
+            rows.groups,
+        )
+
+    def _fall_row(
+        self,
+        sigma: float,
+        s: float,
+        v: float,
+        theta: float,
+        omega: float,
+        alpha0: float,
+        alpha1: float,
+        T: float,
+        w: float,
+    ) -> tuple[float, float, float]:
+        """``(h, slope, offset)`` of one end's fall-out row (class docstring) in its mirrored
+        frame: h + T z = slope * (sigma s''(F)) + offset."""
         theta_max, accel = self._fall_time_angle, self._fall_acceleration
-        # Each end in the frame where it lies at +x_max (sigma = -1 mirrors the lower end).
-        sigma = np.array([-1.0, 1.0])
-        s, v = sigma * q[0], sigma * dq[0]
-        theta, omega, a0 = sigma * q[1], sigma * dq[1], sigma * alpha0
+        s, v, theta, omega, a0 = sigma * s, sigma * v, sigma * theta, sigma * omega, sigma * alpha0
         tau = (theta_max - theta) / w
         h = s + v * tau + 0.5 * accel * tau * (tau + T) - self.track_limit
         # The same function one step ahead, exact under PyBullet's semi-implicit step, is a
@@ -371,24 +411,13 @@ class SafeCartPoleEnv(SafeEnv):
         c0 = s + T * v + v * tau1 + 0.5 * accel * tau1 * (tau1 + T) - self.track_limit
         c0 = c0 + FALL_MARGIN
         disc = c1 * c1 - 4.0 * c2 * c0
-        root = np.sqrt(np.maximum(disc, 0.0))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            stable = np.where(c1 > 0, -2.0 * c0 / (c1 + root), (root - c1) / (2.0 * c2))
         # Condition h + T z <= 0  <=>  a <= largest root, with slope q'(root) = sqrt(disc).
         # Without a real root (only far outside) the linear part c0 + c1 a stands in.
-        real = disc > 0
-        slope = np.where(real, root, c1)
-        offset = np.where(real, -root * stable, c0 - FALL_MARGIN)
-        # h + T z = slope * (sigma * s''(F)) + offset, s''(F) = gain[0] F + drift[0]
-        row_a = (slope * sigma * gain[0] / T)[:, None]
-        row_b = (slope * sigma * drift[0] + offset - h) / T
-        return ConstraintRows.trusted(
-            np.concatenate((h, rows.derivatives[2:, 0]))[:, None],
-            np.vstack((row_a, rows.a[2:])),
-            np.concatenate((row_b, rows.b[2:])),
-            np.ones(4, dtype=np.int64),
-            rows.groups,
-        )
+        if not disc > 0.0:
+            return h, c1, c0 - FALL_MARGIN
+        root = math.sqrt(disc)
+        stable = -2.0 * c0 / (c1 + root) if c1 > 0 else _divide(root - c1, 2.0 * c2)
+        return h, root, -root * stable
 
     def filter_defaults(self, method: str) -> dict[str, Any]:
         """gamma per group: track ``track_gamma`` (-5 m/s: the fall-out rows' recovery rate
@@ -492,3 +521,12 @@ class SafeCartPoleEnv(SafeEnv):
             "distance_to_target": abs(self.admissible_target - float(self.q[0])),
             "is_success": self._succeeded(),
         }
+
+
+def _divide(x: float, y: float) -> float:
+    """x / y with IEEE's results for y = 0 (+-inf, or NaN for 0 / 0), as numpy divides."""
+    if y != 0.0:
+        return x / y
+    if x != x or x == 0.0:
+        return math.nan
+    return math.copysign(math.inf, x) * math.copysign(1.0, y)

@@ -1,4 +1,5 @@
-"""ConstraintSet.linearize_batch: N calls' rows at once, the rows of linearize per call."""
+"""ConstraintSet.linearize_batch: N calls' rows at once, the rows of linearize per call (bit
+for bit: both run the compiled kernels of safe_envs.control.primitive_rows)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import pytest
 
 from safe_envs.control import (
     Box,
+    Constraint,
     ConstraintSet,
     CorrectiveControl,
     HalfSpaces,
@@ -64,9 +66,29 @@ def test_the_batch_rows_are_the_rows_of_each_call(name, order, rated):
             assert got is None, field
             continue
         assert got.shape == want.shape, field
-        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12, err_msg=field)
+        np.testing.assert_array_equal(got, want, err_msg=field)
     np.testing.assert_array_equal(batch.relative_degree, expected.relative_degree)
     np.testing.assert_array_equal(batch.groups, expected.groups)
+
+
+def test_joint_and_velocity_limits_batch_as_their_calls():
+    limits = ConstraintSet(
+        [JointPositionLimits([-1.0, -2.0], [1.0, 0.5]), VelocityLimits([1.0, 3.0])]
+    )
+    rng = np.random.default_rng(5)
+    q, dq, maps, drift = (rng.normal(size=s) for s in ((9, 2), (9, 2), (9, 2, 2), (9, 2)))
+    batch = limits.linearize_batch(q, dq, maps, drift)
+    for e in range(9):
+        rows = limits.linearize(Kinematics(q[e], dq[e], maps[e], drift[e]))
+        np.testing.assert_array_equal(batch.derivatives[e], rows.derivatives)
+        np.testing.assert_array_equal(batch.a[e], rows.a)
+        np.testing.assert_array_equal(batch.b[e], rows.b)
+    np.testing.assert_array_equal(batch.relative_degree, [2, 2, 2, 2, 1, 1, 1, 1])
+    # h of the velocity rows is p' against the limits, their h' slot unused (zero)
+    np.testing.assert_array_equal(
+        batch.derivatives[:, 4:, 0], dq @ np.array([[-1, 0, 1, 0], [0, -1, 0, 1]]) - [1, 3, 1, 3]
+    )
+    assert (batch.derivatives[:, 4:, 1] == 0).all()
 
 
 def test_a_batch_filters_as_its_calls_do():
@@ -89,12 +111,17 @@ def test_a_batch_filters_as_its_calls_do():
         assert report.report(e).path == single.path
 
 
+class _Own(HalfSpaces):
+    """A user's primitive with its own rows and no batched form."""
+
+    def _batch_parts(self, kin):
+        return Constraint._batch_parts(self, kin)
+
+
 def test_primitives_without_a_batched_form_say_so():
-    limits = ConstraintSet(
-        [JointPositionLimits([-1.0, -1.0], [1.0, 1.0]), VelocityLimits([1.0, 1.0])]
-    )
-    with pytest.raises(ValueError, match="no batched linearization"):
-        limits.linearize_batch(np.zeros((2, 2)), np.zeros((2, 2)), np.ones((2, 2, 2)))
+    own = ConstraintSet([_Own([[1.0, 0.0]], [1.0])])
+    with pytest.raises(ValueError, match="_Own constraints have no batched linearization"):
+        own.linearize_batch(np.zeros((2, 2)), np.zeros((2, 2)), np.ones((2, 2, 2)))
     cons = _sets()["box+sphere"]
     with pytest.raises(ValueError, match=r"input_map must be a finite \(N, d, m\)"):
         cons.linearize_batch(np.zeros((2, 3)), np.zeros((2, 3)), np.ones((3, 3)))
