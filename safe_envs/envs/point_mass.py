@@ -18,7 +18,7 @@ from ..control.uncertainty import UncertaintyModel
 from .base import SafeEnv, check_uncertainty, require_positive
 from .simulation import GOAL_RGBA, OBSTACLE_RGBA, ROBOT_RGBA, WORKSPACE_RGBA, Simulation
 from .task import ReachAndHold
-from .trajectories import WaypointPath
+from .trajectories import SEGMENTS, WaypointPath
 
 #: alternating projections tried by :func:`nearest_admissible`
 _PROJECTION_SWEEPS = 20
@@ -208,6 +208,14 @@ class SafePointMassEnv(SafeEnv):
         render_mode: ``"rgb_array"`` or ``"human"``.
         obstacles: number of moving obstacles.
         obstacle_radius: r_i [m]. obstacle_speed: mean speed of the obstacles [m/s].
+        obstacle_motion: ``"minimum_jerk"`` (the default): each obstacle moves from rest to
+            rest between its waypoints on minimum-jerk quintics, so its acceleration is
+            continuous (zero at every waypoint) and its jerk bounded, as the sampled-time
+            conditions assume (Lemma 3.7's bounded rates of a and b); ``"cubic"``: the
+            cubics of sec. 4.5.3, whose acceleration jumps at every waypoint (from -6 D /
+            t_T^2 at a segment's end to +6 D' / t_T'^2 at the next one's start) -- a jump
+            the rows of the step before cannot see: PPO behind CBF, riding an obstacle's
+            surface, was hit by one in 1.2M training steps (docs/envs.md).
         walls: close the arena with four walls (default; without them the filter's avoidance
             can shove an idle robot out of the arena, without bound).
         arena: (lower, upper) corner coordinate of the square arena [m].
@@ -240,6 +248,7 @@ class SafePointMassEnv(SafeEnv):
         obstacles: int = 2,
         obstacle_radius: float = 1.0,
         obstacle_speed: float = 1.0,
+        obstacle_motion: str = "minimum_jerk",
         walls: bool = True,
         arena: tuple[float, float] = (-2.0, 12.0),
         robot_radius: float = 1.0,
@@ -257,6 +266,11 @@ class SafePointMassEnv(SafeEnv):
         super().__init__(render_mode)
         if layout not in ("lanes", "free"):
             raise ValueError(f"layout must be 'lanes' or 'free', got {layout!r}")
+        if obstacle_motion not in SEGMENTS:
+            raise ValueError(
+                f"obstacle_motion must be one of {', '.join(SEGMENTS)}, got {obstacle_motion!r}"
+            )
+        self.obstacle_motion = obstacle_motion
         obstacles = integer(obstacles, "obstacles", minimum=0)
         walls = boolean(walls, "walls")
         if obstacles == 0 and not walls:
@@ -372,7 +386,8 @@ class SafePointMassEnv(SafeEnv):
     def obstacle_paths(self, rng: np.random.Generator) -> list[WaypointPath]:
         """A new episode's obstacle motions, drawn from ``rng``: per obstacle a start in its
         region, at least 3 m clear of the robot's start (up to 1000 draws), and the endless
-        spline from it through waypoints of its region, stopping at each (Table 4.1)."""
+        spline from it through waypoints of its region, stopping at each (Table 4.1), of
+        ``obstacle_motion``'s segments."""
         clearance = self.robot_radius + self.obstacle_radius + 3.0
         paths = []
         for lower, upper in self.obstacle_regions:
@@ -382,7 +397,13 @@ class SafePointMassEnv(SafeEnv):
                     break
             paths.append(
                 WaypointPath(
-                    rng, start, lower, upper, self.obstacle_speed, max_speed_at_waypoints=0.0
+                    rng,
+                    start,
+                    lower,
+                    upper,
+                    self.obstacle_speed,
+                    max_speed_at_waypoints=0.0,
+                    motion=self.obstacle_motion,
                 )
             )
         return paths

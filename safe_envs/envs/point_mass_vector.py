@@ -124,7 +124,10 @@ class SafePointMassVectorEnv(VectorEnv):
         self.policy_action = np.zeros((N, 2))
         self.last_correction = np.zeros((N, 2))
         # the current spline segment of each (env, obstacle): q0 + c1 s + c2 s^2 + c3 s^3
-        self._segment = {name: np.zeros((N, k, 2)) for name in ("q0", "c1", "c2", "c3")}
+        # (cubic), q0 + c1 s + c3 s^3 + c4 s^4 + c5 s^5 (minimum jerk)
+        self._cubic = self.single.obstacle_motion == "cubic"
+        self._terms = ("q0", "c1", "c2", "c3") if self._cubic else ("q0", "c1", "c3", "c4", "c5")
+        self._segment = {name: np.zeros((N, k, 2)) for name in self._terms}
         self._t0 = np.zeros((N, k))
         self._duration = np.ones((N, k))
         self.centers = np.zeros((N, k, 2))
@@ -174,14 +177,14 @@ class SafePointMassVectorEnv(VectorEnv):
 
     def _load_segment(self, e: int, o: int, path: WaypointPath) -> None:
         segment = path.segment
-        for name in ("q0", "c1", "c2", "c3"):
+        for name in self._terms:
             self._segment[name][e, o] = getattr(segment, name)
         self._t0[e, o], self._duration[e, o] = segment.t0, segment.duration
 
     def _move_obstacles(self, mask: np.ndarray) -> None:
         """Every obstacle of the envs in ``mask`` at the env's time: the segment of its
-        :class:`~.trajectories.WaypointPath` (:meth:`~.trajectories.HermiteSegment.__call__`,
-        for all at once)."""
+        :class:`~.trajectories.WaypointPath` (:meth:`~.trajectories.QuinticSegment.__call__`
+        or :meth:`~.trajectories.HermiteSegment.__call__`, for all at once)."""
         if not self.single.n_obstacles:
             return
         t = self.time[mask][:, None]
@@ -196,11 +199,17 @@ class SafePointMassVectorEnv(VectorEnv):
         T = self._duration[mask]
         s = np.minimum(np.maximum((t - self._t0[mask]) / T, 0.0), 1.0)[..., None]
         seg = {name: value[mask] for name, value in self._segment.items()}
-        c1, c2, c3 = seg["c1"], seg["c2"], seg["c3"]
         T = T[..., None]
-        self.centers[mask] = seg["q0"] + s * (c1 + s * (c2 + s * c3))
-        self.center_velocities[mask] = (c1 + s * (2.0 * c2 + 3.0 * s * c3)) / T
-        self.center_accelerations[mask] = (2.0 * c2 + 6.0 * s * c3) / (T * T)
+        if self._cubic:
+            c1, c2, c3 = seg["c1"], seg["c2"], seg["c3"]
+            self.centers[mask] = seg["q0"] + s * (c1 + s * (c2 + s * c3))
+            self.center_velocities[mask] = (c1 + s * (2.0 * c2 + 3.0 * s * c3)) / T
+            self.center_accelerations[mask] = (2.0 * c2 + 6.0 * s * c3) / (T * T)
+            return
+        c1, c3, c4, c5 = seg["c1"], seg["c3"], seg["c4"], seg["c5"]
+        self.centers[mask] = seg["q0"] + s * (c1 + s * s * (c3 + s * (c4 + s * c5)))
+        self.center_velocities[mask] = (c1 + s * s * (3.0 * c3 + s * (4.0 * c4 + s * 5.0 * c5))) / T
+        self.center_accelerations[mask] = s * (6.0 * c3 + s * (12.0 * c4 + s * 20.0 * c5)) / (T * T)
 
     # ------------------------------------------------------------------ steps
     def step(
