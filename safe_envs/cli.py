@@ -285,6 +285,18 @@ def build_parser() -> Parser:
     _add_env_options(p)
 
     p = sub.add_parser(
+        "pretrained",
+        help="list the packaged pretrained policies (--evaluate: run their evaluations again)",
+        epilog=EPILOG,
+    )
+    p.add_argument(
+        "--evaluate",
+        action="store_true",
+        help="run each one's recorded evaluation with this code and record it in its "
+        "provenance (after a change that moves rounding in a filter or an env)",
+    )
+
+    p = sub.add_parser(
         "baselines",
         help="the baseline table: every env x learner x filter x seed, trained and evaluated",
         epilog=EPILOG,
@@ -654,6 +666,24 @@ def _baselines(args: argparse.Namespace) -> int:
     return 0
 
 
+def _pretrained(args: argparse.Namespace) -> int:
+    from .agents import pretrained
+
+    if args.evaluate:
+        pretrained.record_evaluations()
+        return 0
+    for name, filters in pretrained.available().items():
+        for filter_name in filters:
+            record = pretrained.provenance(pretrained.ROOT / name / filter_name)
+            again = record.get("evaluated", {})
+            print(
+                f"{pretrained.PREFIX}{name} --filter {filter_name}: {record.get('learner')} "
+                f"seed {record.get('seed')}, success {again.get('success_rate')} over "
+                f"{again.get('episodes')} episodes (evaluated at {again.get('commit')})"
+            )
+    return 0
+
+
 def _soak(args: argparse.Namespace) -> int:
     from .reliability.soak import main as soak_main
 
@@ -671,6 +701,7 @@ COMMANDS = {
     "reproduce": _reproduce,
     "sweep": _sweep,
     "baselines": _baselines,
+    "pretrained": _pretrained,
 }
 
 if __name__ == "__main__":

@@ -568,13 +568,16 @@ def best_runs(results: Sequence[dict[str, Any]]) -> dict[tuple[str, str], dict[s
 
 def export_best(data: dict[str, Any], out_dir: str | Path, dest_root: str | Path) -> list[Path]:
     """Copy the :func:`best_runs` policies of a baseline run in ``out_dir`` to
-    ``dest_root`` (the package's ``pretrained`` folder) with what the table measured."""
-    from .pretrained import export_pretrained
+    ``dest_root`` (the package's ``pretrained`` folder) with what the table measured, and
+    the same evaluation run again by this checkout
+    (:func:`~safe_envs.agents.pretrained.evaluate_again`)."""
+    from .pretrained import evaluate_again, export_pretrained
 
     written = []
     for r in best_runs(data["results"]).values():
         record = {k: v for k, v in r.items() if k != "curve"}
         run = task_run_dir(out_dir, r, r["learner"])
+        record["evaluated"] = evaluate_again(run, record)
         written.append(export_pretrained(run, dest_root, record))
     return written
 

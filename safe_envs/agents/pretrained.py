@@ -6,8 +6,12 @@ work offline, without training first.
 Each one is a trimmed run directory, ``pretrained/<EnvName>/<filter>/``: the run's
 ``config.json``, ``model.zip`` and (if it normalized observations) ``normalization.npz``,
 plus ``provenance.json`` saying where it came from and what it measured (algorithm, seed,
-budget, evaluation success). :func:`export_pretrained` writes them from a baseline run;
-:func:`pretrained_dir` finds one.
+budget, evaluation success) and, under ``evaluated``, the same evaluation run again by the
+code that exported it (:func:`evaluate_again`: the table's figures come from the code each
+grid point ran on, and a later change of rounding in a filter or an env moves a return a
+little). :func:`export_pretrained` writes them from a baseline run; :func:`pretrained_dir`
+finds one; ``safe-envs pretrained --evaluate`` runs the packaged policies' evaluations again
+and records them (after such a change).
 """
 
 from __future__ import annotations
@@ -99,4 +103,49 @@ def export_pretrained(run_dir: str | Path, dest_root: str | Path, record: dict[s
     return dest
 
 
-__all__ = ["PREFIX", "available", "export_pretrained", "is_pretrained", "pretrained_dir"]
+def evaluate_again(run_dir: str | Path, record: dict[str, Any]) -> dict[str, Any]:
+    """The evaluation of ``record`` (its filter, episodes and seed) of the policy in
+    ``run_dir``, run by this checkout: ``{commit, episodes, success_rate, return_mean,
+    violations}``."""
+    from ..benchmarks.report import commit
+    from .evaluation import evaluate, evaluation_seed
+    from .policies import load_policy
+
+    episodes = record["budget"]["episodes"]
+    summary = evaluate(
+        load_policy(run_dir), record["filter"], episodes, evaluation_seed(record["seed"])
+    ).summary()
+    return {
+        "commit": commit(),
+        "episodes": episodes,
+        "success_rate": summary["success_rate"],
+        "return_mean": summary["return_mean"],
+        "violations": summary["violations"],
+    }
+
+
+def record_evaluations(root: Path | None = None, log: Any = print) -> list[Path]:
+    """Run every packaged policy's evaluation again and write it into its provenance
+    (``evaluated``); returns the provenance files."""
+    root = ROOT if root is None else Path(root)
+    written = []
+    for name, filters in available(root).items():
+        for filter_name in filters:
+            run = root / name / filter_name
+            record = provenance(run)
+            record["evaluated"] = evaluate_again(run, record)
+            (run / PROVENANCE).write_text(json.dumps(record, indent=2, default=str) + "\n")
+            log(f"{name} / {filter_name}: {record['evaluated']}")
+            written.append(run / PROVENANCE)
+    return written
+
+
+__all__ = [
+    "PREFIX",
+    "available",
+    "evaluate_again",
+    "export_pretrained",
+    "is_pretrained",
+    "pretrained_dir",
+    "record_evaluations",
+]

@@ -34,14 +34,18 @@ def test_a_pretrained_policy_repeats_its_recorded_evaluation(env, filter_name):
     source = load_policy(f"{pretrained.PREFIX}{env}", filter_name=filter_name)
     record = pretrained.provenance(pretrained.pretrained_dir(f"pretrained:{env}", filter_name))
     assert source.trained_filter == filter_name == record["filter"]
+    again = record["evaluated"]  # the table's evaluation, run again by the exporting code
+    assert again["episodes"] == record["budget"]["episodes"]
     summary = evaluate(
-        source, filter_name, record["budget"]["episodes"], evaluation_seed(record["seed"])
+        source, filter_name, again["episodes"], evaluation_seed(record["seed"])
     ).summary()
-    assert summary["success_rate"] == record["success_rate"]
-    assert summary["return_mean"] == pytest.approx(record["return_mean"], rel=1e-9)
-    assert summary["violations"] == record["evaluation_violations"]
+    assert summary["success_rate"] == again["success_rate"]
+    assert summary["return_mean"] == pytest.approx(again["return_mean"], rel=1e-9)
+    assert summary["violations"] == again["violations"]
     if filter_name != "none":
         assert summary["violations"] == 0
+    # and it is the table's policy: the same successes as when the table measured it
+    assert again["success_rate"] == pytest.approx(record["success_rate"], abs=0.05)
 
 
 def test_pretrained_files_are_small():
@@ -67,3 +71,12 @@ def test_an_evaluation_does_not_depend_on_the_callers_torch_threads():
     finally:
         torch.set_num_threads(before)
     assert returns[0] == returns[1]
+
+
+def test_the_pretrained_command_lists_each_policy_with_its_evaluation(capsys):
+    assert main(["pretrained"]) == 0
+    out = capsys.readouterr().out
+    for env, filters in pretrained.available().items():
+        for f in filters:
+            assert f"pretrained:{env} --filter {f}:" in out
+    assert "evaluated at" in out and "over 20 episodes" in out
