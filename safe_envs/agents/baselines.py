@@ -571,13 +571,15 @@ def export_best(data: dict[str, Any], out_dir: str | Path, dest_root: str | Path
     ``dest_root`` (the package's ``pretrained`` folder) with what the table measured, and
     the same evaluation run again by this checkout
     (:func:`~safe_envs.agents.pretrained.evaluate_again`)."""
+    from ..benchmarks.report import commit
     from .pretrained import evaluate_again, export_pretrained
 
+    code = commit()  # before the first copy makes the checkout dirty
     written = []
     for r in best_runs(data["results"]).values():
         record = {k: v for k, v in r.items() if k != "curve"}
         run = task_run_dir(out_dir, r, r["learner"])
-        record["evaluated"] = evaluate_again(run, record)
+        record["evaluated"] = evaluate_again(run, record, code)
         written.append(export_pretrained(run, dest_root, record))
     return written
 

@@ -103,10 +103,12 @@ def export_pretrained(run_dir: str | Path, dest_root: str | Path, record: dict[s
     return dest
 
 
-def evaluate_again(run_dir: str | Path, record: dict[str, Any]) -> dict[str, Any]:
+def evaluate_again(
+    run_dir: str | Path, record: dict[str, Any], code: str | None = None
+) -> dict[str, Any]:
     """The evaluation of ``record`` (its filter, episodes and seed) of the policy in
     ``run_dir``, run by this checkout: ``{commit, episodes, success_rate, return_mean,
-    violations}``."""
+    violations}``; ``code``: the commit to record (default: the checkout's now)."""
     from ..benchmarks.report import commit
     from .evaluation import evaluate, evaluation_seed
     from .policies import load_policy
@@ -116,7 +118,7 @@ def evaluate_again(run_dir: str | Path, record: dict[str, Any]) -> dict[str, Any
         load_policy(run_dir), record["filter"], episodes, evaluation_seed(record["seed"])
     ).summary()
     return {
-        "commit": commit(),
+        "commit": commit() if code is None else code,
         "episodes": episodes,
         "success_rate": summary["success_rate"],
         "return_mean": summary["return_mean"],
@@ -127,13 +129,16 @@ def evaluate_again(run_dir: str | Path, record: dict[str, Any]) -> dict[str, Any
 def record_evaluations(root: Path | None = None, log: Any = print) -> list[Path]:
     """Run every packaged policy's evaluation again and write it into its provenance
     (``evaluated``); returns the provenance files."""
+    from ..benchmarks.report import commit
+
     root = ROOT if root is None else Path(root)
+    code = commit()  # before the first record makes the checkout dirty
     written = []
     for name, filters in available(root).items():
         for filter_name in filters:
             run = root / name / filter_name
             record = provenance(run)
-            record["evaluated"] = evaluate_again(run, record)
+            record["evaluated"] = evaluate_again(run, record, code)
             (run / PROVENANCE).write_text(json.dumps(record, indent=2, default=str) + "\n")
             log(f"{name} / {filter_name}: {record['evaluated']}")
             written.append(run / PROVENANCE)
