@@ -120,12 +120,14 @@ def run_task(
     """One grid point: train, evaluate behind the filter it learned with; a flat result
     with the learning curve. ``workers``: the vector env's processes (None: one per idle
     core); it changes the speed, never the result."""
+    from ..benchmarks.report import commit
     from .evaluation import evaluate, evaluation_seed
     from .plots import read_episodes
     from .policies import load_policy
     from .training import TrainConfig, train
 
     env_id, algo = task["env_id"], task["algo"]
+    code = commit()  # the code this point runs on (a result names it)
     hyperparams, timesteps = task_hyperparams(spec, task)
     config = TrainConfig(
         env_id, algo, task["filter"], timesteps, task["seed"], hyperparams=hyperparams
@@ -143,6 +145,7 @@ def run_task(
         **task,
         "learner": learner,
         "budget": task_budget(spec, task),
+        "commit": code,
         "timesteps": trained.timesteps,
         "wall_time": wall,
         "steps_per_second": trained.timesteps / wall if wall > 0 else math.nan,
@@ -314,6 +317,21 @@ def render_table(rows: Sequence[dict[str, Any]]) -> str:
     return markdown_table(shown, list(COLUMNS))
 
 
+def _code_lines(results: Sequence[dict[str, Any]]) -> list[str]:
+    """Which commits the grid points ran on (a point trained before results named their
+    commit says so): a change of rounding in a filter or an env moves a trajectory, so a
+    point is reproduced bit for bit on its own commit."""
+    counts: dict[str, int] = {}
+    for r in results:
+        if "error" not in r:
+            key = r.get("commit", "not recorded")
+            counts[key] = counts.get(key, 0) + 1
+    if not counts:
+        return []
+    listed = ", ".join(f"{code} ({n})" for code, n in sorted(counts.items()))
+    return [f"Grid points per commit they ran on: {listed}.", ""]
+
+
 def render_report(data: dict[str, Any]) -> str:
     """``baselines.md``: how it was made, the table, the figures."""
     spec = data["spec"]
@@ -343,6 +361,7 @@ def render_report(data: dict[str, Any]) -> str:
         "target for the last 50 steps; swarm_v0 the fraction of agents that held their "
         "goals (parameter sharing, 10 agents).",
         "",
+        *_code_lines(data["results"]),
         *_missing_lines(data["results"]),
     ]
     for env in dict.fromkeys(r["env"] for r in data["aggregate"]):

@@ -287,3 +287,13 @@ def test_the_task_digest_is_the_same_in_another_process():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert json.loads(out.stdout.strip().splitlines()[-1]) == here
     assert len(set(here.values())) == len(here)  # every env a task of its own
+
+
+def test_the_report_says_which_commit_each_point_ran_on():
+    from safe_envs.agents.baselines import _code_lines
+
+    results = [{"commit": "abc1234"}, {"commit": "abc1234"}, {}, {"error": "x", "commit": "z"}]
+    assert _code_lines(results) == [
+        "Grid points per commit they ran on: abc1234 (2), not recorded (1).",
+        "",
+    ]
