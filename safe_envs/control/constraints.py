@@ -25,7 +25,7 @@ from numpy.typing import ArrayLike
 
 from ._validation import as_matrix, as_vector, boolean
 from .batch import RowBatch
-from .primitive_rows import linear_rows, sphere_rows
+from .primitive_rows import linear_rows, set_rows, sphere_rows
 from .rows import ConstraintRows, UncertaintyBounds, stack_bounds, stack_rates
 from .satisfaction import Bounded, Scenarios
 from .uncertainty_bounds import half_space_bounds, sphere_bounds
@@ -724,14 +724,16 @@ class ConstraintSet:
         self._plan: list[tuple[Any, str, int, int, int, bool]] = []
         if self._compiled:
             self._plan = [
-                (con, key, con.point_dim, int(start), int(stop), con.has_rates)
+                (con, key, compiled.point_dim, int(start), int(stop), compiled.has_rates)
                 for (con, key), start, stop in zip(
                     self.items, self._bounds[:-1], self._bounds[1:], strict=True
                 )
+                for compiled in (cast(CompiledConstraint, con),)
             ]
         #: some primitive's rows carry rates along rated kinematics (spheres)
         self._rated_rows = any(plan[5] for plan in self._plan)
         self._unrated = [False] * len(self._plan)
+        self._fused = _FusedSet.of(self) if self._compiled else None
 
     @property
     def count(self) -> int:
@@ -762,16 +764,16 @@ class ConstraintSet:
         if uncertain:
             return self._linearize_uncertain(kinematics, uncertain)
         if self._compiled:
-            derivatives, a, b, degree, rate_a, rate_b = self._fill(kinematics)
+            filled, a_all, b_all, degrees, rates_a, rates_b = self._fill(kinematics)
             return ConstraintRows.trusted(
-                derivatives[0],
-                a[0],
-                b[0],
-                degree,
+                filled[0],
+                a_all[0],
+                b_all[0],
+                degrees,
                 self.groups,
                 None,
-                None if rate_a is None else rate_a[0],
-                None if rate_b is None else cast(np.ndarray, rate_b)[0],
+                None if rates_a is None else rates_a[0],
+                None if rates_b is None else rates_b[0],
             )
         rate_a = rate_b = None
         try:
@@ -892,6 +894,10 @@ class ConstraintSet:
         its rows into its slice (:meth:`CompiledConstraint._fill`). Rates (zero where a and
         b are constant) come with them where a sphere group is along rated kinematics, as
         :meth:`linearize` gives them."""
+        if self._fused is not None:
+            kin = kinematics.get(self._fused.key)
+            if kin is not None:
+                return self._fill_fused(kin)
         try:
             kins = [kinematics[key] for _, key in self.items]
         except KeyError as err:
@@ -944,6 +950,58 @@ class ConstraintSet:
                 b[:, start:stop],
                 (rate_a[:, start:stop], rate_b[:, start:stop]) if with_rates else None,  # type: ignore[index]
             )
+        return derivatives, a, b, degree, rate_a, rate_b
+
+    def _fill_fused(self, kin: Kinematics) -> FilledRows:
+        """:meth:`_fill` of a set on one kinematics with at most one sphere group: every row
+        in one call of :func:`~.primitive_rows.set_rows`."""
+        fused = cast(_FusedSet, self._fused)
+        p, v, A, c = _batch_view(kin)
+        if p.shape[1] != fused.dim:
+            _check_dim(self.items[0][0], kin, fused.dim)
+        degree = self._degrees.get((kin.order,))
+        if degree is None:
+            degree = np.concatenate(
+                [
+                    np.full(con.count, con._degree(kin.order), dtype=np.int64)
+                    for con, *_ in self._plan
+                ]
+            )
+            self._degrees[(kin.order,)] = degree
+        calls, count, inputs = p.shape[0], self._bounds[-1], A.shape[2]
+        derivatives = np.empty((calls, count, int(degree.max())))
+        a = np.empty((calls, count, inputs))
+        b = np.empty((calls, count))
+        spheres = fused.spheres
+        rated = spheres is not None and kin.rated
+        rate_a = np.zeros((calls, count, inputs)) if rated else None
+        rate_b = np.zeros((calls, count)) if rated else None
+        if spheres is None:
+            motion, radii, sign = fused.no_spheres, fused.no_radii, 1.0
+        else:
+            motion = _per_call(spheres.centers, spheres.velocities, spheres.accelerations)
+            radii, sign = spheres.radii, spheres.sign
+        set_rows(
+            fused.normals,
+            fused.offsets,
+            fused.on_velocity,
+            fused.linear_at,
+            *motion,
+            radii,
+            sign,
+            fused.sphere_at,
+            p,
+            v,
+            A,
+            c,
+            kin.order,
+            derivatives,
+            a,
+            b,
+            rated,
+            _NO_RATES_A if rate_a is None else rate_a,
+            _NO_RATES_B if rate_b is None else rate_b,
+        )
         return derivatives, a, b, degree, rate_a, rate_b
 
     def _linearize_uncertain(
@@ -1025,6 +1083,50 @@ def _pad(derivatives: np.ndarray, width: int) -> np.ndarray:
     out = np.zeros((derivatives.shape[0], width))
     out[:, : derivatives.shape[1]] = derivatives
     return out
+
+
+class _FusedSet:
+    """The packed geometry of a :class:`ConstraintSet` whose primitives all act on one
+    kinematics and hold at most one sphere group: the linear rows stacked (normals,
+    offsets, whether they bound p', the set's row of each), the sphere group and its first
+    row, for :func:`~.primitive_rows.set_rows`."""
+
+    def __init__(self, cons: ConstraintSet) -> None:
+        self.key = cons.items[0][1]
+        self.dim = cast(CompiledConstraint, cons.items[0][0]).point_dim
+        normals, offsets, on_velocity, at = [], [], [], []
+        self.spheres: Spheres | None = None
+        self.sphere_at = 0
+        for (con, _), start in zip(cons.items, cons._bounds[:-1], strict=True):
+            if isinstance(con, Spheres):
+                self.spheres, self.sphere_at = con, int(start)
+                continue
+            linear = cast(HalfSpaces | VelocityLimits, con)
+            normals.append(linear.normals)
+            offsets.append(linear.offsets)
+            on_velocity.append(np.full(con.count, isinstance(con, VelocityLimits)))
+            at.append(np.arange(start, start + con.count))
+        empty = not normals
+        self.normals = np.zeros((0, self.dim)) if empty else np.concatenate(normals)
+        self.offsets = np.zeros(0) if empty else np.concatenate(offsets)
+        self.on_velocity = np.zeros(0, dtype=bool) if empty else np.concatenate(on_velocity)
+        self.linear_at = np.zeros(0, dtype=np.int64) if empty else np.concatenate(at)
+        self.no_spheres = [np.zeros((1, 0, self.dim))] * 3
+        self.no_radii = np.zeros(0)
+
+    @classmethod
+    def of(cls, cons: ConstraintSet) -> _FusedSet | None:
+        """The packing of ``cons``, or None where it does not apply (several kinematics,
+        several sphere groups, primitives of different dimension)."""
+        keys = {key for _, key in cons.items}
+        spheres = sum(isinstance(con, Spheres) for con, _ in cons.items)
+        dims = {cast(CompiledConstraint, con).point_dim for con, _ in cons.items}
+        if len(keys) != 1 or spheres > 1 or len(dims) != 1:
+            return None
+        fills = (HalfSpaces._fill, VelocityLimits._fill, Spheres._fill)
+        if not all(getattr(type(con), "_fill", None) in fills for con, _ in cons.items):
+            return None
+        return cls(cons)
 
 
 def _compiled(con: Constraint) -> bool:

@@ -31,6 +31,48 @@ COINCIDENT = 1e-24
 
 
 @_jit
+def linear_row(
+    normal: np.ndarray,
+    offset: float,
+    on_velocity: bool,
+    n: int,
+    row: int,
+    position: np.ndarray,
+    velocity: np.ndarray,
+    input_map: np.ndarray,
+    drift: np.ndarray,
+    order: int,
+    derivatives: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+) -> None:
+    """Row ``row`` of call ``n``: h = normal . x - offset with x = p (r = order, h' =
+    normal . p' for order 2) or x = p' (r = 1); a = normal A, b = normal . c."""
+    dim, inputs, width = normal.shape[0], input_map.shape[2], derivatives.shape[2]
+    chain = 1 if on_velocity else order
+    h = 0.0
+    dh = 0.0
+    rate = 0.0
+    for j in range(dim):
+        x = velocity[n, j] if on_velocity else position[n, j]
+        h += normal[j] * x
+        if chain == 2:
+            dh += normal[j] * velocity[n, j]
+        rate += normal[j] * drift[n, j]
+    derivatives[n, row, 0] = h - offset
+    for c in range(1, width):
+        derivatives[n, row, c] = 0.0
+    if chain == 2:
+        derivatives[n, row, 1] = dh
+    for u in range(inputs):
+        s = 0.0
+        for j in range(dim):
+            s += normal[j] * input_map[n, j, u]
+        a[n, row, u] = s
+    b[n, row] = rate
+
+
+@_jit
 def linear_rows(
     normals: np.ndarray,
     offsets: np.ndarray,
@@ -47,31 +89,105 @@ def linear_rows(
     """Rows of h = N x - o with x = p (half-spaces, boxes, (2.6), (3.76)-(3.81): r = order,
     h' = N p' for order 2) or x = p' (velocity limits (3.2)-(3.3): r = 1); a = N A, b = N c.
     ``velocity`` is read only for order 2 or ``on_velocity``."""
-    calls, count, dim = position.shape[0], normals.shape[0], normals.shape[1]
-    inputs, width = input_map.shape[2], derivatives.shape[2]
-    chain = 1 if on_velocity else order
-    for n in range(calls):
-        for i in range(count):
-            h = 0.0
-            dh = 0.0
-            rate = 0.0
-            for j in range(dim):
-                x = velocity[n, j] if on_velocity else position[n, j]
-                h += normals[i, j] * x
-                if chain == 2:
-                    dh += normals[i, j] * velocity[n, j]
-                rate += normals[i, j] * drift[n, j]
-            derivatives[n, i, 0] = h - offsets[i]
-            for c in range(1, width):
-                derivatives[n, i, c] = 0.0
-            if chain == 2:
-                derivatives[n, i, 1] = dh
-            for u in range(inputs):
-                s = 0.0
-                for j in range(dim):
-                    s += normals[i, j] * input_map[n, j, u]
-                a[n, i, u] = s
-            b[n, i] = rate
+    for n in range(position.shape[0]):
+        for i in range(normals.shape[0]):
+            linear_row(
+                normals[i],
+                offsets[i],
+                on_velocity,
+                n,
+                i,
+                position,
+                velocity,
+                input_map,
+                drift,
+                order,
+                derivatives,
+                a,
+                b,
+            )
+
+
+@_jit
+def sphere_row(
+    center: np.ndarray,
+    center_velocity: np.ndarray,
+    center_acceleration: np.ndarray,
+    radius: float,
+    sign: float,
+    n: int,
+    row: int,
+    position: np.ndarray,
+    velocity: np.ndarray,
+    input_map: np.ndarray,
+    drift: np.ndarray,
+    order: int,
+    derivatives: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    rated: bool,
+    rate_a: np.ndarray,
+    rate_b: np.ndarray,
+    e: np.ndarray,
+) -> None:
+    """Row ``row`` of call ``n`` of the sphere (``center``, its velocity and acceleration
+    (d,), ``radius``) by :func:`sphere_rows`' formulas; ``e`` ``(3, d)`` receives e, e',
+    c - eta'' (order 1: e, 0, eta' - c)."""
+    dim, inputs, width = center.shape[0], input_map.shape[2], derivatives.shape[2]
+    for j in range(dim):
+        e[0, j] = position[n, j] - center[j]
+        if order == 2:
+            e[1, j] = velocity[n, j] - center_velocity[j]
+            e[2, j] = drift[n, j] - center_acceleration[j]
+        else:
+            e[1, j] = 0.0
+            e[2, j] = center_velocity[j] - drift[n, j]
+    squared = 0.0
+    for j in range(dim):
+        squared += e[0, j] * e[0, j]
+    if squared < COINCIDENT:
+        for j in range(dim):
+            e[0, j] = 0.0
+        e[0, 0] = 1e-12
+        squared = 1e-24
+    e_de = 0.0
+    e_c = 0.0
+    de_de = 0.0
+    for j in range(dim):
+        e_de += e[0, j] * e[1, j]
+        e_c += e[0, j] * e[2, j]
+        de_de += e[1, j] * e[1, j]
+    inv = 1.0 / math.sqrt(squared)
+    derivatives[n, row, 0] = sign * (radius - squared * inv)
+    for c in range(1, width):
+        derivatives[n, row, c] = 0.0
+    for u in range(inputs):
+        s = 0.0
+        for j in range(dim):
+            s += e[0, j] * input_map[n, j, u]
+        a[n, row, u] = -sign * inv * s
+    if order == 1:
+        b[n, row] = sign * e_c * inv
+        return
+    radial = e_de * inv  # d' = e.e'/d
+    derivatives[n, row, 1] = -sign * radial
+    b[n, row] = sign * (radial * radial - de_de - e_c) * inv
+    if not rated:
+        return
+    # h^(3) of h = r - d with e'' held: -3 w.e''/d + 3 (e.e') ||w||^2/d^3, w the
+    # tangential relative velocity e' - n n^T e'
+    along = radial * inv
+    ww = de_de - radial * radial
+    ww = ww if ww > 0.0 else 0.0
+    gain_c = 0.0
+    for u in range(inputs):
+        rate_a[n, row, u] = 0.0
+    for j in range(dim):
+        gain = -3.0 * inv * (e[1, j] - e[0, j] * along)
+        gain_c += gain * e[2, j]
+        for u in range(inputs):
+            rate_a[n, row, u] += sign * gain * input_map[n, j, u]
+    rate_b[n, row] = sign * (gain_c + 3.0 * e_de * ww * inv * inv * inv)
 
 
 @_jit
@@ -108,63 +224,100 @@ def sphere_rows(
     of the pseudo input over the interval that Lemma 3.7's S_a, S_b bound
     (:func:`~.constraints.sphere_rate_terms`).
     """
-    calls, count, dim = position.shape[0], centers.shape[1], centers.shape[2]
-    inputs, width = input_map.shape[2], derivatives.shape[2]
     shared = centers.shape[0] == 1
-    for n in range(calls):
+    for n in range(position.shape[0]):
         g = 0 if shared else n
-        for i in range(count):
-            for j in range(dim):
-                X[n, i, 0, j] = position[n, j] - centers[g, i, j]
-                if order == 2:
-                    X[n, i, 1, j] = velocity[n, j] - center_velocities[g, i, j]
-                    X[n, i, 2, j] = drift[n, j] - center_accelerations[g, i, j]
-                else:
-                    X[n, i, 1, j] = 0.0
-                    X[n, i, 2, j] = center_velocities[g, i, j] - drift[n, j]
-            squared = 0.0
-            for j in range(dim):
-                squared += X[n, i, 0, j] * X[n, i, 0, j]
-            if squared < COINCIDENT:
-                for j in range(dim):
-                    X[n, i, 0, j] = 0.0
-                X[n, i, 0, 0] = 1e-12
-                squared = 1e-24
-            e_de = 0.0
-            e_c = 0.0
-            de_de = 0.0
-            for j in range(dim):
-                e_de += X[n, i, 0, j] * X[n, i, 1, j]
-                e_c += X[n, i, 0, j] * X[n, i, 2, j]
-                de_de += X[n, i, 1, j] * X[n, i, 1, j]
-            inv = 1.0 / math.sqrt(squared)
-            derivatives[n, i, 0] = sign * (radii[i] - squared * inv)
-            for c in range(1, width):
-                derivatives[n, i, c] = 0.0
-            for u in range(inputs):
-                s = 0.0
-                for j in range(dim):
-                    s += X[n, i, 0, j] * input_map[n, j, u]
-                a[n, i, u] = -sign * inv * s
-            if order == 1:
-                b[n, i] = sign * e_c * inv
-                continue
-            radial = e_de * inv  # d' = e.e'/d
-            derivatives[n, i, 1] = -sign * radial
-            b[n, i] = sign * (radial * radial - de_de - e_c) * inv
-            if not rated:
-                continue
-            # h^(3) of h = r - d with e'' held: -3 w.e''/d + 3 (e.e') ||w||^2/d^3, w the
-            # tangential relative velocity e' - n n^T e'
-            along = radial * inv
-            ww = de_de - radial * radial
-            ww = ww if ww > 0.0 else 0.0
-            gain_c = 0.0
-            for u in range(inputs):
-                rate_a[n, i, u] = 0.0
-            for j in range(dim):
-                gain = -3.0 * inv * (X[n, i, 1, j] - X[n, i, 0, j] * along)
-                gain_c += gain * X[n, i, 2, j]
-                for u in range(inputs):
-                    rate_a[n, i, u] += sign * gain * input_map[n, j, u]
-            rate_b[n, i] = sign * (gain_c + 3.0 * e_de * ww * inv * inv * inv)
+        for i in range(centers.shape[1]):
+            sphere_row(
+                centers[g, i],
+                center_velocities[g, i],
+                center_accelerations[g, i],
+                radii[i],
+                sign,
+                n,
+                i,
+                position,
+                velocity,
+                input_map,
+                drift,
+                order,
+                derivatives,
+                a,
+                b,
+                rated,
+                rate_a,
+                rate_b,
+                X[n, i],
+            )
+
+
+@_jit
+def set_rows(
+    normals: np.ndarray,
+    offsets: np.ndarray,
+    on_velocity: np.ndarray,
+    linear_at: np.ndarray,
+    centers: np.ndarray,
+    center_velocities: np.ndarray,
+    center_accelerations: np.ndarray,
+    radii: np.ndarray,
+    sign: float,
+    sphere_at: int,
+    position: np.ndarray,
+    velocity: np.ndarray,
+    input_map: np.ndarray,
+    drift: np.ndarray,
+    order: int,
+    derivatives: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    rated: bool,
+    rate_a: np.ndarray,
+    rate_b: np.ndarray,
+) -> None:
+    """All rows of a set of linear primitives (their rows stacked in ``normals``,
+    ``offsets``, ``on_velocity``, written to rows ``linear_at``) and at most one sphere group
+    (``centers`` ``(1 or N, k, d)``, written from row ``sphere_at``; k = 0: none) on one
+    kinematics, in one call: :func:`linear_row` and :func:`sphere_row` over the calls."""
+    shared = centers.shape[0] == 1
+    e = np.empty((3, position.shape[1]))
+    for n in range(position.shape[0]):
+        for i in range(normals.shape[0]):
+            linear_row(
+                normals[i],
+                offsets[i],
+                on_velocity[i],
+                n,
+                linear_at[i],
+                position,
+                velocity,
+                input_map,
+                drift,
+                order,
+                derivatives,
+                a,
+                b,
+            )
+        g = 0 if shared else n
+        for i in range(centers.shape[1]):
+            sphere_row(
+                centers[g, i],
+                center_velocities[g, i],
+                center_accelerations[g, i],
+                radii[i],
+                sign,
+                n,
+                sphere_at + i,
+                position,
+                velocity,
+                input_map,
+                drift,
+                order,
+                derivatives,
+                a,
+                b,
+                rated,
+                rate_a,
+                rate_b,
+                e,
+            )
