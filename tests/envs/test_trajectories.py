@@ -96,3 +96,37 @@ def test_the_point_mass_obstacles_follow_the_chosen_motion():
             env.step(env.action_space.sample())
         assert env.unwrapped._paths[0].motion == motion
         env.close()
+
+
+def _ride_the_nearest_obstacle(motion: str, seed: int = 902, steps: int = 1000) -> dict:
+    """CBF filter, a policy that pushes into the nearest obstacle (as the PPO policy that
+    rode an obstacle's surface did): violated constraint-steps and the largest input."""
+    from safe_envs.wrappers import SafetyFilter
+
+    env = SafetyFilter(gym.make("safe_envs/SafePointMass-v0", obstacle_motion=motion), method="cbf")
+    env.reset(seed=seed)
+    base, rng = env.unwrapped, np.random.default_rng(seed)
+    cost, largest = 0, 0.0
+    for _ in range(steps):
+        d = base.obstacle_estimate.centers - base.position
+        nearest = d[np.argmin(np.linalg.norm(d, axis=1))]
+        push = 2.0 * nearest / max(float(np.linalg.norm(nearest)), 1e-9)
+        action = np.clip(push + 0.3 * rng.normal(size=2), -1.0, 1.0).astype(np.float32)
+        _, _, terminated, truncated, info = env.step(action)
+        cost += info["cost"]
+        largest = max(largest, float(np.abs(info["safety"]["applied_input"]).max()))
+        if terminated or truncated:
+            env.reset()
+    env.close()
+    return {"cost": cost, "largest_input": largest}
+
+
+def test_riding_an_obstacle_behind_cbf_violates_on_the_cubics_only():
+    """Closed loop: on the cubics a waypoint's acceleration jump met the robot at the
+    obstacle's surface and the slack fallback threw it out (138 violated constraint-steps,
+    inputs of thousands of m/s^2); on the minimum-jerk quintics, the same seed and policy
+    keep every constraint."""
+    cubic = _ride_the_nearest_obstacle("cubic")
+    smooth = _ride_the_nearest_obstacle("minimum_jerk")
+    assert cubic["cost"] > 100 and cubic["largest_input"] > 1000
+    assert smooth["cost"] == 0
