@@ -39,13 +39,20 @@ from safe_envs.multiagent import swarm_v0
 from safe_envs.wrappers import SharedSafetyFilter
 
 MODES = ("distributed", "centralized", "independent")
+#: issue 19's targets: the median step at n = 1000 (random layout) [ms], the growth exponent
+#: of the median from n = 10 to 1000, and n = HOSTILE_N agents all driving at the centre
+#: (median and largest step [ms])
+LARGE_MS, GROWTH = 20.0, 1.1
+HOSTILE_N, HOSTILE_MEDIAN_MS, HOSTILE_MAX_MS = 50, 5.0, 50.0
 
 
 class Run:
     """One filtered swarm stepped under the saturated PD law."""
 
-    def __init__(self, n: int, sharing: str, method: str = "invariance") -> None:
-        self.n, self.sharing = n, sharing
+    def __init__(
+        self, n: int, sharing: str, method: str = "invariance", hostile: bool = False
+    ) -> None:
+        self.n, self.sharing, self.hostile = n, sharing, hostile
         self.base = swarm_v0.parallel_env(scenario="random", n=n, max_cycles=2000)
         self.env = SharedSafetyFilter(self.base, method=method, sharing=sharing)
         self.seed = 0
@@ -55,7 +62,12 @@ class Run:
 
     def step(self, record: bool) -> None:
         base = self.base
-        u = np.clip(base.nominal_inputs() / base.max_acceleration, -1.0, 1.0)
+        if self.hostile:  # every agent drives at the swarm's centre at full input
+            toward = base.position.mean(axis=0) - base.position
+            norm = np.maximum(np.linalg.norm(toward, axis=1, keepdims=True), 1e-9)
+            u = toward / norm
+        else:
+            u = np.clip(base.nominal_inputs() / base.max_acceleration, -1.0, 1.0)
         actions = {a: u[i] for i, a in enumerate(base.possible_agents)}
         self.env.step(actions)
         if record:
@@ -86,6 +98,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--block", type=int, default=25, help="steps per configuration per round")
     parser.add_argument("--warmup", type=int, default=20)
     parser.add_argument("--quick", action="store_true", help="n = 10, 50; 40 steps")
+    parser.add_argument(
+        "--hostile",
+        type=int,
+        default=HOSTILE_N,
+        help=f"also time n agents all driving at the swarm's centre ({HOSTILE_N}; 0: none)",
+    )
     args = parser.parse_args(argv)
     if args.quick:
         args.sizes, args.steps, args.warmup, args.block = [10, 50], 40, 5, 10
@@ -94,6 +112,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{sys.version.split()[0]}, {platform.machine()}"
     )
     runs = [Run(n, mode, args.method) for n in sorted(args.sizes) for mode in args.modes]
+    if args.hostile:
+        runs += [Run(args.hostile, mode, args.method, hostile=True) for mode in args.modes]
     try:
         for run in runs:
             for _ in range(args.warmup):
@@ -119,6 +139,8 @@ def main(argv: list[str] | None = None) -> int:
     print("-" * len(header))
     previous: dict[str, tuple[int, float, float]] = {}
     for run in runs:
+        if run.hostile:
+            continue
         t = np.asarray(run.times)
         median = float(np.median(t))
         conditions = float(np.mean(run.conditions))
@@ -134,13 +156,55 @@ def main(argv: list[str] | None = None) -> int:
             f"{1e3 * np.percentile(t, 90):>8.3f} {1e6 * median / run.n:>9.1f} "
             f"{conditions:>10.1f} {per_condition:>9} {growth:>7} {n_growth:>8} {c_growth:>12}"
         )
+    for run in runs:
+        if run.hostile:
+            t = np.asarray(run.times)
+            print(
+                f"hostile: n = {run.n} {run.sharing}, every agent at the centre: median "
+                f"{1e3 * np.median(t):.3f} ms, max {1e3 * t.max():.3f} ms"
+            )
+    print()
+    for line in verdicts(runs):
+        print(line)
     print(
-        "\nTargets: distributed n = 100 under 5 ms, n = 1000 under 50 ms, growth "
-        "about linear in n. For reference, a widely used centralized barrier-certificate QP "
-        "for robot swarms takes about 70 ms per step at n = 64 and 750 ms at n = 128 on this "
-        "kind of machine."
+        "\nFor reference, a widely used centralized barrier-certificate QP for robot swarms "
+        "takes about 70 ms per step at n = 64 and 750 ms at n = 128 on this kind of machine."
     )
     return 0
+
+
+def _verdict(measured: float, target: float) -> str:
+    return "meets" if measured <= target else f"MISSES by {measured / target:.1f}x"
+
+
+def verdicts(runs: list[Run]) -> list[str]:
+    """Issue 19's targets beside the measured figures: the median step at n = 1000 (random
+    layout), the growth exponent of the median from n = 10 to 1000, and the hostile swarm's
+    median and largest step."""
+    lines = []
+    by = {(r.n, r.sharing, r.hostile): np.asarray(r.times) for r in runs}
+    for (n, sharing, hostile), t in by.items():
+        if hostile:
+            median, top = 1e3 * float(np.median(t)), 1e3 * float(t.max())
+            lines.append(
+                f"- hostile n = {n}, {sharing}: median {median:.2f} ms vs target <= "
+                f"{HOSTILE_MEDIAN_MS:g} ms: {_verdict(median, HOSTILE_MEDIAN_MS)}; max "
+                f"{top:.1f} ms vs target <= {HOSTILE_MAX_MS:g} ms: {_verdict(top, HOSTILE_MAX_MS)}"
+            )
+        elif n == 1000:
+            median = 1e3 * float(np.median(t))
+            lines.append(
+                f"- n = 1000, {sharing}: median {median:.1f} ms vs target <= {LARGE_MS:g} ms: "
+                f"{_verdict(median, LARGE_MS)}"
+            )
+            small = by.get((10, sharing, False))
+            if small is not None:
+                exponent = float(np.log(np.median(t) / np.median(small)) / np.log(100.0))
+                lines.append(
+                    f"- growth exponent n = 10 -> 1000, {sharing}: {exponent:.2f} vs target "
+                    f"<= {GROWTH:g}: {_verdict(exponent, GROWTH)}"
+                )
+    return lines
 
 
 if __name__ == "__main__":

@@ -137,3 +137,26 @@ def test_benchmark_envs_times_the_continuous_filter_in_the_same_blocks(capfd):
     values = [float(v) for v in row.split()[1:-1]]  # ... ratio, target, filter us, cont.
     assert len(values) == 9 and all(v > 0 for v in values)
     assert values[-1] == pytest.approx(values[-3] / values[-2], rel=1e-2)
+
+
+def test_the_swarm_benchmark_grades_against_the_issues_targets():
+    from types import SimpleNamespace
+
+    from safe_envs.benchmarks.swarm import verdicts
+
+    def run(n, hostile, seconds):
+        return SimpleNamespace(n=n, sharing="distributed", hostile=hostile, times=seconds)
+
+    lines = verdicts(
+        [
+            run(10, False, [0.001] * 3),
+            run(1000, False, [0.030] * 3),  # 30 ms: growth exponent log(30)/log(100) = 0.74
+            run(50, True, [0.004, 0.004, 0.060]),
+        ]
+    )
+    assert "- n = 1000, distributed: median 30.0 ms vs target <= 20 ms: MISSES by 1.5x" in lines
+    assert "- growth exponent n = 10 -> 1000, distributed: 0.74 vs target <= 1.1: meets" in lines
+    assert (
+        "- hostile n = 50, distributed: median 4.00 ms vs target <= 5 ms: meets; max 60.0 ms "
+        "vs target <= 50 ms: MISSES by 1.2x" in lines
+    )
