@@ -981,9 +981,10 @@ class ConstraintSet:
         else:
             motion = _per_call(spheres.centers, spheres.velocities, spheres.accelerations)
             radii, sign = spheres.radii, spheres.sign
+        linear = fused.linear
         set_rows(
-            fused.normals,
-            fused.offsets,
+            fused.no_normals if linear is None else linear.normals,
+            fused.no_offsets if linear is None else linear.offsets,
             fused.on_velocity,
             fused.linear_at,
             *motion,
@@ -1086,42 +1087,39 @@ def _pad(derivatives: np.ndarray, width: int) -> np.ndarray:
 
 
 class _FusedSet:
-    """The packed geometry of a :class:`ConstraintSet` whose primitives all act on one
-    kinematics and hold at most one sphere group: the linear rows stacked (normals,
-    offsets, whether they bound p', the set's row of each), the sphere group and its first
-    row, for :func:`~.primitive_rows.set_rows`."""
+    """The layout of a :class:`ConstraintSet` of at most one linear primitive (half-spaces,
+    a box, velocity limits) and at most one sphere group, on one kinematics, for
+    :func:`~.primitive_rows.set_rows`: the rows each writes. Their geometry is read from
+    the primitives at every call (a moved sphere, a changed bound)."""
 
     def __init__(self, cons: ConstraintSet) -> None:
         self.key = cons.items[0][1]
         self.dim = cast(CompiledConstraint, cons.items[0][0]).point_dim
-        normals, offsets, on_velocity, at = [], [], [], []
+        self.linear: HalfSpaces | VelocityLimits | None = None
         self.spheres: Spheres | None = None
         self.sphere_at = 0
+        self.on_velocity = np.zeros(0, dtype=bool)
+        self.linear_at = np.zeros(0, dtype=np.int64)
         for (con, _), start in zip(cons.items, cons._bounds[:-1], strict=True):
             if isinstance(con, Spheres):
                 self.spheres, self.sphere_at = con, int(start)
                 continue
-            linear = cast(HalfSpaces | VelocityLimits, con)
-            normals.append(linear.normals)
-            offsets.append(linear.offsets)
-            on_velocity.append(np.full(con.count, isinstance(con, VelocityLimits)))
-            at.append(np.arange(start, start + con.count))
-        empty = not normals
-        self.normals = np.zeros((0, self.dim)) if empty else np.concatenate(normals)
-        self.offsets = np.zeros(0) if empty else np.concatenate(offsets)
-        self.on_velocity = np.zeros(0, dtype=bool) if empty else np.concatenate(on_velocity)
-        self.linear_at = np.zeros(0, dtype=np.int64) if empty else np.concatenate(at)
+            self.linear = cast(HalfSpaces | VelocityLimits, con)
+            self.on_velocity = np.full(con.count, isinstance(con, VelocityLimits))
+            self.linear_at = np.arange(start, start + con.count, dtype=np.int64)
         self.no_spheres = [np.zeros((1, 0, self.dim))] * 3
         self.no_radii = np.zeros(0)
+        self.no_normals, self.no_offsets = np.zeros((0, self.dim)), np.zeros(0)
 
     @classmethod
     def of(cls, cons: ConstraintSet) -> _FusedSet | None:
-        """The packing of ``cons``, or None where it does not apply (several kinematics,
-        several sphere groups, primitives of different dimension)."""
+        """The layout of ``cons``, or None where it does not apply (several kinematics,
+        more than one linear primitive or sphere group, primitives of different dimension,
+        a primitive that writes its rows its own way)."""
         keys = {key for _, key in cons.items}
         spheres = sum(isinstance(con, Spheres) for con, _ in cons.items)
         dims = {cast(CompiledConstraint, con).point_dim for con, _ in cons.items}
-        if len(keys) != 1 or spheres > 1 or len(dims) != 1:
+        if len(keys) != 1 or spheres > 1 or len(cons.items) - spheres > 1 or len(dims) != 1:
             return None
         fills = (HalfSpaces._fill, VelocityLimits._fill, Spheres._fill)
         if not all(getattr(type(con), "_fill", None) in fills for con, _ in cons.items):

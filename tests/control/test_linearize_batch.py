@@ -129,3 +129,19 @@ def test_primitives_without_a_batched_form_say_so():
         cons.linearize_batch(np.zeros((2, 3)), np.zeros((2, 3)), np.ones((2, 3, 3)), None, 2, "no")
     with pytest.raises(ValueError, match="need a velocity"):
         cons.linearize_batch(np.zeros((2, 3)), None, np.ones((2, 3, 3)))
+
+
+def test_a_set_reads_its_primitives_geometry_at_every_call():
+    """The single-kernel path (one linear primitive and one sphere group) packs no copy of
+    the geometry: a bound changed in place and a moved sphere show in the next rows."""
+    box = Box([0.0, 0.0, 0.0], [1.0, 1.0, 1.0])
+    ball = Spheres([[0.5, 0.5, 0.5]], radii=0.1)
+    cons = ConstraintSet([box, ball])
+    kin = Kinematics([0.2, 0.3, 0.4], [0.0, 0.0, 0.0], np.eye(3))
+    before = cons.linearize(kin).h.copy()
+    box.offsets[-1] = 2.0  # the upper z bound moves from 1 to 2
+    ball.move([[0.2, 0.3, 0.8]])
+    after = cons.linearize(kin).h
+    assert after[5] == pytest.approx(before[5] - 1.0)
+    assert after[6] == pytest.approx(0.1 - 0.4)
+    np.testing.assert_array_equal(after[:5], before[:5])
