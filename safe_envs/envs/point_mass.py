@@ -147,8 +147,9 @@ class SafePointMassEnv(SafeEnv):
     """A disc of radius r_x = 1 m with double-integrator dynamics p'' = u in the plane.
 
     The robot starts at [0, 0] m and must reach the goal [10, 10] m (Table 4.1) among
-    ``obstacles`` discs whose centres follow endless C1 splines (the cubic of sec. 4.5.3)
-    through random waypoints; with ``walls=True`` the plane is closed by four walls. The
+    ``obstacles`` discs whose centres follow endless C2 splines through random waypoints,
+    from rest to rest on minimum-jerk quintics (``obstacle_motion``; the C1 cubics of sec.
+    4.5.3 on request); with ``walls=True`` the plane is closed by four walls. The
     double integrator is integrated exactly over each control period (zero-order hold);
     PyBullet holds the scene (robot, obstacles, walls, goal) and renders it. Action: the
     acceleration u = ``max_acceleration`` * action [m/s^2].
